@@ -1,0 +1,3 @@
+from mcaplace.cli import main
+
+raise SystemExit(main())

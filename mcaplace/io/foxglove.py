@@ -1,0 +1,65 @@
+"""Builders of the Foxglove messages mcaplace writes (so that stages never touch protobuf classes)."""
+
+from __future__ import annotations
+
+from google.protobuf.timestamp_pb2 import Timestamp
+
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.Point2_pb2 import Point2
+from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+
+from mcaplace.io.schemas import (CompressedImage, FrameTransform, ImageAnnotations, LocationFix, Log,
+                                 PoseInFrame)
+
+LOG_LEVELS = {"debug": Log.DEBUG, "info": Log.INFO, "warning": Log.WARNING, "error": Log.ERROR}
+
+
+def stamp(t_ns: int) -> Timestamp:
+    return Timestamp(seconds=int(t_ns) // 1_000_000_000, nanos=int(t_ns) % 1_000_000_000)
+
+
+def compressed_image(t_ns: int, data: bytes, fmt: str, frame_id: str = "camera") -> CompressedImage:
+    return CompressedImage(timestamp=stamp(t_ns), frame_id=frame_id, data=data, format=fmt)
+
+
+def location_fix(t_ns: int, latitude: float, longitude: float, altitude: float = 0.0, frame_id: str = "gps") -> LocationFix:
+    return LocationFix(timestamp=stamp(t_ns), frame_id=frame_id, latitude=latitude, longitude=longitude,
+                       altitude=altitude, position_covariance_type=LocationFix.UNKNOWN)
+
+
+def pose_in_frame(t_ns: int, xyz, quat, frame_id: str = "odom") -> PoseInFrame:
+    return PoseInFrame(timestamp=stamp(t_ns), frame_id=frame_id, pose=Pose(
+        position=Vector3(x=xyz[0], y=xyz[1], z=xyz[2]), orientation=Quaternion(x=quat[0], y=quat[1], z=quat[2], w=quat[3])))
+
+
+def frame_transform(t_ns: int, xyz, quat, parent: str = "odom", child: str = "base_link") -> FrameTransform:
+    return FrameTransform(timestamp=stamp(t_ns), parent_frame_id=parent, child_frame_id=child,
+                          translation=Vector3(x=xyz[0], y=xyz[1], z=xyz[2]),
+                          rotation=Quaternion(x=quat[0], y=quat[1], z=quat[2], w=quat[3]))
+
+
+def log(t_ns: int, message: str, level: str = "info", name: str = "mcaplace") -> Log:
+    return Log(timestamp=stamp(t_ns), level=LOG_LEVELS[level], message=message, name=name)
+
+
+def color(r: float, g: float, b: float, a: float = 1.0) -> Color:
+    return Color(r=r, g=g, b=b, a=a)
+
+
+def image_annotations(t_ns: int, texts: list[tuple[float, float, str]], box: tuple[float, float, float, float] | None,
+                      box_color: Color, font_size: float = 12.0) -> ImageAnnotations:
+    """Text labels at (x, y) pixel positions and an optional outline box (x0, y0, x1, y1)."""
+    points = []
+    if box is not None:
+        x0, y0, x1, y1 = box
+        points.append(PointsAnnotation(timestamp=stamp(t_ns), type=PointsAnnotation.LINE_LOOP, outline_color=box_color,
+                                       thickness=2.0, points=[Point2(x=x0, y=y0), Point2(x=x1, y=y0),
+                                                              Point2(x=x1, y=y1), Point2(x=x0, y=y1)]))
+    return ImageAnnotations(
+        points=points,
+        texts=[TextAnnotation(timestamp=stamp(t_ns), position=Point2(x=x, y=y), text=text, font_size=font_size,
+                              text_color=color(1, 1, 1), background_color=color(0, 0, 0, 0.6)) for x, y, text in texts])

@@ -1,0 +1,135 @@
+"""Image payloads: decode any supported image message to numpy, and encode numpy frames to bytes."""
+
+from __future__ import annotations
+
+import base64
+import json
+
+import cv2
+import numpy as np
+
+# OpenCV's own warnings about broken files would break the one-line error rule; we report them ourselves.
+cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+
+from mcaplace.io.schemas import CompressedImage, RawImage
+
+# Schema names of the image messages mcaplace reads, by message family.
+COMPRESSED_IMAGE_SCHEMAS = {"foxglove.CompressedImage", "sensor_msgs/msg/CompressedImage", "sensor_msgs/CompressedImage"}
+RAW_IMAGE_SCHEMAS = {"foxglove.RawImage", "sensor_msgs/msg/Image", "sensor_msgs/Image"}
+IMAGE_SCHEMAS = COMPRESSED_IMAGE_SCHEMAS | RAW_IMAGE_SCHEMAS
+
+# encoding -> (dtype, channels, OpenCV conversion to BGR or None for single-channel)
+_RAW_ENCODINGS = {
+    "mono8": (np.uint8, 1, None), "8UC1": (np.uint8, 1, None),
+    "mono16": (np.uint16, 1, None), "16UC1": (np.uint16, 1, None),
+    "bgr8": (np.uint8, 3, None), "8UC3": (np.uint8, 3, None),
+    "rgb8": (np.uint8, 3, cv2.COLOR_RGB2BGR),
+    "bgra8": (np.uint8, 4, cv2.COLOR_BGRA2BGR), "rgba8": (np.uint8, 4, cv2.COLOR_RGBA2BGR),
+}
+
+
+class ImageDecodeError(ValueError):
+    """The bytes of one image could not be decoded."""
+
+
+def decode_image_bytes(data: bytes) -> np.ndarray:
+    """Decode JPEG/PNG/... bytes to a uint8 (H, W) or (H, W, 3) BGR array; grey content stays 2-D."""
+    if not data:
+        raise ImageDecodeError("empty image data")
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None or image.size == 0:
+        raise ImageDecodeError("not a decodable image")
+    return normalise_image(image)
+
+
+def normalise_image(image: np.ndarray) -> np.ndarray:
+    """To uint8, 2-D for one channel, BGR for colour; R=G=B images become 2-D (Nordland is such)."""
+    if image.dtype == np.uint16:
+        image = (image >> 8).astype(np.uint8)
+    elif image.dtype != np.uint8:
+        image = cv2.normalize(image.astype(np.float32), None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    if image.ndim == 3:
+        if image.shape[2] == 1:
+            image = image[:, :, 0]
+        elif image.shape[2] == 4:
+            image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
+    if image.ndim == 3 and np.array_equal(image[:, :, 0], image[:, :, 1]) and np.array_equal(image[:, :, 1], image[:, :, 2]):
+        image = np.ascontiguousarray(image[:, :, 0])
+    return image
+
+
+def decode_raw(width: int, height: int, encoding: str, step: int, data: bytes, big_endian: bool = False) -> np.ndarray:
+    if encoding not in _RAW_ENCODINGS:
+        raise ImageDecodeError(f"unsupported raw image encoding {encoding!r}")
+    dtype, channels, conversion = _RAW_ENCODINGS[encoding]
+    itemsize = np.dtype(dtype).itemsize
+    row_bytes = width * channels * itemsize
+    step = step or row_bytes
+    if width <= 0 or height <= 0 or step < row_bytes or len(data) < step * (height - 1) + row_bytes:
+        raise ImageDecodeError(f"raw image of {len(data)} bytes does not fit {width}x{height} {encoding}, step {step}")
+    buf = np.frombuffer(data, np.uint8, count=step * (height - 1) + row_bytes)
+    rows = np.lib.stride_tricks.as_strided(buf, (height, row_bytes), (step, 1))
+    image = np.ascontiguousarray(rows).view(np.dtype(dtype).newbyteorder(">" if big_endian else "<"))
+    image = image.reshape(height, width, channels).astype(dtype)
+    if conversion is not None:
+        image = cv2.cvtColor(image, conversion)
+    return normalise_image(image)
+
+
+def encode_image(image: np.ndarray, fmt: str = "png", jpeg_quality: int = 90) -> bytes:
+    """Encode a numpy frame as PNG (lossless) or JPEG."""
+    if fmt == "png":
+        ok, buf = cv2.imencode(".png", image)
+    elif fmt in ("jpeg", "jpg"):
+        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+    else:
+        raise ValueError(f"unknown image format {fmt!r}")
+    if not ok:
+        raise ImageDecodeError(f"could not encode image as {fmt}")
+    return buf.tobytes()
+
+
+def sniff_format(data: bytes) -> str | None:
+    """'jpeg' or 'png' from the magic bytes, else None."""
+    if data[:3] == b"\xff\xd8\xff":
+        return "jpeg"
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        return "png"
+    return None
+
+
+def decode_image_message(schema_name: str, message_encoding: str, data: bytes, ros2_decode=None):
+    """Decode one image message to (image, compressed bytes or None, format or None).
+
+    The compressed bytes are returned as they are so that `convert` can pass them through unchanged.
+    `ros2_decode` is the CDR decoder for the channel (from mcap_ros2) for ROS 2 messages.
+    """
+    if schema_name.startswith("foxglove."):
+        if message_encoding == "json":
+            obj = json.loads(data)
+            payload = base64.b64decode(obj.get("data", ""))
+            if schema_name == "foxglove.CompressedImage":
+                return decode_image_bytes(payload), payload, _format_name(obj.get("format", ""), payload)
+            image = decode_raw(int(obj.get("width", 0)), int(obj.get("height", 0)), obj.get("encoding", ""),
+                               int(obj.get("step", 0)), payload)
+            return image, None, None
+        if message_encoding != "protobuf":
+            raise ImageDecodeError(f"unsupported message encoding {message_encoding!r} for {schema_name}")
+        if schema_name == "foxglove.CompressedImage":
+            msg = CompressedImage.FromString(data)
+            return decode_image_bytes(msg.data), msg.data, _format_name(msg.format, msg.data)
+        msg = RawImage.FromString(data)
+        return decode_raw(msg.width, msg.height, msg.encoding, msg.step, msg.data), None, None
+    if ros2_decode is None:
+        raise ImageDecodeError(f"no decoder for {schema_name} in {message_encoding}")
+    msg = ros2_decode(data)
+    if schema_name in COMPRESSED_IMAGE_SCHEMAS:
+        payload = bytes(msg.data)
+        return decode_image_bytes(payload), payload, _format_name(msg.format, payload)
+    image = decode_raw(msg.width, msg.height, msg.encoding, msg.step, bytes(msg.data), bool(msg.is_bigendian))
+    return image, None, None
+
+
+def _format_name(declared: str, payload: bytes) -> str:
+    # ROS 2 formats look like "bgr8; jpeg compressed bgr8"; trust the bytes over the text.
+    return sniff_format(payload) or (declared.split(";")[-1].strip().split(" ")[0] if declared else "png")

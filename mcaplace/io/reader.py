@@ -1,0 +1,329 @@
+"""Reading recordings: channels, frames in log-time order, metadata, attachments, distance travelled.
+
+Any MCAP file is accepted. A file whose summary is missing (truncated while recording) is read linearly up
+to the damage, with a warning saying how much was read; damage inside an indexed file is an error.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
+
+from mcaplace.errors import McaplaceError
+from mcaplace.io.images import IMAGE_SCHEMAS, ImageDecodeError, decode_image_message
+from mcaplace.io.schemas import LocationFix, PoseInFrame
+from mcaplace.tracks import haversine_path, interpolate_distance, path_length
+
+logger = logging.getLogger("mcaplace")
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+ODOMETER_TOPIC = "/mcaplace/odometer"
+GPS_SCHEMAS = {"foxglove.LocationFix", "sensor_msgs/msg/NavSatFix"}
+POSE_SCHEMAS = {"foxglove.PoseInFrame", "nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped"}
+_REORDER_WINDOW = 4096  # messages held back to restore log-time order when reading without an index
+
+
+@dataclass
+class Frame:
+    """One camera frame: its index in the traverse, log time (ns), decoded image and stored bytes."""
+
+    index: int
+    log_time: int
+    image: np.ndarray
+    data: bytes | None = None  # compressed bytes as stored (JPEG/PNG), None for raw images
+    format: str | None = None
+
+
+@dataclass
+class ChannelInfo:
+    id: int
+    topic: str
+    schema_name: str
+    schema_encoding: str
+    message_encoding: str
+    message_count: int | None
+    metadata: dict
+
+
+class Recording:
+    """An open MCAP file. Use as a context manager; every method may raise McaplaceError."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise McaplaceError(self.path, "no such file")
+        if self.path.is_dir():
+            raise McaplaceError(self.path, "is a folder, not an MCAP file")
+        self.size = self.path.stat().st_size
+        self._file = open(self.path, "rb")
+        if self._file.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            self._file.close()
+            raise McaplaceError(self.path, "not an MCAP file (bad magic bytes)")
+        self._file.seek(0)
+        # No record can be larger than the file: bounds what a corrupt length field can make us allocate.
+        self._limit = max(self.size, 1024)
+        self.summary = None
+        self.truncated: str | None = None
+        try:
+            self._seeking = SeekingReader(self._file, record_size_limit=self._limit)
+            self.summary = self._seeking.get_summary()
+        except Exception:  # noqa: BLE001 - any failure here means the end of the file is damaged
+            self.summary = None
+        self.indexed = self.summary is not None and len(self.summary.chunk_indexes) > 0
+        self._schemas: dict[int, Schema] = {}
+        self._channels: dict[int, Channel] = {}
+        self._counts: dict[int, int] | None = None
+        self._linear_attachments: list[Attachment] | None = None
+        self._linear_metadata: list[Metadata] | None = None
+        if self.summary is not None:
+            self._schemas = dict(self.summary.schemas)
+            self._channels = dict(self.summary.channels)
+            if self.summary.statistics is not None:
+                self._counts = dict(self.summary.statistics.channel_message_counts)
+        if self.summary is None or not self._channels:
+            self._scan()
+
+    # -- context manager -------------------------------------------------------------------------------
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> "Recording":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- linear reading (no index) ---------------------------------------------------------------------
+    def _linear_records(self) -> Iterator:
+        """Every record from the start, stopping at the first damage with a warning (once)."""
+        self._file.seek(0)
+        reader = StreamReader(self._file, record_size_limit=self._limit)
+        messages = 0
+        try:
+            for record in reader.records:
+                if isinstance(record, Message):
+                    messages += 1
+                yield record
+        except Exception as exc:  # noqa: BLE001 - damaged bytes: keep what was read
+            position = self._file.tell()
+            note = (f"damaged or truncated at about byte {position} of {self.size}; "
+                    f"read {messages} messages before it ({type(exc).__name__})")
+            if self.truncated is None:
+                logger.warning("%s: %s", self.path, note)
+            self.truncated = note
+
+    def _scan(self) -> None:
+        """Without a usable summary: learn channels, counts, attachments and metadata in one pass."""
+        counts: dict[int, int] = {}
+        attachments, metadata = [], []
+        for record in self._linear_records():
+            if isinstance(record, Schema):
+                self._schemas[record.id] = record
+            elif isinstance(record, Channel):
+                self._channels[record.id] = record
+            elif isinstance(record, Message):
+                counts[record.channel_id] = counts.get(record.channel_id, 0) + 1
+            elif isinstance(record, Attachment):
+                attachments.append(record)
+            elif isinstance(record, Metadata):
+                metadata.append(record)
+        self._counts = counts
+        self._linear_attachments, self._linear_metadata = attachments, metadata
+
+    # -- channels --------------------------------------------------------------------------------------
+    def channels(self) -> list[ChannelInfo]:
+        out = []
+        for cid, ch in sorted(self._channels.items()):
+            schema = self._schemas.get(ch.schema_id)
+            out.append(ChannelInfo(cid, ch.topic, schema.name if schema else "", schema.encoding if schema else "",
+                                   ch.message_encoding, None if self._counts is None else self._counts.get(cid, 0),
+                                   dict(ch.metadata)))
+        return out
+
+    def topics(self) -> list[str]:
+        return [c.topic for c in self.channels()]
+
+    def schema_of(self, topic: str) -> str | None:
+        for c in self.channels():
+            if c.topic == topic:
+                return c.schema_name
+        return None
+
+    def image_topic(self, topic: str | None = None) -> str:
+        """The camera topic: `topic` if given, else the only image channel (mcaplace's own derived
+        images under /mcaplace/ are not candidates when a camera channel exists)."""
+        images = [c for c in self.channels() if c.schema_name in IMAGE_SCHEMAS]
+        if topic is not None:
+            if topic not in self.topics():
+                raise McaplaceError(self.path, f"no topic {topic!r} (topics: {', '.join(self.topics()) or 'none'})")
+            if topic not in [c.topic for c in images]:
+                raise McaplaceError(self.path, f"topic {topic!r} is not an image topic ({self.schema_of(topic)})")
+            return topic
+        names = sorted({c.topic for c in images})
+        camera = [t for t in names if not t.startswith("/mcaplace/")]
+        if len(camera) == 1:
+            return camera[0]
+        if not names:
+            raise McaplaceError(self.path, "no image topic (supported: " + ", ".join(sorted(IMAGE_SCHEMAS)) + ")")
+        raise McaplaceError(self.path, f"several image topics ({', '.join(names)}); choose one with --topic")
+
+    # -- messages --------------------------------------------------------------------------------------
+    def iter_messages(self, topics: list[str] | None = None) -> Iterator[tuple[Schema | None, Channel, Message]]:
+        """(schema, channel, message) in log-time order."""
+        wanted = None if topics is None else set(topics)
+        if self.indexed:
+            count = 0
+            try:
+                for item in self._seeking.iter_messages(topics=topics, log_time_order=True):
+                    count += 1
+                    yield item
+            except McaplaceError:
+                raise
+            except Exception as exc:  # noqa: BLE001
+                raise McaplaceError(self.path, f"corrupt data after {count} messages ({type(exc).__name__}: {exc})") from None
+            return
+        heap: list = []
+        order = 0
+        for record in self._linear_records():
+            if isinstance(record, Schema):
+                self._schemas[record.id] = record
+            elif isinstance(record, Channel):
+                self._channels[record.id] = record
+            elif isinstance(record, Message):
+                channel = self._channels.get(record.channel_id)
+                if channel is None or (wanted is not None and channel.topic not in wanted):
+                    continue
+                heapq.heappush(heap, (record.log_time, order, record))
+                order += 1
+                if len(heap) > _REORDER_WINDOW:
+                    yield self._item(heapq.heappop(heap)[2])
+        while heap:
+            yield self._item(heapq.heappop(heap)[2])
+
+    def _item(self, message: Message):
+        channel = self._channels[message.channel_id]
+        return self._schemas.get(channel.schema_id), channel, message
+
+    def message_times(self, topic: str) -> np.ndarray:
+        return np.fromiter((m.log_time for _, _, m in self.iter_messages([topic])), dtype=np.int64)
+
+    def iter_frames(self, topic: str | None = None, skip_bad: bool = False) -> Iterator[Frame]:
+        """Decoded frames of the image topic in log-time order; a bad frame fails, or is skipped and
+        counted in `self.skipped_frames` with `skip_bad`."""
+        topic = self.image_topic(topic)
+        self.skipped_frames = 0
+        decoders: dict[int, object] = {}
+        ros2 = Ros2DecoderFactory()
+        index = 0
+        for schema, channel, message in self.iter_messages([topic]):
+            name = schema.name if schema else ""
+            if channel.id not in decoders:
+                decoders[channel.id] = ros2.decoder_for(channel.message_encoding, schema) if schema else None
+            try:
+                image, data, fmt = decode_image_message(name, channel.message_encoding, message.data, decoders[channel.id])
+            except (ImageDecodeError, ValueError, TypeError, AttributeError, McapError, IndexError) as exc:
+                if skip_bad:
+                    self.skipped_frames += 1
+                    continue
+                raise McaplaceError(self.path, f"{topic} message at log time {message.log_time}: {exc}") from None
+            yield Frame(index, message.log_time, image, data, fmt)
+            index += 1
+
+    # -- metadata and attachments ----------------------------------------------------------------------
+    def metadata(self) -> dict[str, dict[str, str]]:
+        if self._linear_metadata is not None:
+            records = self._linear_metadata
+        else:
+            try:
+                records = list(self._seeking.iter_metadata())
+            except Exception as exc:  # noqa: BLE001
+                raise McaplaceError(self.path, f"cannot read metadata ({type(exc).__name__}: {exc})") from None
+        return {m.name: dict(m.metadata) for m in records}
+
+    def attachments(self) -> list[Attachment]:
+        if self._linear_attachments is not None:
+            return list(self._linear_attachments)
+        try:
+            return list(self._seeking.iter_attachments())
+        except Exception as exc:  # noqa: BLE001
+            raise McaplaceError(self.path, f"cannot read attachments ({type(exc).__name__}: {exc})") from None
+
+    def time_range(self) -> tuple[int, int] | None:
+        if self.summary is not None and self.summary.statistics is not None and self.summary.statistics.message_count:
+            return self.summary.statistics.message_start_time, self.summary.statistics.message_end_time
+        times = [m.log_time for _, _, m in self.iter_messages()]
+        return (min(times), max(times)) if times else None
+
+    # -- distance travelled ----------------------------------------------------------------------------
+    def distances(self, frame_times: np.ndarray) -> tuple[np.ndarray, str] | None:
+        """Distance travelled (m) at each frame time, and its source; None when the recording has none.
+
+        Read from /mcaplace/odometer (written by `convert`) when present, else computed from a GPS
+        (LocationFix/NavSatFix) or pose (PoseInFrame/Odometry/PoseStamped) channel, interpolated in time.
+        """
+        chans = self.channels()
+        topics = {c.topic: c for c in chans}
+        if ODOMETER_TOPIC in topics:
+            t, d = [], []
+            for _, _, m in self.iter_messages([ODOMETER_TOPIC]):
+                t.append(m.log_time)
+                d.append(float(json.loads(m.data)["distance_m"]))
+            source = "odometer"
+            return interpolate_distance(np.asarray(t, np.int64), np.asarray(d), frame_times), source
+        for schemas, kind in ((GPS_SCHEMAS, "gps"), (POSE_SCHEMAS, "pose")):
+            cands = [c for c in chans if c.schema_name in schemas]
+            if not cands:
+                continue
+            channel = cands[0]
+            t, xy = [], []
+            ros2 = Ros2DecoderFactory()
+            decoder = None
+            for schema, ch, m in self.iter_messages([channel.topic]):
+                point = _position(schema, ch, m, ros2, decoder)
+                if point is not None:
+                    t.append(m.log_time)
+                    xy.append(point)
+            if not t:
+                continue
+            xy = np.asarray(xy)
+            cumulative = haversine_path(xy[:, 0], xy[:, 1]) if kind == "gps" else path_length(xy)
+            return interpolate_distance(np.asarray(t, np.int64), cumulative, frame_times), f"{kind}:{channel.topic}"
+        return None
+
+
+def _position(schema, channel, message, ros2, decoder):
+    """(lat, lon) or (x, y, z) from one GPS or pose message; None when it holds no fix."""
+    name = schema.name if schema else ""
+    if name == "foxglove.LocationFix" and channel.message_encoding == "protobuf":
+        fix = LocationFix.FromString(message.data)
+        return (fix.latitude, fix.longitude) if np.isfinite(fix.latitude) and np.isfinite(fix.longitude) else None
+    if name == "foxglove.PoseInFrame" and channel.message_encoding == "protobuf":
+        p = PoseInFrame.FromString(message.data).pose.position
+        return (p.x, p.y, p.z)
+    if channel.message_encoding == "json":
+        obj = json.loads(message.data)
+        if "latitude" in obj:
+            return (obj["latitude"], obj["longitude"])
+        p = obj.get("pose", {}).get("position", {})
+        return (p.get("x", 0.0), p.get("y", 0.0), p.get("z", 0.0))
+    msg = ros2.decoder_for(channel.message_encoding, schema)(message.data)
+    if name == "sensor_msgs/msg/NavSatFix":
+        return None if msg.status.status < 0 else (msg.latitude, msg.longitude)
+    pose = msg.pose.pose if name == "nav_msgs/msg/Odometry" else msg.pose
+    return (pose.position.x, pose.position.y, pose.position.z)
+
+
+def open_recording(path: str | os.PathLike) -> Recording:
+    return Recording(path)

@@ -1,0 +1,27 @@
+"""Files shipped with mcaplace: the JSON Schemas (schemas/) and the bundled Nordland sample (tests/data/nordland).
+
+An installed wheel holds them as mcaplace/schemas and mcaplace/sample (see pyproject's package-dir); a
+source checkout has them at the top level. Both are looked for, in that order.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+_PACKAGE = Path(__file__).resolve().parent
+_CHECKOUT = _PACKAGE.parent
+
+
+def _first(*candidates: Path) -> Path:
+    for c in candidates:
+        if c.is_dir():
+            return c
+    raise FileNotFoundError(f"mcaplace data not found in {', '.join(map(str, candidates))}; reinstall mcaplace")
+
+
+def schemas_dir() -> Path:
+    return _first(_PACKAGE / "schemas", _CHECKOUT / "schemas")
+
+
+def sample_dir() -> Path:
+    return _first(_PACKAGE / "sample", _CHECKOUT / "tests" / "data" / "nordland")

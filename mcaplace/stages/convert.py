@@ -1,0 +1,325 @@
+"""`mcaplace convert`: an image folder, a video or an MCAP recording -> an mcaplace recording.
+
+Output channels: /camera/image/compressed (foxglove.CompressedImage), and with odometry or GPS:
+/odom/pose (foxglove.PoseInFrame), /tf (foxglove.FrameTransform), /gps (foxglove.LocationFix) and
+/mcaplace/odometer (mcaplace.Odometer, the distance travelled at every frame). Other channels of an MCAP
+input are copied through unchanged. Memory does not grow with the length of the input.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+
+from mcaplace import __version__
+from mcaplace.errors import McaplaceError
+from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording
+from mcaplace.io import foxglove as fg
+from mcaplace.io.images import ImageDecodeError, decode_image_bytes, encode_image, sniff_format
+from mcaplace.io.reader import ODOMETER_TOPIC
+from mcaplace.io.schemas import CompressedImage, FrameTransform, LocationFix, PoseInFrame
+from mcaplace.progress import progress
+from mcaplace.tracks import (TIME_KEYS, haversine_path, parse_start_time, path_length, read_gps, read_odometry,
+                             read_table, table_interpolator, yaw_to_quaternion)
+
+logger = logging.getLogger("mcaplace")
+
+IMAGE_TOPIC = "/camera/image/compressed"
+IMAGE_EXTENSIONS = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm", ".pnm"}
+VIDEO_EXTENSIONS = {".mp4", ".avi", ".mkv", ".mov", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv", ".flv"}
+DEFAULT_FPS = 1.0
+
+
+@dataclass
+class ConvertOptions:
+    topic: str | None = None          # image topic of an MCAP input (found automatically if only one)
+    fps: float | None = None          # frame rate for inputs without times (image folders default to 1)
+    start_time: str | None = None     # ISO 8601 or integer ns; the time of frame 0 with --fps
+    timestamps: Path | None = None    # CSV: file name or frame index -> time
+    every: int = 1                    # keep every Nth source frame
+    max_frames: int | None = None     # stop after this many output frames
+    name: str | None = None           # route / traverse name
+    odometry: Path | None = None
+    gps: Path | None = None
+    jpeg_quality: int = 90            # video frames
+    lossless: bool = False            # video frames as PNG instead of JPEG
+    skip_bad: bool = False            # skip unreadable images instead of failing
+    overwrite: bool = False
+
+
+@dataclass
+class SourceFrame:
+    index: int            # index in the source (file order, video frame number, message order)
+    time: int | None      # ns, None where the source has no time
+    data: bytes           # compressed bytes to store
+    format: str           # "png" or "jpeg"
+    name: str | None = None
+
+
+def natural_key(name: str):
+    """'2.png' before '10.png'."""
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", name)]
+
+
+def source_kind(source: Path) -> str:
+    if not source.exists():
+        raise McaplaceError(source, "no such file or folder")
+    if source.is_dir():
+        return "folder"
+    with open(source, "rb") as f:
+        head = f.read(8)
+    if head == b"\x89MCAP0\r\n":
+        return "mcap"
+    if source.suffix.lower() in VIDEO_EXTENSIONS or source.suffix.lower() not in IMAGE_EXTENSIONS | {".mcap"}:
+        return "video"
+    raise McaplaceError(source, "not an image folder, video or MCAP recording")
+
+
+# -- sources --------------------------------------------------------------------------------------------
+def folder_frames(folder: Path, opts: ConvertOptions, stats: dict) -> Iterator[SourceFrame]:
+    files = sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()),
+                   key=lambda p: natural_key(p.name))
+    if not files:
+        raise McaplaceError(folder, f"no images in folder (looked for {', '.join(sorted(IMAGE_EXTENSIONS))})")
+    stats["source_frames"] = len(files)
+    for index, path in enumerate(files):
+        if index % opts.every:
+            continue
+        try:
+            data = path.read_bytes()
+            fmt = sniff_format(data)
+            image = decode_image_bytes(data)  # every frame is checked: a corrupt file must not slip through
+            if fmt is None:  # other formats are stored losslessly as PNG
+                data, fmt = encode_image(image, "png"), "png"
+        except (OSError, ImageDecodeError) as exc:
+            if opts.skip_bad:
+                stats["skipped"] += 1
+                continue
+            raise McaplaceError(path, f"unreadable image ({exc}); pass --skip-bad to skip such files") from None
+        yield SourceFrame(index, None, data, fmt, path.name)
+
+
+def video_frames(video: Path, opts: ConvertOptions, stats: dict) -> Iterator[SourceFrame]:
+    cap = cv2.VideoCapture(str(video))
+    if not cap.isOpened():
+        raise McaplaceError(video, "cannot open as a video")
+    try:
+        announced = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+        stats["source_frames"] = announced
+        stats["source_fps"] = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        fmt = "png" if opts.lossless else "jpeg"
+        period_ns = 1e9 / stats["source_fps"] if stats["source_fps"] > 0 else 1e9 / DEFAULT_FPS
+        index, last_ns = 0, -1
+        while True:
+            if index % opts.every:
+                if not cap.grab():  # skipped frames are not decoded
+                    break
+                index += 1
+                continue
+            ok, image = cap.read()
+            if not ok:
+                break
+            # Container times where they increase; else the nominal frame period.
+            t_ns = int(round((cap.get(cv2.CAP_PROP_POS_MSEC) or 0.0) * 1e6))
+            if t_ns <= last_ns:
+                t_ns = int(round(index * period_ns))
+            last_ns = t_ns
+            yield SourceFrame(index, t_ns, encode_image(image, fmt, opts.jpeg_quality), fmt)
+            index += 1
+        if index == 0:
+            raise McaplaceError(video, "video has no frames (or cannot be decoded)")
+        if announced > 0 and index < announced and opts.max_frames is None:
+            if not opts.skip_bad:
+                raise McaplaceError(video, f"video ends after {index} of {announced} frames (truncated?); "
+                                           "pass --skip-bad to keep what was decoded")
+            logger.warning("%s: video ends after %d of %d frames; kept what was decoded", video, index, announced)
+        stats["source_frames"] = index
+    finally:
+        cap.release()
+
+
+def mcap_frames(recording, opts: ConvertOptions, stats: dict) -> Iterator[SourceFrame]:
+    topic = recording.image_topic(opts.topic)
+    for frame in recording.iter_frames(topic, skip_bad=opts.skip_bad):
+        if frame.index % opts.every:
+            continue
+        data, fmt = frame.data, frame.format
+        if data is None or fmt not in ("png", "jpeg"):
+            data, fmt = encode_image(frame.image, "png"), "png"
+        yield SourceFrame(frame.index, frame.log_time, data, fmt)
+    stats["skipped"] += getattr(recording, "skipped_frames", 0)
+
+
+# -- times ----------------------------------------------------------------------------------------------
+class FrameClock:
+    """Assigns a log time to each source frame: from a timestamps CSV, from --fps, or from the source."""
+
+    def __init__(self, kind: str, opts: ConvertOptions):
+        self.kind, self.last = kind, None
+        self.times: dict | None = None
+        self.fps = opts.fps
+        self.start = parse_start_time(opts.start_time) if opts.start_time else 0
+        if opts.timestamps is not None:
+            if kind == "mcap":
+                raise McaplaceError(opts.timestamps, "--timestamps does not apply to an MCAP input (it has its times)")
+            self.table = read_table(opts.timestamps, {"time": TIME_KEYS}, ("time",), key_kinds=("frame", "file"),
+                                    time_values=("time",))
+            self.times = dict(zip(self.table.keys, self.table.columns["time"].tolist()))
+        elif self.fps is not None and self.fps <= 0:
+            raise McaplaceError(None, f"--fps must be positive, got {self.fps}")
+        elif self.fps is not None and kind == "mcap":
+            raise McaplaceError(None, "--fps does not apply to an MCAP input (it has its times)")
+        elif self.fps is None and kind == "folder":
+            self.fps = DEFAULT_FPS
+            logger.info("no --fps or --timestamps given: assuming %g frame/s", DEFAULT_FPS)
+
+    def time_of(self, frame: SourceFrame) -> int:
+        if self.times is not None:
+            key = frame.name if self.table.key_kind == "file" else frame.index
+            if key not in self.times:
+                raise McaplaceError(self.table.path, f"no time for frame {frame.index} ({frame.name or 'no name'})")
+            t = self.times[key]
+        elif self.fps is not None:
+            t = self.start + int(round(frame.index * 1e9 / self.fps))
+        elif self.kind == "video":
+            t = self.start + (frame.time or 0)
+        else:
+            t = frame.time
+        if self.last is not None and t <= self.last:
+            where = self.table.path if self.times is not None else None
+            raise McaplaceError(where, f"times go backwards: frame {frame.index} at {t} ns is not after the previous frame at {self.last} ns")
+        self.last = t
+        return t
+
+
+# -- odometry and GPS ------------------------------------------------------------------------------------
+class Track:
+    """Odometry or GPS rows, written at frame times (rows keyed by frame) or at their own times, and the
+    distance travelled at every frame."""
+
+    def __init__(self, kind: str, path: Path):
+        self.kind = kind
+        self.table = read_gps(path) if kind == "gps" else read_odometry(path)
+        c = self.table.columns
+        if kind == "gps":
+            cumulative = haversine_path(c["latitude"], c["longitude"])
+        else:
+            xyz = np.stack([c["x"], c["y"], c.get("z", np.zeros_like(c["x"]))], axis=1)
+            cumulative = path_length(xyz)
+        self.distance_at = table_interpolator(self.table, cumulative)
+        self.rows = {k: i for i, k in enumerate(self.table.keys)} if self.table.key_kind == "frame" else {}
+
+    def register(self, out: RecordingWriter) -> None:
+        if self.kind == "gps":
+            out.protobuf_channel("/gps", LocationFix)
+        else:
+            out.protobuf_channel("/odom/pose", PoseInFrame)
+            out.protobuf_channel("/tf", FrameTransform)
+
+    def _write_row(self, out: RecordingWriter, row: int, t: int) -> None:
+        c = self.table.columns
+        if self.kind == "gps":
+            alt = c["altitude"][row] if "altitude" in c and np.isfinite(c["altitude"][row]) else 0.0
+            out.write("/gps", t, fg.location_fix(t, c["latitude"][row], c["longitude"][row], alt))
+            return
+        xyz = (c["x"][row], c["y"][row], c["z"][row] if "z" in c else 0.0)
+        if "qw" in c:
+            quat = (c["qx"][row], c["qy"][row], c["qz"][row], c["qw"][row])
+        else:
+            quat = tuple(yaw_to_quaternion(np.array([c["yaw"][row] if "yaw" in c else 0.0]))[0])
+        out.write("/odom/pose", t, fg.pose_in_frame(t, xyz, quat))
+        out.write("/tf", t, fg.frame_transform(t, xyz, quat))
+
+    def write_frame(self, out: RecordingWriter, frame_index: int, t: int) -> None:
+        if frame_index in self.rows:
+            self._write_row(out, self.rows[frame_index], t)
+
+    def write_timed(self, out: RecordingWriter, t_first: int, t_last: int) -> None:
+        """Rows keyed by time, written at their own times (those within the recording)."""
+        if self.table.key_kind != "time":
+            return
+        for row, t in enumerate(self.table.keys):
+            if t_first <= t <= t_last:
+                self._write_row(out, row, t)
+
+
+# -- the stage -------------------------------------------------------------------------------------------
+def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOptions | None = None) -> dict:
+    """Convert `source` to the MCAP recording `output`; returns the summary written as metadata."""
+    opts = opts or ConvertOptions()
+    source, output = Path(source), Path(output)
+    if opts.every < 1:
+        raise McaplaceError(None, f"--every must be at least 1, got {opts.every}")
+    if opts.max_frames is not None and opts.max_frames < 1:
+        raise McaplaceError(None, f"--max-frames must be at least 1, got {opts.max_frames}")
+    if not 0 <= opts.jpeg_quality <= 100:
+        raise McaplaceError(None, f"--jpeg-quality must be 0..100, got {opts.jpeg_quality}")
+    kind = source_kind(source)
+    check_output(output, opts.overwrite)
+    if output.exists() and output.resolve() == source.resolve():
+        raise McaplaceError(output, "output would overwrite the input")
+    clock = FrameClock(kind, opts)
+    tracks = [Track(k, p) for k, p in (("odometry", opts.odometry), ("gps", opts.gps)) if p is not None]
+    stats = {"skipped": 0, "source_frames": None, "source_fps": 0.0}
+    recording = open_recording(source) if kind == "mcap" else None
+    try:
+        if recording is not None:
+            frames = mcap_frames(recording, opts, stats)
+            image_topic = recording.image_topic(opts.topic)
+        else:
+            frames = folder_frames(source, opts, stats) if kind == "folder" else video_frames(source, opts, stats)
+            image_topic = None
+        with atomic_output(output, opts.overwrite) as tmp, RecordingWriter(tmp) as out:
+            out.protobuf_channel(IMAGE_TOPIC, CompressedImage)
+            for track in tracks:
+                track.register(out)
+            if tracks:
+                out.json_channel(ODOMETER_TOPIC, "mcaplace.Odometer")
+            # Odometry is more precise over short distances than GPS: it wins when both are given.
+            odometer = tracks[0] if tracks else None
+            count, first_t, last_t, first_d = 0, None, None, None
+            for frame in progress(frames, desc=f"convert {source.name}"):
+                t = clock.time_of(frame)
+                out.write(IMAGE_TOPIC, t, fg.compressed_image(t, frame.data, frame.format))
+                for track in tracks:
+                    track.write_frame(out, frame.index, t)
+                if odometer is not None:
+                    d = odometer.distance_at(frame.index, t)
+                    first_d = d if first_d is None else first_d
+                    out.write(ODOMETER_TOPIC, t, {"frame_index": count, "distance_m": round(max(d - first_d, 0.0), 6),
+                                                  "source": odometer.kind})
+                first_t = t if first_t is None else first_t
+                last_t = t
+                count += 1
+                if opts.max_frames is not None and count >= opts.max_frames:
+                    break
+            if count == 0:
+                raise McaplaceError(source, "no frames to convert" + (f" ({stats['skipped']} skipped as bad)" if stats["skipped"] else ""))
+            for track in tracks:
+                track.write_timed(out, first_t, last_t)
+            if recording is not None:
+                out.copy_channels(recording, exclude={image_topic, IMAGE_TOPIC})
+                out.copy_records(recording, skip_metadata={"mcaplace.recording"})
+            duration = (last_t - first_t) / 1e9
+            summary = {
+                "source": str(source), "source_kind": kind, "name": opts.name or source.stem,
+                "frame_count": count, "rate_hz": round((count - 1) / duration, 6) if duration > 0 else 0.0,
+                "start_time_ns": first_t, "end_time_ns": last_t, "image_topic": IMAGE_TOPIC,
+                "source_image_topic": image_topic or "", "distance_source": odometer.kind if odometer else "",
+                "skipped_frames": stats["skipped"], "every": opts.every, "tool": "mcaplace", "tool_version": __version__,
+            }
+            out.add_metadata("mcaplace.recording", summary)
+    finally:
+        if recording is not None:
+            recording.close()
+    if stats["skipped"]:
+        logger.warning("%s: skipped %d unreadable frame(s)", source, stats["skipped"])
+    logger.info("wrote %s: %d frames, %.1f s", output, count, duration)
+    return summary

@@ -1,0 +1,66 @@
+"""`mcaplace info`: what an MCAP file holds (any MCAP, not only mcaplace's)."""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+from pathlib import Path
+
+from mcaplace.io import open_recording
+
+
+def main(path: str | Path) -> dict:
+    with open_recording(path) as rec:
+        channels = rec.channels()
+        if any(c.message_count is None for c in channels):  # no statistics: count by reading
+            counts: dict[str, int] = {}
+            for _, ch, _ in rec.iter_messages():
+                counts[ch.topic] = counts.get(ch.topic, 0) + 1
+            for c in channels:
+                c.message_count = counts.get(c.topic, 0)
+        span = rec.time_range()
+        try:
+            header = rec._seeking.get_header()
+            library, profile = header.library, header.profile
+        except Exception:  # noqa: BLE001 - a damaged header still lets us list what we read
+            library = profile = ""
+        return {
+            "path": str(path), "size_bytes": rec.size, "library": library, "profile": profile,
+            "indexed": rec.indexed, "damaged": rec.truncated,
+            "start_time_ns": span[0] if span else None, "end_time_ns": span[1] if span else None,
+            "duration_s": (span[1] - span[0]) / 1e9 if span else 0.0,
+            "message_count": sum(c.message_count for c in channels),
+            "channels": [{"id": c.id, "topic": c.topic, "schema": c.schema_name, "schema_encoding": c.schema_encoding,
+                          "message_encoding": c.message_encoding, "message_count": c.message_count} for c in channels],
+            "attachments": [{"name": a.name, "media_type": a.media_type, "size_bytes": len(a.data)}
+                            for a in rec.attachments()],
+            "metadata": rec.metadata(),
+        }
+
+
+def _time(ns: int | None) -> str:
+    if ns is None:
+        return "-"
+    return dt.datetime.fromtimestamp(ns / 1e9, dt.timezone.utc).isoformat(timespec="milliseconds") + f" ({ns} ns)"
+
+
+def format_text(info: dict) -> str:
+    lines = [f"file:       {info['path']} ({info['size_bytes']} bytes, library {info['library']!r}"
+             + (f", profile {info['profile']!r}" if info["profile"] else "") + ")"]
+    if info["damaged"]:
+        lines.append(f"damaged:    {info['damaged']}")
+    lines += [f"start:      {_time(info['start_time_ns'])}", f"end:        {_time(info['end_time_ns'])}",
+              f"duration:   {info['duration_s']:.3f} s", f"messages:   {info['message_count']}",
+              f"channels:   {len(info['channels'])}"]
+    width = max([len(c["topic"]) for c in info["channels"]] + [5])
+    swidth = max([len(c["schema"]) for c in info["channels"]] + [6])
+    for c in info["channels"]:
+        lines.append(f"  {c['topic']:<{width}}  {c['schema'] or '(no schema)':<{swidth}}  "
+                     f"{c['message_encoding']:<9} {c['message_count']:>8} msgs")
+    lines.append(f"attachments: {len(info['attachments'])}")
+    for a in info["attachments"]:
+        lines.append(f"  {a['name']}  {a['media_type']}  {a['size_bytes']} bytes")
+    lines.append(f"metadata:   {len(info['metadata'])}")
+    for name, data in info["metadata"].items():
+        lines.append(f"  {name}: {json.dumps(data, sort_keys=True)}")
+    return "\n".join(lines)

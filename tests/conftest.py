@@ -1,0 +1,61 @@
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mcaplace.cli import main as cli_main
+
+DATA = Path(__file__).parent / "data"
+SAMPLE = DATA / "nordland"
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+NORDLAND = SHARED / "data" / "nordland_seqslam_trimmed"
+
+
+class CliResult:
+    def __init__(self, code, out, err):
+        self.code, self.out, self.err = code, out, err
+
+
+@pytest.fixture
+def run_cli(capsys):
+    """Run the CLI in-process; return exit code, stdout and stderr."""
+
+    def run(*args):
+        capsys.readouterr()
+        code = cli_main([str(a) for a in args])
+        captured = capsys.readouterr()
+        return CliResult(code, captured.out, captured.err)
+
+    return run
+
+
+def assert_bad_input(result, *words):
+    """Exit 2, one line on stderr naming the problem, no traceback."""
+    assert result.code == 2, (result.code, result.err)
+    lines = [line for line in result.err.strip().splitlines() if line.startswith("mcaplace: error:")]
+    assert len(lines) == 1, result.err
+    assert "Traceback" not in result.err
+    for word in words:
+        assert word in lines[0], (word, lines[0])
+
+
+@pytest.fixture(scope="session")
+def sample_summer(tmp_path_factory) -> Path:
+    """The bundled summer sample converted once per session (with GPS)."""
+    out = tmp_path_factory.mktemp("sample") / "summer.mcap"
+    assert cli_main(["convert", str(SAMPLE / "summer"), "-o", str(out), "--fps", "1", "--gps",
+                     str(SAMPLE / "gps.csv"), "--name", "nordland-summer", "-q"]) == 0
+    return out
+
+
+@pytest.fixture(scope="session")
+def sample_winter(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("sample") / "winter.mcap"
+    assert cli_main(["convert", str(SAMPLE / "winter"), "-o", str(out), "--fps", "1", "--gps",
+                     str(SAMPLE / "gps.csv"), "--name", "nordland-winter", "-q"]) == 0
+    return out

@@ -1,0 +1,54 @@
+"""Named descriptor configurations (in the manner of hloc's `confs`): a new descriptor is one module
+(a function images -> (N, D) float32) and one entry here. The configuration that made a model is
+stored in the model, and a query must be described by the same one."""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+
+import numpy as np
+
+from mcaplace.features.gist import gist
+
+
+def raw_pixels(images: np.ndarray) -> np.ndarray:
+    """The preprocessed pixels themselves, in [0, 1]: the input of the paper's PCA descriptor."""
+    return images.reshape(len(images), -1).astype(np.float32) / 255.0
+
+
+DESCRIPTORS = {"raw": raw_pixels, "gist": gist}
+
+CONFS: dict[str, dict] = {
+    # Paper section 3.5: PCA of 64x48 histogram-equalised pixels, 38 components (90 % of the variance).
+    "pca": {"preprocess": {"size": [64, 48], "equalize": True, "interpolation": "area"},
+            "descriptor": "raw", "pca": {"n_components": 38}, "scaling": "standard"},
+    # Paper section 3.6: LMgist of the 64x48 image (512 values), then PCA to 32 components.
+    "gist": {"preprocess": {"size": [64, 48], "equalize": True, "interpolation": "area"},
+             "descriptor": "gist", "pca": {"n_components": 32}, "scaling": "standard"},
+}
+SCALINGS = ("standard", "minmax", "none")
+
+
+def get_conf(name: str, **overrides) -> dict:
+    """A copy of the named configuration, with `pca_components` (int or fraction) etc. overridden."""
+    if name not in CONFS:
+        raise KeyError(f"unknown features {name!r} (known: {', '.join(CONFS)})")
+    conf = copy.deepcopy(CONFS[name])
+    conf["name"] = name
+    if overrides.get("pca_components") is not None:
+        conf["pca"]["n_components"] = overrides["pca_components"]
+    if overrides.get("scaling") is not None:
+        if overrides["scaling"] not in SCALINGS:
+            raise KeyError(f"unknown scaling {overrides['scaling']!r} (known: {', '.join(SCALINGS)})")
+        conf["scaling"] = overrides["scaling"]
+    if overrides.get("equalize") is not None:
+        conf["preprocess"]["equalize"] = bool(overrides["equalize"])
+    return conf
+
+
+def descriptor_key(conf: dict) -> str:
+    """What decides a frame's descriptor (preprocessing + descriptor, not PCA): names feature caches."""
+    part = {"preprocess": conf["preprocess"], "descriptor": conf["descriptor"], "v": 1}
+    return hashlib.sha256(json.dumps(part, sort_keys=True).encode()).hexdigest()[:16]

@@ -1,0 +1,133 @@
+"""The model format: plain arrays plus JSON, versioned. Loading never executes anything from the file.
+
+A model is the fitted features (PCA basis, scaling), the reference's frame times and distances, and one
+SVM array per scale (coarse to fine). `to_payload()` gives (description, arrays); `from_payload()` checks
+every array's name, dtype and shape against the description, and their values, before building the model.
+The MCAP container (attachments `model.json` and `arrays.npz`) is written and read by mcaplace.io.modelfile.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mcaplace.features import FeatureModel
+from mcaplace.svm_array import SVMArray
+
+FORMAT = "mcaplace.model"
+FORMAT_VERSION = 1
+MAX_ARRAY_BYTES = 2 << 30  # a model array larger than 2 GiB is refused as implausible
+
+
+class ModelFormatError(ValueError):
+    """The model file is not one this version can use (unknown version, tampered or inconsistent arrays)."""
+
+
+_SCALE_FIELDS = {  # name -> dtype; shapes are checked from the counts in the description
+    "bounds": "int64", "support_vectors": "float32", "support_frames": "int64", "sv_offsets": "int64",
+    "dual": "float64", "intercept": "float64", "gamma": "float64", "C": "float64", "cv_accuracy": "float64",
+}
+
+
+@dataclass
+class PlaceModel:
+    conf: dict                       # the features configuration (mcaplace.features registry entry)
+    params: dict                     # training parameters (scales, segment_by, negatives, folds, grid, seed, ...)
+    reference: dict                  # name, content hash, frame count, path
+    features: FeatureModel
+    arrays: list[SVMArray]           # one per scale, coarse to fine
+    reference_times: np.ndarray      # (N,) int64
+    reference_distances: np.ndarray | None
+
+    @property
+    def scales(self) -> list[int]:
+        return [a.n_segments for a in self.arrays]
+
+    # -- payload ---------------------------------------------------------------------------------------
+    def to_payload(self) -> tuple[dict, dict[str, np.ndarray]]:
+        arrays = {k: np.asarray(v) for k, v in self.features.to_arrays().items()}
+        arrays["reference_times"] = np.asarray(self.reference_times, np.int64)
+        if self.reference_distances is not None:
+            arrays["reference_distances"] = np.asarray(self.reference_distances, np.float64)
+        for s, a in enumerate(self.arrays):
+            for name, dtype in _SCALE_FIELDS.items():
+                arrays[f"scale{s}_{name}"] = np.asarray(getattr(a, name)).astype(dtype)
+        description = {
+            "format": FORMAT, "format_version": FORMAT_VERSION, "conf": self.conf, "params": self.params,
+            "reference": self.reference, "scales": self.scales, "n_features": self.features.n_features,
+            "descriptor_dim": int(self.features.pca.mean_.shape[0]),
+            "support_vectors": [int(len(a.dual)) for a in self.arrays],
+            "arrays": {k: {"dtype": str(v.dtype), "shape": list(v.shape)} for k, v in sorted(arrays.items())},
+        }
+        return description, arrays
+
+    @classmethod
+    def from_payload(cls, description: dict, arrays: dict[str, np.ndarray]) -> "PlaceModel":
+        _check(description, arrays)
+        conf = description["conf"]
+        features = FeatureModel.from_arrays(conf, arrays)
+        scale_arrays = []
+        for s in range(len(description["scales"])):
+            scale_arrays.append(SVMArray(**{name: arrays[f"scale{s}_{name}"] for name in _SCALE_FIELDS}))
+        return cls(conf, description["params"], description["reference"], features, scale_arrays,
+                   arrays["reference_times"], arrays.get("reference_distances"))
+
+
+def _fail(problem: str):
+    raise ModelFormatError(problem)
+
+
+def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
+    """Every declared array present with its dtype and shape, nothing undeclared, values consistent."""
+    if not isinstance(d, dict) or d.get("format") != FORMAT:
+        _fail(f"not an mcaplace model (format {d.get('format') if isinstance(d, dict) else None!r})")
+    if d.get("format_version") != FORMAT_VERSION:
+        _fail(f"model format version {d.get('format_version')!r} is not supported (this mcaplace reads {FORMAT_VERSION})")
+    try:
+        scales = [int(s) for s in d["scales"]]
+        n_sv = [int(v) for v in d["support_vectors"]]
+        k, dim = int(d["n_features"]), int(d["descriptor_dim"])
+        declared = d["arrays"]
+        conf = d["conf"]
+        n_ref = int(d["reference"]["frames"])
+        _ = conf["preprocess"], conf["descriptor"], conf["pca"], d["params"]
+    except (KeyError, TypeError, ValueError) as exc:
+        _fail(f"model description is incomplete ({exc})")
+    if len(scales) == 0 or len(n_sv) != len(scales) or min(scales) < 1 or k < 1 or dim < 1 or n_ref < 1:
+        _fail("model description has impossible counts")
+    expected = {"pca_mean": ("float64", [dim]), "pca_components": ("float64", [k, dim]),
+                "pca_explained_variance": ("float64", [k]), "pca_total_variance": ("float64", [1]),
+                "scale_center": ("float64", [k]), "scale_width": ("float64", [k]),
+                "reference_times": ("int64", [n_ref])}
+    if "reference_distances" in declared:
+        expected["reference_distances"] = ("float64", [n_ref])
+    for s, (S, nsv) in enumerate(zip(scales, n_sv)):
+        shapes = {"bounds": [S + 1], "support_vectors": [nsv, k], "support_frames": [nsv], "sv_offsets": [S + 1],
+                  "dual": [nsv], "intercept": [S], "gamma": [S], "C": [S], "cv_accuracy": [S]}
+        for name, dtype in _SCALE_FIELDS.items():
+            expected[f"scale{s}_{name}"] = (dtype, shapes[name])
+    if set(declared) != set(expected) or set(arrays) != set(expected):
+        extra = sorted((set(arrays) | set(declared)) ^ set(expected))
+        _fail(f"model arrays do not match its description: {', '.join(extra[:5])}")
+    for name, (dtype, shape) in expected.items():
+        a = arrays[name]
+        if declared[name] != {"dtype": dtype, "shape": shape} or str(a.dtype) != dtype or list(a.shape) != shape:
+            _fail(f"model array {name} is {a.dtype}{list(a.shape)}, expected {dtype}{shape}")
+        if a.nbytes > MAX_ARRAY_BYTES:
+            _fail(f"model array {name} is implausibly large ({a.nbytes} bytes)")
+        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            _fail(f"model array {name} holds NaN or infinite values")
+    if np.any(arrays["scale_width"] <= 0):
+        _fail("model scaling has non-positive widths")
+    for s, (S, nsv) in enumerate(zip(scales, n_sv)):
+        b, off = arrays[f"scale{s}_bounds"], arrays[f"scale{s}_sv_offsets"]
+        if b[0] != 0 or b[-1] != n_ref or np.any(np.diff(b) < 1):
+            _fail(f"model scale {s}: segment bounds are not increasing from 0 to {n_ref}")
+        if off[0] != 0 or off[-1] != nsv or np.any(np.diff(off) < 0):
+            _fail(f"model scale {s}: support vector offsets are inconsistent")
+        frames = arrays[f"scale{s}_support_frames"]
+        if nsv and (frames.min() < 0 or frames.max() >= n_ref):
+            _fail(f"model scale {s}: support vector frames out of range")
+        if np.any(arrays[f"scale{s}_gamma"] <= 0) or np.any(arrays[f"scale{s}_C"] <= 0):
+            _fail(f"model scale {s}: non-positive C or gamma")

@@ -1,0 +1,147 @@
+"""`mcaplace train`: a reference recording -> a model (one RBF SVM per reference segment and scale)."""
+
+from __future__ import annotations
+
+import logging
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mcaplace.errors import McaplaceError
+from mcaplace.features import FeatureModel, get_conf
+from mcaplace.io import atomic_output, check_output
+from mcaplace.io.modelfile import write_model
+from mcaplace.model import PlaceModel
+from mcaplace.progress import progress
+from mcaplace.segmentation import SegmentationError, ladder, segment_bounds
+from mcaplace.stages.features import Traverse, load_traverse
+from mcaplace.svm_array import GRIDS, SVMArray, train_segment_svm
+
+logger = logging.getLogger("mcaplace")
+
+DEFAULT_SCALES = (15, 40, 85)
+
+
+@dataclass
+class TrainOptions:
+    features: str = "pca"                 # a name from mcaplace.features.CONFS
+    pca_components: int | float | None = None  # override: a count, or a variance fraction such as 0.9
+    scales: tuple[int, ...] | None = None  # segments per traverse, any order (sorted coarse to fine)
+    finest: float | None = None           # or a ladder: finest segment size in frames ...
+    ratio: float | None = None            # ... and the ratio between consecutive scales (e.g. 1.414)
+    levels: int = 3
+    segment_by: str = "frames"            # frames | time | distance
+    negatives: int | None = 9             # N other segments per SVM; None = all
+    exclude_neighbours: bool = True       # never draw a segment's immediate neighbours as negatives
+    folds: int = 5
+    grid: str = "paper"
+    seed: int = 0
+    jobs: int = 1
+    topic: str | None = None
+    cache: bool = True
+    overwrite: bool = False
+
+
+def resolve_scales(opts: TrainOptions, n_frames: int) -> list[int]:
+    if opts.finest is not None or opts.ratio is not None:
+        if opts.finest is None or opts.ratio is None:
+            raise McaplaceError(None, "a scale ladder needs both --finest and --ratio")
+        return ladder(n_frames, opts.finest, opts.ratio, opts.levels)
+    return sorted(set(opts.scales or DEFAULT_SCALES))
+
+
+def reference_bounds(traverse: Traverse, scales: list[int], segment_by: str) -> list[np.ndarray]:
+    try:
+        return [segment_bounds(S, len(traverse.times), segment_by, traverse.times, traverse.distances)
+                for S in scales]
+    except SegmentationError as exc:
+        raise McaplaceError(traverse.path, str(exc)) from None
+
+
+def _check_scales(path: Path, scales: list[int], bounds: list[np.ndarray], negatives: int | None,
+                  exclude_neighbours: bool) -> None:
+    for S, b in zip(scales, bounds):
+        available = S - 3 if exclude_neighbours else S - 1
+        if negatives is not None and S >= negatives + 1 and available < negatives:
+            logger.info("scale %d: fewer than %d segments besides each segment and its neighbours; "
+                        "segments near the middle get %d negatives", S, negatives, max(available, 1))
+        need = 2 if negatives is None else negatives + 1
+        if S < need:
+            raise McaplaceError(path, f"scale {S} has fewer segments than N + 1 = {need} (lower --negatives or use more segments)")
+        smallest = int(np.diff(b).min())
+        if smallest < 2:
+            raise McaplaceError(path, f"scale {S}: a segment of {smallest} frame(s); an SVM needs at least 2 (use fewer segments)")
+
+
+_WORKER_X: np.ndarray | None = None
+
+
+def _init_worker(X: np.ndarray) -> None:
+    global _WORKER_X
+    _WORKER_X = X
+
+
+def _fit_one(args):
+    scale_index, S, bounds, segment, kw = args
+    return scale_index, segment, train_segment_svm(_WORKER_X, bounds, segment, scale_id=S, **kw)
+
+
+def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts: TrainOptions) -> list[SVMArray]:
+    Cs, gammas = GRIDS[opts.grid]
+    kw = dict(n_negatives=opts.negatives, Cs=Cs, gammas=gammas, folds=opts.folds, seed=opts.seed,
+              exclude_neighbours=opts.exclude_neighbours)
+    tasks = [(si, S, b, i, kw) for si, (S, b) in enumerate(zip(scales, bounds)) for i in range(S)]
+    results: dict[tuple[int, int], object] = {}
+    if opts.jobs == 1:
+        _init_worker(X)
+        for task in progress(tasks, desc="train SVMs", unit="svm"):
+            si, i, svm = _fit_one(task)
+            results[si, i] = svm
+    else:
+        jobs = os.cpu_count() if opts.jobs <= 0 else opts.jobs
+        with ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker, initargs=(X,)) as pool:
+            for si, i, svm in progress(pool.map(_fit_one, tasks, chunksize=4), desc="train SVMs", total=len(tasks), unit="svm"):
+                results[si, i] = svm
+    return [SVMArray.stack(b, [results[si, i] for i in range(S)]) for si, (S, b) in enumerate(zip(scales, bounds))]
+
+
+def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOptions | None = None) -> PlaceModel:
+    opts = opts or TrainOptions()
+    reference, output = Path(reference), Path(output)
+    if opts.grid not in GRIDS:
+        raise McaplaceError(None, f"unknown --grid {opts.grid!r} (known: {', '.join(GRIDS)})")
+    if opts.folds < 2:
+        raise McaplaceError(None, f"--folds must be at least 2, got {opts.folds}")
+    if opts.negatives is not None and opts.negatives < 1:
+        raise McaplaceError(None, f"--negatives must be at least 1 or 'all', got {opts.negatives}")
+    try:
+        conf = get_conf(opts.features, pca_components=opts.pca_components)
+    except KeyError as exc:
+        raise McaplaceError(None, str(exc.args[0])) from None
+    check_output(output, opts.overwrite)
+    traverse = load_traverse(reference, conf, opts.topic, cache=opts.cache)
+    n = len(traverse.times)
+    try:
+        scales = resolve_scales(opts, n)
+    except SegmentationError as exc:
+        raise McaplaceError(reference, str(exc)) from None
+    bounds = reference_bounds(traverse, scales, opts.segment_by)
+    _check_scales(reference, scales, bounds, opts.negatives, opts.exclude_neighbours)
+    features = FeatureModel(conf, seed=opts.seed).fit(traverse.descriptors)
+    X = features.transform(traverse.descriptors)
+    logger.info("%s: %d frames, %d features (%s), scales %s by %s", reference.name, n, X.shape[1], conf["name"],
+                ",".join(map(str, scales)), opts.segment_by)
+    arrays = fit_arrays(X, scales, bounds, opts)
+    params = {k: v for k, v in asdict(opts).items() if k not in ("overwrite", "jobs", "cache", "topic")}
+    params.update(scales=scales, features=conf["name"])
+    model = PlaceModel(conf, params, {"name": traverse.name, "content_hash": traverse.content_hash, "frames": n,
+                                      "path": str(reference), "image_topic": traverse.image_topic},
+                       features, arrays, traverse.times, traverse.distances)
+    with atomic_output(output, opts.overwrite) as tmp:
+        write_model(tmp, model)
+    for s, a in zip(scales, arrays):
+        logger.info("scale %d: mean CV accuracy %.3f, %d support vectors", s, float(a.cv_accuracy.mean()), len(a.dual))
+    return model

@@ -1,0 +1,194 @@
+"""The SVM arrays: one RBF SVM per reference segment and scale (method.md steps 4 and 5). numpy only.
+
+Training picks (C, gamma) by k-fold cross-validation over the paper's grid, fast and with libsvm's own
+decisions: the squared distances of a training set are computed once and every gamma's kernel is made
+from them (precomputed kernels), and for each gamma and fold the C sweep stops fitting once the solution
+has no bounded support vector, since every larger C then gives the same (hard-margin) solution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from sklearn.model_selection import StratifiedKFold
+from sklearn.svm import _libsvm  # libsvm itself, as SVC calls it, without SVC's per-call validation
+
+SHRINKING = 1
+
+GRIDS = {
+    # Paper section 4.2: C in 2^-1 .. 2^10, gamma in 2^-15 .. 2^-1, powers of two.
+    "paper": (2.0 ** np.arange(-1, 11), 2.0 ** np.arange(-15, 0)),
+    # A coarser grid (every other power) for quick runs.
+    "coarse": (2.0 ** np.arange(-1, 11, 2), 2.0 ** np.arange(-15, 0, 2)),
+}
+
+
+def squared_distances(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    A = np.asarray(A, np.float64)
+    B = np.asarray(B, np.float64)
+    d = (A**2).sum(1)[:, None] + (B**2).sum(1)[None, :] - 2.0 * A @ B.T
+    return np.maximum(d, 0.0)
+
+
+def negative_segments(segment: int, n_segments: int, n_negatives: int | None, rng: np.random.Generator,
+                      exclude_neighbours: bool = True) -> np.ndarray:
+    """The N other segments whose frames are the negatives of `segment` (None: all others)."""
+    others = [k for k in range(n_segments) if k != segment and not (exclude_neighbours and abs(k - segment) == 1)]
+    if not others:  # tiny scales: neighbours are all there is
+        others = [k for k in range(n_segments) if k != segment]
+    others = np.asarray(others, dtype=np.int64)
+    if n_negatives is None or n_negatives >= len(others):
+        return others
+    return np.sort(rng.choice(others, size=n_negatives, replace=False))
+
+
+def cv_folds(y: np.ndarray, folds: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Stratified folds without shuffling (scikit-learn's cv=k for classifiers): contiguous blocks of
+    each class, which also keeps neighbouring frames of a segment together."""
+    k = min(folds, int(min(np.sum(y == 1), np.sum(y == -1))))
+    if k < 2:
+        raise ValueError("cross-validation needs at least 2 frames of each class")
+    return list(StratifiedKFold(n_splits=k).split(np.zeros(len(y)), y))
+
+
+def libsvm_fit(K: np.ndarray, positive: np.ndarray, C: float, tol: float = 1e-3):
+    """C-SVC on a precomputed kernel, exactly as sklearn.svm.SVC(kernel="precomputed") fits it.
+
+    `positive` is 1.0 for the segment's frames and 0.0 for negatives. Returns (support indices, signed dual
+    coefficients, intercept) of f(x) = K(x, sv) @ dual + intercept, positive for the segment.
+    """
+    _libsvm.set_verbosity_wrap(0)  # libsvm prints its progress to stdout unless told not to
+    support, _, _, sv_coef, intercept, *_ = _libsvm.fit(
+        np.ascontiguousarray(K), positive, svm_type=0, kernel="precomputed", C=C, tol=tol, cache_size=200.0,
+        shrinking=SHRINKING)
+    # libsvm's decision is positive for the first class (label 0); flip it so that positive = the segment.
+    return support, -sv_coef[0], -float(intercept[0])
+
+
+def grid_search(X: np.ndarray, y: np.ndarray, Cs: np.ndarray, gammas: np.ndarray, folds: int = 5,
+                tol: float = 1e-3) -> tuple[float, float, float, np.ndarray]:
+    """Best (C, gamma) by mean cross-validated accuracy; ties: smallest C, then smallest gamma.
+
+    Returns C, gamma, its accuracy, and the (len(Cs), len(gammas)) accuracy grid.
+    """
+    D = squared_distances(X, X)
+    splits = cv_folds(y, folds)
+    positive = (y == 1).astype(np.float64)
+    acc = np.zeros((len(Cs), len(gammas)))
+    for gi, gamma in enumerate(gammas):
+        K = np.exp(-gamma * D)
+        for train, test in splits:
+            K_train, K_test = K[np.ix_(train, train)], K[np.ix_(test, train)]
+            truth = positive[test] > 0
+            fold_acc, saturated = 0.0, False
+            for ci, C in enumerate(Cs):
+                if not saturated:
+                    support, dual, b = libsvm_fit(K_train, positive[train], C, tol)
+                    fold_acc = float(np.mean(((K_test[:, support] @ dual + b) > 0) == truth))
+                    # No dual coefficient at its bound C: the hard-margin solution, the same for any larger C.
+                    saturated = bool(np.all(np.abs(dual) < C * (1 - 1e-8)))
+                acc[ci, gi] += fold_acc
+    acc /= len(splits)
+    best = acc.max()
+    # Rows are C ascending, columns gamma ascending: the first maximum in C-major order is the tie-break.
+    ci, gi = np.argwhere(acc >= best - 1e-12)[0]
+    return float(Cs[ci]), float(gammas[gi]), float(best), acc
+
+
+@dataclass
+class TrainedSVM:
+    """One segment's SVM as plain arrays: f(x) = sum_k dual[k] exp(-gamma |x - sv[k]|^2) + intercept."""
+
+    support_vectors: np.ndarray   # (n_sv, d) float32
+    support_frames: np.ndarray    # (n_sv,) int64 reference frame indices
+    dual: np.ndarray              # (n_sv,) float64, signed (positive class = the segment)
+    intercept: float
+    gamma: float
+    C: float
+    cv_accuracy: float
+    n_train: int = 0
+
+
+def train_segment_svm(X: np.ndarray, bounds: np.ndarray, segment: int, n_negatives: int | None, Cs, gammas,
+                      folds: int, seed: int, scale_id: int, exclude_neighbours: bool = True,
+                      tol: float = 1e-3) -> TrainedSVM:
+    """Train the SVM of one reference segment: positives its frames, negatives N other segments' frames."""
+    n_segments = len(bounds) - 1
+    rng = np.random.default_rng([seed, scale_id, segment])  # independent of the order or process that runs it
+    negatives = negative_segments(segment, n_segments, n_negatives, rng, exclude_neighbours)
+    pos = np.arange(bounds[segment], bounds[segment + 1])
+    neg = np.concatenate([np.arange(bounds[k], bounds[k + 1]) for k in negatives])
+    frames = np.concatenate([pos, neg])
+    y = np.concatenate([np.ones(len(pos), np.int64), -np.ones(len(neg), np.int64)])
+    Xs = X[frames].astype(np.float64)
+    C, gamma, accuracy, _ = grid_search(Xs, y, np.asarray(Cs), np.asarray(gammas), folds, tol)
+    K = np.exp(-gamma * squared_distances(Xs, Xs))
+    sv, dual, b = libsvm_fit(K, (y == 1).astype(np.float64), C, tol)
+    return TrainedSVM(Xs[sv].astype(np.float32), frames[sv].astype(np.int64), dual.astype(np.float64), b,
+                      gamma, C, accuracy, len(frames))
+
+
+@dataclass
+class SVMArray:
+    """All SVMs of one scale, stacked (CSR-like offsets) so that scoring is a few dense products."""
+
+    bounds: np.ndarray            # (S + 1,) reference frame boundaries
+    support_vectors: np.ndarray   # (total_sv, d) float32
+    support_frames: np.ndarray    # (total_sv,) int64
+    sv_offsets: np.ndarray        # (S + 1,) int64: SVM i owns rows sv_offsets[i]:sv_offsets[i + 1]
+    dual: np.ndarray              # (total_sv,) float64
+    intercept: np.ndarray         # (S,) float64
+    gamma: np.ndarray             # (S,) float64
+    C: np.ndarray                 # (S,) float64
+    cv_accuracy: np.ndarray       # (S,) float64
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.bounds) - 1
+
+    @classmethod
+    def stack(cls, bounds: np.ndarray, svms: list[TrainedSVM]) -> "SVMArray":
+        offsets = np.concatenate([[0], np.cumsum([len(s.dual) for s in svms])]).astype(np.int64)
+        return cls(np.asarray(bounds, np.int64), np.concatenate([s.support_vectors for s in svms]),
+                   np.concatenate([s.support_frames for s in svms]), offsets,
+                   np.concatenate([s.dual for s in svms]), np.array([s.intercept for s in svms]),
+                   np.array([s.gamma for s in svms]), np.array([s.C for s in svms]),
+                   np.array([s.cv_accuracy for s in svms]))
+
+    def decision(self, Q: np.ndarray) -> np.ndarray:
+        """(n_query, S) decision values of every SVM for every query frame.
+
+        SVMs that share a gamma are scored together: one kernel block against their support vectors, then
+        one product with a block-diagonal matrix of dual coefficients.
+        """
+        Q = np.asarray(Q, np.float64)
+        out = np.empty((len(Q), self.n_segments))
+        owner = np.repeat(np.arange(self.n_segments), np.diff(self.sv_offsets))
+        sv_sq = (self.support_vectors.astype(np.float64) ** 2).sum(1)
+        q_sq = (Q**2).sum(1)
+        for gamma in np.unique(self.gamma):
+            members = np.nonzero(self.gamma == gamma)[0]
+            rows = np.concatenate([np.arange(self.sv_offsets[i], self.sv_offsets[i + 1]) for i in members])
+            sv = self.support_vectors[rows].astype(np.float64)
+            d = np.maximum(q_sq[:, None] + sv_sq[rows][None, :] - 2.0 * Q @ sv.T, 0.0)
+            K = np.exp(-gamma * d)
+            W = np.zeros((len(rows), len(members)))
+            col = np.searchsorted(members, owner[rows])
+            W[np.arange(len(rows)), col] = self.dual[rows]
+            out[:, members] = K @ W + self.intercept[members]
+        return out
+
+
+def firing_scores(decision: np.ndarray, query_bounds: np.ndarray) -> np.ndarray:
+    """F(i, j), (S_ref, S_query): the mean decision value of SVM i over query segment j's frames, mapped
+    to a positive score by the logistic function (method.md step 5)."""
+    sums = np.add.reduceat(decision, query_bounds[:-1], axis=0)
+    mean = sums / np.diff(query_bounds)[:, None]
+    return (1.0 / (1.0 + np.exp(-mean))).T
+
+
+def recognition_distribution(F: np.ndarray) -> np.ndarray:
+    """P(i | j) = F(i, j) / sum_i F(i, j): each query segment's place recognition distribution."""
+    return F / F.sum(axis=0, keepdims=True)

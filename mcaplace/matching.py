@@ -19,6 +19,7 @@ class MatchResult:
     F: list[np.ndarray]                   # per scale firing scores
     hypotheses: list[Hypothesis]          # per finest query segment
     frame_segment: np.ndarray             # (n_query_frames,) finest query segment of each frame
+    features: np.ndarray                  # (n_query_frames, k) the query's scaled features
 
 
 def match_traverse(model: PlaceModel, descriptors: np.ndarray, times: np.ndarray,
@@ -44,7 +45,7 @@ def match_traverse(model: PlaceModel, descriptors: np.ndarray, times: np.ndarray
         F.append(f)
         P.append(recognition_distribution(f))
     hypotheses = verify(P, [a.bounds for a in model.arrays], query_bounds)
-    return MatchResult(query_bounds, P, F, hypotheses, segment_of_frames(query_bounds[-1], n))
+    return MatchResult(query_bounds, P, F, hypotheses, segment_of_frames(query_bounds[-1], n), Q)
 
 
 __all__ = ["MatchResult", "match_traverse", "firing_scores"]

@@ -39,6 +39,8 @@ class PlaceModel:
     arrays: list[SVMArray]           # one per scale, coarse to fine
     reference_times: np.ndarray      # (N,) int64
     reference_distances: np.ndarray | None
+    reference_features: np.ndarray   # (N, k) float32 scaled features of every reference frame (baselines)
+    reference_positions: np.ndarray | None = None  # (N, 2) lat/lon or (N, 3) x/y/z (pose ground truth)
 
     @property
     def scales(self) -> list[int]:
@@ -48,6 +50,9 @@ class PlaceModel:
     def to_payload(self) -> tuple[dict, dict[str, np.ndarray]]:
         arrays = {k: np.asarray(v) for k, v in self.features.to_arrays().items()}
         arrays["reference_times"] = np.asarray(self.reference_times, np.int64)
+        arrays["reference_features"] = np.asarray(self.reference_features, np.float32)
+        if self.reference_positions is not None:
+            arrays["reference_positions"] = np.asarray(self.reference_positions, np.float64)
         if self.reference_distances is not None:
             arrays["reference_distances"] = np.asarray(self.reference_distances, np.float64)
         for s, a in enumerate(self.arrays):
@@ -71,7 +76,8 @@ class PlaceModel:
         for s in range(len(description["scales"])):
             scale_arrays.append(SVMArray(**{name: arrays[f"scale{s}_{name}"] for name in _SCALE_FIELDS}))
         return cls(conf, description["params"], description["reference"], features, scale_arrays,
-                   arrays["reference_times"], arrays.get("reference_distances"))
+                   arrays["reference_times"], arrays.get("reference_distances"), arrays["reference_features"],
+                   arrays.get("reference_positions"))
 
 
 def _fail(problem: str):
@@ -99,9 +105,14 @@ def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
     expected = {"pca_mean": ("float64", [dim]), "pca_components": ("float64", [k, dim]),
                 "pca_explained_variance": ("float64", [k]), "pca_total_variance": ("float64", [1]),
                 "scale_center": ("float64", [k]), "scale_width": ("float64", [k]),
-                "reference_times": ("int64", [n_ref])}
+                "reference_times": ("int64", [n_ref]), "reference_features": ("float32", [n_ref, k])}
     if "reference_distances" in declared:
         expected["reference_distances"] = ("float64", [n_ref])
+    if "reference_positions" in declared:
+        cols = declared["reference_positions"].get("shape", [0, 0])[-1] if isinstance(declared["reference_positions"], dict) else 0
+        if cols not in (2, 3):
+            _fail("model reference positions must have 2 or 3 columns")
+        expected["reference_positions"] = ("float64", [n_ref, cols])
     for s, (S, nsv) in enumerate(zip(scales, n_sv)):
         shapes = {"bounds": [S + 1], "support_vectors": [nsv, k], "support_frames": [nsv], "sv_offsets": [S + 1],
                   "dual": [nsv], "intercept": [S], "gamma": [S], "C": [S], "cv_accuracy": [S]}

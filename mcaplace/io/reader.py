@@ -266,44 +266,57 @@ class Recording:
         times = [m.log_time for _, _, m in self.iter_messages()]
         return (min(times), max(times)) if times else None
 
-    # -- distance travelled ----------------------------------------------------------------------------
+    # -- positions and distance travelled ------------------------------------------------------------
+    def _track(self) -> tuple[np.ndarray, np.ndarray, str, str] | None:
+        """(times, positions, kind, topic) of the first GPS channel, else of the first pose channel."""
+        chans = self.channels()
+        ros2 = Ros2DecoderFactory()
+        for schemas, kind in ((GPS_SCHEMAS, "gps"), (POSE_SCHEMAS, "pose")):
+            for channel in (c for c in chans if c.schema_name in schemas):
+                t, xy, decoders = [], [], {}
+                for schema, ch, m in self.iter_messages([channel.topic]):
+                    if ch.id not in decoders and ch.message_encoding == "cdr":
+                        decoders[ch.id] = ros2.decoder_for(ch.message_encoding, schema)
+                    point = _position(schema, ch, m, decoders.get(ch.id))
+                    if point is not None:
+                        t.append(m.log_time)
+                        xy.append(point)
+                if t:
+                    return np.asarray(t, np.int64), np.asarray(xy, np.float64), kind, channel.topic
+        return None
+
+    def positions(self, frame_times: np.ndarray) -> tuple[np.ndarray, str] | None:
+        """Position at each frame time ((lat, lon) for GPS, (x, y, z) for poses), interpolated; or None."""
+        track = self._track()
+        if track is None:
+            return None
+        t, xy, kind, _ = track
+        t0 = t[0]
+        cols = [np.interp((frame_times - t0).astype(np.float64), (t - t0).astype(np.float64), xy[:, c])
+                for c in range(xy.shape[1])]
+        return np.stack(cols, axis=1), kind
+
     def distances(self, frame_times: np.ndarray) -> tuple[np.ndarray, str] | None:
         """Distance travelled (m) at each frame time, and its source; None when the recording has none.
 
         Read from /mcaplace/odometer (written by `convert`) when present, else computed from a GPS
         (LocationFix/NavSatFix) or pose (PoseInFrame/Odometry/PoseStamped) channel, interpolated in time.
         """
-        chans = self.channels()
-        topics = {c.topic: c for c in chans}
-        if ODOMETER_TOPIC in topics:
+        if ODOMETER_TOPIC in self.topics():
             t, d = [], []
             for _, _, m in self.iter_messages([ODOMETER_TOPIC]):
                 t.append(m.log_time)
                 d.append(float(json.loads(m.data)["distance_m"]))
-            source = "odometer"
-            return interpolate_distance(np.asarray(t, np.int64), np.asarray(d), frame_times), source
-        for schemas, kind in ((GPS_SCHEMAS, "gps"), (POSE_SCHEMAS, "pose")):
-            cands = [c for c in chans if c.schema_name in schemas]
-            if not cands:
-                continue
-            channel = cands[0]
-            t, xy = [], []
-            ros2 = Ros2DecoderFactory()
-            decoder = None
-            for schema, ch, m in self.iter_messages([channel.topic]):
-                point = _position(schema, ch, m, ros2, decoder)
-                if point is not None:
-                    t.append(m.log_time)
-                    xy.append(point)
-            if not t:
-                continue
-            xy = np.asarray(xy)
-            cumulative = haversine_path(xy[:, 0], xy[:, 1]) if kind == "gps" else path_length(xy)
-            return interpolate_distance(np.asarray(t, np.int64), cumulative, frame_times), f"{kind}:{channel.topic}"
-        return None
+            return interpolate_distance(np.asarray(t, np.int64), np.asarray(d), frame_times), "odometer"
+        track = self._track()
+        if track is None:
+            return None
+        t, xy, kind, topic = track
+        cumulative = haversine_path(xy[:, 0], xy[:, 1]) if kind == "gps" else path_length(xy)
+        return interpolate_distance(t, cumulative, frame_times), f"{kind}:{topic}"
 
 
-def _position(schema, channel, message, ros2, decoder):
+def _position(schema, channel, message, decoder):
     """(lat, lon) or (x, y, z) from one GPS or pose message; None when it holds no fix."""
     name = schema.name if schema else ""
     if name == "foxglove.LocationFix" and channel.message_encoding == "protobuf":
@@ -318,7 +331,9 @@ def _position(schema, channel, message, ros2, decoder):
             return (obj["latitude"], obj["longitude"])
         p = obj.get("pose", {}).get("position", {})
         return (p.get("x", 0.0), p.get("y", 0.0), p.get("z", 0.0))
-    msg = ros2.decoder_for(channel.message_encoding, schema)(message.data)
+    if decoder is None:
+        return None
+    msg = decoder(message.data)
     if name == "sensor_msgs/msg/NavSatFix":
         return None if msg.status.status < 0 else (msg.latitude, msg.longitude)
     pose = msg.pose.pose if name == "nav_msgs/msg/Odometry" else msg.pose

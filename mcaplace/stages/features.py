@@ -36,6 +36,8 @@ class Traverse:
     content_hash: str
     times: np.ndarray                # (N,) int64 ns
     distances: np.ndarray | None     # (N,) metres from the first frame, None when the recording has none
+    positions: np.ndarray | None     # (N, 2) lat/lon or (N, 3) x/y/z at each frame, None when none
+    position_kind: str | None        # "gps" or "pose"
     descriptors: np.ndarray          # (N, D) float32, before PCA
     image_topic: str
 
@@ -123,9 +125,11 @@ def load_traverse(path: str | os.PathLike, conf: dict, topic: str | None = None,
             if cache:
                 _write_cache(candidates, digest, key, conf, times, desc)
         found = rec.distances(times)
+        where = rec.positions(times)
     if np.any(np.diff(times) < 0):  # iter_messages returns log-time order; a cache must agree
         raise McaplaceError(path, "frame times are not in order")
-    return Traverse(path, name, digest, times, None if found is None else found[0], desc, topic)
+    return Traverse(path, name, digest, times, None if found is None else found[0],
+                    None if where is None else where[0], None if where is None else where[1], desc, topic)
 
 
 def _count(rec, topic: str) -> int | None:

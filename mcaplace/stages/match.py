@@ -181,6 +181,12 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
                 ranked[q, j], ranked_score[q, j] = r, v
         arrays["multi_ranked"], arrays["multi_ranked_score"] = ranked, ranked_score
         arrays["query_times"] = traverse.times
+        # Frame features of both traverses, so that evaluation can run the baselines on the same features.
+        arrays["query_features"] = result.features
+        arrays["reference_features"] = model.reference_features
+        if traverse.positions is not None and model.reference_positions is not None \
+                and traverse.position_kind == model.reference.get("position_kind"):
+            arrays["query_positions"], arrays["reference_positions"] = traverse.positions, model.reference_positions
         if traverse.distances is not None:
             arrays["query_distances"] = traverse.distances
         arrays["reference_times"] = model.reference_times
@@ -191,6 +197,7 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
                                             "features": model.conf["name"], "segment_by": model.params["segment_by"],
                                             "reference_name": model.reference["name"],
                                             "reference_hash": model.reference["content_hash"],
-                                            "query_hash": traverse.content_hash, "tool_version": __version__})
+                                            "query_hash": traverse.content_hash, "tool_version": __version__,
+                                            "position_kind": traverse.position_kind or ""})
     logger.info("%s: %d of %d finest query segments matched coherently", output, n_coherent, len(result.hypotheses))
     return summary

@@ -138,8 +138,9 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
     params = {k: v for k, v in asdict(opts).items() if k not in ("overwrite", "jobs", "cache", "topic")}
     params.update(scales=scales, features=conf["name"])
     model = PlaceModel(conf, params, {"name": traverse.name, "content_hash": traverse.content_hash, "frames": n,
-                                      "path": str(reference), "image_topic": traverse.image_topic},
-                       features, arrays, traverse.times, traverse.distances)
+                                      "path": str(reference), "image_topic": traverse.image_topic,
+                                      "position_kind": traverse.position_kind},
+                       features, arrays, traverse.times, traverse.distances, X, traverse.positions)
     with atomic_output(output, opts.overwrite) as tmp:
         write_model(tmp, model)
     for s, a in zip(scales, arrays):

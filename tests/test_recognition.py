@@ -1,0 +1,287 @@
+"""Segmentation, SVM arrays, multi-scale verification, the model format, train and match end to end."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import jsonschema
+import numpy as np
+import pytest
+from sklearn.model_selection import GridSearchCV
+from sklearn.svm import SVC
+
+from conftest import assert_bad_input
+from mcaplace.io import open_recording
+from mcaplace.io.arrays import npz_bytes, read_npz
+from mcaplace.io.modelfile import read_model
+from mcaplace.io.schemas import json_schema
+from mcaplace.segmentation import (SegmentationError, containing_segment, ladder, overlap_matrix, segment_bounds,
+                                   segment_of_frames)
+from mcaplace.svm_array import SVMArray, grid_search, libsvm_fit, squared_distances, train_segment_svm
+from mcaplace.verification import verify
+
+
+# -- segmentation ---------------------------------------------------------------------------------------
+def test_segment_by_frames_time_and_distance():
+    np.testing.assert_array_equal(segment_bounds(3, 10), [0, 3, 7, 10])
+    times = np.array([0, 1, 2, 3, 10, 11, 12, 13, 14, 20]) * 10**9  # a pause between frames 3 and 4
+    np.testing.assert_array_equal(segment_bounds(2, 10, "time", times=times), [0, 4, 10])
+    dist = np.array([0, 0, 0, 0, 5, 10, 15, 20, 25, 30.0])  # stopped for the first 4 frames
+    # Segment k holds the frames with distance in [k, k + 1) * 10 m.
+    np.testing.assert_array_equal(segment_bounds(3, 10, "distance", distances=dist), [0, 5, 7, 10])
+    with pytest.raises(SegmentationError, match="distance travelled"):
+        segment_bounds(3, 10, "distance")
+    with pytest.raises(SegmentationError, match="holds no frame"):
+        segment_bounds(3, 4, "distance", distances=np.array([0, 0, 0, 30.0]))
+    with pytest.raises(SegmentationError, match="at least as many frames"):
+        segment_bounds(11, 10)
+
+
+def test_ladder_overlaps_and_containment():
+    assert ladder(300, 10, 2.0, 3) == [8, 15, 30]
+    coarse, fine = segment_bounds(2, 12), segment_bounds(4, 12)
+    np.testing.assert_array_equal(overlap_matrix(coarse, fine), [[1, 1, 0, 0], [0, 0, 1, 1]])
+    np.testing.assert_array_equal(containing_segment(coarse, fine), [0, 0, 1, 1])
+    np.testing.assert_array_equal(segment_of_frames(fine, 12), np.repeat(np.arange(4), 3))
+    odd = segment_bounds(3, 12)  # [0, 4, 8, 12]: fine segment 1 (3..5) lies mostly in coarse segment 1
+    np.testing.assert_array_equal(containing_segment(odd, fine), [0, 1, 1, 2])
+
+
+# -- verification on hand-made score matrices ------------------------------------------------------------
+def _P(n, hot, value=0.5):
+    """A distribution matrix (n ref x n query) with query j's mass on reference hot[j]."""
+    P = np.full((n, n), (1 - value) / (n - 1))
+    for j, i in enumerate(hot):
+        P[:, j] = (1 - value) / (n - 1)
+        P[i, j] = value
+    return P
+
+
+def test_verification_accepts_only_what_all_scales_support():
+    coarse, fine = segment_bounds(10, 200), segment_bounds(20, 200)
+    # Coarse says query coarse segment j is at reference j; fine says j at j, except that fine segments
+    # 4 and 5 point far away (reference 15), where the coarse scale does not agree.
+    fine_hot = list(range(20))
+    fine_hot[4] = fine_hot[5] = 15
+    P = [_P(10, list(range(10))), _P(20, fine_hot)]
+    result = verify(P, [coarse, fine], [coarse, fine])
+    assert [h.answer for h in result[:4]] == [0, 1, 2, 3]
+    assert result[4].answer is None and result[5].answer is None  # "no coherent match"
+    assert not result[4].coherent and result[4].score == 0.0
+    assert result[6].answer == 6
+    assert result[6].score == pytest.approx(0.5 + 0.5)
+    assert result[4].per_scale[1]["candidates"][0][0] == 15
+
+
+def test_verification_k_candidates_and_ties():
+    coarse, fine = segment_bounds(10, 100), segment_bounds(20, 100)
+    Pc = np.full((10, 10), 0.1)
+    Pf = np.full((20, 20), 0.05)
+    # Two fine candidates tie (reference 4 and 6); both supported by coarse candidates 2 and 3 (K = 1 at the
+    # coarse scale, so only coarse segment 2 counts: it holds fine 4 and 5).
+    Pc[2, 0], Pc[3, 0] = 0.3, 0.2
+    Pf[4, 0] = Pf[6, 0] = 0.2
+    Pf[5, 0] = 0.1
+    h = verify([Pc, Pf], [coarse, fine], [coarse, fine])[0]
+    assert h.per_scale[0]["k"] == 1 and h.per_scale[1]["k"] == 2
+    assert h.answer == 4  # 6 is not under coarse segment 2
+    Pc[3, 0] = 0.3  # tie at the coarse scale: the lower index is the candidate
+    assert verify([Pc, Pf], [coarse, fine], [coarse, fine])[0].answer == 4
+    Pf[:, 0] = 0.05
+    Pf[4, 0] = Pf[5, 0] = 0.2  # equal summed scores: the lower reference segment wins
+    assert verify([Pc, Pf], [coarse, fine], [coarse, fine])[0].answer == 4
+
+
+# -- SVMs -------------------------------------------------------------------------------------------------
+def _toy(n=60, d=5, seed=0):
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, d))
+    y = np.where(X[:, 0] + 0.5 * rng.normal(size=n) > 0.8, 1, -1)
+    return X, y
+
+
+def test_libsvm_fit_matches_sklearn_svc():
+    X, y = _toy()
+    K = np.exp(-0.1 * squared_distances(X, X))
+    svc = SVC(C=2.0, gamma=0.1).fit(X, y)
+    support, dual, b = libsvm_fit(K, (y == 1).astype(float), 2.0)
+    np.testing.assert_allclose(K[:, support] @ dual + b, svc.decision_function(X), atol=1e-6)
+
+
+def test_grid_search_chooses_what_gridsearchcv_chooses():
+    Cs, gammas = 2.0 ** np.arange(-1, 5), 2.0 ** np.arange(-9, 0, 2)
+    for seed in range(3):
+        X, y = _toy(seed=seed)
+        C, gamma, acc, _ = grid_search(X, y, Cs, gammas, folds=5)
+        ref = GridSearchCV(SVC(kernel="rbf"), {"C": Cs, "gamma": gammas}, cv=5).fit(X, y)
+        assert (C, gamma) == (ref.best_params_["C"], ref.best_params_["gamma"])
+        assert acc == pytest.approx(ref.best_score_)
+
+
+def test_svm_array_scores_like_each_svm():
+    X, _ = _toy(n=90)
+    bounds = segment_bounds(9, 90)
+    Cs, gammas = 2.0 ** np.arange(-1, 3), 2.0 ** np.arange(-5, 0, 2)
+    svms = [train_segment_svm(X, bounds, i, 3, Cs, gammas, 3, 0, 9) for i in range(9)]
+    array = SVMArray.stack(bounds, svms)
+    Q = np.random.default_rng(5).normal(size=(7, 5))
+    got = array.decision(Q)
+    for i, s in enumerate(svms):
+        want = np.exp(-s.gamma * squared_distances(Q, s.support_vectors)) @ s.dual + s.intercept
+        np.testing.assert_allclose(got[:, i], want, atol=1e-9)
+
+
+def test_npz_is_deterministic_and_never_pickles():
+    arrays = {"a": np.arange(5), "b": np.ones((2, 3), np.float32)}
+    assert npz_bytes(arrays) == npz_bytes(dict(reversed(list(arrays.items()))))
+    back = read_npz(npz_bytes(arrays), 1 << 20)
+    np.testing.assert_array_equal(back["b"], arrays["b"])
+    import io
+    buf = io.BytesIO()
+    np.savez(buf, obj=np.array([{"x": 1}], dtype=object))
+    with pytest.raises(ValueError, match="unreadable"):
+        read_npz(buf.getvalue(), 1 << 20)
+
+
+# -- train and match end to end on the bundled real sample ------------------------------------------------
+SCALES = "10,20,40"
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, sample_summer, sample_winter):
+    from mcaplace.cli import main
+
+    d = tmp_path_factory.mktemp("trained")
+    model = d / "model.mcap"
+    assert main(["train", str(sample_summer), "-o", str(model), "--scales", SCALES, "--grid", "coarse", "-q"]) == 0
+    matches = d / "matches.mcap"
+    assert main(["match", str(model), str(sample_winter), "-o", str(matches), "--reference", str(sample_summer),
+                 "-q"]) == 0
+    return model, matches
+
+
+def test_model_file_contents(trained, sample_summer):
+    model_path, _ = trained
+    with open_recording(model_path) as rec:
+        names = {a.name: a.media_type for a in rec.attachments()}
+        meta = rec.metadata()["mcaplace.model"]
+        segs = [json.loads(m.data) for _, _, m in rec.iter_messages(["/mcaplace/segments"])]
+    assert names == {"model.json": "application/json", "arrays.npz": "application/x-npz"}
+    assert meta["scales"] == SCALES and meta["reference_name"] == "nordland-summer"
+    assert len(segs) == 10 + 20 + 40
+    schema = json_schema("mcaplace.Segment")
+    for s in segs[:5]:
+        jsonschema.validate(s, schema)
+    model = read_model(model_path)
+    assert model.scales == [10, 20, 40] and model.features.n_features == 38
+    assert all(np.all(a.cv_accuracy > 0.5) for a in model.arrays)
+
+
+def test_matches_file_contents(trained, sample_winter):
+    _, matches = trained
+    with open_recording(matches) as rec:
+        chans = {c.topic: (c.schema_name, c.message_count) for c in rec.channels()}
+        msgs = [json.loads(m.data) for _, _, m in rec.iter_messages(["/mcaplace/match"])]
+        times = rec.message_times("/mcaplace/match")
+    with open_recording(sample_winter) as q:
+        assert np.array_equal(times, q.message_times("/camera/image/compressed"))
+    assert chans["/mcaplace/match"] == ("mcaplace.PlaceMatch", 300)
+    assert chans["/mcaplace/match/image"] == ("foxglove.CompressedImage", 300)
+    assert chans["/mcaplace/match/annotations"] == ("foxglove.ImageAnnotations", 300)
+    assert chans["/mcaplace/log"][0] == "foxglove.Log"
+    assert chans["/camera/image/compressed"] == ("foxglove.CompressedImage", 300)  # query copied
+    schema = json_schema("mcaplace.PlaceMatch")
+    for m in msgs[::37]:
+        jsonschema.validate(m, schema)
+    assert [m["frame_index"] for m in msgs] == list(range(300))
+    assert all(len(m["scales"]) == 3 for m in msgs)
+    coherent = [m for m in msgs if m["coherent"]]
+    assert all(m["answer"] is not None and m["answer_span"] for m in coherent)
+    assert all(m["answer"] is None for m in msgs if not m["coherent"])
+
+
+def test_model_reloads_and_scores_identically_in_a_new_process(trained, sample_winter):
+    model_path, _ = trained
+    code = ("import sys, numpy as np; from mcaplace.io.modelfile import read_model;"
+            "from mcaplace.stages.features import load_traverse; from mcaplace.matching import match_traverse;"
+            "m = read_model(sys.argv[1]); t = load_traverse(sys.argv[2], m.conf);"
+            "r = match_traverse(m, t.descriptors, t.times, t.distances);"
+            "sys.stdout.write(np.concatenate([p.ravel() for p in r.P]).tobytes().hex())")
+    out = subprocess.run([sys.executable, "-c", code, str(model_path), str(sample_winter)], capture_output=True,
+                         text=True, check=True).stdout
+    from mcaplace.matching import match_traverse
+    from mcaplace.stages.features import load_traverse
+    m = read_model(model_path)
+    t = load_traverse(sample_winter, m.conf)
+    here = np.concatenate([p.ravel() for p in match_traverse(m, t.descriptors, t.times, t.distances).P])
+    assert here.tobytes().hex() == out
+
+
+def test_same_seed_gives_identical_outputs(tmp_path, trained, sample_summer, sample_winter, run_cli):
+    model_path, matches = trained
+    again = tmp_path / "again.mcap"
+    assert run_cli("train", sample_summer, "-o", again, "--scales", SCALES, "--grid", "coarse", "-q",
+                   "--jobs", "2").code == 0
+    with open_recording(model_path) as a, open_recording(again) as b:
+        assert [x.data for x in a.attachments()] == [x.data for x in b.attachments()]
+    m2 = tmp_path / "m2.mcap"
+    assert run_cli("match", again, sample_winter, "-o", m2, "-q").code == 0
+    with open_recording(matches) as a, open_recording(m2) as b:
+        assert [m.data for _, _, m in a.iter_messages(["/mcaplace/match"])] == \
+               [m.data for _, _, m in b.iter_messages(["/mcaplace/match"])]
+
+
+def test_train_and_match_bad_input(tmp_path, run_cli, sample_summer, sample_winter, trained):
+    model_path, _ = trained
+    out = tmp_path / "m.mcap"
+    assert_bad_input(run_cli("train", sample_summer, "-o", out, "--scales", "5,10"), "scale 5", "N + 1")
+    assert_bad_input(run_cli("train", sample_summer, "-o", out, "--scales", "10,200"), "scale 200",
+                     "at least 2")
+    # A recording without odometry or GPS cannot be segmented by distance.
+    from mcaplace.cli import main
+    plain = tmp_path / "plain.mcap"
+    assert main(["convert", str(sample_summer), "-o", str(plain), "-q"]) == 0
+    with open_recording(plain) as rec:
+        assert "/mcaplace/odometer" in rec.topics()  # copied through: still has distance
+    nogps = tmp_path / "nogps.mcap"
+    from conftest import SAMPLE
+    assert main(["convert", str(SAMPLE / "summer"), "-o", str(nogps), "-q"]) == 0
+    assert_bad_input(run_cli("train", nogps, "-o", out, "--segment-by", "distance"), "nogps.mcap",
+                     "distance travelled")
+    # A query shorter than one segment per finest scale.
+    short = tmp_path / "short.mcap"
+    assert main(["convert", str(SAMPLE / "winter"), "-o", str(short), "--max-frames", "30", "-q"]) == 0
+    assert_bad_input(run_cli("match", model_path, short, "-o", out), "short.mcap", "cannot segment")
+    # Not a model; a model of an unknown format version.
+    assert_bad_input(run_cli("match", sample_summer, sample_winter, "-o", out), "summer.mcap", "not an mcaplace model")
+    assert_bad_input(run_cli("match", model_path, sample_winter, "-o", out, "--reference", sample_winter),
+                     "winter.mcap", "not the recording")
+    assert not out.exists()
+
+
+def test_tampered_models_are_refused(tmp_path, trained, run_cli, sample_winter):
+    from mcaplace.io.writer import RecordingWriter, dumps
+    model_path, _ = trained
+    with open_recording(model_path) as rec:
+        att = {a.name: a.data for a in rec.attachments()}
+    desc, arrays = json.loads(att["model.json"]), read_npz(att["arrays.npz"], 1 << 30)
+
+    def write(name, d, a):
+        p = tmp_path / name
+        with RecordingWriter(p) as w:
+            w.attach("model.json", "application/json", dumps(d))
+            w.attach("arrays.npz", "application/x-npz", npz_bytes(a))
+        return p
+
+    cases = {
+        "version": ({**desc, "format_version": 99}, arrays, "format version 99"),
+        "shape": (desc, {**arrays, "scale0_dual": arrays["scale0_dual"][:-1]}, "scale0_dual"),
+        "nan": (desc, {**arrays, "scale_width": np.full_like(arrays["scale_width"], np.nan)}, "NaN"),
+        "extra": (desc, {**arrays, "evil": np.zeros(3)}, "do not match"),
+        "dtype": (desc, {**arrays, "scale1_gamma": arrays["scale1_gamma"].astype(np.float32)}, "scale1_gamma"),
+    }
+    for name, (d, a, words) in cases.items():
+        p = write(f"{name}.mcap", d, a)
+        assert_bad_input(run_cli("match", p, sample_winter, "-o", tmp_path / "o.mcap"), f"{name}.mcap", words)

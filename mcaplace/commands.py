@@ -34,6 +34,8 @@ def train_args(p) -> None:
     g.add_argument("--include-neighbours", action="store_true", help="allow a segment's neighbours as negatives")
     g.add_argument("--folds", type=int, default=5, help="cross-validation folds (default 5)")
     g.add_argument("--grid", default="paper", help="C x gamma grid: paper (12 x 15) or coarse")
+    g.add_argument("--firing", choices=("logistic", "platt"), default="logistic",
+                   help="firing score from the mean decision value: logistic (default) or each SVM's Platt sigmoid")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--jobs", type=int, default=1, help="processes for SVM training (0 = all cores)")
     g.add_argument("--no-cache", action="store_true", help="do not read or write feature caches")
@@ -45,7 +47,7 @@ def train_options(args):
     return TrainOptions(features=args.features, pca_components=args.pca_components, scales=args.scales,
                         finest=args.finest, ratio=args.ratio, levels=args.levels, segment_by=args.segment_by,
                         negatives=args.negatives, exclude_neighbours=not args.include_neighbours, folds=args.folds,
-                        grid=args.grid, seed=args.seed, jobs=args.jobs, topic=getattr(args, "topic", None),
+                        grid=args.grid, firing=args.firing, seed=args.seed, jobs=args.jobs, topic=getattr(args, "topic", None),
                         cache=not args.no_cache, overwrite=args.overwrite)
 
 
@@ -87,14 +89,88 @@ def register(sub, common) -> None:
     common(p)
     p.set_defaults(func=_cmd_match)
 
+    register_more(sub, common)
+
     p = sub.add_parser("demo", help="run the whole pipeline on the bundled Nordland sample")
+    p.add_argument("-o", "--output", type=Path, default=Path("mcaplace-demo"), help="output folder (default mcaplace-demo)")
+    p.add_argument("--jobs", type=int, default=0, help="processes for training (default: all cores)")
     common(p)
-    p.set_defaults(func=_not_built("demo"))
+    p.set_defaults(func=_cmd_demo)
 
 
-def _not_built(name):
-    def run(args) -> int:
-        print(f"mcaplace {name}: not built yet")
-        return 0
+def evaluate_args(p) -> None:
+    g = p.add_argument_group("evaluation")
+    g.add_argument("--ground-truth", default="index",
+                   help="index (frame i matches frame i; default), position (GPS/poses of both), or a CSV file "
+                        "of query index -> reference index(es)")
+    g.add_argument("--tolerance", type=int, default=0, help="ground-truth tolerance in frames (default 0)")
+    g.add_argument("--segment-tolerance", type=int, default=0, help="accept answers this many segments off")
+    g.add_argument("--metres", type=float, default=250.0, help="position ground truth radius (default 250 m)")
+    g.add_argument("--seq-length", type=int, default=10, help="SeqSLAM baseline sequence length in frames")
+    g.add_argument("--no-baselines", action="store_true", help="skip the nearest-neighbour and SeqSLAM baselines")
 
-    return run
+
+def evaluate_options(args):
+    from mcaplace.stages.evaluate import EvaluateOptions
+
+    return EvaluateOptions(ground_truth=args.ground_truth, tolerance=args.tolerance,
+                           segment_tolerance=args.segment_tolerance, metres=args.metres, seq_length=args.seq_length,
+                           baselines=not args.no_baselines, overwrite=args.overwrite)
+
+
+def _cmd_evaluate(args) -> int:
+    from mcaplace.stages import evaluate
+
+    report = evaluate.main(args.matches, args.output, evaluate_options(args))
+    print(evaluate.format_table(report))
+    print(f"wrote {args.output}/ (metrics.json, per_query/pr_curves/scores.parquet, *.png, report.mcap)")
+    return 0
+
+
+def _cmd_run(args) -> int:
+    from mcaplace.stages import run
+
+    result = run.main(args.reference, args.query, args.output, run.RunOptions(
+        convert=_convert_options(args), train=train_options(args), evaluate=evaluate_options(args),
+        overwrite=args.overwrite))
+    print(run.summary_text(result))
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    from mcaplace.stages import run
+
+    result = run.demo(args.output, overwrite=args.overwrite, jobs=args.jobs)
+    print(run.summary_text(result))
+    print(run.DEMO_HINT.format(out=result["out_dir"]))
+    return 0
+
+
+def _convert_options(args):
+    from mcaplace.stages.convert import ConvertOptions
+
+    return ConvertOptions(fps=args.fps, gps=args.gps, odometry=args.odometry, skip_bad=args.skip_bad)
+
+
+def register_more(sub, common) -> None:
+    p = sub.add_parser("evaluate", help="matches .mcap -> report folder (precision-recall, baselines, plots)")
+    p.add_argument("matches", type=Path)
+    p.add_argument("-o", "--output", type=Path, required=True, help="report folder")
+    evaluate_args(p)
+    common(p)
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("run", help="convert (if needed), train, match and evaluate in one go")
+    p.add_argument("reference", type=Path, help="reference recording, image folder or video")
+    p.add_argument("query", type=Path, help="query recording, image folder or video")
+    p.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    p.add_argument("--topic", help="image topic of MCAP inputs")
+    c = p.add_argument_group("conversion of non-MCAP inputs")
+    c.add_argument("--fps", type=float, help="frame rate of image folders / videos without times")
+    c.add_argument("--gps", type=Path, help="GPS CSV for both inputs (e.g. Nordland's route file)")
+    c.add_argument("--odometry", type=Path, help="odometry CSV for both inputs")
+    c.add_argument("--skip-bad", action="store_true")
+    train_args(p)
+    evaluate_args(p)
+    common(p)
+    p.set_defaults(func=_cmd_run)

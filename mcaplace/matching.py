@@ -23,7 +23,7 @@ class MatchResult:
 
 
 def match_traverse(model: PlaceModel, descriptors: np.ndarray, times: np.ndarray,
-                   distances: np.ndarray | None, chunk: int = 4096) -> MatchResult:
+                   distances: np.ndarray | None, chunk: int = 4096, firing: str | None = None) -> MatchResult:
     """Segment the query as the reference was cut, score every SVM of every scale, verify across scales.
 
     Decision values are computed `chunk` query frames at a time and reduced per segment, so memory does
@@ -40,12 +40,10 @@ def match_traverse(model: PlaceModel, descriptors: np.ndarray, times: np.ndarray
         for start in range(0, n, chunk):
             d = array.decision(Q[start:start + chunk])
             np.add.at(sums, seg[start:start + chunk], d)
-        mean = sums / np.diff(qb)[:, None]
-        f = (1.0 / (1.0 + np.exp(-mean))).T  # the logistic of the mean decision (see firing_scores)
+        f = firing_scores(sums / np.diff(qb)[:, None], array, firing or model.params.get("firing", "logistic"))
         F.append(f)
         P.append(recognition_distribution(f))
     hypotheses = verify(P, [a.bounds for a in model.arrays], query_bounds)
     return MatchResult(query_bounds, P, F, hypotheses, segment_of_frames(query_bounds[-1], n), Q)
 
 
-__all__ = ["MatchResult", "match_traverse", "firing_scores"]

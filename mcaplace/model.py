@@ -27,6 +27,7 @@ class ModelFormatError(ValueError):
 _SCALE_FIELDS = {  # name -> dtype; shapes are checked from the counts in the description
     "bounds": "int64", "support_vectors": "float32", "support_frames": "int64", "sv_offsets": "int64",
     "dual": "float64", "intercept": "float64", "gamma": "float64", "C": "float64", "cv_accuracy": "float64",
+    "platt_a": "float64", "platt_b": "float64",
 }
 
 
@@ -115,7 +116,8 @@ def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
         expected["reference_positions"] = ("float64", [n_ref, cols])
     for s, (S, nsv) in enumerate(zip(scales, n_sv)):
         shapes = {"bounds": [S + 1], "support_vectors": [nsv, k], "support_frames": [nsv], "sv_offsets": [S + 1],
-                  "dual": [nsv], "intercept": [S], "gamma": [S], "C": [S], "cv_accuracy": [S]}
+                  "dual": [nsv], "intercept": [S], "gamma": [S], "C": [S], "cv_accuracy": [S],
+                  "platt_a": [S], "platt_b": [S]}
         for name, dtype in _SCALE_FIELDS.items():
             expected[f"scale{s}_{name}"] = (dtype, shapes[name])
     if set(declared) != set(expected) or set(arrays) != set(expected):

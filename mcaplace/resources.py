@@ -25,3 +25,8 @@ def schemas_dir() -> Path:
 
 def sample_dir() -> Path:
     return _first(_PACKAGE / "sample", _CHECKOUT / "tests" / "data" / "nordland")
+
+
+def layout_path() -> Path:
+    """The Foxglove layout (tools/foxglove/mcaplace.json)."""
+    return _first(_PACKAGE / "layouts", _CHECKOUT / "tools" / "foxglove") / "mcaplace.json"

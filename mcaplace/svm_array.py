@@ -8,7 +8,7 @@ has no bounded support vector, since every larger C then gives the same (hard-ma
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from sklearn.model_selection import StratifiedKFold
@@ -96,6 +96,59 @@ def grid_search(X: np.ndarray, y: np.ndarray, Cs: np.ndarray, gammas: np.ndarray
     return float(Cs[ci]), float(gammas[gi]), float(best), acc
 
 
+def platt_fit(decision: np.ndarray, positive: np.ndarray, max_iter: int = 100) -> tuple[float, float]:
+    """Platt's sigmoid P(y = 1 | f) = 1 / (1 + exp(A f + B)) fitted to held-out decision values, by the
+    Newton method with backtracking of Lin, Lin and Weng (2007), as libsvm does."""
+    f = np.asarray(decision, np.float64)
+    prior1 = float(positive.sum())
+    prior0 = float(len(positive) - prior1)
+    hi, lo = (prior1 + 1) / (prior1 + 2), 1 / (prior0 + 2)
+    t = np.where(positive > 0, hi, lo)
+    A, B = 0.0, np.log((prior0 + 1) / (prior1 + 1))
+
+    def objective(A, B):
+        fApB = f * A + B
+        return float(np.sum(np.where(fApB >= 0, t * fApB + np.log1p(np.exp(-fApB)),
+                                     (t - 1) * fApB + np.log1p(np.exp(fApB)))))
+
+    fval = objective(A, B)
+    for _ in range(max_iter):
+        fApB = f * A + B
+        p = np.where(fApB >= 0, np.exp(-fApB) / (1 + np.exp(-fApB)), 1 / (1 + np.exp(fApB)))
+        q = 1 - p
+        d2 = p * q
+        h11, h22, h21 = 1e-12 + np.sum(f * f * d2), 1e-12 + np.sum(d2), np.sum(f * d2)
+        d1 = t - p
+        g1, g2 = np.sum(f * d1), np.sum(d1)
+        if abs(g1) < 1e-5 and abs(g2) < 1e-5:
+            break
+        det = h11 * h22 - h21 * h21
+        dA, dB = -(h22 * g1 - h21 * g2) / det, -(-h21 * g1 + h11 * g2) / det
+        gd = g1 * dA + g2 * dB
+        step = 1.0
+        while step >= 1e-10:
+            newA, newB = A + step * dA, B + step * dB
+            newf = objective(newA, newB)
+            if newf < fval + 1e-4 * step * gd:
+                A, B, fval = newA, newB, newf
+                break
+            step /= 2
+        else:
+            break
+    return float(A), float(B)
+
+
+def heldout_decisions(X: np.ndarray, y: np.ndarray, C: float, gamma: float, folds: int, tol: float = 1e-3):
+    """Decision values of every training frame from the fold that held it out (for Platt's fit)."""
+    K = np.exp(-gamma * squared_distances(X, X))
+    positive = (y == 1).astype(np.float64)
+    out = np.empty(len(y))
+    for train, test in cv_folds(y, folds):
+        support, dual, b = libsvm_fit(K[np.ix_(train, train)], positive[train], C, tol)
+        out[test] = K[np.ix_(test, train)][:, support] @ dual + b
+    return out
+
+
 @dataclass
 class TrainedSVM:
     """One segment's SVM as plain arrays: f(x) = sum_k dual[k] exp(-gamma |x - sv[k]|^2) + intercept."""
@@ -107,6 +160,8 @@ class TrainedSVM:
     gamma: float
     C: float
     cv_accuracy: float
+    platt_a: float = -1.0         # P(segment | f) = 1 / (1 + exp(platt_a * f + platt_b))
+    platt_b: float = 0.0
     n_train: int = 0
 
 
@@ -125,8 +180,9 @@ def train_segment_svm(X: np.ndarray, bounds: np.ndarray, segment: int, n_negativ
     C, gamma, accuracy, _ = grid_search(Xs, y, np.asarray(Cs), np.asarray(gammas), folds, tol)
     K = np.exp(-gamma * squared_distances(Xs, Xs))
     sv, dual, b = libsvm_fit(K, (y == 1).astype(np.float64), C, tol)
+    platt_a, platt_b = platt_fit(heldout_decisions(Xs, y, C, gamma, folds, tol), (y == 1).astype(np.float64))
     return TrainedSVM(Xs[sv].astype(np.float32), frames[sv].astype(np.int64), dual.astype(np.float64), b,
-                      gamma, C, accuracy, len(frames))
+                      gamma, C, accuracy, platt_a, platt_b, len(frames))
 
 
 @dataclass
@@ -142,7 +198,8 @@ class SVMArray:
     gamma: np.ndarray             # (S,) float64
     C: np.ndarray                 # (S,) float64
     cv_accuracy: np.ndarray       # (S,) float64
-    extra: dict = field(default_factory=dict)
+    platt_a: np.ndarray           # (S,) float64 Platt sigmoid of each SVM
+    platt_b: np.ndarray           # (S,) float64
 
     @property
     def n_segments(self) -> int:
@@ -155,7 +212,8 @@ class SVMArray:
                    np.concatenate([s.support_frames for s in svms]), offsets,
                    np.concatenate([s.dual for s in svms]), np.array([s.intercept for s in svms]),
                    np.array([s.gamma for s in svms]), np.array([s.C for s in svms]),
-                   np.array([s.cv_accuracy for s in svms]))
+                   np.array([s.cv_accuracy for s in svms]), np.array([s.platt_a for s in svms]),
+                   np.array([s.platt_b for s in svms]))
 
     def decision(self, Q: np.ndarray) -> np.ndarray:
         """(n_query, S) decision values of every SVM for every query frame.
@@ -181,12 +239,19 @@ class SVMArray:
         return out
 
 
-def firing_scores(decision: np.ndarray, query_bounds: np.ndarray) -> np.ndarray:
-    """F(i, j), (S_ref, S_query): the mean decision value of SVM i over query segment j's frames, mapped
-    to a positive score by the logistic function (method.md step 5)."""
-    sums = np.add.reduceat(decision, query_bounds[:-1], axis=0)
-    mean = sums / np.diff(query_bounds)[:, None]
-    return (1.0 / (1.0 + np.exp(-mean))).T
+FIRING = ("logistic", "platt")
+
+
+def firing_scores(mean_decision: np.ndarray, array: "SVMArray", method: str = "logistic") -> np.ndarray:
+    """F(i, j), (S_ref, S_query), from the mean decision value of SVM i over query segment j's frames
+    ((S_query, S_ref) in), mapped to a positive score (method.md step 5): by the logistic function, or by
+    each SVM's Platt sigmoid, which puts SVMs of different output levels on one probability scale."""
+    if method == "logistic":
+        return (1.0 / (1.0 + np.exp(-mean_decision))).T
+    if method == "platt":
+        z = np.clip(mean_decision * array.platt_a[None, :] + array.platt_b[None, :], -500, 500)
+        return (1.0 / (1.0 + np.exp(z))).T
+    raise ValueError(f"firing score must be one of {FIRING}, got {method!r}")
 
 
 def recognition_distribution(F: np.ndarray) -> np.ndarray:

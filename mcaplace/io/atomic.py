@@ -23,6 +23,12 @@ def check_output(path: str | os.PathLike, overwrite: bool) -> Path:
     return path
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_output(path: str | os.PathLike, overwrite: bool = False, directory: bool = False) -> Iterator[Path]:
     """Yield a temporary path beside `path`; on success rename it into place, on failure remove it.
@@ -38,6 +44,8 @@ def atomic_output(path: str | os.PathLike, overwrite: bool = False, directory: b
         fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
         os.close(fd)
         tmp = Path(name)
+    # mkstemp/mkdtemp make private files; an output gets the permissions any new file would get.
+    os.chmod(tmp, (0o777 if directory else 0o666) & ~_umask())
     try:
         yield tmp
         if directory and path.is_dir() and overwrite:

@@ -18,7 +18,7 @@ from mcaplace.model import PlaceModel
 from mcaplace.progress import progress
 from mcaplace.segmentation import SegmentationError, ladder, segment_bounds
 from mcaplace.stages.features import Traverse, load_traverse
-from mcaplace.svm_array import GRIDS, SVMArray, train_segment_svm
+from mcaplace.svm_array import FIRING, GRIDS, SVMArray, train_segment_svm
 
 logger = logging.getLogger("mcaplace")
 
@@ -38,6 +38,7 @@ class TrainOptions:
     exclude_neighbours: bool = True       # never draw a segment's immediate neighbours as negatives
     folds: int = 5
     grid: str = "paper"
+    firing: str = "logistic"              # how match maps mean decisions to firing scores: logistic | platt
     seed: int = 0
     jobs: int = 1
     topic: str | None = None
@@ -113,6 +114,8 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
     reference, output = Path(reference), Path(output)
     if opts.grid not in GRIDS:
         raise McaplaceError(None, f"unknown --grid {opts.grid!r} (known: {', '.join(GRIDS)})")
+    if opts.firing not in FIRING:
+        raise McaplaceError(None, f"unknown --firing {opts.firing!r} (known: {', '.join(FIRING)})")
     if opts.folds < 2:
         raise McaplaceError(None, f"--folds must be at least 2, got {opts.folds}")
     if opts.negatives is not None and opts.negatives < 1:

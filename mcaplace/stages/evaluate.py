@@ -1,0 +1,245 @@
+"""`mcaplace evaluate`: a matches file -> a report folder (metrics.json, Parquet tables, PNGs, report.mcap).
+
+Method names in metrics.json: `multi` (multi-scale verification), `single:<S>` (one scale of S segments
+alone, at its own segments), `nn` (nearest neighbour on the same features, voted to the finest segments),
+`seqslam` (sequence matching, voted likewise). Each appears with the paper's rank sweep under its name
+and with the threshold sweep under `<name>/threshold`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from mcaplace import __version__
+from mcaplace.errors import McaplaceError
+from mcaplace.evaluate import baselines, ground_truth, plots
+from mcaplace.evaluate.metrics import figures
+from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording
+from mcaplace.io import foxglove as fg
+from mcaplace.io.arrays import read_npz
+from mcaplace.io.schemas import CompressedImage
+from mcaplace.stages.match import MATCH_TOPIC
+from mcaplace.verification import single_scale
+
+logger = logging.getLogger("mcaplace")
+EVALUATION_TOPIC = "/mcaplace/evaluation"
+REPORT_IMAGE_PREFIX = "/mcaplace/report/"
+
+
+@dataclass
+class EvaluateOptions:
+    ground_truth: str = "index"        # index | position | a CSV path (query index -> reference indices)
+    tolerance: int = 0                 # frames (index, CSV)
+    segment_tolerance: int = 0         # segments either side of the true one
+    metres: float = 250.0              # position ground truth radius
+    seq_length: int = 10               # SeqSLAM sequence length (frames)
+    baselines: bool = True
+    overwrite: bool = False
+
+
+def load_scores(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    with open_recording(path) as rec:
+        att = {a.name: a for a in rec.attachments()}
+        meta = rec.metadata().get("mcaplace.match")
+    if "scores.npz" not in att or meta is None:
+        raise McaplaceError(path, "not an mcaplace matches file (no scores.npz attachment); run `mcaplace match`")
+    try:
+        return read_npz(att["scores.npz"].data, max_bytes=8 << 30), meta
+    except ValueError as exc:
+        raise McaplaceError(path, str(exc)) from None
+
+
+def read_truth_table(path: Path) -> dict[int, list[int]]:
+    """CSV rows: query index, reference index[, reference index ...] (a header row is allowed)."""
+    mapping: dict[int, list[int]] = {}
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            for line, row in enumerate(csv.reader(f), start=1):
+                cells = [c.strip() for c in row if c.strip()]
+                if not cells:
+                    continue
+                try:
+                    values = [int(c) for c in cells]
+                except ValueError:
+                    if line == 1:
+                        continue  # header
+                    raise McaplaceError(path, f"line {line}: not integers: {row!r}") from None
+                if len(values) < 2 or min(values) < 0:
+                    raise McaplaceError(path, f"line {line}: needs a query index and at least one reference index")
+                mapping.setdefault(values[0], []).extend(values[1:])
+    except OSError as exc:
+        raise McaplaceError(path, f"cannot read ({exc.strerror})") from None
+    if not mapping:
+        raise McaplaceError(path, "no ground-truth rows")
+    return mapping
+
+
+def truth_matrix(opts: EvaluateOptions, z: dict, qb: np.ndarray, rb: np.ndarray, n_ref: int, source: Path) -> np.ndarray:
+    gt = opts.ground_truth
+    if gt == "index":
+        return ground_truth.by_index(qb, rb, n_ref, opts.tolerance, opts.segment_tolerance)
+    if gt == "position":
+        if "query_positions" not in z:
+            raise McaplaceError(source, "position ground truth needs GPS or poses in both the reference and the query")
+        return ground_truth.by_position(z["query_positions"], z["reference_positions"],
+                                        "gps" if z["query_positions"].shape[1] == 2 else "pose", qb, rb,
+                                        opts.metres, opts.segment_tolerance)
+    table = Path(gt)
+    if not table.is_file():
+        raise McaplaceError(table, "ground truth is neither index, position nor an existing CSV file")
+    return ground_truth.by_table(read_truth_table(table), qb, rb, n_ref, opts.tolerance, opts.segment_tolerance)
+
+
+def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateOptions | None = None) -> dict:
+    opts = opts or EvaluateOptions()
+    matches, out_dir = Path(matches), Path(out_dir)
+    check_output(out_dir, opts.overwrite)
+    z, meta = load_scores(matches)
+    M = sum(1 for k in z if k.endswith("_P"))
+    n_ref = len(z["reference_times"])
+    scales = [int(z[f"scale{s}_P"].shape[0]) for s in range(M)]
+    qb_f, rb_f = z[f"scale{M - 1}_query_bounds"], z[f"scale{M - 1}_reference_bounds"]
+    truth = truth_matrix(opts, z, qb_f, rb_f, n_ref, matches)
+
+    methods: dict[str, list[list[tuple[int, float]]]] = {}
+    truths: dict[str, np.ndarray] = {}
+    ranked = [[(int(r), float(v)) for r, v in zip(row, vals) if r >= 0]
+              for row, vals in zip(z["multi_ranked"], z["multi_ranked_score"])]
+    methods["multi"], truths["multi"] = ranked, truth
+    for s, S in enumerate(scales):
+        qb, rb = z[f"scale{s}_query_bounds"], z[f"scale{s}_reference_bounds"]
+        methods[f"single:{S}"] = single_scale(z[f"scale{s}_P"])
+        truths[f"single:{S}"] = truth if s == M - 1 else truth_matrix(opts, z, qb, rb, n_ref, matches)
+    if opts.baselines:
+        methods["nn"] = baselines.nearest_neighbour(z["reference_features"], z["query_features"], qb_f, rb_f)
+        methods["seqslam"] = baselines.seqslam(z["reference_features"], z["query_features"], qb_f, rb_f,
+                                               length=opts.seq_length)
+        truths["nn"] = truths["seqslam"] = truth
+
+    results, curves = {}, {"rank": {}, "threshold": {}}
+    for name, lists in methods.items():
+        for sweep in ("rank", "threshold"):
+            fig, curve = figures(lists, truths[name], sweep)
+            results[name if sweep == "rank" else f"{name}/threshold"] = fig
+            curves[sweep][name] = curve
+    singles = [f"single:{S}" for S in scales]
+    for sweep in ("rank", "threshold"):
+        suffix = "" if sweep == "rank" else "/threshold"
+        best_single = max(results[f"{n}{suffix}"]["recall_at_100p"] for n in singles)
+        results[f"multi{suffix}"]["improvement_over_best_single"] = results[f"multi{suffix}"]["recall_at_100p"] - best_single
+
+    fine_sizes = np.diff(rb_f)
+    metres = None
+    if "reference_distances" in z:
+        d = z["reference_distances"]
+        metres = float(np.mean(d[rb_f[1:] - 1] - d[rb_f[:-1]]))
+    gt_info = {"source": opts.ground_truth, "tolerance_frames": opts.tolerance,
+               "segment_tolerance": opts.segment_tolerance, "level": "segment", "scales": scales,
+               "finest_segments": int(len(qb_f) - 1), "finest_segment_frames": float(fine_sizes.mean()),
+               "finest_segment_metres": metres, "queries_with_truth": int(truth.any(axis=1).sum())}
+    if opts.ground_truth == "position":
+        gt_info["tolerance_metres"] = opts.metres
+    report = {"ground_truth": gt_info, "methods": results, "matches": str(matches),
+              "features": meta.get("features"), "segment_by": meta.get("segment_by"), "tool_version": __version__}
+
+    multi_answer = [None if a < 0 else int(a) for a in z["multi_answer"]]
+    best_single_name = max(singles[-1:], key=lambda n: results[n]["recall_at_1"])
+    pictures = {
+        "pr_curves": plots.pr_curves(curves, f"{matches.stem}: {meta.get('features')} features, scales {scales}"),
+        "ground_truth": plots.ground_truth_plot(
+            {f"{best_single_name} (finest, single scale)": [lst[0][0] for lst in methods[best_single_name]],
+             "multi-scale": multi_answer}, truth, "answers along the route (finest segments)"),
+    }
+    for s, S in enumerate(scales):
+        pictures[f"score_matrix_{S}"] = plots.score_matrix(z[f"scale{s}_P"], S)
+
+    with atomic_output(out_dir, opts.overwrite, directory=True) as tmp:
+        (tmp / "metrics.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
+        _tables(tmp, z, M, scales, methods, truths, curves, qb_f, multi_answer, truth)
+        for name, png in pictures.items():
+            (tmp / f"{name}.png").write_bytes(png)
+        _report_mcap(tmp / "report.mcap", matches, pictures, qb_f, multi_answer, truth)
+    return report
+
+
+def _tables(folder: Path, z, M, scales, methods, truths, curves, qb_f, multi_answer, truth) -> None:
+    nq = len(qb_f) - 1
+    t = z["query_times"]
+    cols = {"query_segment": np.arange(nq), "first_frame": qb_f[:-1], "last_frame": qb_f[1:] - 1,
+            "start_time_ns": t[qb_f[:-1]], "truth": [np.nonzero(r)[0].tolist() for r in truth],
+            "multi_answer": pa.array(multi_answer, pa.int64()),
+            "multi_score": z["multi_score"],
+            "multi_correct": [a is not None and bool(truth[q, a]) for q, a in enumerate(multi_answer)]}
+    for name in ("nn", "seqslam"):
+        if name in methods:
+            cols[f"{name}_answer"] = [lst[0][0] for lst in methods[name]]
+            cols[f"{name}_correct"] = [bool(truth[q, lst[0][0]]) for q, lst in enumerate(methods[name])]
+    fine_single = methods[f"single:{scales[-1]}"]
+    cols[f"single_{scales[-1]}_answer"] = [lst[0][0] for lst in fine_single]
+    cols[f"single_{scales[-1]}_correct"] = [bool(truth[q, lst[0][0]]) for q, lst in enumerate(fine_single)]
+    pq.write_table(pa.table(cols), folder / "per_query.parquet")
+    rows = {"method": [], "sweep": [], "point": [], "threshold": [], "precision": [], "recall": []}
+    for sweep, by_method in curves.items():
+        for name, c in by_method.items():
+            for i in range(len(c.precision)):
+                rows["method"].append(name)
+                rows["sweep"].append(sweep)
+                rows["point"].append(i)
+                rows["threshold"].append(float(c.thresholds[i]))
+                rows["precision"].append(float(c.precision[i]))
+                rows["recall"].append(float(c.recall[i]))
+    pq.write_table(pa.table(rows), folder / "pr_curves.parquet")
+    parts = []
+    for s, S in enumerate(scales):
+        P, F = z[f"scale{s}_P"], z[f"scale{s}_F"]
+        i, j = np.meshgrid(np.arange(P.shape[0]), np.arange(P.shape[1]), indexing="ij")
+        parts.append(pa.table({"segments": np.full(P.size, S), "reference_segment": i.ravel(),
+                               "query_segment": j.ravel(), "P": P.ravel(), "F": F.ravel()}))
+    pq.write_table(pa.concat_tables(parts), folder / "scores.parquet")
+
+
+def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], qb_f, multi_answer, truth) -> None:
+    """The matches file with the pictures and per-frame correctness, for Foxglove."""
+    with open_recording(matches) as rec, RecordingWriter(path) as out:
+        out.copy_channels(rec)
+        out.copy_records(rec)
+        times = rec.message_times(MATCH_TOPIC)
+        out.json_channel(EVALUATION_TOPIC, "mcaplace.Evaluation")
+        for name in pictures:
+            out.protobuf_channel(REPORT_IMAGE_PREFIX + name, CompressedImage)
+        t0 = int(times[0]) if len(times) else 0
+        for name, png in pictures.items():
+            out.write(REPORT_IMAGE_PREFIX + name, t0, fg.compressed_image(t0, png, "png", name))
+        seg = np.searchsorted(qb_f, np.arange(len(times)), side="right") - 1
+        for i, t in enumerate(times.tolist()):
+            q = int(seg[i])
+            a, true = multi_answer[q], np.nonzero(truth[q])[0]
+            if not len(true):
+                outcome = "no_truth"
+            elif a is None:
+                outcome = "no_match"
+            else:
+                outcome = "tp" if truth[q, a] else "fp"
+            err = None if a is None or not len(true) else int(a - true[np.argmin(np.abs(true - a))])
+            out.write(EVALUATION_TOPIC, t, {"frame_index": i, "query_segment": q, "answer": a,
+                                            "truth": true.tolist(), "correct": int(outcome == "tp"),
+                                            "outcome": outcome, "error_segments": err})
+
+
+def format_table(report: dict) -> str:
+    rows = [("method", "R@100P", "AUC", "R@1", "R@5", "R@10", "bestF1", "no-match")]
+    for name, m in report["methods"].items():
+        rows.append((name, *(f"{m[k]:.3f}" for k in ("recall_at_100p", "auc", "recall_at_1", "recall_at_5",
+                                                    "recall_at_10", "best_f1", "no_match_fraction"))))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+                     for r in rows)

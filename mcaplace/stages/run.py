@@ -1,0 +1,102 @@
+"""`mcaplace run` (convert what is not MCAP, train, match, evaluate) and `mcaplace demo` (run on the
+bundled Nordland sample)."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcaplace.errors import McaplaceError
+from mcaplace.io import check_output
+from mcaplace.resources import layout_path, sample_dir
+from mcaplace.stages import convert, evaluate, match, train
+from mcaplace.stages.evaluate import format_table
+
+logger = logging.getLogger("mcaplace")
+
+DEMO_HINT = """
+Open {out}/report/report.mcap in Foxglove (app.foxglove.dev or the desktop app: Open local file), then
+Layout > Import from file: {out}/mcaplace-layout.json. You will see the winter query camera, the match
+image (query beside the summer segment it matched, or "no coherent match"), the matched segment and score
+plotted against time, where along the route it was right or wrong, and the log.
+"""
+
+
+@dataclass
+class RunOptions:
+    convert: convert.ConvertOptions = field(default_factory=convert.ConvertOptions)
+    train: train.TrainOptions = field(default_factory=train.TrainOptions)
+    evaluate: evaluate.EvaluateOptions = field(default_factory=evaluate.EvaluateOptions)
+    overwrite: bool = False
+
+
+def _as_recording(source: Path, out: Path, name: str, opts: convert.ConvertOptions) -> Path:
+    if source.is_file() and convert.source_kind(source) == "mcap":
+        return source
+    convert.main(source, out, dataclasses.replace(opts, name=name, overwrite=True))
+    return out
+
+
+def main(reference: str | os.PathLike, query: str | os.PathLike, out_dir: str | os.PathLike,
+         opts: RunOptions | None = None) -> dict:
+    opts = opts or RunOptions()
+    reference, query, out_dir = Path(reference), Path(query), Path(out_dir)
+    for p in (reference, query):
+        if not p.exists():
+            raise McaplaceError(p, "no such file or folder")
+    check_output(out_dir, opts.overwrite)
+    # The stages write into a hidden folder beside the output, renamed into place when all succeeded.
+    work = out_dir.with_name(f".{out_dir.name}.partial")
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    started = time.perf_counter()
+    try:
+        ref = _as_recording(reference, work / "reference.mcap", reference.stem, opts.convert)
+        qry = _as_recording(query, work / "query.mcap", query.stem, opts.convert)
+        model = work / "model.mcap"
+        train.main(ref, model, dataclasses.replace(opts.train, overwrite=True))
+        matches = work / "matches.mcap"
+        match.main(model, qry, matches, match.MatchOptions(reference=ref, overwrite=True))
+        report = evaluate.main(matches, work / "report", dataclasses.replace(opts.evaluate, overwrite=True))
+        shutil.copyfile(layout_path(), work / "mcaplace-layout.json")
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        os.replace(work, out_dir)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    files = {"model": out_dir / "model.mcap", "matches": out_dir / "matches.mcap", "report": out_dir / "report",
+             "layout": out_dir / "mcaplace-layout.json"}
+    for name in ("reference", "query"):
+        if (out_dir / f"{name}.mcap").exists():
+            files[name] = out_dir / f"{name}.mcap"
+    return {"out_dir": str(out_dir), "files": {k: str(v) for k, v in files.items()}, "report": report,
+            "seconds": round(time.perf_counter() - started, 1)}
+
+
+def demo(out_dir: str | os.PathLike = "mcaplace-demo", overwrite: bool = False, jobs: int = 0) -> dict:
+    """The whole pipeline on the bundled sample: 300 Nordland frames, summer reference, winter query."""
+    sample = sample_dir()
+    opts = RunOptions(
+        convert=convert.ConvertOptions(fps=1.0, gps=sample / "gps.csv"),
+        train=train.TrainOptions(features="pca", scales=(10, 20, 40), jobs=jobs),
+        evaluate=evaluate.EvaluateOptions(ground_truth="index", tolerance=2),
+        overwrite=overwrite)
+    logger.info("demo: Nordland sample (NRK, CC BY 3.0), summer as reference, winter as query, scales 10,20,40")
+    return main(sample / "summer", sample / "winter", out_dir, opts)
+
+
+def summary_text(result: dict) -> str:
+    gt = result["report"]["ground_truth"]
+    lines = [format_table(result["report"]), "",
+             f"ground truth: {gt['source']}, tolerance {gt['tolerance_frames']} frames, segment level "
+             f"({gt['finest_segments']} finest segments of {gt['finest_segment_frames']:.1f} frames"
+             + (f", about {gt['finest_segment_metres']:.0f} m" if gt.get("finest_segment_metres") else "") + ")",
+             f"finished in {result['seconds']} s; wrote:"]
+    lines += [f"  {name:<10} {path}" for name, path in result["files"].items()]
+    return "\n".join(lines)

@@ -9,6 +9,7 @@ averaged over 4x4 blocks; 512 values, filter-major, blocks in MATLAB column-majo
 from __future__ import annotations
 
 import functools
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import scipy.fft as sfft
@@ -63,9 +64,10 @@ def prefilter(images: np.ndarray, fc: float = FC_PREFILT) -> np.ndarray:
     n = max(sn, sm)
     n += n % 2
     x = np.pad(x, ((0, 0), (0, n - sn), (0, n - sm)), mode="symmetric")
-    gf = _prefilter_gaussian(n, fc)
-    out = x - np.real(sfft.ifft2(sfft.fft2(x) * gf))
-    local_std = np.sqrt(np.abs(sfft.ifft2(sfft.fft2(out**2) * gf)))
+    # gf is real and even, so both filterings of real images are real: half-spectrum transforms suffice.
+    gf = _prefilter_gaussian(n, fc)[:, : n // 2 + 1]
+    out = x - sfft.irfft2(sfft.rfft2(x) * gf, s=(n, n))
+    local_std = np.sqrt(np.abs(sfft.irfft2(sfft.rfft2(out**2) * gf, s=(n, n))))
     out = out / (0.2 + local_std)
     return out[:, _PREFILT_PAD:sn - _PREFILT_PAD, _PREFILT_PAD:sm - _PREFILT_PAD]
 
@@ -131,11 +133,13 @@ def _gabor_energy(x: np.ndarray, blocks: int, boundary: int, orientations: tuple
 
 
 def gist(images, blocks: int = BLOCKS, fc: float = FC_PREFILT, boundary: int = BOUNDARY,
-         orientations: tuple[int, ...] = ORIENTATIONS, workers: int = 1) -> np.ndarray:
+         orientations: tuple[int, ...] = ORIENTATIONS, workers: int = 1, threads: int = 1) -> np.ndarray:
     """GIST descriptors of a batch: (N, H, W) uint8 or float -> float32 (N, sum(orientations) * blocks^2).
 
     Images are used at their size (mcaplace's preprocessing makes them 48x64 first). A constant image
-    gives all zeros (LMgist would divide by zero). `workers` is scipy.fft's thread count.
+    gives all zeros (LMgist would divide by zero). `threads` > 1 describes batches in parallel threads
+    (the FFTs release the GIL); `workers` is scipy.fft's own thread count per transform. Results do not
+    depend on either.
     """
     images = np.asarray(images)
     if images.ndim == 2:
@@ -143,7 +147,16 @@ def gist(images, blocks: int = BLOCKS, fc: float = FC_PREFILT, boundary: int = B
     if images.ndim != 3:
         raise ValueError(f"gist expects (N, H, W) images, got shape {images.shape}")
     result = np.empty((images.shape[0], sum(orientations) * blocks * blocks), dtype=np.float32)
-    for start in range(0, images.shape[0], _BATCH):
+
+    def run(start: int) -> None:
         batch = _rescale(images[start:start + _BATCH].astype(np.float64))
         result[start:start + _BATCH] = _gabor_energy(prefilter(batch, fc), blocks, boundary, orientations, workers)
+
+    starts = range(0, images.shape[0], _BATCH)
+    if threads > 1 and len(starts) > 1:
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(run, starts))
+    else:
+        for start in starts:
+            run(start)
     return result

@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
+import os
 
 import numpy as np
 
@@ -18,7 +19,11 @@ def raw_pixels(images: np.ndarray) -> np.ndarray:
     return images.reshape(len(images), -1).astype(np.float32) / 255.0
 
 
-DESCRIPTORS = {"raw": raw_pixels, "gist": gist}
+def gist_threaded(images: np.ndarray) -> np.ndarray:
+    return gist(images, threads=min(4, os.cpu_count() or 1))
+
+
+DESCRIPTORS = {"raw": raw_pixels, "gist": gist_threaded}
 
 CONFS: dict[str, dict] = {
     # Paper section 3.5: PCA of 64x48 histogram-equalised pixels, 38 components (90 % of the variance).

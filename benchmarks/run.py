@@ -1,0 +1,238 @@
+"""mcaplace benchmarks: one command, every figure a ratio against a baseline measured in the same run.
+
+    python benchmarks/run.py            # everything (uses ../shared Nordland data when present)
+    python benchmarks/run.py --quick    # smaller sizes, bundled sample only
+
+Targets (from the issues): folder conversion >= 0.5x reading+decoding the files; video conversion
+>= 0.8x OpenCV decode + JPEG encode; convert peak memory at 1,000 and 10,000 frames within 20 MB;
+GIST >= 300 frames/s and >= 5x a straightforward implementation; SVM grid search >= 20x a plain
+GridSearchCV loop with the same (C, gamma) for >= 95 % of SVMs; scoring <= 1 ms per query frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+SAMPLE = ROOT / "tests" / "data" / "nordland"
+NORDLAND = ROOT.parent / "shared" / "data" / "nordland_seqslam_trimmed"
+PY = sys.executable
+results: list[tuple[str, str, str]] = []
+
+
+def report(name: str, value: str, verdict: str = "") -> None:
+    results.append((name, value, verdict))
+    print(f"{name:<58} {value:<34} {verdict}", flush=True)
+
+
+def check(ok: bool) -> str:
+    return "meets target" if ok else "BELOW TARGET"
+
+
+def timed(fn, repeat: int = 1) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def make_folder(dst: Path, n: int) -> Path:
+    dst.mkdir(parents=True, exist_ok=True)
+    frames = sorted((SAMPLE / "summer").glob("*.png"))
+    for i in range(n):
+        shutil.copyfile(frames[i % len(frames)], dst / f"{i:06d}.png")
+    return dst
+
+
+def peak_rss_mb(cmd: list[str]) -> float:
+    """Peak resident memory of a child process (ru_maxrss of the waited child)."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _, status, usage = os.wait4(proc.pid, 0)
+    if status != 0:
+        raise RuntimeError(f"{cmd} failed")
+    return usage.ru_maxrss / 1024
+
+
+def bench_convert(tmp: Path, quick: bool) -> None:
+    from mcaplace.stages import convert
+
+    n = 1000 if quick else 3000
+    folder = make_folder(tmp / "folder", n)
+    files = sorted(folder.iterdir())
+
+    def read_only():
+        for p in files:
+            cv2.imdecode(np.frombuffer(p.read_bytes(), np.uint8), cv2.IMREAD_UNCHANGED)
+
+    out = tmp / "f.mcap"
+    base = timed(read_only, 2)
+    conv = timed(lambda: convert.main(folder, out, convert.ConvertOptions(fps=10, overwrite=True)), 2)
+    ratio = base / conv
+    report("convert image folder vs read+decode the files", f"{n / conv:.0f} vs {n / base:.0f} frames/s = {ratio:.2f}x",
+           check(ratio >= 0.5))
+
+    video = tmp / "v.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (640, 480))
+    rng = np.random.default_rng(0)
+    base_img = cv2.resize(cv2.imread(str(files[0])), (640, 480))
+    nv = 300 if quick else 1000
+    for i in range(nv):
+        writer.write(np.roll(base_img, i, axis=1) // 2 + rng.integers(0, 20, base_img.shape, dtype=np.uint8))
+    writer.release()
+
+    def decode_encode():
+        cap = cv2.VideoCapture(str(video))
+        while True:
+            ok, img = cap.read()
+            if not ok:
+                break
+            cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])
+        cap.release()
+
+    base = timed(decode_encode, 2)
+    conv = timed(lambda: convert.main(video, out, convert.ConvertOptions(overwrite=True)), 2)
+    ratio = base / conv
+    report("convert 640x480 video vs OpenCV decode + JPEG encode", f"{nv / conv:.0f} vs {nv / base:.0f} frames/s = {ratio:.2f}x",
+           check(ratio >= 0.8))
+
+    sizes = (1000, 10000) if not quick else (1000, 3000)
+    mem = {}
+    for size in sizes:
+        f = make_folder(tmp / f"mem{size}", size)
+        mem[size] = peak_rss_mb([PY, "-m", "mcaplace", "convert", str(f), "-o", str(tmp / f"mem{size}.mcap"),
+                                 "--fps", "10", "-q", "--overwrite"])
+    diff = mem[sizes[1]] - mem[sizes[0]]
+    report(f"convert peak memory {sizes[0]} vs {sizes[1]} frames", f"{mem[sizes[0]]:.0f} vs {mem[sizes[1]]:.0f} MB (+{diff:.0f} MB)",
+           check(diff <= 20))
+
+
+def bench_features(quick: bool) -> None:
+    from mcaplace.features import describe, get_conf, gist
+    from test_features import _straightforward_gist
+
+    frames = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in sorted((SAMPLE / "summer").glob("*.png"))]
+    imgs = np.stack([cv2.resize(f, (64, 48)) for f in frames])
+    batch = np.concatenate([imgs] * (2 if quick else 4))
+    gist(batch[:8])  # filters built once, as in a real run
+    one = timed(lambda: gist(batch), 2)
+    threads = min(4, os.cpu_count() or 1)
+    many = timed(lambda: gist(batch, threads=threads), 2)
+    few = batch[:60]
+    slow = timed(lambda: [_straightforward_gist(x) for x in few])
+    fps1, fps, slow_fps = len(batch) / one, len(batch) / many, len(few) / slow
+    report("GIST 48x64, one process, one thread", f"{fps1:.0f} frames/s", check(fps1 >= 300))
+    report(f"GIST 48x64, one process, {threads} threads", f"{fps:.0f} frames/s", check(fps >= 300))
+    report("GIST one thread vs straightforward per image", f"{fps1:.0f} vs {slow_fps:.0f} frames/s = {fps1 / slow_fps:.1f}x",
+           check(fps1 / slow_fps >= 5))
+    report(f"GIST {threads} threads vs straightforward per image", f"{fps:.0f} vs {slow_fps:.0f} frames/s = {fps / slow_fps:.1f}x",
+           check(fps / slow_fps >= 5))
+    conf = get_conf("pca")
+    t = timed(lambda: describe(frames * 4, conf), 2)
+    report("PCA descriptor frames/s from decoded images", f"{len(frames) * 4 / t:.0f} frames/s")
+    if NORDLAND.is_dir() and not quick:
+        allf = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in sorted((NORDLAND / "summer").glob("*.png"))]
+        t = timed(lambda: describe(allf, get_conf("gist")))
+        report(f"GIST of the whole Nordland summer traverse ({len(allf)} frames)", f"{t:.1f} s")
+
+
+def bench_svm(tmp: Path, quick: bool) -> None:
+    from sklearn.model_selection import GridSearchCV
+    from sklearn.svm import SVC
+
+    from mcaplace.features import FeatureModel, get_conf
+    from mcaplace.segmentation import segment_bounds
+    from mcaplace.stages import convert
+    from mcaplace.stages.features import load_traverse
+    from mcaplace.svm_array import GRIDS, grid_search, negative_segments
+
+    full = NORDLAND.is_dir() and not quick
+    src = NORDLAND / "summer" if full else SAMPLE / "summer"
+    rec = tmp / "ref.mcap"
+    gps = NORDLAND / "gps" / "route_approx.csv" if full else SAMPLE / "gps.csv"
+    convert.main(src, rec, convert.ConvertOptions(fps=1, gps=gps, overwrite=True))
+    conf = get_conf("pca")
+    tr = load_traverse(rec, conf, cache=False)
+    X = FeatureModel(conf).fit(tr.descriptors).transform(tr.descriptors)
+    Cs, gammas = GRIDS["paper"]
+    scales = (15, 40, 85) if full else (10, 20, 40)
+    n_per_scale = 3 if quick else 6
+    fast_t = base_t = 0.0
+    same = total = 0
+    for S in scales:
+        b = segment_bounds(S, len(X))
+        for seg in np.linspace(0, S - 1, n_per_scale).astype(int):
+            neg = negative_segments(seg, S, 9, np.random.default_rng([0, S, seg]))
+            pos = np.arange(b[seg], b[seg + 1])
+            negf = np.concatenate([np.arange(b[k], b[k + 1]) for k in neg])
+            Xs = X[np.concatenate([pos, negf])].astype(np.float64)
+            y = np.r_[np.ones(len(pos)), -np.ones(len(negf))].astype(int)
+            t = time.perf_counter()
+            C, g, _, _ = grid_search(Xs, y, Cs, gammas, 5)
+            fast_t += time.perf_counter() - t
+            t = time.perf_counter()
+            ref = GridSearchCV(SVC(kernel="rbf"), {"C": Cs, "gamma": gammas}, cv=5).fit(Xs, y)
+            base_t += time.perf_counter() - t
+            same += (ref.best_params_["C"], ref.best_params_["gamma"]) == (C, g)
+            total += 1
+    ratio = base_t / fast_t
+    report(f"SVM grid search (12x15, 5-fold), {total} SVMs at scales {scales}",
+           f"{fast_t / total:.2f} vs {base_t / total:.2f} s/SVM = {ratio:.1f}x", check(ratio >= 20))
+    report("  same (C, gamma) as GridSearchCV", f"{same}/{total} = {100 * same / total:.0f} %", check(same / total >= 0.95))
+
+    from mcaplace.stages import train
+    from mcaplace.io.modelfile import read_model
+    from mcaplace.matching import match_traverse
+
+    model_path = tmp / "model.mcap"
+    jobs = os.cpu_count() or 1
+    t = time.perf_counter()
+    train.main(rec, model_path, train.TrainOptions(scales=scales, jobs=jobs, overwrite=True,
+                                                   grid="coarse" if quick else "paper"))
+    wall = time.perf_counter() - t
+    report(f"train {len(X)} frames, PCA, scales {scales}, --jobs {jobs}", f"{wall:.0f} s wall")
+    model = read_model(model_path)
+    match_traverse(model, tr.descriptors[:50], tr.times[:50], None)  # warm
+    t = time.perf_counter()
+    Q = model.features.transform(tr.descriptors)
+    for a in model.arrays:
+        a.decision(Q)
+    per = (time.perf_counter() - t) / len(Q) * 1000
+    report(f"scoring: all query frames x {sum(model.scales)} SVMs", f"{per:.3f} ms per query frame", check(per <= 1.0))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="smaller sizes; bundled sample only")
+    ap.add_argument("--only", choices=("convert", "features", "svm"), help="run one group")
+    args = ap.parse_args()
+    from mcaplace.progress import set_quiet
+    set_quiet(True)
+    print(f"{'benchmark':<58} {'measured (same run)':<34} verdict")
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        if args.only in (None, "convert"):
+            bench_convert(tmp, args.quick)
+        if args.only in (None, "features"):
+            bench_features(args.quick)
+        if args.only in (None, "svm"):
+            bench_svm(tmp, args.quick)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

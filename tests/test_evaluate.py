@@ -1,0 +1,158 @@
+"""Evaluation: metrics on hand-made cases, ground-truth sources, baselines, the layout, and `run`."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from conftest import SAMPLE, assert_bad_input
+from mcaplace.evaluate import baselines, ground_truth
+from mcaplace.evaluate.metrics import figures, rank_sweep, threshold_sweep
+from mcaplace.io import open_recording
+from mcaplace.resources import layout_path
+from mcaplace.segmentation import segment_bounds
+
+EYE = np.eye(4, dtype=bool)
+
+
+def ranked(*answers):
+    """Queries' ranked answers from (segment, score) tuples; [] = no coherent match."""
+    return [list(a) for a in answers]
+
+
+def test_perfect_and_all_wrong():
+    perfect = ranked(*[[(q, 1.0), ((q + 1) % 4, 0.5)] for q in range(4)])
+    f, curve = figures(perfect, EYE, "rank")
+    assert f["recall_at_100p"] == 1.0 and f["recall_at_1"] == 1.0 and f["auc"] == 1.0
+    assert curve.precision.tolist() == [1.0, 0.5]  # the second ranks are all wrong
+    t, _ = figures(perfect, EYE, "threshold")
+    assert t["recall_at_100p"] == 1.0 and t["best_f1"] == 1.0
+    wrong = ranked(*[[((q + 1) % 4, 1.0)] for q in range(4)])
+    for sweep in ("rank", "threshold"):
+        f, _ = figures(wrong, EYE, sweep)
+        assert f["recall_at_100p"] == 0.0 and f["auc"] == 0.0 and f["recall_at_1"] == 0.0
+
+
+def test_no_coherent_match_is_not_a_false_positive():
+    answers = ranked([(0, 0.9)], [], [(2, 0.8)], [])
+    f, curve = figures(answers, EYE, "rank")
+    assert f["no_match_fraction"] == 0.5
+    assert f["recall_at_100p"] == 0.5  # two right, none wrong: precision 1 at recall 2/4
+    assert curve.precision.tolist() == [1.0] and curve.recall.tolist() == [0.5]
+
+
+def test_threshold_sweep_orders_by_score_and_ties_enter_together():
+    answers = ranked([(0, 0.9)], [(0, 0.8)], [(2, 0.8)], [(3, 0.1)])
+    c = threshold_sweep(answers, EYE)
+    # 0.9: 1/1 right; 0.8: two more enter at once (one wrong); 0.1: the last, right.
+    np.testing.assert_allclose(c.precision, [1.0, 2 / 3, 3 / 4])
+    np.testing.assert_allclose(c.recall, [0.25, 0.5, 0.75])
+    assert figures(answers, EYE, "threshold")[0]["recall_at_100p"] == 0.25
+
+
+def test_sweeps_agree_on_single_answers_with_equal_scores():
+    # One answer per query and one score for all: both sweeps have one point, the same.
+    answers = ranked([(0, 0.5)], [(3, 0.5)], [(2, 0.5)], [(3, 0.5)])
+    r, t = rank_sweep(answers, EYE), threshold_sweep(answers, EYE)
+    np.testing.assert_allclose(r.precision, t.precision)
+    np.testing.assert_allclose(r.recall, t.recall)
+
+
+def test_tolerance_in_frames_and_segments():
+    qb = rb = segment_bounds(10, 100)
+    exact = ground_truth.by_index(qb, rb, 100)
+    assert np.array_equal(exact, np.eye(10, dtype=bool))
+    wide = ground_truth.by_index(qb, rb, 100, segment_tolerance=1)
+    assert wide[3].tolist() == [False, False, True, True, True] + [False] * 5
+    # Middle frame of segment 0 is 4; +-6 frames reach segment 1 (frames 10..19) but not segment 2.
+    frames = ground_truth.by_index(qb, rb, 100, frame_tolerance=6)
+    assert frames[0].tolist()[:3] == [True, True, False]
+    f, _ = figures(ranked(*[[((q + 1) % 10, 1.0)] for q in range(10)]), wide, "rank")
+    assert f["recall_at_1"] == 0.9  # off by one segment counts with tolerance 1 (but 9 -> 0 does not)
+
+
+def test_table_and_position_ground_truth():
+    qb, rb = segment_bounds(5, 50), segment_bounds(5, 50)
+    mapping = {q: [49 - q] for q in range(50)}  # the query drove the route backwards
+    T = ground_truth.by_table(mapping, qb, rb, 50)
+    assert np.array_equal(T, np.eye(5, dtype=bool)[::-1])
+    xy = np.stack([np.arange(50.0) * 10, np.zeros(50)], axis=1)
+    P = ground_truth.by_position(xy, xy, "pose", qb, rb, metres=15)
+    assert np.array_equal(P, np.eye(5, dtype=bool))
+    lat = np.stack([64 + np.arange(50) * 0.001, np.full(50, 12.0)], axis=1)  # ~111 m apart
+    G = ground_truth.by_position(lat, lat, "gps", qb, rb, metres=50)
+    assert np.array_equal(G, np.eye(5, dtype=bool))
+
+
+def test_baselines_find_a_shifted_copy():
+    rng = np.random.default_rng(0)
+    ref = np.cumsum(rng.normal(size=(120, 6)), axis=0)
+    query = ref + rng.normal(scale=0.3, size=ref.shape)
+    qb = rb = segment_bounds(12, 120)
+    truth = np.eye(12, dtype=bool)
+    for method in (baselines.nearest_neighbour, baselines.seqslam):
+        f, _ = figures(method(ref, query, qb, rb), truth, "rank")
+        assert f["recall_at_1"] >= 0.9, method.__name__
+
+
+def test_layout_names_only_topics_the_tool_writes(tmp_path, run_cli):
+    layout = json.loads(layout_path().read_text())
+    assert {"configById", "layout", "globalVariables", "userNodes", "playbackConfig"} <= set(layout)
+    named = set()
+    for config in layout["configById"].values():
+        text = json.dumps(config)
+        named |= {m.split(".")[0] for m in re.findall(r'"(/[A-Za-z0-9_/]+(?:\.[A-Za-z_.]+)?)"', text)}
+    named -= {"/move_base_simple/goal", "/clicked_point", "/initialpose"}  # the 3D panel's publish defaults
+    out = tmp_path / "demo"
+    r = run_cli("demo", "-o", out, "-q", "--jobs", "1")
+    assert r.code == 0, r.err
+    with open_recording(out / "report" / "report.mcap") as rec:
+        written = set(rec.topics())
+    assert named and named <= written, named - written
+    panels = {k.split("!")[0] for k in layout["configById"]}
+    assert {"Image", "Plot", "RosOut", "map"} <= panels
+    # The demo's run outputs, and metrics.json's documented keys.
+    for name in ("model.mcap", "matches.mcap", "reference.mcap", "query.mcap", "mcaplace-layout.json"):
+        assert (out / name).is_file()
+    report = out / "report"
+    for name in ("metrics.json", "per_query.parquet", "pr_curves.parquet", "scores.parquet", "pr_curves.png",
+                 "ground_truth.png", "score_matrix_40.png", "report.mcap"):
+        assert (report / name).is_file(), name
+    metrics = json.loads((report / "metrics.json").read_text())
+    assert {"ground_truth", "methods"} <= set(metrics)
+    keys = {"recall_at_100p", "auc", "recall_at_1", "recall_at_5", "recall_at_10", "best_f1", "no_match_fraction",
+            "sweep"}
+    for name in ("multi", "multi/threshold", "single:10", "single:40", "nn", "seqslam", "seqslam/threshold"):
+        assert keys <= set(metrics["methods"][name]), name
+    assert metrics["methods"]["multi/threshold"]["sweep"] == "threshold"
+    assert metrics["ground_truth"]["tolerance_frames"] == 2
+    table = pq.read_table(report / "per_query.parquet")
+    assert table.num_rows == 40 and "multi_correct" in table.column_names
+    assert (report / "pr_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with open_recording(report / "report.mcap") as rec:
+        ev = [json.loads(m.data) for _, _, m in rec.iter_messages(["/mcaplace/evaluation"])]
+    assert len(ev) == 300 and {e["outcome"] for e in ev} <= {"tp", "fp", "no_match", "no_truth"}
+    # Rerunning into the same folder is refused without --overwrite, and nothing is lost.
+    assert_bad_input(run_cli("demo", "-o", out), "exists", "--overwrite")
+    assert (report / "metrics.json").is_file()
+
+
+def test_run_from_image_folders_and_bad_ground_truth(tmp_path, run_cli):
+    out = tmp_path / "run"
+    r = run_cli("run", SAMPLE / "summer", SAMPLE / "winter", "-o", out, "--fps", "1", "--gps", SAMPLE / "gps.csv",
+                "--scales", "10,20", "--grid", "coarse", "--ground-truth", "position", "--metres", "600", "-q")
+    assert r.code == 0, r.err
+    assert "multi" in r.out and "R@100P" in r.out
+    metrics = json.loads((out / "report" / "metrics.json").read_text())
+    assert metrics["ground_truth"]["source"] == "position" and metrics["ground_truth"]["tolerance_metres"] == 600
+    bad = tmp_path / "gt.csv"
+    bad.write_text("query,reference\n1,x\n")
+    assert_bad_input(run_cli("evaluate", out / "matches.mcap", "-o", tmp_path / "rep", "--ground-truth", bad),
+                     "gt.csv", "line 2")
+    assert_bad_input(run_cli("evaluate", out / "model.mcap", "-o", tmp_path / "rep"), "model.mcap",
+                     "not an mcaplace matches file")
+    assert not (tmp_path / "rep").exists()

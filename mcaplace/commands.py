@@ -152,7 +152,31 @@ def _convert_options(args):
     return ConvertOptions(fps=args.fps, gps=args.gps, odometry=args.odometry, skip_bad=args.skip_bad)
 
 
+def _cmd_batch(args) -> int:
+    from mcaplace.stages import batch
+
+    rows = batch.main(args.manifest, args.output, batch.BatchOptions(
+        scheduler=args.scheduler, workers=args.workers, overwrite=args.overwrite, quiet=args.quiet))
+    print(batch.format_summary(rows))
+    print(f"wrote {args.output}/summary.parquet")
+    failed = [r for r in rows if r["status"] != "ok"]
+    if failed:
+        import sys
+        print(f"mcaplace: error: {len(failed)} of {len(rows)} queries failed (see the table and summary.parquet)",
+              file=sys.stderr)
+        return 2
+    return 0
+
+
 def register_more(sub, common) -> None:
+    p = sub.add_parser("batch", help="a manifest of routes and recordings as one Dask task graph")
+    p.add_argument("manifest", type=Path, help="TOML manifest: [defaults] and [[route]] entries")
+    p.add_argument("-o", "--output", type=Path, required=True, help="output folder (reused: finished work is kept)")
+    p.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
+    p.add_argument("--workers", type=int, help="worker processes of the local cluster (default: all cores)")
+    common(p)
+    p.set_defaults(func=_cmd_batch)
+
     p = sub.add_parser("evaluate", help="matches .mcap -> report folder (precision-recall, baselines, plots)")
     p.add_argument("matches", type=Path)
     p.add_argument("-o", "--output", type=Path, required=True, help="report folder")

@@ -85,18 +85,29 @@ def _init_worker(X: np.ndarray) -> None:
     _WORKER_X = X
 
 
-def _fit_one(args):
-    scale_index, S, bounds, segment, kw = args
-    return scale_index, segment, train_segment_svm(_WORKER_X, bounds, segment, scale_id=S, **kw)
+def fit_svm(X: np.ndarray, task):
+    """One SVM fit: a task of its own (in a process pool, or on a Dask cluster)."""
+    scale_index, S, bounds, segment, kw = task
+    return scale_index, segment, train_segment_svm(X, bounds, segment, scale_id=S, **kw)
 
 
-def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts: TrainOptions) -> list[SVMArray]:
+def _fit_one(task):
+    return fit_svm(_WORKER_X, task)
+
+
+def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts: TrainOptions,
+               mapper=None) -> list[SVMArray]:
+    """Train every SVM of every scale. `mapper(fn, X, tasks)`, when given, runs `fn(X, task)` for each task
+    elsewhere (e.g. as Dask tasks) and returns the results in order; else --jobs processes run them here."""
     Cs, gammas = GRIDS[opts.grid]
     kw = dict(n_negatives=opts.negatives, Cs=Cs, gammas=gammas, folds=opts.folds, seed=opts.seed,
               exclude_neighbours=opts.exclude_neighbours)
     tasks = [(si, S, b, i, kw) for si, (S, b) in enumerate(zip(scales, bounds)) for i in range(S)]
     results: dict[tuple[int, int], object] = {}
-    if opts.jobs == 1:
+    if mapper is not None:
+        for si, i, svm in mapper(fit_svm, X, tasks):
+            results[si, i] = svm
+    elif opts.jobs == 1:
         _init_worker(X)
         for task in progress(tasks, desc="train SVMs", unit="svm"):
             si, i, svm = _fit_one(task)
@@ -109,7 +120,8 @@ def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts:
     return [SVMArray.stack(b, [results[si, i] for i in range(S)]) for si, (S, b) in enumerate(zip(scales, bounds))]
 
 
-def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOptions | None = None) -> PlaceModel:
+def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOptions | None = None,
+         mapper=None) -> PlaceModel:
     opts = opts or TrainOptions()
     reference, output = Path(reference), Path(output)
     if opts.grid not in GRIDS:
@@ -137,7 +149,7 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
     X = features.transform(traverse.descriptors)
     logger.info("%s: %d frames, %d features (%s), scales %s by %s", reference.name, n, X.shape[1], conf["name"],
                 ",".join(map(str, scales)), opts.segment_by)
-    arrays = fit_arrays(X, scales, bounds, opts)
+    arrays = fit_arrays(X, scales, bounds, opts, mapper)
     params = {k: v for k, v in asdict(opts).items() if k not in ("overwrite", "jobs", "cache", "topic")}
     params.update(scales=scales, features=conf["name"])
     model = PlaceModel(conf, params, {"name": traverse.name, "content_hash": traverse.content_hash, "frames": n,

@@ -99,16 +99,25 @@ def truth_matrix(opts: EvaluateOptions, z: dict, qb: np.ndarray, rb: np.ndarray,
     return ground_truth.by_table(read_truth_table(table), qb, rb, n_ref, opts.tolerance, opts.segment_tolerance)
 
 
-def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateOptions | None = None) -> dict:
-    opts = opts or EvaluateOptions()
-    matches, out_dir = Path(matches), Path(out_dir)
-    check_output(out_dir, opts.overwrite)
-    z, meta = load_scores(matches)
+@dataclass
+class Evaluation:
+    report: dict                                   # what metrics.json holds
+    methods: dict[str, list]                       # method -> per query ranked [(segment, score)]
+    truths: dict[str, np.ndarray]                  # method -> (S_query, S_ref) truth at its segments
+    curves: dict[str, dict]                        # sweep -> method -> Curve
+    truth: np.ndarray                              # finest-segment truth
+    scales: list[int]
+    multi_answer: list[int | None]
+
+
+def evaluate_arrays(z: dict[str, np.ndarray], opts: EvaluateOptions, source: Path, meta: dict | None = None) -> Evaluation:
+    """Every method's figures from the arrays `match` writes (scores.npz)."""
+    meta = meta or {}
     M = sum(1 for k in z if k.endswith("_P"))
     n_ref = len(z["reference_times"])
     scales = [int(z[f"scale{s}_P"].shape[0]) for s in range(M)]
     qb_f, rb_f = z[f"scale{M - 1}_query_bounds"], z[f"scale{M - 1}_reference_bounds"]
-    truth = truth_matrix(opts, z, qb_f, rb_f, n_ref, matches)
+    truth = truth_matrix(opts, z, qb_f, rb_f, n_ref, source)
 
     methods: dict[str, list[list[tuple[int, float]]]] = {}
     truths: dict[str, np.ndarray] = {}
@@ -118,7 +127,7 @@ def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateO
     for s, S in enumerate(scales):
         qb, rb = z[f"scale{s}_query_bounds"], z[f"scale{s}_reference_bounds"]
         methods[f"single:{S}"] = single_scale(z[f"scale{s}_P"])
-        truths[f"single:{S}"] = truth if s == M - 1 else truth_matrix(opts, z, qb, rb, n_ref, matches)
+        truths[f"single:{S}"] = truth if s == M - 1 else truth_matrix(opts, z, qb, rb, n_ref, source)
     if opts.baselines:
         methods["nn"] = baselines.nearest_neighbour(z["reference_features"], z["query_features"], qb_f, rb_f)
         methods["seqslam"] = baselines.seqslam(z["reference_features"], z["query_features"], qb_f, rb_f,
@@ -134,44 +143,56 @@ def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateO
     singles = [f"single:{S}" for S in scales]
     for sweep in ("rank", "threshold"):
         suffix = "" if sweep == "rank" else "/threshold"
-        best_single = max(results[f"{n}{suffix}"]["recall_at_100p"] for n in singles)
-        results[f"multi{suffix}"]["improvement_over_best_single"] = results[f"multi{suffix}"]["recall_at_100p"] - best_single
+        multi = results[f"multi{suffix}"]
+        multi["improvement_over_best_single"] = multi["recall_at_100p"] - max(
+            results[f"{n}{suffix}"]["recall_at_100p"] for n in singles)
+        multi["improvement_over_finest_single"] = multi["recall_at_100p"] - results[f"{singles[-1]}{suffix}"]["recall_at_100p"]
 
-    fine_sizes = np.diff(rb_f)
     metres = None
     if "reference_distances" in z:
         d = z["reference_distances"]
         metres = float(np.mean(d[rb_f[1:] - 1] - d[rb_f[:-1]]))
     gt_info = {"source": opts.ground_truth, "tolerance_frames": opts.tolerance,
                "segment_tolerance": opts.segment_tolerance, "level": "segment", "scales": scales,
-               "finest_segments": int(len(qb_f) - 1), "finest_segment_frames": float(fine_sizes.mean()),
+               "finest_segments": int(len(qb_f) - 1), "finest_segment_frames": float(np.diff(rb_f).mean()),
                "finest_segment_metres": metres, "queries_with_truth": int(truth.any(axis=1).sum())}
     if opts.ground_truth == "position":
         gt_info["tolerance_metres"] = opts.metres
-    report = {"ground_truth": gt_info, "methods": results, "matches": str(matches),
+    report = {"ground_truth": gt_info, "methods": results, "matches": str(source),
               "features": meta.get("features"), "segment_by": meta.get("segment_by"), "tool_version": __version__}
-
     multi_answer = [None if a < 0 else int(a) for a in z["multi_answer"]]
-    best_single_name = max(singles[-1:], key=lambda n: results[n]["recall_at_1"])
+    return Evaluation(report, methods, truths, curves, truth, scales, multi_answer)
+
+
+def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateOptions | None = None) -> dict:
+    opts = opts or EvaluateOptions()
+    matches, out_dir = Path(matches), Path(out_dir)
+    check_output(out_dir, opts.overwrite)
+    z, meta = load_scores(matches)
+    ev = evaluate_arrays(z, opts, matches, meta)
+    M = len(ev.scales)
+    qb_f = z[f"scale{M - 1}_query_bounds"]
+    finest = f"single:{ev.scales[-1]}"
     pictures = {
-        "pr_curves": plots.pr_curves(curves, f"{matches.stem}: {meta.get('features')} features, scales {scales}"),
+        "pr_curves": plots.pr_curves(ev.curves, f"{matches.stem}: {meta.get('features')} features, scales {ev.scales}"),
         "ground_truth": plots.ground_truth_plot(
-            {f"{best_single_name} (finest, single scale)": [lst[0][0] for lst in methods[best_single_name]],
-             "multi-scale": multi_answer}, truth, "answers along the route (finest segments)"),
+            {f"{finest} (finest, single scale)": [lst[0][0] for lst in ev.methods[finest]],
+             "multi-scale": ev.multi_answer}, ev.truth, "answers along the route (finest segments)"),
     }
-    for s, S in enumerate(scales):
+    for s, S in enumerate(ev.scales):
         pictures[f"score_matrix_{S}"] = plots.score_matrix(z[f"scale{s}_P"], S)
 
     with atomic_output(out_dir, opts.overwrite, directory=True) as tmp:
-        (tmp / "metrics.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
-        _tables(tmp, z, M, scales, methods, truths, curves, qb_f, multi_answer, truth)
+        (tmp / "metrics.json").write_text(json.dumps(ev.report, indent=2, sort_keys=True) + "\n")
+        _tables(tmp, z, ev, qb_f)
         for name, png in pictures.items():
             (tmp / f"{name}.png").write_bytes(png)
-        _report_mcap(tmp / "report.mcap", matches, pictures, qb_f, multi_answer, truth)
-    return report
+        _report_mcap(tmp / "report.mcap", matches, pictures, qb_f, ev.multi_answer, ev.truth)
+    return ev.report
 
 
-def _tables(folder: Path, z, M, scales, methods, truths, curves, qb_f, multi_answer, truth) -> None:
+def _tables(folder: Path, z, ev: Evaluation, qb_f) -> None:
+    methods, curves, scales, multi_answer, truth = ev.methods, ev.curves, ev.scales, ev.multi_answer, ev.truth
     nq = len(qb_f) - 1
     t = z["query_times"]
     cols = {"query_segment": np.arange(nq), "first_frame": qb_f[:-1], "last_frame": qb_f[1:] - 1,

@@ -105,6 +105,38 @@ def reference_frames(path: Path, model: PlaceModel) -> dict[int, np.ndarray]:
     return frames
 
 
+def score_arrays(model: PlaceModel, traverse, result: MatchResult) -> dict[str, np.ndarray]:
+    """What evaluation reads back (the attachment scores.npz): every scale's distributions and bounds,
+    the multi-scale answers and ranked hypotheses, frame times, distances, positions and features."""
+    arrays = {}
+    for s, (qb, P, F) in enumerate(zip(result.query_bounds, result.P, result.F)):
+        arrays[f"scale{s}_query_bounds"], arrays[f"scale{s}_P"], arrays[f"scale{s}_F"] = qb, P, F
+        arrays[f"scale{s}_reference_bounds"] = model.arrays[s].bounds
+    arrays["multi_answer"] = np.array([-1 if h.answer is None else h.answer for h in result.hypotheses], np.int64)
+    arrays["multi_score"] = np.array([h.score for h in result.hypotheses])
+    # Supported hypotheses ranked by summed score, padded with -1: the multi-scale rank sweep reads them.
+    depth = max([len(h.supported) for h in result.hypotheses] + [1])
+    ranked = np.full((len(result.hypotheses), depth), -1, np.int64)
+    ranked_score = np.zeros((len(result.hypotheses), depth))
+    for q, h in enumerate(result.hypotheses):
+        for j, (r, v) in enumerate(h.supported):
+            ranked[q, j], ranked_score[q, j] = r, v
+    arrays["multi_ranked"], arrays["multi_ranked_score"] = ranked, ranked_score
+    arrays["query_times"] = traverse.times
+    # Frame features of both traverses, so that evaluation can run the baselines on the same features.
+    arrays["query_features"] = result.features
+    arrays["reference_features"] = model.reference_features
+    if traverse.positions is not None and model.reference_positions is not None \
+            and traverse.position_kind == model.reference.get("position_kind"):
+        arrays["query_positions"], arrays["reference_positions"] = traverse.positions, model.reference_positions
+    if traverse.distances is not None:
+        arrays["query_distances"] = traverse.distances
+    arrays["reference_times"] = model.reference_times
+    if model.reference_distances is not None:
+        arrays["reference_distances"] = model.reference_distances
+    return arrays
+
+
 def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | os.PathLike,
          opts: MatchOptions | None = None) -> dict:
     opts = opts or MatchOptions()
@@ -166,32 +198,7 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
                   f"query {query.name}, {len(traverse.times)} frames"))
         out.write(LOG_TOPIC, t_end, fg.log(t_end, f"{n_coherent} of {len(result.hypotheses)} finest query segments "
                                                   f"matched coherently; {summary['no_coherent_match']} no coherent match"))
-        arrays = {}
-        for s, (qb, P, F) in enumerate(zip(result.query_bounds, result.P, result.F)):
-            arrays[f"scale{s}_query_bounds"], arrays[f"scale{s}_P"], arrays[f"scale{s}_F"] = qb, P, F
-            arrays[f"scale{s}_reference_bounds"] = model.arrays[s].bounds
-        arrays["multi_answer"] = np.array([-1 if h.answer is None else h.answer for h in result.hypotheses], np.int64)
-        arrays["multi_score"] = np.array([h.score for h in result.hypotheses])
-        # Supported hypotheses ranked by summed score, padded with -1: the multi-scale rank sweep reads them.
-        depth = max([len(h.supported) for h in result.hypotheses] + [1])
-        ranked = np.full((len(result.hypotheses), depth), -1, np.int64)
-        ranked_score = np.zeros((len(result.hypotheses), depth))
-        for q, h in enumerate(result.hypotheses):
-            for j, (r, v) in enumerate(h.supported):
-                ranked[q, j], ranked_score[q, j] = r, v
-        arrays["multi_ranked"], arrays["multi_ranked_score"] = ranked, ranked_score
-        arrays["query_times"] = traverse.times
-        # Frame features of both traverses, so that evaluation can run the baselines on the same features.
-        arrays["query_features"] = result.features
-        arrays["reference_features"] = model.reference_features
-        if traverse.positions is not None and model.reference_positions is not None \
-                and traverse.position_kind == model.reference.get("position_kind"):
-            arrays["query_positions"], arrays["reference_positions"] = traverse.positions, model.reference_positions
-        if traverse.distances is not None:
-            arrays["query_distances"] = traverse.distances
-        arrays["reference_times"] = model.reference_times
-        if model.reference_distances is not None:
-            arrays["reference_distances"] = model.reference_distances
+        arrays = score_arrays(model, traverse, result)
         out.attach("scores.npz", "application/x-npz", npz_bytes(arrays))
         out.add_metadata("mcaplace.match", {**{k: str(v) for k, v in summary.items()},
                                             "features": model.conf["name"], "segment_by": model.params["segment_by"],

@@ -1,0 +1,160 @@
+"""`mcaplace batch`: a manifest on a real LocalCluster and on separate scheduler/worker processes."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from conftest import SAMPLE, assert_bad_input
+from mcaplace.stages.batch import load_manifest
+
+MANIFEST = """
+[defaults]
+features = "pca"
+scales = [10, 20]
+fps = 1
+grid = "coarse"
+gps = "data/gps.csv"
+tolerance = 2
+
+[[route]]
+name = "summer-winter"
+reference = "data/summer"
+queries = ["data/winter", "data/broken.mcap"]
+
+[[route]]
+name = "winter-summer"
+reference = "data/winter"
+queries = ["data/summer*"]
+scales = [10, 20]
+"""
+
+
+@pytest.fixture
+def workspace(tmp_path):
+    data = tmp_path / "data"
+    shutil.copytree(SAMPLE, data)
+    (data / "broken.mcap").write_bytes(b"\x89MCAP0\r\n" + os.urandom(300))  # a recording cut to pieces
+    (tmp_path / "m.toml").write_text(MANIFEST)
+    return tmp_path
+
+
+def _outputs(out: Path) -> dict[str, float]:
+    return {str(p): p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file() and p.name != "summary.parquet"}
+
+
+def _check(out: Path, r):
+    table = pq.read_table(out / "summary.parquet").to_pylist()
+    assert len(table) == 3
+    by_query = {(row["route"], Path(row["query"]).name): row for row in table}
+    ok = by_query[("summer-winter", "winter")]
+    assert ok["status"] == "ok" and ok["error"] == "" and ok["auc"] is not None
+    assert ok["multi_recall_at_100p"] is not None and ok["best_single_recall_at_100p"] is not None
+    broken = by_query[("summer-winter", "broken.mcap")]
+    assert broken["status"] == "failed" and "broken.mcap" in broken["error"]
+    assert by_query[("winter-summer", "summer")]["status"] == "ok"
+    for route in ("summer-winter", "winter-summer"):
+        assert len(list((out / route).glob("model-*.mcap"))) == 1
+    assert len(list((out / "summer-winter" / "matches").glob("*.mcap"))) == 1
+    assert "1 of 3 queries failed" in r.err and r.code == 2
+
+
+def test_local_cluster_with_a_broken_query_then_rerun(workspace, run_cli):
+    out = workspace / "out"
+    r = run_cli("batch", workspace / "m.toml", "-o", out, "--workers", "2", "-q")
+    _check(out, r)
+    before = _outputs(out)
+    r = run_cli("batch", workspace / "m.toml", "-o", out, "--workers", "2", "-q")
+    _check(out, r)
+    assert _outputs(out) == before  # nothing recomputed
+    # A changed option redoes what depends on it, and only that.
+    (workspace / "m.toml").write_text(MANIFEST.replace("tolerance = 2", "tolerance = 1"))
+    run_cli("batch", workspace / "m.toml", "-o", out, "--workers", "2", "-q")
+    after = _outputs(out)
+    models = [p for p in before if "model-" in p]
+    assert all(after[p] == before[p] for p in models)
+    assert len([p for p in after if "/reports/" in p and p.endswith("metrics.json")]) == 4
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_separate_scheduler_and_workers(workspace, run_cli):
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
+    env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
+    sched = subprocess.Popen([*dask, "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nworkers", "2",
+                               "--nthreads", "1", "--no-dashboard"], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, env=env, cwd=workspace)
+    try:
+        from distributed import Client
+        deadline = time.time() + 60
+        while time.time() < deadline:
+            try:
+                with Client(address, timeout="5s") as c:
+                    if len(c.scheduler_info()["workers"]) >= 2:
+                        break
+            except OSError:
+                pass
+            time.sleep(0.5)
+        out = workspace / "out"
+        r = run_cli("batch", workspace / "m.toml", "-o", out, "--scheduler", address, "-q")
+        _check(out, r)
+    finally:
+        for p in (worker, sched):
+            p.terminate()
+        for p in (worker, sched):
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def test_manifest_errors_name_the_line(tmp_path, run_cli):
+    m = tmp_path / "m.toml"
+    cases = [
+        ('[defaults]\nscales = "big"\n[[route]]\nname="a"\nreference="x"\nqueries=["y"]\n', "line 2", "scales"),
+        ('[defaults]\nfeatures = "pca"\ncolour = 3\n[[route]]\nname="a"\nreference="x"\nqueries=["y"]\n',
+         "line 3", "unknown option 'colour'"),
+        ('[[route]]\nname = "../escape"\nreference = "x"\nqueries = ["y"]\n', "line 2", "route name"),
+        ('[[route]]\nname = "a"\nqueries = ["y"]\n', "line 1", "no 'reference'"),
+        ("[[route]\nname = 1\n", "m.toml", "not valid TOML"),
+    ]
+    for text, *words in cases:
+        m.write_text(text)
+        assert_bad_input(run_cli("batch", m, "-o", tmp_path / "out"), "m.toml", *words)
+    assert not (tmp_path / "out").exists()
+
+
+def test_paths_stay_inside_the_output_folder(tmp_path):
+    from mcaplace.stages.batch import inside, plan
+    from mcaplace.errors import McaplaceError
+
+    (tmp_path / "m.toml").write_text('[[route]]\nname = "r"\nreference = "/abs/ref"\nqueries = ["../../q/../x.mcap"]\n')
+    routes = load_manifest(tmp_path / "m.toml")
+    out = tmp_path / "out"
+    out.mkdir()
+    for t in plan(routes, out):
+        for a in t["args"]:
+            if isinstance(a, str) and a.startswith(str(tmp_path)) and ("/out/" in a):
+                assert Path(a).resolve().is_relative_to(out.resolve())
+    link = out / "link"
+    link.symlink_to(tmp_path)
+    with pytest.raises(McaplaceError, match="outside the output folder"):
+        inside(out, link / "x.mcap")
+    with pytest.raises(McaplaceError, match="outside the output folder"):
+        inside(out, out / ".." / "x.mcap")

@@ -1,0 +1,229 @@
+"""Hostile and broken inputs never crash or hang; crashes and Ctrl-C lose nothing."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from conftest import SAMPLE
+from mcaplace.cli import main as cli_main
+
+FUZZ = settings(max_examples=25, deadline=10_000, suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                                                       HealthCheck.too_slow])
+
+
+def run(capsys, *args):
+    capsys.readouterr()
+    code = cli_main([str(a) for a in args])
+    err = capsys.readouterr().err
+    assert code in (0, 2), (code, err)
+    assert "Traceback" not in err and "internal error" not in err, err
+    if code == 2:
+        assert len([x for x in err.splitlines() if x.startswith("mcaplace: error:")]) == 1, err
+    return code
+
+
+class Blob:
+    """Bytes with a short repr (hypothesis prints the arguments of a failing example)."""
+
+    def __init__(self, data: bytes):
+        self.data = data
+
+    def __repr__(self):
+        return f"<{len(self.data)} bytes>"
+
+
+def fresh(folder: Path) -> None:
+    """Each example starts without the outputs of the one before."""
+    for p in folder.iterdir():
+        if p.is_file() and (p.name.startswith(".") or p.name.startswith(("out", "m.", "o."))):
+            p.unlink()
+
+
+@pytest.fixture(scope="module")
+def small_recording(tmp_path_factory) -> Blob:
+    out = tmp_path_factory.mktemp("small") / "s.mcap"
+    assert cli_main(["convert", str(SAMPLE / "summer"), "-o", str(out), "--fps", "2", "--max-frames", "40",
+                     "--gps", str(SAMPLE / "gps.csv"), "-q"]) == 0
+    return Blob(out.read_bytes())
+
+
+@pytest.fixture(scope="module")
+def small_model(tmp_path_factory, small_recording) -> Path:
+    d = tmp_path_factory.mktemp("model")
+    rec = d / "r.mcap"
+    rec.write_bytes(small_recording.data)
+    model = d / "m.mcap"
+    assert cli_main(["train", str(rec), "-o", str(model), "--scales", "10", "--grid", "coarse",
+                     "--negatives", "3", "-q"]) == 0
+    return model
+
+
+def _mutations():
+    return st.one_of(
+        st.tuples(st.just("truncate"), st.floats(0, 1)),
+        st.tuples(st.just("flip"), st.lists(st.tuples(st.floats(0, 1), st.integers(0, 7)), min_size=1, max_size=8)),
+        st.tuples(st.just("random"), st.binary(min_size=0, max_size=2000)),
+    )
+
+
+def mutate(data: bytes, how) -> bytes:
+    kind, arg = how
+    if kind == "truncate":
+        return data[: int(len(data) * arg)]
+    if kind == "random":
+        return b"\x89MCAP0\r\n" + arg if arg[:1] == b"\x00" else arg
+    buf = bytearray(data)
+    for where, bit in arg:
+        i = min(int(where * len(buf)), len(buf) - 1)
+        buf[i] ^= 1 << bit
+    return bytes(buf)
+
+
+@FUZZ
+@given(how=_mutations())
+def test_damaged_recordings(tmp_path, capsys, small_recording, how):
+    fresh(tmp_path)
+    src = tmp_path / "in.mcap"
+    src.write_bytes(mutate(small_recording.data, how))
+    run(capsys, "info", src)
+    out = tmp_path / "out.mcap"
+    if run(capsys, "convert", src, "-o", out, "--overwrite") == 2:
+        assert not out.exists()
+    out2 = tmp_path / "m.mcap"
+    if run(capsys, "train", src, "-o", out2, "--scales", "10", "--negatives", "3", "--grid", "coarse",
+           "--overwrite", "--no-cache") == 2:
+        assert not out2.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")], "temporary files left behind"
+
+
+@FUZZ
+@given(how=_mutations())
+def test_damaged_models_are_refused_or_work(tmp_path, capsys, small_model, small_recording, how):
+    fresh(tmp_path)
+    model = tmp_path / "model.mcap"
+    model.write_bytes(mutate(small_model.read_bytes(), how))
+    query = tmp_path / "q.mcap"
+    query.write_bytes(small_recording.data)
+    out = tmp_path / "o.mcap"
+    if run(capsys, "match", model, query, "-o", out, "--overwrite", "--no-cache") == 2:
+        assert not out.exists()
+
+
+@FUZZ
+@given(images=st.lists(st.binary(max_size=400), min_size=1, max_size=5), skip=st.booleans())
+def test_broken_images(tmp_path, capsys, images, skip):
+    fresh(tmp_path)
+    folder = tmp_path / "imgs"
+    folder.mkdir(exist_ok=True)
+    for p in folder.iterdir():
+        p.unlink()
+    good = (SAMPLE / "summer" / "0000.png").read_bytes()
+    (folder / "0.png").write_bytes(good)
+    for i, data in enumerate(images, start=1):
+        (folder / f"{i}.png").write_bytes(data[:2] + good[2:] if data[:1] == b"\x00" else data)
+    out = tmp_path / "o.mcap"
+    args = ["convert", folder, "-o", out, "--overwrite"] + (["--skip-bad"] if skip else [])
+    if run(capsys, *args) == 2:
+        assert not out.exists()
+
+
+@FUZZ
+@given(text=st.text(alphabet="0123456789.,-\ntimeframexylatlong_ns", max_size=300))
+def test_random_csv_tables(tmp_path, capsys, text):
+    fresh(tmp_path)
+    csv_path = tmp_path / "t.csv"
+    csv_path.write_text(text)
+    out = tmp_path / "o.mcap"
+    for flag in ("--gps", "--odometry", "--timestamps"):
+        if run(capsys, "convert", SAMPLE / "summer", "-o", out, flag, csv_path, "--max-frames", "5",
+               "--overwrite", "-q") == 2:
+            assert not out.exists()
+
+
+@FUZZ
+@given(data=st.binary(max_size=3000))
+def test_random_videos(tmp_path, capsys, data):
+    fresh(tmp_path)
+    video = tmp_path / "v.mp4"
+    video.write_bytes(data)
+    out = tmp_path / "o.mcap"
+    if run(capsys, "convert", video, "-o", out, "--overwrite") == 2:
+        assert not out.exists()
+
+
+# -- crashes and interrupts -------------------------------------------------------------------------------
+def _big_folder(tmp_path: Path, n: int = 30000) -> Path:
+    folder = tmp_path / "big"
+    folder.mkdir()
+    frames = sorted((SAMPLE / "summer").glob("*.png"))
+    for i in range(n):
+        os.link(frames[i % len(frames)], folder / f"{i:05d}.png")
+    return folder
+
+
+def _kill_midway(cmd: list[str], dest: Path, sig=signal.SIGKILL, after: float = 1.0, cwd=None):
+    """Start `cmd`, wait until it has started writing (a temporary file beside `dest`), then signal it."""
+    proc = subprocess.Popen([sys.executable, "-m", "mcaplace", *map(str, cmd)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=cwd)
+    deadline = time.time() + 60
+    while time.time() < deadline and proc.poll() is None:
+        if any(p.name.startswith(f".{dest.name}.") for p in dest.parent.iterdir()):
+            break
+        time.sleep(0.02)
+    time.sleep(after)
+    assert proc.poll() is None, "finished before it could be interrupted"
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=60)
+    return proc.returncode, err
+
+
+@pytest.mark.parametrize("stage", ["convert", "train", "match"])
+def test_sigkill_loses_nothing(tmp_path, stage, sample_summer, sample_winter):
+    old = b"an older output that must survive"
+    dest = tmp_path / f"{stage}.mcap"
+    dest.write_bytes(old)
+    if stage == "convert":
+        cmd = ["convert", _big_folder(tmp_path), "-o", dest, "--overwrite", "--fps", "5"]
+        after = 0.1
+    elif stage == "train":
+        cmd = ["train", sample_summer, "-o", dest, "--overwrite", "--scales", "10,20,40", "--no-cache"]
+        after = 0.0
+    else:
+        model = tmp_path / "model.mcap"
+        assert cli_main(["train", str(sample_summer), "-o", str(model), "--scales", "10,20", "--grid", "coarse",
+                         "-q"]) == 0
+        cmd = ["match", model, sample_winter, "-o", dest, "--overwrite", "--reference", sample_summer, "--no-cache"]
+        after = 0.0
+    if stage != "convert":
+        # train and match write their output only at the end: kill them while they work instead.
+        proc = subprocess.Popen([sys.executable, "-m", "mcaplace", *map(str, cmd)], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        time.sleep(2.0 if stage == "train" else 1.5)
+        proc.kill()
+        proc.wait()
+    else:
+        code, _ = _kill_midway(cmd, dest, after=after)
+        assert code == -signal.SIGKILL
+    assert dest.read_bytes() == old  # the older output is intact, never a partial file
+    rerun = subprocess.run([sys.executable, "-m", "mcaplace", *map(str, cmd), "-q"], capture_output=True, text=True)
+    assert rerun.returncode == 0, rerun.stderr
+    assert dest.read_bytes()[:8] == b"\x89MCAP0\r\n"
+
+
+def test_ctrl_c_stops_cleanly(tmp_path):
+    dest = tmp_path / "o.mcap"
+    code, err = _kill_midway(["convert", _big_folder(tmp_path), "-o", dest, "--fps", "5"], dest,
+                             sig=signal.SIGINT, after=0.1)
+    assert code == 130 and "interrupted" in err and "Traceback" not in err
+    assert not dest.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".o.mcap")]

@@ -199,7 +199,6 @@ def bench_svm(tmp: Path, quick: bool) -> None:
 
     from mcaplace.stages import train
     from mcaplace.io.modelfile import read_model
-    from mcaplace.matching import match_traverse
 
     model_path = tmp / "model.mcap"
     jobs = os.cpu_count() or 1
@@ -209,7 +208,7 @@ def bench_svm(tmp: Path, quick: bool) -> None:
     wall = time.perf_counter() - t
     report(f"train {len(X)} frames, PCA, scales {scales}, --jobs {jobs}", f"{wall:.0f} s wall")
     model = read_model(model_path)
-    match_traverse(model, tr.descriptors[:50], tr.times[:50], None)  # warm
+    model.arrays[-1].decision(model.features.transform(tr.descriptors[:50]))  # warm
     t = time.perf_counter()
     Q = model.features.transform(tr.descriptors)
     for a in model.arrays:

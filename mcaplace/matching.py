@@ -22,28 +22,44 @@ class MatchResult:
     features: np.ndarray                  # (n_query_frames, k) the query's scaled features
 
 
-def match_traverse(model: PlaceModel, descriptors: np.ndarray, times: np.ndarray,
-                   distances: np.ndarray | None, chunk: int = 4096, firing: str | None = None) -> MatchResult:
+def _descriptor_chunks(descriptors, chunk: int):
+    """Descriptor arrays chunk by chunk, from one array or from (times, descriptors) chunks."""
+    if isinstance(descriptors, np.ndarray):
+        for start in range(0, len(descriptors), chunk):
+            yield descriptors[start:start + chunk]
+    else:
+        for item in descriptors:
+            yield item[1] if isinstance(item, tuple) else item
+
+
+def match_traverse(model: PlaceModel, descriptors, times: np.ndarray, distances: np.ndarray | None,
+                   chunk: int = 4096, firing: str | None = None) -> MatchResult:
     """Segment the query as the reference was cut, score every SVM of every scale, verify across scales.
 
-    Decision values are computed `chunk` query frames at a time and reduced per segment, so memory does
-    not grow with the query's length beyond its features.
+    `descriptors` is the query's (N, D) array or an iterable of its chunks in frame order (as
+    `stages.features.descriptor_chunks` gives them): decision values are reduced per segment chunk by chunk,
+    so memory does not grow with the query's length beyond its scaled features.
     """
-    Q = model.features.transform(descriptors)
     segment_by = model.params["segment_by"]
-    n = len(Q)
+    n = len(times)
     query_bounds = [segment_bounds(S, n, segment_by, times, distances) for S in model.scales]
-    F, P = [], []
-    for array, qb in zip(model.arrays, query_bounds):
-        sums = np.zeros((len(qb) - 1, array.n_segments))
-        seg = segment_of_frames(qb, n)
-        for start in range(0, n, chunk):
-            d = array.decision(Q[start:start + chunk])
-            np.add.at(sums, seg[start:start + chunk], d)
-        f = firing_scores(sums / np.diff(qb)[:, None], array, firing or model.params.get("firing", "logistic"))
-        F.append(f)
-        P.append(recognition_distribution(f))
+    segs = [segment_of_frames(qb, n) for qb in query_bounds]
+    sums = [np.zeros((len(qb) - 1, a.n_segments)) for qb, a in zip(query_bounds, model.arrays)]
+    features, done = [], 0
+    for block in _descriptor_chunks(descriptors, chunk):
+        if done + len(block) > n:
+            raise ValueError(f"more descriptors than the {n} frame times")
+        Q = model.features.transform(block)
+        features.append(Q)
+        for s, array in enumerate(model.arrays):
+            np.add.at(sums[s], segs[s][done:done + len(Q)], array.decision(Q))
+        done += len(Q)
+    if done != n:
+        raise ValueError(f"{done} descriptors for {n} frame times")
+    method = firing or model.params.get("firing", "logistic")
+    F = [firing_scores(total / np.diff(qb)[:, None], array, method)
+         for total, qb, array in zip(sums, query_bounds, model.arrays)]
+    P = [recognition_distribution(f) for f in F]
     hypotheses = verify(P, [a.bounds for a in model.arrays], query_bounds)
-    return MatchResult(query_bounds, P, F, hypotheses, segment_of_frames(query_bounds[-1], n), Q)
-
-
+    Q = np.concatenate(features) if features else np.empty((0, model.features.n_features), np.float32)
+    return MatchResult(query_bounds, P, F, hypotheses, segs[-1], Q)

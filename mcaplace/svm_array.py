@@ -14,6 +14,8 @@ import numpy as np
 from sklearn.model_selection import StratifiedKFold
 from sklearn.svm import _libsvm  # libsvm itself, as SVC calls it, without SVC's per-call validation
 
+from mcaplace.determinism import one_blas_thread
+
 SHRINKING = 1
 
 GRIDS = {
@@ -165,6 +167,7 @@ class TrainedSVM:
     n_train: int = 0
 
 
+@one_blas_thread
 def train_segment_svm(X: np.ndarray, bounds: np.ndarray, segment: int, n_negatives: int | None, Cs, gammas,
                       folds: int, seed: int, scale_id: int, exclude_neighbours: bool = True,
                       tol: float = 1e-3) -> TrainedSVM:
@@ -215,6 +218,7 @@ class SVMArray:
                    np.array([s.cv_accuracy for s in svms]), np.array([s.platt_a for s in svms]),
                    np.array([s.platt_b for s in svms]))
 
+    @one_blas_thread
     def decision(self, Q: np.ndarray) -> np.ndarray:
         """(n_query, S) decision values of every SVM for every query frame.
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mcaplace.determinism import one_blas_thread
+
 from mcaplace.features.gist import gist
 from mcaplace.features.pca import PCA
 from mcaplace.features.preprocess import Preprocess
@@ -37,6 +39,7 @@ class FeatureModel:
             raise ValueError(f"scaling must be one of {SCALINGS}, got {conf.get('scaling')!r}")
         self.conf, self.seed = conf, seed
 
+    @one_blas_thread
     def fit(self, descriptors: np.ndarray) -> "FeatureModel":
         self.pca = PCA(self.conf["pca"]["n_components"], seed=self.seed).fit(descriptors)
         z = self.pca.transform(descriptors).astype(np.float64)
@@ -55,6 +58,7 @@ class FeatureModel:
     def n_features(self) -> int:
         return int(self.pca.components_.shape[0])
 
+    @one_blas_thread
     def transform(self, descriptors: np.ndarray) -> np.ndarray:
         z = self.pca.transform(descriptors).astype(np.float64)
         return ((z - self.center_) / self.width_).astype(np.float32)

@@ -107,7 +107,8 @@ class Recording:
 
     # -- linear reading (no index) ---------------------------------------------------------------------
     def _linear_records(self) -> Iterator:
-        """Every record from the start, stopping at the first damage with a warning (once)."""
+        """Every record from the start, stopping at the first damage with a warning (once). Schemas and
+        channels are learnt on the way."""
         self._file.seek(0)
         reader = StreamReader(self._file, record_size_limit=self._limit)
         messages = 0
@@ -115,6 +116,10 @@ class Recording:
             for record in reader.records:
                 if isinstance(record, Message):
                     messages += 1
+                elif isinstance(record, Schema):
+                    self._schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    self._channels[record.id] = record
                 yield record
         except Exception as exc:  # noqa: BLE001 - damaged bytes: keep what was read
             position = self._file.tell()
@@ -129,11 +134,7 @@ class Recording:
         counts: dict[int, int] = {}
         attachments, metadata = [], []
         for record in self._linear_records():
-            if isinstance(record, Schema):
-                self._schemas[record.id] = record
-            elif isinstance(record, Channel):
-                self._channels[record.id] = record
-            elif isinstance(record, Message):
+            if isinstance(record, Message):
                 counts[record.channel_id] = counts.get(record.channel_id, 0) + 1
             elif isinstance(record, Attachment):
                 attachments.append(record)
@@ -197,11 +198,7 @@ class Recording:
         heap: list = []
         order = 0
         for record in self._linear_records():
-            if isinstance(record, Schema):
-                self._schemas[record.id] = record
-            elif isinstance(record, Channel):
-                self._channels[record.id] = record
-            elif isinstance(record, Message):
+            if isinstance(record, Message):
                 channel = self._channels.get(record.channel_id)
                 if channel is None or (wanted is not None and channel.topic not in wanted):
                     continue

@@ -200,6 +200,14 @@ def _guard(fn):
     return run
 
 
+def _finished(out: Path) -> bool:
+    """True when `out` is there from an earlier run (outputs are atomic: there means complete)."""
+    if out.exists():
+        return True
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return False
+
+
 @_guard
 def task_convert(started, source: str, out: str, options: dict) -> dict:
     from mcaplace.stages import convert
@@ -207,9 +215,8 @@ def task_convert(started, source: str, out: str, options: dict) -> dict:
     source, out = Path(source), Path(out)
     if source.is_file() and convert.source_kind(source) == "mcap" and not options.get("every", 1) > 1:
         return _ok(source, started, skipped=True)
-    if out.exists():
+    if _finished(out):
         return _ok(out, started, skipped=True)
-    out.parent.mkdir(parents=True, exist_ok=True)
     convert.main(source, out, convert.ConvertOptions(
         topic=options.get("topic"), fps=options.get("fps"), every=options.get("every", 1),
         max_frames=options.get("max_frames"), name=source.stem,
@@ -238,9 +245,8 @@ def task_train(started, reference: dict, out: str, options: dict, distribute: bo
     from mcaplace.stages import train
 
     out = Path(out)
-    if out.exists():
+    if _finished(out):
         return _ok(out, started, skipped=True)
-    out.parent.mkdir(parents=True, exist_ok=True)
     mapper = _dask_mapper() if distribute else None
     train.main(reference["path"], out, train_options(options), mapper=mapper)
     return _ok(out, started)
@@ -269,9 +275,8 @@ def task_match(started, model: dict, query: dict, reference: dict, out: str) -> 
     from mcaplace.stages import match
 
     out = Path(out)
-    if out.exists():
+    if _finished(out):
         return _ok(out, started, skipped=True)
-    out.parent.mkdir(parents=True, exist_ok=True)
     match.main(model["path"], query["path"], out, match.MatchOptions(reference=Path(reference["path"]), overwrite=True))
     return _ok(out, started)
 
@@ -281,15 +286,12 @@ def task_evaluate(started, matches: dict, out: str, options: dict) -> dict:
     from mcaplace.stages import evaluate
 
     out = Path(out)
-    if not (out / "metrics.json").exists():
-        out.parent.mkdir(parents=True, exist_ok=True)
+    skipped = _finished(out)
+    if not skipped:
         evaluate.main(matches["path"], out, evaluate.EvaluateOptions(
             ground_truth=options.get("ground_truth", "index"), tolerance=options.get("tolerance", 0),
             segment_tolerance=options.get("segment_tolerance", 0), metres=float(options.get("metres", 250.0)),
             seq_length=options.get("seq_length", 10), baselines=options.get("baselines", True), overwrite=True))
-        skipped = False
-    else:
-        skipped = True
     metrics = json.loads((out / "metrics.json").read_text())
     return _ok(out, started, skipped=skipped, metrics=metrics["methods"])
 
@@ -388,14 +390,13 @@ def main(manifest: str | os.PathLike, out_dir: str | os.PathLike, opts: BatchOpt
         raise McaplaceError(out_dir, "output exists and is not a folder")
     out_dir.mkdir(parents=True, exist_ok=True)
     tasks = plan(routes, out_dir)
-    if opts.overwrite:
+    if opts.overwrite:  # recompute everything: remove the outputs this manifest names (all inside out_dir)
         import shutil
         for t in tasks:
             target = Path(t["args"][1] if t["fn"] == "convert" else t["args"][0])
             if target.is_dir():
                 shutil.rmtree(target)
-            elif target.is_file() and t["fn"] != "convert" or (t["fn"] == "convert" and target.is_file()
-                                                                  and str(target).startswith(str(out_dir.resolve()))):
+            elif target.is_file():
                 target.unlink()
     client, cluster = _client(opts)
     started = time.perf_counter()

@@ -1,19 +1,22 @@
 """Per-frame descriptors of a recording, computed in chunks and cached beside it.
 
-Cache: `<recording>.<descriptor key>.features.arrow` (Arrow IPC) beside the recording, or under
-$MCAPLACE_CACHE (default ~/.cache/mcaplace) where that folder is not writable. The descriptor key hashes
-the preprocessing and descriptor configuration; the file records the recording's content hash and is
-recomputed when either changes. Training several scale ladders on one recording describes it once.
+Cache: `<recording>.<descriptor key>.features.arrow` (Arrow IPC, one record batch per chunk) beside the
+recording, or under $MCAPLACE_CACHE (default ~/.cache/mcaplace) where that folder is not writable. The
+descriptor key hashes the preprocessing and descriptor configuration; the file records the recording's
+content hash and is recomputed when either changes. Training several scale ladders on one recording
+describes it once. Raw-pixel descriptors are stored as their uint8 pixels (exactly, a quarter the size).
+Descriptors are produced chunk by chunk, so that matching a long recording needs memory for one chunk.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
-import json
 import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import pyarrow as pa
@@ -28,8 +31,8 @@ CHUNK = 256  # frames described at once: bounds the memory of decoded images
 
 
 @dataclass
-class Traverse:
-    """One recording as the algorithms see it: frame times, distance travelled, descriptors."""
+class TraverseInfo:
+    """One recording as the algorithms see it, without its descriptors."""
 
     path: Path
     name: str
@@ -38,8 +41,12 @@ class Traverse:
     distances: np.ndarray | None     # (N,) metres from the first frame, None when the recording has none
     positions: np.ndarray | None     # (N, 2) lat/lon or (N, 3) x/y/z at each frame, None when none
     position_kind: str | None        # "gps" or "pose"
-    descriptors: np.ndarray          # (N, D) float32, before PCA
     image_topic: str
+
+
+@dataclass
+class Traverse(TraverseInfo):
+    descriptors: np.ndarray | None = None   # (N, D) float32, before PCA
 
 
 def content_hash(path: Path) -> str:
@@ -50,90 +57,141 @@ def content_hash(path: Path) -> str:
     return h.hexdigest()
 
 
+def open_traverse(path: str | os.PathLike, topic: str | None = None) -> TraverseInfo:
+    """Frame times, distances and positions of a recording (no image is decoded)."""
+    path = Path(path)
+    with open_recording(path) as rec:
+        topic = rec.image_topic(topic)
+        name = rec.metadata().get("mcaplace.recording", {}).get("name") or path.stem
+        times = rec.message_times(topic)
+        if len(times) == 0:
+            raise McaplaceError(path, f"no frames on {topic}")
+        found, where = rec.distances(times), rec.positions(times)
+    return TraverseInfo(path, name, content_hash(path), times, None if found is None else found[0],
+                        None if where is None else where[0], None if where is None else where[1], topic)
+
+
 def _cache_paths(path: Path, key: str, digest: str) -> list[Path]:
     beside = path.with_name(f"{path.name}.{key}.features.arrow")
     home = Path(os.environ.get("MCAPLACE_CACHE", Path.home() / ".cache" / "mcaplace"))
     return [beside, home / f"{digest}.{key}.features.arrow"]
 
 
-def _read_cache(candidates: list[Path], digest: str, key: str):
+def _stored(conf: dict) -> tuple[pa.DataType, float]:
+    """How descriptors are stored: raw pixels as uint8 (value * 255, exact), others as float32."""
+    return (pa.uint8(), 255.0) if conf["descriptor"] == "raw" else (pa.float32(), 1.0)
+
+
+def _read_cache(candidates: list[Path], digest: str, key: str, conf: dict) -> Iterator | None:
     for cache in candidates:
         if not cache.is_file():
             continue
         try:
-            with pa.memory_map(str(cache)) as source:
-                table = pa.ipc.open_file(source).read_all()
-            meta = table.schema.metadata or {}
+            source = pa.memory_map(str(cache))
+            reader = pa.ipc.open_file(source)
+            meta = reader.schema.metadata or {}
             if meta.get(b"recording_hash", b"").decode() != digest or meta.get(b"descriptor_key", b"").decode() != key:
                 continue
-            times = table.column("log_time").to_numpy()
-            flat = table.column("descriptor").combine_chunks()
-            dim = flat.type.list_size
-            desc = flat.flatten().to_numpy().reshape(-1, dim).astype(np.float32)
-            return times, desc
-        except (pa.ArrowException, OSError, KeyError, ValueError):
+        except (pa.ArrowException, OSError):
             logger.warning("%s: unreadable feature cache, recomputing", cache)
+            continue
+        return _cache_batches(reader, cache, _stored(conf)[1])
     return None
 
 
-def _write_cache(candidates: list[Path], digest: str, key: str, conf: dict, times, desc) -> None:
-    dim = desc.shape[1]
-    table = pa.table({"log_time": pa.array(times, pa.int64()),
-                      "descriptor": pa.FixedSizeListArray.from_arrays(pa.array(desc.reshape(-1), pa.float32()), dim)})
-    table = table.replace_schema_metadata({"recording_hash": digest, "descriptor_key": key,
-                                           "conf": json.dumps(conf, sort_keys=True)})
+def _cache_batches(reader, cache: Path, scale: float):
+    for i in range(reader.num_record_batches):
+        try:
+            batch = reader.get_batch(i)
+            times = batch.column(0).to_numpy()
+            flat = batch.column(1)
+            desc = flat.flatten().to_numpy().reshape(len(batch), flat.type.list_size).astype(np.float32)
+        except (pa.ArrowException, OSError, ValueError) as exc:
+            raise McaplaceError(cache, f"damaged feature cache ({exc}); delete it to recompute") from None
+        yield times, desc / np.float32(scale) if scale != 1.0 else desc
+
+
+def _cache_target(candidates: list[Path]) -> Path | None:
+    """The first cache place whose folder can be written."""
     for cache in candidates:
         try:
             cache.parent.mkdir(parents=True, exist_ok=True)
-            with atomic_output(cache, overwrite=True) as tmp, pa.OSFile(str(tmp), "wb") as sink:
-                with pa.ipc.new_file(sink, table.schema) as writer:
-                    writer.write_table(table)
-            return
-        except (OSError, McaplaceError):
+        except OSError:
             continue
+        if os.access(cache.parent, os.W_OK):
+            return cache
     logger.warning("no writable place for the feature cache of %s", candidates[0])
+    return None
+
+
+class _CacheFile:
+    """Writes descriptor chunks as Arrow record batches as they come."""
+
+    def __init__(self, path: Path, digest: str, key: str, conf: dict):
+        self.dtype, self.scale = _stored(conf)
+        self.meta = {"recording_hash": digest, "descriptor_key": key}
+        self.sink = pa.OSFile(str(path), "wb")
+        self.writer = None
+
+    def write(self, times: np.ndarray, desc: np.ndarray) -> None:
+        values = np.round(desc * self.scale).astype(np.uint8) if self.scale != 1.0 else desc
+        batch = pa.record_batch([pa.array(times, pa.int64()), pa.FixedSizeListArray.from_arrays(
+            pa.array(values.reshape(-1), self.dtype), values.shape[1])], names=["log_time", "descriptor"])
+        if self.writer is None:
+            self.writer = pa.ipc.new_file(self.sink, batch.schema.with_metadata(self.meta))
+        self.writer.write_batch(batch)
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+        self.sink.close()
+
+
+def descriptor_chunks(info: TraverseInfo, conf: dict, cache: bool = True,
+                      skip_bad: bool = False) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """(log times, descriptors) chunk by chunk in frame order: from the cache when valid, else computed
+    (and cached as they come)."""
+    key = descriptor_key(conf)
+    candidates = _cache_paths(info.path, key, info.content_hash)
+    cached = _read_cache(candidates, info.content_hash, key, conf) if cache else None
+    if cached is not None:
+        yield from cached
+        return
+    target = _cache_target(candidates) if cache else None
+    # An abandoned or failed pass leaves no cache: the temporary file is removed with the context.
+    with (atomic_output(target, overwrite=True) if target else contextlib.nullcontext()) as tmp, \
+            open_recording(info.path) as rec:
+        store = _CacheFile(tmp, info.content_hash, key, conf) if tmp else None
+        frames = rec.iter_frames(info.image_topic, skip_bad=skip_bad)
+        times, images = [], []
+        for frame in progress(frames, desc=f"features {info.path.name}", total=len(info.times)):
+            images.append(frame.image)
+            times.append(frame.log_time)
+            if len(images) == CHUNK:
+                chunk = (np.asarray(times, np.int64), describe(images, conf))
+                if store:
+                    store.write(*chunk)
+                yield chunk
+                times, images = [], []
+        if images:
+            chunk = (np.asarray(times, np.int64), describe(images, conf))
+            if store:
+                store.write(*chunk)
+            yield chunk
+        if store:
+            store.close()
 
 
 def load_traverse(path: str | os.PathLike, conf: dict, topic: str | None = None, cache: bool = True,
                   skip_bad: bool = False) -> Traverse:
-    """Read a recording's frame times and distances, and its descriptors (from the cache when valid)."""
-    path = Path(path)
-    with open_recording(path) as rec:
-        topic = rec.image_topic(topic)
-        meta = rec.metadata().get("mcaplace.recording", {})
-        name = meta.get("name") or path.stem
-        digest = content_hash(path)
-        key = descriptor_key(conf)
-        candidates = _cache_paths(path, key, digest)
-        cached = _read_cache(candidates, digest, key) if cache else None
-        if cached is not None:
-            times, desc = cached
-        else:
-            times_list, chunks, images = [], [], []
-            frames = rec.iter_frames(topic, skip_bad=skip_bad)
-            for frame in progress(frames, desc=f"features {path.name}", total=_count(rec, topic)):
-                images.append(frame.image)
-                times_list.append(frame.log_time)
-                if len(images) == CHUNK:
-                    chunks.append(describe(images, conf))
-                    images = []
-            if images:
-                chunks.append(describe(images, conf))
-            if not chunks:
-                raise McaplaceError(path, f"no frames on {topic}")
-            times, desc = np.asarray(times_list, np.int64), np.concatenate(chunks)
-            if cache:
-                _write_cache(candidates, digest, key, conf, times, desc)
-        found = rec.distances(times)
-        where = rec.positions(times)
-    if np.any(np.diff(times) < 0):  # iter_messages returns log-time order; a cache must agree
-        raise McaplaceError(path, "frame times are not in order")
-    return Traverse(path, name, digest, times, None if found is None else found[0],
-                    None if where is None else where[0], None if where is None else where[1], desc, topic)
-
-
-def _count(rec, topic: str) -> int | None:
-    for c in rec.channels():
-        if c.topic == topic:
-            return c.message_count
-    return None
+    """A recording with all its descriptors in memory (what training needs)."""
+    info = open_traverse(path, topic)
+    chunks = list(descriptor_chunks(info, conf, cache, skip_bad))
+    times = np.concatenate([t for t, _ in chunks])
+    desc = np.concatenate([d for _, d in chunks])
+    if not np.array_equal(times, info.times):
+        keep = np.isin(info.times, times)  # frames skipped as unreadable
+        info.times = info.times[keep]
+        info.distances = None if info.distances is None else info.distances[keep]
+        info.positions = None if info.positions is None else info.positions[keep]
+    return Traverse(**vars(info), descriptors=desc)

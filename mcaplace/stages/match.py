@@ -29,7 +29,7 @@ from mcaplace.matching import MatchResult, match_traverse
 from mcaplace.model import PlaceModel
 from mcaplace.progress import progress
 from mcaplace.segmentation import SegmentationError
-from mcaplace.stages.features import content_hash, load_traverse
+from mcaplace.stages.features import content_hash, descriptor_chunks, open_traverse
 
 logger = logging.getLogger("mcaplace")
 
@@ -143,11 +143,15 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
     model_path, query, output = Path(model_path), Path(query), Path(output)
     check_output(output, opts.overwrite)
     model = read_model(model_path)
-    traverse = load_traverse(query, model.conf, opts.topic, cache=opts.cache)
+    traverse = open_traverse(query, opts.topic)
     try:
-        result = match_traverse(model, traverse.descriptors, traverse.times, traverse.distances)
+        # Descriptors stream chunk by chunk (from the cache or computed): bounded memory on long queries.
+        chunks = descriptor_chunks(traverse, model.conf, cache=opts.cache)
+        result = match_traverse(model, chunks, traverse.times, traverse.distances)
     except SegmentationError as exc:
         raise McaplaceError(query, f"cannot segment the query as the model's reference: {exc}") from None
+    except ValueError as exc:
+        raise McaplaceError(query, f"frames could not all be read ({exc})") from None
     refs = None
     if opts.reference is not None:
         refs = reference_frames(Path(opts.reference), model)

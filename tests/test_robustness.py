@@ -204,14 +204,15 @@ def test_sigkill_loses_nothing(tmp_path, stage, sample_summer, sample_winter):
                          "-q"]) == 0
         cmd = ["match", model, sample_winter, "-o", dest, "--overwrite", "--reference", sample_summer, "--no-cache"]
         after = 0.0
-    if stage != "convert":
-        # train and match write their output only at the end: kill them while they work instead.
+    if stage == "train":
+        # Training writes its output only at the end: kill it while it fits the SVMs.
         proc = subprocess.Popen([sys.executable, "-m", "mcaplace", *map(str, cmd)], stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL)
-        time.sleep(2.0 if stage == "train" else 1.5)
+        time.sleep(2.0)
+        assert proc.poll() is None
         proc.kill()
         proc.wait()
-    else:
+    else:  # killed while its output is being written
         code, _ = _kill_midway(cmd, dest, after=after)
         assert code == -signal.SIGKILL
     assert dest.read_bytes() == old  # the older output is intact, never a partial file

@@ -217,10 +217,69 @@ def bench_svm(tmp: Path, quick: bool) -> None:
     report(f"scoring: all query frames x {sum(model.scales)} SVMs", f"{per:.3f} ms per query frame", check(per <= 1.0))
 
 
+def bench_batch(tmp: Path, quick: bool) -> None:
+    """A manifest of 8 queries on one route, on a local cluster of 1 and of 2 workers."""
+    from mcaplace.stages import batch, convert
+
+    data = tmp / "batch-data"
+    data.mkdir()
+    q0 = data / "q0.mcap"
+    convert.main(SAMPLE / "winter", q0, convert.ConvertOptions(fps=1, gps=SAMPLE / "gps.csv"))
+    for i in range(1, 8):
+        shutil.copyfile(q0, data / f"q{i}.mcap")
+    manifest = data / "m.toml"
+    manifest.write_text(f'[defaults]\nscales = [10, 20, 40]\nfps = 1\ngrid = "coarse"\ngps = "{SAMPLE / "gps.csv"}"\n'
+                        f'[[route]]\nname = "r"\nreference = "{SAMPLE / "summer"}"\nqueries = ["q*.mcap"]\n')
+    seconds = {}
+    for workers in (1, 2):
+        t = time.perf_counter()
+        batch.main(manifest, tmp / f"batch-out-{workers}", batch.BatchOptions(workers=workers, quiet=True))
+        seconds[workers] = time.perf_counter() - t
+    report("batch: 8 queries, 1 route, 1 vs 2 workers",
+           f"{seconds[1]:.1f} vs {seconds[2]:.1f} s = {seconds[1] / seconds[2]:.2f}x speed-up")
+
+
+def bench_long(tmp: Path, quick: bool) -> None:
+    """Peak memory of convert, features, train and match as recordings grow (100,000 frames)."""
+    sizes = (10_000, 30_000) if quick else (10_000, 100_000)
+    frames = sorted((SAMPLE / "summer").glob("*.png"))
+    recs = {}
+    for n in sizes:
+        folder = tmp / f"long{n}"
+        folder.mkdir()
+        for i in range(n):
+            os.link(frames[i % len(frames)], folder / f"{i:06d}.png")
+        recs[n] = tmp / f"long{n}.mcap"
+        mem = peak_rss_mb([PY, "-m", "mcaplace", "convert", str(folder), "-o", str(recs[n]), "--fps", "10", "-q"])
+        shutil.rmtree(folder)
+        report(f"long recording: convert {n} frames, peak memory", f"{mem:.0f} MB")
+    code = ("import sys; from mcaplace.features import get_conf; from mcaplace.stages.features import open_traverse,"
+            " descriptor_chunks; info = open_traverse(sys.argv[1]);"
+            " [None for _ in descriptor_chunks(info, get_conf('pca'))]")
+    for n in sizes:
+        mem = peak_rss_mb([PY, "-c", code, str(recs[n])])
+        report(f"long recording: features of {n} frames (streamed, cached), peak memory", f"{mem:.0f} MB")
+    # Training holds every reference descriptor: measured on shorter references, where it must be linear.
+    train_sizes = (2_000, 4_000)
+    models = {}
+    for n in train_sizes:
+        ref = tmp / f"ref{n}.mcap"
+        subprocess.run([PY, "-m", "mcaplace", "convert", str(recs[sizes[0]]), "-o", str(ref), "--max-frames", str(n),
+                        "-q"], check=True)
+        models[n] = tmp / f"model{n}.mcap"
+        mem = peak_rss_mb([PY, "-m", "mcaplace", "train", str(ref), "-o", str(models[n]), "--scales",
+                           f"{n // 100},{n // 50}", "--grid", "coarse", "--negatives", "3", "-q"])
+        report(f"long recording: train on {n} frames (raw 3072-D descriptors), peak memory", f"{mem:.0f} MB")
+    for n in sizes:
+        mem = peak_rss_mb([PY, "-m", "mcaplace", "match", str(models[train_sizes[0]]), str(recs[n]), "-o",
+                           str(tmp / f"match{n}.mcap"), "-q"])
+        report(f"long recording: match {n} query frames, peak memory", f"{mem:.0f} MB")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="smaller sizes; bundled sample only")
-    ap.add_argument("--only", choices=("convert", "features", "svm"), help="run one group")
+    ap.add_argument("--only", choices=("convert", "features", "svm", "batch", "long"), help="run one group")
     args = ap.parse_args()
     from mcaplace.progress import set_quiet
     set_quiet(True)
@@ -233,6 +292,10 @@ def main() -> int:
             bench_features(args.quick)
         if args.only in (None, "svm"):
             bench_svm(tmp, args.quick)
+        if args.only in (None, "batch"):
+            bench_batch(tmp, args.quick)
+        if args.only in (None, "long"):
+            bench_long(tmp, args.quick)
     return 0
 
 

@@ -84,14 +84,16 @@ def source_kind(source: Path) -> str:
 
 # -- sources --------------------------------------------------------------------------------------------
 def folder_frames(folder: Path, opts: ConvertOptions, stats: dict) -> Iterator[SourceFrame]:
-    files = sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()),
-                   key=lambda p: natural_key(p.name))
-    if not files:
+    # Names only (not Path objects): the listing is the one thing here that grows with the folder.
+    names = sorted((e.name for e in os.scandir(folder)
+                    if os.path.splitext(e.name)[1].lower() in IMAGE_EXTENSIONS and e.is_file()), key=natural_key)
+    if not names:
         raise McaplaceError(folder, f"no images in folder (looked for {', '.join(sorted(IMAGE_EXTENSIONS))})")
-    stats["source_frames"] = len(files)
-    for index, path in enumerate(files):
+    stats["source_frames"] = len(names)
+    for index, name in enumerate(names):
         if index % opts.every:
             continue
+        path = folder / name
         try:
             data = path.read_bytes()
             fmt = sniff_format(data)

@@ -87,8 +87,9 @@ def _read_cache(candidates: list[Path], digest: str, key: str, conf: dict) -> It
         if not cache.is_file():
             continue
         try:
-            source = pa.memory_map(str(cache))
-            reader = pa.ipc.open_file(source)
+            # Read batch by batch from the file (not memory-mapped: mapped pages would stay resident and the
+            # memory of a long match would grow with the recording).
+            reader = pa.ipc.open_file(pa.OSFile(str(cache), "rb"))
             meta = reader.schema.metadata or {}
             if meta.get(b"recording_hash", b"").decode() != digest or meta.get(b"descriptor_key", b"").decode() != key:
                 continue

@@ -12,9 +12,7 @@ GridSearchCV loop with the same (C, gamma) for >= 95 % of SVMs; scoring <= 1 ms 
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import resource
 import shutil
 import subprocess
 import sys

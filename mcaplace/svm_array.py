@@ -222,24 +222,27 @@ class SVMArray:
     def decision(self, Q: np.ndarray) -> np.ndarray:
         """(n_query, S) decision values of every SVM for every query frame.
 
-        SVMs that share a gamma are scored together: one kernel block against their support vectors, then
-        one product with a block-diagonal matrix of dual coefficients.
+        SVMs that share a gamma are scored together: one kernel block against all their support vectors,
+        weighted by the dual coefficients and summed per SVM (np.add.reduceat over each SVM's columns).
         """
         Q = np.asarray(Q, np.float64)
         out = np.empty((len(Q), self.n_segments))
-        owner = np.repeat(np.arange(self.n_segments), np.diff(self.sv_offsets))
+        sizes = np.diff(self.sv_offsets)
         sv_sq = (self.support_vectors.astype(np.float64) ** 2).sum(1)
         q_sq = (Q**2).sum(1)
         for gamma in np.unique(self.gamma):
             members = np.nonzero(self.gamma == gamma)[0]
             rows = np.concatenate([np.arange(self.sv_offsets[i], self.sv_offsets[i + 1]) for i in members])
             sv = self.support_vectors[rows].astype(np.float64)
-            d = np.maximum(q_sq[:, None] + sv_sq[rows][None, :] - 2.0 * Q @ sv.T, 0.0)
-            K = np.exp(-gamma * d)
-            W = np.zeros((len(rows), len(members)))
-            col = np.searchsorted(members, owner[rows])
-            W[np.arange(len(rows)), col] = self.dual[rows]
-            out[:, members] = K @ W + self.intercept[members]
+            K = q_sq[:, None] + sv_sq[rows][None, :] - 2.0 * Q @ sv.T
+            np.maximum(K, 0.0, out=K)
+            K *= -gamma
+            np.exp(K, out=K)
+            K *= self.dual[rows][None, :]
+            starts = np.concatenate([[0], np.cumsum(sizes[members])[:-1]])
+            sums = np.add.reduceat(K, starts, axis=1) if len(rows) else np.zeros((len(Q), len(members)))
+            sums[:, sizes[members] == 0] = 0.0  # reduceat's value for an empty group is not a sum
+            out[:, members] = sums + self.intercept[members]
         return out
 
 

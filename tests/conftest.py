@@ -1,9 +1,5 @@
 from __future__ import annotations
 
-import json
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -44,18 +40,19 @@ def assert_bad_input(result, *words):
         assert word in lines[0], (word, lines[0])
 
 
+def _converted(tmp_path_factory, season: str) -> Path:
+    """A season of the bundled sample converted once per session (1 frame/s, with GPS)."""
+    out = tmp_path_factory.mktemp("sample") / f"{season}.mcap"
+    assert cli_main(["convert", str(SAMPLE / season), "-o", str(out), "--fps", "1", "--gps",
+                     str(SAMPLE / "gps.csv"), "--name", f"nordland-{season}", "-q"]) == 0
+    return out
+
+
 @pytest.fixture(scope="session")
 def sample_summer(tmp_path_factory) -> Path:
-    """The bundled summer sample converted once per session (with GPS)."""
-    out = tmp_path_factory.mktemp("sample") / "summer.mcap"
-    assert cli_main(["convert", str(SAMPLE / "summer"), "-o", str(out), "--fps", "1", "--gps",
-                     str(SAMPLE / "gps.csv"), "--name", "nordland-summer", "-q"]) == 0
-    return out
+    return _converted(tmp_path_factory, "summer")
 
 
 @pytest.fixture(scope="session")
 def sample_winter(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("sample") / "winter.mcap"
-    assert cli_main(["convert", str(SAMPLE / "winter"), "-o", str(out), "--fps", "1", "--gps",
-                     str(SAMPLE / "gps.csv"), "--name", "nordland-winter", "-q"]) == 0
-    return out
+    return _converted(tmp_path_factory, "winter")

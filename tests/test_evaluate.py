@@ -7,7 +7,6 @@ import re
 
 import numpy as np
 import pyarrow.parquet as pq
-import pytest
 
 from conftest import SAMPLE, assert_bad_input
 from mcaplace.evaluate import baselines, ground_truth

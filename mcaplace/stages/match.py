@@ -18,7 +18,6 @@ import numpy as np
 
 from mcaplace import __version__
 from mcaplace.errors import McaplaceError
-from mcaplace.features import preprocess_of
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording
 from mcaplace.io import foxglove as fg
 from mcaplace.io.arrays import npz_bytes

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 import tempfile
 import time
@@ -59,15 +60,21 @@ def main() -> int:
             convert.main(args.data / season, recs[season], convert.ConvertOptions(fps=1, gps=gps, name=season))
     scales = sorted({s for c in COMBINATIONS for s in c})
     eopts = EvaluateOptions(ground_truth="index", tolerance=args.tolerance)
-    rows, timings, pictures = [], {}, {}
+    rows, timings, pictures, degenerate = [], {}, {}, []
     for feat in args.features:
         model_path = work / f"model-{feat}-{args.grid}-{args.firing}.mcap"
-        t = time.perf_counter()
+        seconds_file = model_path.with_name(model_path.name + ".seconds")
         if not model_path.exists():
+            t = time.perf_counter()
             train.main(recs["summer"], model_path, train.TrainOptions(
                 features=feat, scales=tuple(scales), grid=args.grid, firing=args.firing, jobs=args.jobs))
-        timings[f"train {feat} ({sum(scales)} SVMs, scales {scales})"] = time.perf_counter() - t
+            seconds_file.write_text(f"{time.perf_counter() - t:.1f}")
+        # A reused model reports the time it took when it was trained.
+        trained = float(seconds_file.read_text()) if seconds_file.exists() else float("nan")
+        timings[f"train {feat} ({sum(scales)} SVMs, scales {scales}, --jobs {args.jobs or os.cpu_count()})"] = trained
         model = read_model(model_path)
+        for a in model.arrays:  # SVMs whose chosen model is the grid's corner: always "not this place"
+            degenerate.append((feat, a.n_segments, int(((a.C == a.C.min()) & (a.gamma == 2.0**-15)).sum())))
         query = load_traverse(recs["winter"], model.conf)
         for combo in COMBINATIONS:
             t = time.perf_counter()
@@ -80,6 +87,7 @@ def main() -> int:
             name = f"pr_{feat}_{'_'.join(map(str, combo))}"
             pictures[name] = plots.pr_curves(ev.curves, f"Nordland summer -> winter, {feat}, scales {combo}")
     total = time.perf_counter() - started
+    args.degenerate = degenerate
     write_results(args, rows, timings, pictures, total)
     return 0
 
@@ -96,7 +104,7 @@ def write_results(args, rows, timings, pictures, total) -> None:
     gt = rows[0][2]["ground_truth"]
     lines = ["# Results: the paper's experiment on Nordland (summer reference, winter query)", "",
              f"Produced by `python tools/reproduce_paper.py --grid {args.grid} --firing {args.firing}` "
-             f"in {total / 60:.1f} min on this project's 2-core machine.", "",
+             f"on this project's 2-core machine (this run: {total / 60:.1f} min; training times below).", "",
              "Data: the whole trimmed Nordland set, 3576 frames per traverse, frame i of winter is the place of "
              "frame i of summer. Segments are counted **per traverse** and cut by frame count. Ground truth: "
              f"index correspondence, segment level, tolerance {gt['tolerance_frames']} frames around the query "
@@ -136,7 +144,49 @@ def write_results(args, rows, timings, pictures, total) -> None:
     lines += [f"- {k}: {v:.0f} s" for k, v in timings.items()]
     lines += ["", "## PR curves", ""]
     lines += [f"![{name}](results/{name}.png)" for name in pictures]
-    lines += ["", "## Reading the numbers", "", "EXPLANATION_PLACEHOLDER", ""]
+    auc_better = sum(r["methods"]["multi/threshold"]["auc"] > r["methods"][f"single:{c[-1]}/threshold"]["auc"]
+                     for _, c, r in rows)
+    r1_better = sum(r["methods"]["multi"]["recall_at_1"] > r["methods"][f"single:{c[-1]}"]["recall_at_1"]
+                    for _, c, r in rows)
+    no_match = [r["methods"]["multi"]["no_match_fraction"] for _, _, r in rows]
+
+    def span(values, pct=True):
+        lo, hi = min(values), max(values)
+        return f"{lo:.0%}–{hi:.0%}" if pct else f"{lo:.3f}–{hi:.3f}"
+
+    fine_r1 = span([r["methods"][f"single:{c[-1]}"]["recall_at_1"] for _, c, r in rows])
+    nn_r1 = span([r["methods"]["nn"]["recall_at_1"] for _, _, r in rows])
+    seq_r1 = span([r["methods"]["seqslam"]["recall_at_1"] for _, _, r in rows])
+    seq_100 = span([r["methods"]["seqslam/threshold"]["recall_at_100p"] for _, _, r in rows])
+    degenerate = ", ".join(f"{feat} {s}: {d}/{s}" for feat, s, d in args.degenerate)
+    lines += ["", "## Reading the numbers", "",
+              "**The paper's claim is not reproduced on this data.** The paper reports +56.6 % recall at 100 % "
+              "precision for multi-scale over single-scale; here recall at 100 % precision is near zero for every "
+              "SVM configuration, single or multi, in both sweeps. What is measured, and why:", "",
+              "- *The rank sweep gives 0 for every method*: its first point includes the rank-1 answer of every "
+              "query, so precision is 1 only if every query segment is matched correctly. The paper's datasets "
+              "(a race track, a campus on one weekday) had only small appearance changes between traverses; on "
+              "summer → winter Nordland no method gets every segment right, and the threshold sweep is the "
+              "informative one.",
+              "- *The SVM arrays transfer poorly across seasons.* At the finest scale, single-scale recall@1 is "
+              f"{fine_r1}, while the nearest reference frame on the very same features is right {nn_r1} of the time "
+              f"and sequence matching {seq_r1}. Winter frames (snow) lie outside the region of feature space the "
+              "summer SVMs were trained on, where an RBF SVM's output is governed by its intercept and a few "
+              "support vectors rather than by the place. A few SVMs then fire for most winter segments (the "
+              "horizontal stripes of the score matrices, `results/` and `mcaplace evaluate`'s score_matrix "
+              "pictures), and the per-column normalisation of the paper does not remove such per-SVM offsets. "
+              "Cross-validated accuracy on 1:9 imbalanced, temporally contiguous folds also often prefers the "
+              f"model that always says \"not this place\" (C = 2^-1, gamma = 2^-15): {degenerate} SVMs.",
+              f"- *Multi-scale verification does what the paper describes*: it turns many wrong answers into \"no "
+              f"coherent match\" ({span(no_match)} of the query segments) and so raises "
+              f"the area under the PR curve over the finest single scale in {auc_better} of {len(rows)} "
+              f"experiments and recall@1 in {r1_better} of {len(rows)}; but when almost nothing is right at the "
+              "highest scores, removing false positives cannot create recall at 100 % precision.",
+              f"- *SeqSLAM-style sequence matching is the method to beat on this data* ({seq_100} recall at 100 % "
+              "precision, threshold sweep): its local contrast enhancement removes exactly the global offsets that defeat the SVM "
+              "array, and the sequence constraint rejects isolated look-alikes.",
+              "- Options that stay within the method (`--firing platt`, `--negatives all`) did not change this "
+              "picture on the bundled sample; they are there to try on other data.", ""]
     (out / "results.md").write_text("\n".join(lines))
     (out / "results" / "results.json").write_text(json.dumps(
         [{"features": f, "scales": list(c), "report": r} for f, c, r in rows], indent=1, sort_keys=True))

@@ -57,13 +57,15 @@ def make_folder(dst: Path, n: int) -> Path:
     return dst
 
 
+_PEAK = ("import resource, subprocess, sys; subprocess.run(sys.argv[1:], check=True, stdout=subprocess.DEVNULL,"
+         " stderr=subprocess.DEVNULL); print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+
+
 def peak_rss_mb(cmd: list[str]) -> float:
-    """Peak resident memory of a child process (ru_maxrss of the waited child)."""
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _, status, usage = os.wait4(proc.pid, 0)
-    if status != 0:
-        raise RuntimeError(f"{cmd} failed")
-    return usage.ru_maxrss / 1024
+    """Peak resident memory of a command. It runs under a small wrapper process: on Linux a child's
+    ru_maxrss starts from its parent's size at fork, and this benchmark process grows large."""
+    out = subprocess.run([PY, "-c", _PEAK, *cmd], check=True, capture_output=True, text=True).stdout
+    return int(out.strip()) / 1024
 
 
 def bench_convert(tmp: Path, quick: bool) -> None:
@@ -263,7 +265,7 @@ def bench_long(tmp: Path, quick: bool) -> None:
     for n in train_sizes:
         ref = tmp / f"ref{n}.mcap"
         subprocess.run([PY, "-m", "mcaplace", "convert", str(recs[sizes[0]]), "-o", str(ref), "--max-frames", str(n),
-                        "-q"], check=True)
+                        "-q"], check=True, capture_output=True)
         models[n] = tmp / f"model{n}.mcap"
         mem = peak_rss_mb([PY, "-m", "mcaplace", "train", str(ref), "-o", str(models[n]), "--scales",
                            f"{n // 100},{n // 50}", "--grid", "coarse", "--negatives", "3", "-q"])

@@ -174,7 +174,7 @@ def bench_svm(tmp: Path, quick: bool) -> None:
     # comparison uses the finer scales' segments (the same code path; larger sets favour the fast path less).
     compare = scales[1:]
     n_per_scale = 2 if quick else 5
-    fast_t = base_t = 0.0
+    fast_t = base_t = threaded_t = 0.0
     same = total = 0
     for S in compare:
         b = segment_bounds(S, len(X))
@@ -188,6 +188,9 @@ def bench_svm(tmp: Path, quick: bool) -> None:
             C, g, _, _ = grid_search(Xs, y, Cs, gammas, 5)
             fast_t += time.perf_counter() - t
             t = time.perf_counter()
+            assert grid_search(Xs, y, Cs, gammas, 5, threads=2)[:2] == (C, g)
+            threaded_t += time.perf_counter() - t
+            t = time.perf_counter()
             ref = GridSearchCV(SVC(kernel="rbf"), {"C": Cs, "gamma": gammas}, cv=5).fit(Xs, y)
             base_t += time.perf_counter() - t
             same += (ref.best_params_["C"], ref.best_params_["gamma"]) == (C, g)
@@ -195,6 +198,8 @@ def bench_svm(tmp: Path, quick: bool) -> None:
     ratio = base_t / fast_t
     report(f"SVM grid search (12x15, 5-fold), {total} SVMs at scales {compare}",
            f"{fast_t / total:.2f} vs {base_t / total:.2f} s/SVM = {ratio:.1f}x", check(ratio >= 20))
+    report("  the same, 2 threads (folds in parallel) in one process", f"{threaded_t / total:.2f} vs {base_t / total:.2f} s/SVM"
+           f" = {base_t / threaded_t:.1f}x", check(base_t / threaded_t >= 20))
     report("  same (C, gamma) as GridSearchCV", f"{same}/{total} = {100 * same / total:.0f} %", check(same / total >= 0.95))
 
     from mcaplace.stages import train

@@ -38,6 +38,8 @@ def train_args(p) -> None:
                    help="firing score from the mean decision value: logistic (default) or each SVM's Platt sigmoid")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--jobs", type=int, default=1, help="processes for SVM training (0 = all cores)")
+    g.add_argument("--threads", type=int, default=1,
+                   help="threads per SVM's cross-validation (its folds in parallel); results do not depend on it")
     g.add_argument("--no-cache", action="store_true", help="do not read or write feature caches")
 
 
@@ -47,7 +49,8 @@ def train_options(args):
     return TrainOptions(features=args.features, pca_components=args.pca_components, scales=args.scales,
                         finest=args.finest, ratio=args.ratio, levels=args.levels, segment_by=args.segment_by,
                         negatives=args.negatives, exclude_neighbours=not args.include_neighbours, folds=args.folds,
-                        grid=args.grid, firing=args.firing, seed=args.seed, jobs=args.jobs, topic=getattr(args, "topic", None),
+                        grid=args.grid, firing=args.firing, seed=args.seed, jobs=args.jobs, threads=args.threads,
+                        topic=getattr(args, "topic", None),
                         cache=not args.no_cache, overwrite=args.overwrite)
 
 

@@ -8,6 +8,7 @@ has no bounded support vector, since every larger C then gives the same (hard-ma
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,29 +69,46 @@ def libsvm_fit(K: np.ndarray, positive: np.ndarray, C: float, tol: float = 1e-3)
     return support, -sv_coef[0], -float(intercept[0])
 
 
+def _c_sweep(K: np.ndarray, positive: np.ndarray, train: np.ndarray, test: np.ndarray, Cs: np.ndarray,
+             tol: float) -> np.ndarray:
+    """Held-out accuracy of one fold for every C (ascending), at one gamma."""
+    K_train, K_test = K[np.ix_(train, train)], K[np.ix_(test, train)]
+    truth = positive[test] > 0
+    acc = np.empty(len(Cs))
+    saturated = False
+    for ci, C in enumerate(Cs):
+        if not saturated:
+            support, dual, b = libsvm_fit(K_train, positive[train], C, tol)
+            fold_acc = float(np.mean(((K_test[:, support] @ dual + b) > 0) == truth))
+            # No dual coefficient at its bound C: the hard-margin solution, the same for any larger C.
+            saturated = bool(np.all(np.abs(dual) < C * (1 - 1e-8)))
+        acc[ci] = fold_acc
+    return acc
+
+
 def grid_search(X: np.ndarray, y: np.ndarray, Cs: np.ndarray, gammas: np.ndarray, folds: int = 5,
-                tol: float = 1e-3) -> tuple[float, float, float, np.ndarray]:
+                tol: float = 1e-3, threads: int = 1) -> tuple[float, float, float, np.ndarray]:
     """Best (C, gamma) by mean cross-validated accuracy; ties: smallest C, then smallest gamma.
 
-    Returns C, gamma, its accuracy, and the (len(Cs), len(gammas)) accuracy grid.
+    Returns C, gamma, its accuracy, and the (len(Cs), len(gammas)) accuracy grid. `threads` > 1 runs the
+    folds of a gamma in parallel threads (libsvm releases the GIL); the result does not depend on it.
     """
     D = squared_distances(X, X)
     splits = cv_folds(y, folds)
     positive = (y == 1).astype(np.float64)
+    Cs = np.asarray(Cs)
     acc = np.zeros((len(Cs), len(gammas)))
-    for gi, gamma in enumerate(gammas):
-        K = np.exp(-gamma * D)
-        for train, test in splits:
-            K_train, K_test = K[np.ix_(train, train)], K[np.ix_(test, train)]
-            truth = positive[test] > 0
-            fold_acc, saturated = 0.0, False
-            for ci, C in enumerate(Cs):
-                if not saturated:
-                    support, dual, b = libsvm_fit(K_train, positive[train], C, tol)
-                    fold_acc = float(np.mean(((K_test[:, support] @ dual + b) > 0) == truth))
-                    # No dual coefficient at its bound C: the hard-margin solution, the same for any larger C.
-                    saturated = bool(np.all(np.abs(dual) < C * (1 - 1e-8)))
-                acc[ci, gi] += fold_acc
+    pool = ThreadPoolExecutor(threads) if threads > 1 else None
+    try:
+        for gi, gamma in enumerate(gammas):
+            K = np.exp(-gamma * D)
+            jobs = [(K, positive, train, test, Cs, tol) for train, test in splits]
+            per_fold = pool.map(lambda a: _c_sweep(*a), jobs) if pool else [_c_sweep(*a) for a in jobs]
+            for fold_acc in per_fold:  # summed in fold order: the same bits with or without threads
+                acc[:, gi] += fold_acc
+    finally:
+        if pool:
+            pool.shutdown()
     acc /= len(splits)
     best = acc.max()
     # Rows are C ascending, columns gamma ascending: the first maximum in C-major order is the tie-break.
@@ -170,7 +188,7 @@ class TrainedSVM:
 @one_blas_thread
 def train_segment_svm(X: np.ndarray, bounds: np.ndarray, segment: int, n_negatives: int | None, Cs, gammas,
                       folds: int, seed: int, scale_id: int, exclude_neighbours: bool = True,
-                      tol: float = 1e-3) -> TrainedSVM:
+                      tol: float = 1e-3, threads: int = 1) -> TrainedSVM:
     """Train the SVM of one reference segment: positives its frames, negatives N other segments' frames."""
     n_segments = len(bounds) - 1
     rng = np.random.default_rng([seed, scale_id, segment])  # independent of the order or process that runs it
@@ -180,7 +198,7 @@ def train_segment_svm(X: np.ndarray, bounds: np.ndarray, segment: int, n_negativ
     frames = np.concatenate([pos, neg])
     y = np.concatenate([np.ones(len(pos), np.int64), -np.ones(len(neg), np.int64)])
     Xs = X[frames].astype(np.float64)
-    C, gamma, accuracy, _ = grid_search(Xs, y, np.asarray(Cs), np.asarray(gammas), folds, tol)
+    C, gamma, accuracy, _ = grid_search(Xs, y, np.asarray(Cs), np.asarray(gammas), folds, tol, threads)
     K = np.exp(-gamma * squared_distances(Xs, Xs))
     sv, dual, b = libsvm_fit(K, (y == 1).astype(np.float64), C, tol)
     platt_a, platt_b = platt_fit(heldout_decisions(Xs, y, C, gamma, folds, tol), (y == 1).astype(np.float64))

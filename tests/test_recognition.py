@@ -223,7 +223,7 @@ def test_same_seed_gives_identical_outputs(tmp_path, trained, sample_summer, sam
     model_path, matches = trained
     again = tmp_path / "again.mcap"
     assert run_cli("train", sample_summer, "-o", again, "--scales", SCALES, "--grid", "coarse", "-q",
-                   "--jobs", "2").code == 0
+                   "--jobs", "2", "--threads", "2").code == 0
     with open_recording(model_path) as a, open_recording(again) as b:
         assert [x.data for x in a.attachments()] == [x.data for x in b.attachments()]
     m2 = tmp_path / "m2.mcap"

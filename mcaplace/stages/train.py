@@ -41,6 +41,7 @@ class TrainOptions:
     firing: str = "logistic"              # how match maps mean decisions to firing scores: logistic | platt
     seed: int = 0
     jobs: int = 1
+    threads: int = 1                      # threads per SVM's grid search (folds in parallel)
     topic: str | None = None
     cache: bool = True
     overwrite: bool = False
@@ -101,7 +102,7 @@ def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts:
     elsewhere (e.g. as Dask tasks) and returns the results in order; else --jobs processes run them here."""
     Cs, gammas = GRIDS[opts.grid]
     kw = dict(n_negatives=opts.negatives, Cs=Cs, gammas=gammas, folds=opts.folds, seed=opts.seed,
-              exclude_neighbours=opts.exclude_neighbours)
+              exclude_neighbours=opts.exclude_neighbours, threads=max(1, opts.threads))
     tasks = [(si, S, b, i, kw) for si, (S, b) in enumerate(zip(scales, bounds)) for i in range(S)]
     results: dict[tuple[int, int], object] = {}
     if mapper is not None:
@@ -150,7 +151,7 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
     logger.info("%s: %d frames, %d features (%s), scales %s by %s", reference.name, n, X.shape[1], conf["name"],
                 ",".join(map(str, scales)), opts.segment_by)
     arrays = fit_arrays(X, scales, bounds, opts, mapper)
-    params = {k: v for k, v in asdict(opts).items() if k not in ("overwrite", "jobs", "cache", "topic")}
+    params = {k: v for k, v in asdict(opts).items() if k not in ("overwrite", "jobs", "threads", "cache", "topic")}
     params.update(scales=scales, features=conf["name"])
     model = PlaceModel(conf, params, {"name": traverse.name, "content_hash": traverse.content_hash, "frames": n,
                                       "path": str(reference), "image_topic": traverse.image_topic,

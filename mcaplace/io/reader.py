@@ -257,6 +257,14 @@ class Recording:
         except Exception as exc:  # noqa: BLE001
             raise McaplaceError(self.path, f"cannot read attachments ({type(exc).__name__}: {exc})") from None
 
+    def header(self) -> tuple[str, str]:
+        """(library, profile) of the file's header."""
+        try:
+            h = self._seeking.get_header()
+            return h.library, h.profile
+        except Exception:  # noqa: BLE001 - a damaged header still lets the rest be listed
+            return "", ""
+
     def time_range(self) -> tuple[int, int] | None:
         if self.summary is not None and self.summary.statistics is not None and self.summary.statistics.message_count:
             return self.summary.statistics.message_start_time, self.summary.statistics.message_end_time

@@ -19,11 +19,7 @@ def main(path: str | Path) -> dict:
             for c in channels:
                 c.message_count = counts.get(c.topic, 0)
         span = rec.time_range()
-        try:
-            header = rec._seeking.get_header()
-            library, profile = header.library, header.profile
-        except Exception:  # noqa: BLE001 - a damaged header still lets us list what we read
-            library = profile = ""
+        library, profile = rec.header()
         return {
             "path": str(path), "size_bytes": rec.size, "library": library, "profile": profile,
             "indexed": rec.indexed, "damaged": rec.truncated,

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -29,11 +29,6 @@ class Preprocess:
         if self.interpolation not in INTERPOLATIONS:
             raise ValueError(f"interpolation must be one of {sorted(INTERPOLATIONS)}, got {self.interpolation!r}")
         object.__setattr__(self, "size", tuple(int(v) for v in self.size))
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["size"] = list(self.size)
-        return d
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
         """One frame (H, W) or (H, W, 3) BGR, any size -> uint8 (rows, cols)."""

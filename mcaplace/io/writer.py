@@ -74,9 +74,6 @@ class RecordingWriter:
         meta = {"schema_version": schema.get("x-mcaplace-version", 1), **(metadata or {})}
         return self._channel(topic, "json", sid, meta)
 
-    def has_channel(self, topic: str) -> bool:
-        return topic in self._channel_ids
-
     # -- messages --------------------------------------------------------------------------------------
     def write(self, topic: str, log_time: int, message, publish_time: int | None = None, sequence: int = 0) -> None:
         """Write a protobuf message, a JSON-able dict, or raw bytes on a registered channel."""

@@ -171,6 +171,8 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
         if refs is not None:
             out.protobuf_channel(IMAGE_TOPIC, CompressedImage)
         fine_q = result.query_bounds[-1]
+        # The query's frames are decoded again for the match image rather than kept from the feature pass:
+        # memory stays bounded on long recordings.
         frames = rec.iter_frames(traverse.image_topic) if refs is not None else None
         for i, t in enumerate(progress(traverse.times.tolist(), desc=f"match {query.name}")):
             q = int(result.frame_segment[i])

@@ -440,9 +440,8 @@ def _summary_rows(tasks: list[dict], results: dict) -> list[dict]:
                "best_single_recall_at_100p": None, "best_single_recall_at_100p_threshold": None,
                "auc": None, "seconds": None, "report": r.get("path", "")}
         # Seconds of the query's own chain (convert, match, evaluate), excluding the shared training.
-        chain = [t["id"], *t.get("deps", [])]
         match_task = next(x for x in tasks if x["id"] == t["deps"][0])
-        chain += [d for d in match_task["deps"][1:2]]
+        chain = [t["id"], match_task["id"], match_task["deps"][1]]  # evaluate, match, the query's convert
         row["seconds"] = round(sum(results[c].get("seconds", 0.0) for c in chain if c in results), 2)
         if r["status"] == "ok":
             m = r["metrics"]

@@ -89,7 +89,6 @@ def folder_frames(folder: Path, opts: ConvertOptions, stats: dict) -> Iterator[S
                     if os.path.splitext(e.name)[1].lower() in IMAGE_EXTENSIONS and e.is_file()), key=natural_key)
     if not names:
         raise McaplaceError(folder, f"no images in folder (looked for {', '.join(sorted(IMAGE_EXTENSIONS))})")
-    stats["source_frames"] = len(names)
     for index, name in enumerate(names):
         if index % opts.every:
             continue
@@ -114,10 +113,9 @@ def video_frames(video: Path, opts: ConvertOptions, stats: dict) -> Iterator[Sou
         raise McaplaceError(video, "cannot open as a video")
     try:
         announced = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-        stats["source_frames"] = announced
-        stats["source_fps"] = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
         fmt = "png" if opts.lossless else "jpeg"
-        period_ns = 1e9 / stats["source_fps"] if stats["source_fps"] > 0 else 1e9 / DEFAULT_FPS
+        period_ns = 1e9 / (fps if fps > 0 else DEFAULT_FPS)
         index, last_ns = 0, -1
         while True:
             if index % opts.every:
@@ -142,13 +140,11 @@ def video_frames(video: Path, opts: ConvertOptions, stats: dict) -> Iterator[Sou
                 raise McaplaceError(video, f"video ends after {index} of {announced} frames (truncated?); "
                                            "pass --skip-bad to keep what was decoded")
             logger.warning("%s: video ends after %d of %d frames; kept what was decoded", video, index, announced)
-        stats["source_frames"] = index
     finally:
         cap.release()
 
 
-def mcap_frames(recording, opts: ConvertOptions, stats: dict) -> Iterator[SourceFrame]:
-    topic = recording.image_topic(opts.topic)
+def mcap_frames(recording, topic: str, opts: ConvertOptions, stats: dict) -> Iterator[SourceFrame]:
     for frame in recording.iter_frames(topic, skip_bad=opts.skip_bad):
         if frame.index % opts.every:
             continue
@@ -269,12 +265,12 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
         raise McaplaceError(output, "output would overwrite the input")
     clock = FrameClock(kind, opts)
     tracks = [Track(k, p) for k, p in (("odometry", opts.odometry), ("gps", opts.gps)) if p is not None]
-    stats = {"skipped": 0, "source_frames": None, "source_fps": 0.0}
+    stats = {"skipped": 0}
     recording = open_recording(source) if kind == "mcap" else None
     try:
         if recording is not None:
-            frames = mcap_frames(recording, opts, stats)
             image_topic = recording.image_topic(opts.topic)
+            frames = mcap_frames(recording, image_topic, opts, stats)
         else:
             frames = folder_frames(source, opts, stats) if kind == "folder" else video_frames(source, opts, stats)
             image_topic = None

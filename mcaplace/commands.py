@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 
 def _ints(text: str) -> tuple[int, ...]:
     try:
-        values = tuple(int(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise SystemExit(f"mcaplace: error: --scales takes comma-separated segment counts, got {text!r}") from None
-    return values
+        return tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:  # argparse turns this into a one-line usage error with exit status 2
+        raise argparse.ArgumentTypeError(f"comma-separated segment counts expected, got {text!r}") from None
 
 
 def _negatives(text: str) -> int | None:

@@ -173,7 +173,8 @@ def bench_svm(tmp: Path, quick: bool) -> None:
     # GridSearchCV takes minutes per SVM on the 2,380-frame training sets of scale 15: the side-by-side
     # comparison uses the finer scales' segments (the same code path; larger sets favour the fast path less).
     compare = scales[1:]
-    n_per_scale = 2 if quick else 5
+    n_per_scale = 2 if quick else 10
+    grid_search(X[:40], np.r_[np.ones(10), -np.ones(30)].astype(int), Cs[:2], gammas[:2], 5)  # compile the solver
     fast_t = base_t = threaded_t = 0.0
     same = total = 0
     for S in compare:

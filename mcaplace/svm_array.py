@@ -1,9 +1,10 @@
 """The SVM arrays: one RBF SVM per reference segment and scale (method.md steps 4 and 5). numpy only.
 
-Training picks (C, gamma) by k-fold cross-validation over the paper's grid, fast and with libsvm's own
+Training picks (C, gamma) by k-fold cross-validation over the paper's grid, fast and with libsvm's
 decisions: the squared distances of a training set are computed once and every gamma's kernel is made
-from them (precomputed kernels), and for each gamma and fold the C sweep stops fitting once the solution
-has no bounded support vector, since every larger C then gives the same (hard-margin) solution.
+from them (precomputed kernels); libsvm's solver (`mcaplace.smo`) sweeps each fold's Cs in ascending order,
+each fit starting from the previous solution, and stops fitting once a solution has no bounded support
+vector, since every larger C then gives the same (hard-margin) solution.
 """
 
 from __future__ import annotations
@@ -13,11 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from sklearn.model_selection import StratifiedKFold
-from sklearn.svm import _libsvm  # libsvm itself, as SVC calls it, without SVC's per-call validation
 
+from mcaplace import smo
 from mcaplace.determinism import one_blas_thread
-
-SHRINKING = 1
 
 GRIDS = {
     # Paper section 4.2: C in 2^-1 .. 2^10, gamma in 2^-15 .. 2^-1, powers of two.
@@ -55,60 +54,32 @@ def cv_folds(y: np.ndarray, folds: int) -> list[tuple[np.ndarray, np.ndarray]]:
     return list(StratifiedKFold(n_splits=k).split(np.zeros(len(y)), y))
 
 
-def libsvm_fit(K: np.ndarray, positive: np.ndarray, C: float, tol: float = 1e-3):
-    """C-SVC on a precomputed kernel, exactly as sklearn.svm.SVC(kernel="precomputed") fits it.
-
-    `positive` is 1.0 for the segment's frames and 0.0 for negatives. Returns (support indices, signed dual
-    coefficients, intercept) of f(x) = K(x, sv) @ dual + intercept, positive for the segment.
-    """
-    _libsvm.set_verbosity_wrap(0)  # libsvm prints its progress to stdout unless told not to
-    support, _, _, sv_coef, intercept, *_ = _libsvm.fit(
-        np.ascontiguousarray(K), positive, svm_type=0, kernel="precomputed", C=C, tol=tol, cache_size=200.0,
-        shrinking=SHRINKING)
-    # libsvm's decision is positive for the first class (label 0); flip it so that positive = the segment.
-    return support, -sv_coef[0], -float(intercept[0])
-
-
-def _c_sweep(K: np.ndarray, positive: np.ndarray, train: np.ndarray, test: np.ndarray, Cs: np.ndarray,
-             tol: float) -> np.ndarray:
-    """Held-out accuracy of one fold for every C (ascending), at one gamma."""
-    K_train, K_test = K[np.ix_(train, train)], K[np.ix_(test, train)]
-    truth = positive[test] > 0
-    acc = np.empty(len(Cs))
-    saturated = False
-    for ci, C in enumerate(Cs):
-        if not saturated:
-            support, dual, b = libsvm_fit(K_train, positive[train], C, tol)
-            fold_acc = float(np.mean(((K_test[:, support] @ dual + b) > 0) == truth))
-            # No dual coefficient at its bound C: the hard-margin solution, the same for any larger C.
-            saturated = bool(np.all(np.abs(dual) < C * (1 - 1e-8)))
-        acc[ci] = fold_acc
-    return acc
-
-
 def grid_search(X: np.ndarray, y: np.ndarray, Cs: np.ndarray, gammas: np.ndarray, folds: int = 5,
                 tol: float = 1e-3, threads: int = 1) -> tuple[float, float, float, np.ndarray]:
     """Best (C, gamma) by mean cross-validated accuracy; ties: smallest C, then smallest gamma.
 
     Returns C, gamma, its accuracy, and the (len(Cs), len(gammas)) accuracy grid. `threads` > 1 runs the
-    folds of a gamma in parallel threads (libsvm releases the GIL); the result does not depend on it.
+    gammas in parallel threads (the solver releases the GIL); the result does not depend on it.
     """
     D = squared_distances(X, X)
     splits = cv_folds(y, folds)
-    positive = (y == 1).astype(np.float64)
-    Cs = np.asarray(Cs)
-    acc = np.zeros((len(Cs), len(gammas)))
-    pool = ThreadPoolExecutor(threads) if threads > 1 else None
-    try:
-        for gi, gamma in enumerate(gammas):
-            K = np.exp(-gamma * D)
-            jobs = [(K, positive, train, test, Cs, tol) for train, test in splits]
-            per_fold = pool.map(lambda a: _c_sweep(*a), jobs) if pool else [_c_sweep(*a) for a in jobs]
-            for fold_acc in per_fold:  # summed in fold order: the same bits with or without threads
-                acc[:, gi] += fold_acc
-    finally:
-        if pool:
-            pool.shutdown()
+    labels = np.where(y == 1, 1.0, -1.0)
+    Cs = np.asarray(Cs, np.float64)
+
+    def column(gamma: float) -> np.ndarray:
+        K = np.exp(-gamma * D)
+        total = np.zeros(len(Cs))
+        for train, test in splits:  # summed in fold order: the same bits with or without threads
+            total += smo.c_sweep(K, labels, train, test, Cs, tol)
+        return total
+
+    # Small gammas take the longest; started first, they keep both threads busy to the end.
+    if threads > 1:
+        with ThreadPoolExecutor(threads) as pool:
+            columns = list(pool.map(column, gammas))
+    else:
+        columns = [column(g) for g in gammas]
+    acc = np.stack(columns, axis=1)
     acc /= len(splits)
     best = acc.max()
     # Rows are C ascending, columns gamma ascending: the first maximum in C-major order is the tie-break.
@@ -161,10 +132,10 @@ def platt_fit(decision: np.ndarray, positive: np.ndarray, max_iter: int = 100) -
 def heldout_decisions(X: np.ndarray, y: np.ndarray, C: float, gamma: float, folds: int, tol: float = 1e-3):
     """Decision values of every training frame from the fold that held it out (for Platt's fit)."""
     K = np.exp(-gamma * squared_distances(X, X))
-    positive = (y == 1).astype(np.float64)
+    labels = np.where(y == 1, 1.0, -1.0)
     out = np.empty(len(y))
     for train, test in cv_folds(y, folds):
-        support, dual, b = libsvm_fit(K[np.ix_(train, train)], positive[train], C, tol)
+        support, dual, b = smo.fit(K[np.ix_(train, train)], labels[train], C, tol)
         out[test] = K[np.ix_(test, train)][:, support] @ dual + b
     return out
 
@@ -200,7 +171,7 @@ def train_segment_svm(X: np.ndarray, bounds: np.ndarray, segment: int, n_negativ
     Xs = X[frames].astype(np.float64)
     C, gamma, accuracy, _ = grid_search(Xs, y, np.asarray(Cs), np.asarray(gammas), folds, tol, threads)
     K = np.exp(-gamma * squared_distances(Xs, Xs))
-    sv, dual, b = libsvm_fit(K, (y == 1).astype(np.float64), C, tol)
+    sv, dual, b = smo.fit(K, np.where(y == 1, 1.0, -1.0), C, tol)
     platt_a, platt_b = platt_fit(heldout_decisions(Xs, y, C, gamma, folds, tol), (y == 1).astype(np.float64))
     return TrainedSVM(Xs[sv].astype(np.float32), frames[sv].astype(np.int64), dual.astype(np.float64), b,
                       gamma, C, accuracy, platt_a, platt_b, len(frames))

@@ -19,7 +19,8 @@ from mcaplace.io.modelfile import read_model
 from mcaplace.io.schemas import json_schema
 from mcaplace.segmentation import (SegmentationError, containing_segment, ladder, overlap_matrix, segment_bounds,
                                    segment_of_frames)
-from mcaplace.svm_array import SVMArray, grid_search, libsvm_fit, squared_distances, train_segment_svm
+from mcaplace import smo
+from mcaplace.svm_array import SVMArray, cv_folds, grid_search, squared_distances, train_segment_svm
 from mcaplace.verification import verify
 
 
@@ -102,12 +103,32 @@ def _toy(n=60, d=5, seed=0):
     return X, y
 
 
-def test_libsvm_fit_matches_sklearn_svc():
-    X, y = _toy()
-    K = np.exp(-0.1 * squared_distances(X, X))
-    svc = SVC(C=2.0, gamma=0.1).fit(X, y)
-    support, dual, b = libsvm_fit(K, (y == 1).astype(float), 2.0)
-    np.testing.assert_allclose(K[:, support] @ dual + b, svc.decision_function(X), atol=1e-6)
+@pytest.mark.parametrize("C, gamma", [(0.5, 0.01), (2.0, 0.1), (64.0, 0.5), (1024.0, 0.002)])
+def test_smo_solves_what_libsvm_solves(C, gamma):
+    # Solved tightly, both reach the same optimum; at libsvm's default tolerance, nearly the same one.
+    # Compared on unseen points, where the decision values are not pinned to +-1 by the margin.
+    X, y = _toy(n=120, seed=3)
+    Xq = np.random.default_rng(9).normal(size=(400, X.shape[1]))
+    K, Kq = np.exp(-gamma * squared_distances(X, X)), np.exp(-gamma * squared_distances(Xq, X))
+    for tol, atol in ((1e-9, 1e-5), (1e-3, 2e-3)):
+        svc = SVC(C=C, gamma=gamma, tol=tol).fit(X, y)
+        support, dual, b = smo.fit(K, y.astype(float), C, tol)
+        assert np.all(np.abs(dual) <= C * (1 + 1e-12)) and abs(dual.sum()) < 1e-9 * C * len(y)
+        np.testing.assert_array_equal(support, np.sort(svc.support_))
+        f, ref = Kq[:, support] @ dual + b, svc.decision_function(Xq)
+        np.testing.assert_allclose(f, ref, atol=atol * max(1, C / 8))
+        assert np.array_equal(f > 0, ref > 0)
+
+
+def test_warm_started_c_sweep_matches_fits_from_scratch():
+    X, y = _toy(n=150, seed=4)
+    Cs = 2.0 ** np.arange(-1, 11)
+    K = np.exp(-0.05 * squared_distances(X, X))
+    for train, test in cv_folds(y, 5):
+        swept = smo.c_sweep(K, y.astype(float), train, test, Cs, 1e-9)
+        scratch = [np.mean(SVC(C=C, gamma=0.05, tol=1e-9).fit(X[train], y[train]).predict(X[test]) == y[test])
+                   for C in Cs]
+        np.testing.assert_array_equal(swept, scratch)
 
 
 def test_grid_search_chooses_what_gridsearchcv_chooses():

@@ -52,7 +52,14 @@ def write_model(path: str | os.PathLike, model: PlaceModel) -> None:
             "folds": model.params["folds"], "grid": model.params["grid"], "seed": model.params["seed"],
             "reference_name": model.reference["name"], "reference_hash": model.reference["content_hash"],
             "reference_frames": model.reference["frames"], "tool_version": __version__,
+            "solver": model.params.get("solver", ""), "library_versions": json.dumps(_library_versions(), sort_keys=True),
             "params": json.dumps(model.params, sort_keys=True)})
+
+
+def _library_versions() -> dict[str, str]:
+    from importlib.metadata import version
+
+    return {name: version(name) for name in ("numpy", "scikit-learn", "numba")}
 
 
 def read_model(path: str | os.PathLike) -> PlaceModel:

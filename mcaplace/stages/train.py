@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mcaplace import smo
 from mcaplace.errors import McaplaceError
 from mcaplace.features import FeatureModel, get_conf
 from mcaplace.io import atomic_output, check_output
@@ -152,7 +153,7 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
                 ",".join(map(str, scales)), opts.segment_by)
     arrays = fit_arrays(X, scales, bounds, opts, mapper)
     params = {k: v for k, v in asdict(opts).items() if k not in ("overwrite", "jobs", "threads", "cache", "topic")}
-    params.update(scales=scales, features=conf["name"])
+    params.update(scales=scales, features=conf["name"], solver=smo.NAME)
     model = PlaceModel(conf, params, {"name": traverse.name, "content_hash": traverse.content_hash, "frames": n,
                                       "path": str(reference), "image_topic": traverse.image_topic,
                                       "position_kind": traverse.position_kind},

@@ -199,7 +199,7 @@ def bench_svm(tmp: Path, quick: bool) -> None:
     ratio = base_t / fast_t
     report(f"SVM grid search (12x15, 5-fold), {total} SVMs at scales {compare}",
            f"{fast_t / total:.2f} vs {base_t / total:.2f} s/SVM = {ratio:.1f}x", check(ratio >= 20))
-    report("  the same, 2 threads (folds in parallel) in one process", f"{threaded_t / total:.2f} vs {base_t / total:.2f} s/SVM"
+    report("  the same, 2 threads (gammas in parallel) in one process", f"{threaded_t / total:.2f} vs {base_t / total:.2f} s/SVM"
            f" = {base_t / threaded_t:.1f}x", check(base_t / threaded_t >= 20))
     report("  same (C, gamma) as GridSearchCV", f"{same}/{total} = {100 * same / total:.0f} %", check(same / total >= 0.95))
 

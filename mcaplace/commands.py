@@ -39,7 +39,7 @@ def train_args(p) -> None:
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--jobs", type=int, default=1, help="processes for SVM training (0 = all cores)")
     g.add_argument("--threads", type=int, default=1,
-                   help="threads per SVM's cross-validation (its folds in parallel); results do not depend on it")
+                   help="threads per SVM's grid search (its gammas in parallel); results do not depend on it")
     g.add_argument("--no-cache", action="store_true", help="do not read or write feature caches")
 
 

@@ -298,7 +298,7 @@ def c_sweep(K, y, train, test, Cs, eps):
             if ci > 0:
                 r = C / Cs[ci - 1]
                 for t in range(len(train)):
-                    alpha[t] *= r
+                    alpha[t] = min(alpha[t] * r, C)  # min: a bound stays a bound despite rounding
                     v[t] = yt[t] + r * (v[t] - yt[t])
             rho, _ = solve(Kt, R, yt, C, eps, alpha, v)
             for t in range(len(train)):

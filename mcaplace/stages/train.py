@@ -42,7 +42,7 @@ class TrainOptions:
     firing: str = "logistic"              # how match maps mean decisions to firing scores: logistic | platt
     seed: int = 0
     jobs: int = 1
-    threads: int = 1                      # threads per SVM's grid search (folds in parallel)
+    threads: int = 1                      # threads per SVM's grid search (gammas in parallel)
     topic: str | None = None
     cache: bool = True
     overwrite: bool = False

@@ -176,7 +176,7 @@ def bench_svm(tmp: Path, quick: bool) -> None:
     n_per_scale = 2 if quick else 10
     grid_search(X[:40], np.r_[np.ones(10), -np.ones(30)].astype(int), Cs[:2], gammas[:2], 5)  # compile the solver
     fast_t = base_t = threaded_t = 0.0
-    same = total = 0
+    same = total = cells_differing = 0
     for S in compare:
         b = segment_bounds(S, len(X))
         for seg in np.linspace(0, S - 1, n_per_scale).astype(int):
@@ -186,7 +186,7 @@ def bench_svm(tmp: Path, quick: bool) -> None:
             Xs = X[np.concatenate([pos, negf])].astype(np.float64)
             y = np.r_[np.ones(len(pos)), -np.ones(len(negf))].astype(int)
             t = time.perf_counter()
-            C, g, _, _ = grid_search(Xs, y, Cs, gammas, 5)
+            C, g, _, acc = grid_search(Xs, y, Cs, gammas, 5)
             fast_t += time.perf_counter() - t
             t = time.perf_counter()
             assert grid_search(Xs, y, Cs, gammas, 5, threads=2)[:2] == (C, g)
@@ -195,6 +195,8 @@ def bench_svm(tmp: Path, quick: bool) -> None:
             ref = GridSearchCV(SVC(kernel="rbf"), {"C": Cs, "gamma": gammas}, cv=5).fit(Xs, y)
             base_t += time.perf_counter() - t
             same += (ref.best_params_["C"], ref.best_params_["gamma"]) == (C, g)
+            # cv_results_ runs C-major (parameter names sorted), as the accuracy grid does
+            cells_differing += int(np.sum(np.abs(ref.cv_results_["mean_test_score"] - acc.ravel()) > 1e-9))
             total += 1
     ratio = base_t / fast_t
     report(f"SVM grid search (12x15, 5-fold), {total} SVMs at scales {compare}",
@@ -202,6 +204,7 @@ def bench_svm(tmp: Path, quick: bool) -> None:
     report("  the same, 2 threads (gammas in parallel) in one process", f"{threaded_t / total:.2f} vs {base_t / total:.2f} s/SVM"
            f" = {base_t / threaded_t:.1f}x", check(base_t / threaded_t >= 20))
     report("  same (C, gamma) as GridSearchCV", f"{same}/{total} = {100 * same / total:.0f} %", check(same / total >= 0.95))
+    report("  accuracy grid cells differing from GridSearchCV's", f"{cells_differing} of {total * len(Cs) * len(gammas)}")
 
     from mcaplace.stages import train
     from mcaplace.io.modelfile import read_model

@@ -1,4 +1,4 @@
-"""The SVM arrays: one RBF SVM per reference segment and scale (method.md steps 4 and 5). numpy only.
+"""The SVM arrays: one RBF SVM per reference segment and scale (method.md steps 4 and 5). Arrays in and out.
 
 Training picks (C, gamma) by k-fold cross-validation over the paper's grid, fast and with libsvm's
 decisions: the squared distances of a training set are computed once and every gamma's kernel is made

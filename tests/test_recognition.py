@@ -120,6 +120,23 @@ def test_smo_solves_what_libsvm_solves(C, gamma):
         assert np.array_equal(f > 0, ref > 0)
 
 
+def test_smo_stops_only_at_libsvm_optimality_on_the_whole_problem():
+    # Shrinking sets variables aside; the answer must still satisfy libsvm's stopping rule over all of them.
+    rng = np.random.default_rng(5)
+    for n, C, gamma in [(300, 1024.0, 2.0 ** -9), (300, 8.0, 2.0 ** -3), (500, 256.0, 2.0 ** -12), (200, 0.5, 1.0)]:
+        X = rng.normal(size=(n, 6))
+        y = np.where(X[:, 0] + X[:, 1] ** 2 + 0.7 * rng.normal(size=n) > 1.2, 1.0, -1.0)
+        K = np.exp(-gamma * squared_distances(X, X))
+        support, dual, _ = smo.fit(K, y, C, 1e-3)
+        alpha = np.zeros(n)
+        alpha[support] = dual * y[support]
+        assert np.all((alpha >= 0) & (alpha <= C)) and abs(alpha @ y) < 1e-9 * C * n
+        v = y - K @ (alpha * y)  # -y * gradient
+        up = np.where(y > 0, alpha < C, alpha > 0)
+        down = np.where(y > 0, alpha > 0, alpha < C)
+        assert v[up].max() - v[down].min() < 1e-3
+
+
 def test_warm_started_c_sweep_matches_fits_from_scratch():
     X, y = _toy(n=150, seed=4)
     Cs = 2.0 ** np.arange(-1, 11)

@@ -218,11 +218,13 @@ def bench_svm(tmp: Path, quick: bool) -> None:
     report(f"train {len(X)} frames, PCA, scales {scales}, --jobs {jobs}", f"{wall:.0f} s wall")
     model = read_model(model_path)
     model.arrays[-1].decision(model.features.transform(tr.descriptors[:50]))  # warm
-    t = time.perf_counter()
-    Q = model.features.transform(tr.descriptors)
-    for a in model.arrays:
-        a.decision(Q)
-    per = (time.perf_counter() - t) / len(Q) * 1000
+
+    def score_all():
+        Q = model.features.transform(tr.descriptors)
+        for a in model.arrays:
+            a.decision(Q)
+
+    per = timed(score_all, 3) / len(tr.descriptors) * 1000  # best of 3: this machine is shared
     report(f"scoring: all query frames x {sum(model.scales)} SVMs", f"{per:.3f} ms per query frame", check(per <= 1.0))
 
 

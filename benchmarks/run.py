@@ -150,34 +150,34 @@ def bench_features(quick: bool) -> None:
         report(f"GIST of the whole Nordland summer traverse ({len(allf)} frames)", f"{t:.1f} s")
 
 
-def bench_svm(tmp: Path, quick: bool) -> None:
+def reference_features(tmp: Path, full: bool, features: str):
+    """The summer reference recording and its scaled features (Nordland when present, else the sample)."""
+    from mcaplace.features import FeatureModel, get_conf
+    from mcaplace.stages import convert
+    from mcaplace.stages.features import load_traverse
+
+    src = NORDLAND / "summer" if full else SAMPLE / "summer"
+    rec = tmp / "ref.mcap"
+    if not rec.exists():
+        gps = NORDLAND / "gps" / "route_approx.csv" if full else SAMPLE / "gps.csv"
+        convert.main(src, rec, convert.ConvertOptions(fps=1, gps=gps, overwrite=True))
+    conf = get_conf(features)
+    tr = load_traverse(rec, conf, cache=False)
+    return rec, tr, FeatureModel(conf).fit(tr.descriptors).transform(tr.descriptors)
+
+
+def compare_with_gridsearchcv(X: np.ndarray, scales, n_per_scale: int, threads: bool) -> dict:
+    """grid_search against a plain GridSearchCV loop on the same segments' training sets (method.md step 4)."""
     from sklearn.model_selection import GridSearchCV
     from sklearn.svm import SVC
 
-    from mcaplace.features import FeatureModel, get_conf
     from mcaplace.segmentation import segment_bounds
-    from mcaplace.stages import convert
-    from mcaplace.stages.features import load_traverse
     from mcaplace.svm_array import GRIDS, grid_search, negative_segments
 
-    full = NORDLAND.is_dir() and not quick
-    src = NORDLAND / "summer" if full else SAMPLE / "summer"
-    rec = tmp / "ref.mcap"
-    gps = NORDLAND / "gps" / "route_approx.csv" if full else SAMPLE / "gps.csv"
-    convert.main(src, rec, convert.ConvertOptions(fps=1, gps=gps, overwrite=True))
-    conf = get_conf("pca")
-    tr = load_traverse(rec, conf, cache=False)
-    X = FeatureModel(conf).fit(tr.descriptors).transform(tr.descriptors)
     Cs, gammas = GRIDS["paper"]
-    scales = (15, 40, 85) if full else (10, 20, 40)
-    # GridSearchCV takes minutes per SVM on the 2,380-frame training sets of scale 15: the side-by-side
-    # comparison uses the finer scales' segments (the same code path; larger sets favour the fast path less).
-    compare = scales[1:]
-    n_per_scale = 2 if quick else 10
     grid_search(X[:40], np.r_[np.ones(10), -np.ones(30)].astype(int), Cs[:2], gammas[:2], 5)  # compile the solver
-    fast_t = base_t = threaded_t = 0.0
-    same = total = cells_differing = 0
-    for S in compare:
+    r = dict(fast=0.0, threaded=0.0, base=0.0, same=0, total=0, cells=0, cells_differing=0, tied=0)
+    for S in scales:
         b = segment_bounds(S, len(X))
         for seg in np.linspace(0, S - 1, n_per_scale).astype(int):
             neg = negative_segments(seg, S, 9, np.random.default_rng([0, S, seg]))
@@ -187,24 +187,44 @@ def bench_svm(tmp: Path, quick: bool) -> None:
             y = np.r_[np.ones(len(pos)), -np.ones(len(negf))].astype(int)
             t = time.perf_counter()
             C, g, _, acc = grid_search(Xs, y, Cs, gammas, 5)
-            fast_t += time.perf_counter() - t
-            t = time.perf_counter()
-            assert grid_search(Xs, y, Cs, gammas, 5, threads=2)[:2] == (C, g)
-            threaded_t += time.perf_counter() - t
+            r["fast"] += time.perf_counter() - t
+            if threads:
+                t = time.perf_counter()
+                assert grid_search(Xs, y, Cs, gammas, 5, threads=2)[:2] == (C, g)
+                r["threaded"] += time.perf_counter() - t
             t = time.perf_counter()
             ref = GridSearchCV(SVC(kernel="rbf"), {"C": Cs, "gamma": gammas}, cv=5).fit(Xs, y)
-            base_t += time.perf_counter() - t
-            same += (ref.best_params_["C"], ref.best_params_["gamma"]) == (C, g)
+            r["base"] += time.perf_counter() - t
+            same = (ref.best_params_["C"], ref.best_params_["gamma"]) == (C, g)
+            r["same"] += same
             # cv_results_ runs C-major (parameter names sorted), as the accuracy grid does
-            cells_differing += int(np.sum(np.abs(ref.cv_results_["mean_test_score"] - acc.ravel()) > 1e-9))
-            total += 1
-    ratio = base_t / fast_t
+            ref_acc = ref.cv_results_["mean_test_score"].reshape(acc.shape)
+            r["cells_differing"] += int(np.sum(np.abs(ref_acc - acc) > 1e-9))
+            # A different choice that is one of GridSearchCV's own best cells: a tie it broke otherwise
+            r["tied"] += not same and ref_acc[list(Cs).index(C), list(gammas).index(g)] >= ref.best_score_ - 1e-12
+            r["cells"] += acc.size
+            r["total"] += 1
+    return r
+
+
+def bench_svm(tmp: Path, quick: bool) -> None:
+    full = NORDLAND.is_dir() and not quick
+    rec, tr, X = reference_features(tmp, full, "pca")
+    scales = (15, 40, 85) if full else (10, 20, 40)
+    # GridSearchCV takes minutes per SVM on the 2,380-frame training sets of scale 15: the side-by-side
+    # comparison uses the finer scales' segments (the same code path; larger sets favour the fast path less).
+    compare = scales[1:]
+    r = compare_with_gridsearchcv(X, compare, 2 if quick else 10, threads=True)
+    total = r["total"]
+    ratio = r["base"] / r["fast"]
     report(f"SVM grid search (12x15, 5-fold), {total} SVMs at scales {compare}",
-           f"{fast_t / total:.2f} vs {base_t / total:.2f} s/SVM = {ratio:.1f}x", check(ratio >= 20))
-    report("  the same, 2 threads (gammas in parallel) in one process", f"{threaded_t / total:.2f} vs {base_t / total:.2f} s/SVM"
-           f" = {base_t / threaded_t:.1f}x", check(base_t / threaded_t >= 20))
-    report("  same (C, gamma) as GridSearchCV", f"{same}/{total} = {100 * same / total:.0f} %", check(same / total >= 0.95))
-    report("  accuracy grid cells differing from GridSearchCV's", f"{cells_differing} of {total * len(Cs) * len(gammas)}")
+           f"{r['fast'] / total:.2f} vs {r['base'] / total:.2f} s/SVM = {ratio:.1f}x", check(ratio >= 20))
+    report("  the same, 2 threads (gammas in parallel) in one process", f"{r['threaded'] / total:.2f} vs "
+           f"{r['base'] / total:.2f} s/SVM = {r['base'] / r['threaded']:.1f}x", check(r["base"] / r["threaded"] >= 20))
+    report("  same (C, gamma) as GridSearchCV", f"{r['same']}/{total} = {100 * r['same'] / total:.0f} %",
+           check(r["same"] / total >= 0.95))
+    report("  accuracy grid cells differing from GridSearchCV's", f"{r['cells_differing']} of {r['cells']}")
+    report("  other choices that tie GridSearchCV's best", f"{r['tied']} of {total - r['same']}")
 
     from mcaplace.stages import train
     from mcaplace.io.modelfile import read_model
@@ -226,6 +246,20 @@ def bench_svm(tmp: Path, quick: bool) -> None:
 
     per = timed(score_all, 3) / len(tr.descriptors) * 1000  # best of 3: this machine is shared
     report(f"scoring: all query frames x {sum(model.scales)} SVMs", f"{per:.3f} ms per query frame", check(per <= 1.0))
+
+
+def bench_agreement(tmp: Path, quick: bool) -> None:
+    """The same choices as GridSearchCV on other features and smaller segments than the speed benchmark's."""
+    full = NORDLAND.is_dir() and not quick
+    same = total = tied = 0
+    for features, scales in (("gist", (85, 120) if full else (20, 40)), ("pca", (120,) if full else (30,))):
+        _, _, X = reference_features(tmp, full, features)
+        r = compare_with_gridsearchcv(X, scales, 2 if quick else 8, threads=False)
+        report(f"  {features}, scales {scales}", f"{r['same']}/{r['total']} same, {r['tied']} tied, "
+               f"{r['base'] / r['fast']:.1f}x")
+        same, total, tied = same + r["same"], total + r["total"], tied + r["tied"]
+    report("same (C, gamma) as GridSearchCV on other features and segments", f"{same}/{total} = {100 * same / total:.0f} %"
+           f" ({tied} of the {total - same} others tie its best)", check(same / total >= 0.95))
 
 
 def bench_batch(tmp: Path, quick: bool) -> None:
@@ -290,7 +324,7 @@ def bench_long(tmp: Path, quick: bool) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="smaller sizes; bundled sample only")
-    ap.add_argument("--only", choices=("convert", "features", "svm", "batch", "long"), help="run one group")
+    ap.add_argument("--only", choices=("convert", "features", "svm", "agreement", "batch", "long"), help="run one group")
     args = ap.parse_args()
     from mcaplace.progress import set_quiet
     set_quiet(True)
@@ -303,6 +337,8 @@ def main() -> int:
             bench_features(args.quick)
         if args.only in (None, "svm"):
             bench_svm(tmp, args.quick)
+        if args.only in (None, "agreement"):
+            bench_agreement(tmp, args.quick)
         if args.only in (None, "batch"):
             bench_batch(tmp, args.quick)
         if args.only in (None, "long"):

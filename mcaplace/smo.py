@@ -22,7 +22,23 @@ from numba.extending import intrinsic
 NAME = "libsvm C-SVC (SMO, second-order working set, shrinking), warm-started across C: mcaplace.smo"
 TAU = 1e-12      # libsvm's floor for a non-positive curvature
 BIG = 1e300      # "cannot move" marker; finite, so that fastmath may assume no infinities
-JIT = dict(cache=True, nogil=True, fastmath=True)
+
+
+def _probe():
+    return 0
+
+
+def _can_cache() -> bool:
+    # numba refuses cache=True where no folder is writable for its cache (a read-only install without a
+    # writable home); then each process compiles the solver again (seconds) instead of failing.
+    try:
+        njit(cache=True)(_probe)
+        return True
+    except RuntimeError:
+        return False
+
+
+JIT = dict(cache=_can_cache(), nogil=True, fastmath=True)
 
 
 def _llvm_minmax(name):

@@ -227,3 +227,14 @@ def test_ctrl_c_stops_cleanly(tmp_path):
     assert code == 130 and "interrupted" in err and "Traceback" not in err
     assert not dest.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".o.mcap")]
+
+
+def test_solver_works_where_numba_cannot_cache(tmp_path):
+    # A read-only install without a writable home: numba finds no cache folder. Training must still run.
+    env = {**os.environ, "NUMBA_CACHE_LOCATOR_CLASSES": "IPythonCacheLocator"}  # a locator that never applies
+    code = ("import numpy as np; from mcaplace import smo; from mcaplace.svm_array import grid_search;"
+            "y = np.r_[np.ones(10), -np.ones(30)].astype(int); X = np.random.default_rng(0).normal(size=(40, 3));"
+            "X[:10] += 2; print(smo.JIT['cache'], grid_search(X, y, [1.0, 2.0], [0.5])[:2])")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split()[0] == "False"

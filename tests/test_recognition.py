@@ -13,13 +13,13 @@ from sklearn.model_selection import GridSearchCV
 from sklearn.svm import SVC
 
 from conftest import assert_bad_input
+from mcaplace import smo
 from mcaplace.io import open_recording
 from mcaplace.io.arrays import npz_bytes, read_npz
 from mcaplace.io.modelfile import read_model
 from mcaplace.io.schemas import json_schema
 from mcaplace.segmentation import (SegmentationError, containing_segment, ladder, overlap_matrix, segment_bounds,
                                    segment_of_frames)
-from mcaplace import smo
 from mcaplace.svm_array import SVMArray, cv_folds, grid_search, squared_distances, train_segment_svm
 from mcaplace.verification import verify
 

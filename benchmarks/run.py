@@ -172,7 +172,7 @@ def compare_with_gridsearchcv(X: np.ndarray, scales, n_per_scale: int, threads: 
     from sklearn.svm import SVC
 
     from mcaplace.segmentation import segment_bounds
-    from mcaplace.svm_array import GRIDS, grid_search, negative_segments
+    from mcaplace.svm_array import GRIDS, grid_search, training_set
 
     Cs, gammas = GRIDS["paper"]
     grid_search(X[:40], np.r_[np.ones(10), -np.ones(30)].astype(int), Cs[:2], gammas[:2], 5)  # compile the solver
@@ -180,11 +180,8 @@ def compare_with_gridsearchcv(X: np.ndarray, scales, n_per_scale: int, threads: 
     for S in scales:
         b = segment_bounds(S, len(X))
         for seg in np.linspace(0, S - 1, n_per_scale).astype(int):
-            neg = negative_segments(seg, S, 9, np.random.default_rng([0, S, seg]))
-            pos = np.arange(b[seg], b[seg + 1])
-            negf = np.concatenate([np.arange(b[k], b[k + 1]) for k in neg])
-            Xs = X[np.concatenate([pos, negf])].astype(np.float64)
-            y = np.r_[np.ones(len(pos)), -np.ones(len(negf))].astype(int)
+            frames, labels = training_set(b, seg, 9, seed=0, scale_id=S)  # what `train` fits, seed 0
+            Xs, y = X[frames].astype(np.float64), labels.astype(int)
             t = time.perf_counter()
             C, g, _, acc = grid_search(Xs, y, Cs, gammas, 5)
             r["fast"] += time.perf_counter() - t

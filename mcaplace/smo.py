@@ -215,12 +215,13 @@ def _rho(y, C, alpha, v):
 
 
 @njit(**JIT)
-def _gather(A, index):
-    out = np.empty((len(index), len(index)))
-    for p in range(len(index)):
-        row = A[index[p]]
-        for q in range(len(index)):
-            out[p, q] = row[index[q]]
+def _gather(A, rows, cols):
+    """A[np.ix_(rows, cols)], contiguous."""
+    out = np.empty((len(rows), len(cols)))
+    for p in range(len(rows)):
+        row = A[rows[p]]
+        for q in range(len(cols)):
+            out[p, q] = row[cols[q]]
     return out
 
 
@@ -242,7 +243,7 @@ def solve(K, R, y, C, eps, alpha, v):
         if full:
             Ka, Ra, ya, aa, va = K, R, y, alpha, v
         else:
-            Ka, Ra = _gather(K, active), _gather(R, active)
+            Ka, Ra = _gather(K, active, active), _gather(R, active, active)
             ya, aa, va = y[active], alpha[active], v[active]
         stop = eps if (full or unshrunk) else 10 * eps
         status, it, m, M = _smo_active(Ka, Ra, ya, C, stop, aa, va, max_iter - total, min(len(ya), 1000))
@@ -294,12 +295,8 @@ def c_sweep(K, y, train, test, Cs, eps):
     Each fit starts from the previous C's solution scaled by the ratio of the Cs (feasible, and exact for
     the variables at their bound). Once a solution has no variable at its bound C it is the hard-margin
     solution, the same for every larger C, and the sweep stops fitting."""
-    Kt = _gather(K, train)
-    Ks = np.empty((len(test), len(train)))
-    for a in range(len(test)):
-        row = K[test[a]]
-        for b in range(len(train)):
-            Ks[a, b] = row[train[b]]
+    Kt = _gather(K, train, train)
+    Ks = _gather(K, test, train)
     R = inverse_curvature(Kt)
     yt = y[train]
     alpha = np.zeros(len(train))

@@ -129,15 +129,25 @@ def platt_fit(decision: np.ndarray, positive: np.ndarray, max_iter: int = 100) -
     return float(A), float(B)
 
 
-def heldout_decisions(X: np.ndarray, y: np.ndarray, C: float, gamma: float, folds: int, tol: float = 1e-3):
-    """Decision values of every training frame from the fold that held it out (for Platt's fit)."""
-    K = np.exp(-gamma * squared_distances(X, X))
-    labels = np.where(y == 1, 1.0, -1.0)
+def heldout_decisions(K: np.ndarray, y: np.ndarray, C: float, folds: int, tol: float = 1e-3) -> np.ndarray:
+    """Decision values of every training frame from the fold that held it out (for Platt's fit), on the
+    training set's kernel K at the chosen gamma."""
     out = np.empty(len(y))
     for train, test in cv_folds(y, folds):
-        support, dual, b = smo.fit(K[np.ix_(train, train)], labels[train], C, tol)
+        support, dual, b = smo.fit(K[np.ix_(train, train)], y[train], C, tol)
         out[test] = K[np.ix_(test, train)][:, support] @ dual + b
     return out
+
+
+def training_set(bounds: np.ndarray, segment: int, n_negatives: int | None, seed: int, scale_id: int,
+                 exclude_neighbours: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The reference frames of one segment's SVM and their labels: +1.0 for the segment's own frames,
+    -1.0 for the frames of the N negative segments (drawn independently of the order or process)."""
+    rng = np.random.default_rng([seed, scale_id, segment])
+    negatives = negative_segments(segment, len(bounds) - 1, n_negatives, rng, exclude_neighbours)
+    pos = np.arange(bounds[segment], bounds[segment + 1])
+    neg = np.concatenate([np.arange(bounds[k], bounds[k + 1]) for k in negatives])
+    return np.concatenate([pos, neg]), np.concatenate([np.ones(len(pos)), -np.ones(len(neg))])
 
 
 @dataclass
@@ -161,18 +171,12 @@ def train_segment_svm(X: np.ndarray, bounds: np.ndarray, segment: int, n_negativ
                       folds: int, seed: int, scale_id: int, exclude_neighbours: bool = True,
                       tol: float = 1e-3, threads: int = 1) -> TrainedSVM:
     """Train the SVM of one reference segment: positives its frames, negatives N other segments' frames."""
-    n_segments = len(bounds) - 1
-    rng = np.random.default_rng([seed, scale_id, segment])  # independent of the order or process that runs it
-    negatives = negative_segments(segment, n_segments, n_negatives, rng, exclude_neighbours)
-    pos = np.arange(bounds[segment], bounds[segment + 1])
-    neg = np.concatenate([np.arange(bounds[k], bounds[k + 1]) for k in negatives])
-    frames = np.concatenate([pos, neg])
-    y = np.concatenate([np.ones(len(pos), np.int64), -np.ones(len(neg), np.int64)])
+    frames, y = training_set(bounds, segment, n_negatives, seed, scale_id, exclude_neighbours)
     Xs = X[frames].astype(np.float64)
     C, gamma, accuracy, _ = grid_search(Xs, y, np.asarray(Cs), np.asarray(gammas), folds, tol, threads)
-    K = np.exp(-gamma * squared_distances(Xs, Xs))
-    sv, dual, b = smo.fit(K, np.where(y == 1, 1.0, -1.0), C, tol)
-    platt_a, platt_b = platt_fit(heldout_decisions(Xs, y, C, gamma, folds, tol), (y == 1).astype(np.float64))
+    K = np.exp(-gamma * squared_distances(Xs, Xs))  # the chosen kernel: the final fit and Platt's folds
+    sv, dual, b = smo.fit(K, y, C, tol)
+    platt_a, platt_b = platt_fit(heldout_decisions(K, y, C, folds, tol), (y > 0).astype(np.float64))
     return TrainedSVM(Xs[sv].astype(np.float32), frames[sv].astype(np.int64), dual.astype(np.float64), b,
                       gamma, C, accuracy, platt_a, platt_b, len(frames))
 

@@ -7,8 +7,6 @@ import json
 import os
 from pathlib import Path
 
-import numpy as np
-
 from mcaplace import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.io.arrays import npz_bytes, read_npz
@@ -79,5 +77,3 @@ def read_model(path: str | os.PathLike) -> PlaceModel:
     except (ModelFormatError, ValueError, TypeError, KeyError) as exc:
         raise McaplaceError(path, f"refused model: {exc}") from None
 
-
-__all__ = ["read_model", "write_model", "segment_records", "np"]

@@ -6,6 +6,7 @@ to the damage, with a warning saying how much was read; damage inside an indexed
 
 from __future__ import annotations
 
+import functools
 import heapq
 import json
 import logging
@@ -272,8 +273,10 @@ class Recording:
         return (min(times), max(times)) if times else None
 
     # -- positions and distance travelled ------------------------------------------------------------
+    @functools.cached_property
     def _track(self) -> tuple[np.ndarray, np.ndarray, str, str] | None:
-        """(times, positions, kind, topic) of the first GPS channel, else of the first pose channel."""
+        """(times, positions, kind, topic) of the first GPS channel, else of the first pose channel.
+        Decoded once per open recording: positions and distances both read it."""
         chans = self.channels()
         ros2 = Ros2DecoderFactory()
         for schemas, kind in ((GPS_SCHEMAS, "gps"), (POSE_SCHEMAS, "pose")):
@@ -292,7 +295,7 @@ class Recording:
 
     def positions(self, frame_times: np.ndarray) -> tuple[np.ndarray, str] | None:
         """Position at each frame time ((lat, lon) for GPS, (x, y, z) for poses), interpolated; or None."""
-        track = self._track()
+        track = self._track
         if track is None:
             return None
         t, xy, kind, _ = track
@@ -313,7 +316,7 @@ class Recording:
                 t.append(m.log_time)
                 d.append(float(json.loads(m.data)["distance_m"]))
             return interpolate_distance(np.asarray(t, np.int64), np.asarray(d), frame_times), "odometer"
-        track = self._track()
+        track = self._track
         if track is None:
             return None
         t, xy, kind, topic = track

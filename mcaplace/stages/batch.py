@@ -140,18 +140,16 @@ def load_manifest(path: str | os.PathLike) -> list[Route]:
 # -- fingerprints and output names -----------------------------------------------------------------------
 def fingerprint(path: Path) -> str:
     """Content hash of a file, or of a folder's files (names and bytes, in name order)."""
+    from mcaplace.io.digest import feed
+
     h = hashlib.blake2b(digest_size=12)
     if path.is_dir():
         for p in sorted(path.rglob("*")):
             if p.is_file():
                 h.update(str(p.relative_to(path)).encode() + b"\0")
-                with open(p, "rb") as f:
-                    for block in iter(lambda: f.read(1 << 20), b""):
-                        h.update(block)
+                feed(h, p)
     elif path.is_file():
-        with open(path, "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                h.update(block)
+        feed(h, path)
     else:
         h.update(b"missing:" + str(path).encode())
     return h.hexdigest()
@@ -175,6 +173,17 @@ def inside(out_dir: Path, candidate: Path) -> Path:
 
 
 # -- tasks (run on Dask workers; they return results instead of raising) ---------------------------------
+# Which manifest options each stage reads (they also name its output).
+CONVERT_KEYS = ("fps", "gps", "odometry", "topic", "every", "max_frames", "skip_bad")
+TRAIN_KEYS = ("features", "pca_components", "scales", "finest", "ratio", "levels", "segment_by", "negatives",
+              "include_neighbours", "folds", "grid", "firing", "seed")
+EVAL_KEYS = ("ground_truth", "tolerance", "segment_tolerance", "metres", "seq_length", "baselines")
+
+
+def _pick(options: dict, keys) -> dict:
+    return {k: options[k] for k in keys if k in options}
+
+
 def _ok(path, started, skipped=False, **extra):
     return {"status": "ok", "path": str(path), "seconds": round(time.perf_counter() - started, 2), "skipped": skipped, **extra}
 
@@ -217,27 +226,24 @@ def task_convert(started, source: str, out: str, options: dict) -> dict:
         return _ok(source, started, skipped=True)
     if _finished(out):
         return _ok(out, started, skipped=True)
-    convert.main(source, out, convert.ConvertOptions(
-        topic=options.get("topic"), fps=options.get("fps"), every=options.get("every", 1),
-        max_frames=options.get("max_frames"), name=source.stem,
-        gps=Path(options["gps"]) if options.get("gps") else None,
-        odometry=Path(options["odometry"]) if options.get("odometry") else None,
-        skip_bad=options.get("skip_bad", False), overwrite=True))
+    kw = _pick(options, [k for k in CONVERT_KEYS if k not in PATH_OPTIONS])
+    kw.update({k: Path(options[k]) for k in PATH_OPTIONS if options.get(k)})
+    convert.main(source, out, convert.ConvertOptions(**kw, name=source.stem, overwrite=True))
     return _ok(out, started)
 
 
 def train_options(options: dict):
+    """The manifest's training options; what it leaves out keeps TrainOptions' defaults."""
     from mcaplace.stages.train import TrainOptions
 
-    negatives = options.get("negatives", 9)
-    return TrainOptions(
-        features=options.get("features", "pca"), pca_components=options.get("pca_components"),
-        scales=tuple(options["scales"]) if options.get("scales") else None, finest=options.get("finest"),
-        ratio=options.get("ratio"), levels=options.get("levels", 3), segment_by=options.get("segment_by", "frames"),
-        negatives=None if negatives == "all" else negatives,
-        exclude_neighbours=not options.get("include_neighbours", False), folds=options.get("folds", 5),
-        grid=options.get("grid", "paper"), firing=options.get("firing", "logistic"), seed=options.get("seed", 0),
-        overwrite=True)
+    kw = _pick(options, [k for k in TRAIN_KEYS if k not in ("scales", "negatives", "include_neighbours")])
+    if options.get("scales"):
+        kw["scales"] = tuple(options["scales"])
+    if "negatives" in options:
+        kw["negatives"] = None if options["negatives"] == "all" else options["negatives"]
+    if "include_neighbours" in options:
+        kw["exclude_neighbours"] = not options["include_neighbours"]
+    return TrainOptions(**kw, overwrite=True)
 
 
 @_guard
@@ -288,10 +294,10 @@ def task_evaluate(started, matches: dict, out: str, options: dict) -> dict:
     out = Path(out)
     skipped = _finished(out)
     if not skipped:
-        evaluate.main(matches["path"], out, evaluate.EvaluateOptions(
-            ground_truth=options.get("ground_truth", "index"), tolerance=options.get("tolerance", 0),
-            segment_tolerance=options.get("segment_tolerance", 0), metres=float(options.get("metres", 250.0)),
-            seq_length=options.get("seq_length", 10), baselines=options.get("baselines", True), overwrite=True))
+        kw = _pick(options, EVAL_KEYS)
+        if "metres" in kw:
+            kw["metres"] = float(kw["metres"])
+        evaluate.main(matches["path"], out, evaluate.EvaluateOptions(**kw, overwrite=True))
     metrics = json.loads((out / "metrics.json").read_text())
     return _ok(out, started, skipped=skipped, metrics=metrics["methods"])
 
@@ -303,16 +309,6 @@ class BatchOptions:
     workers: int | None = None     # LocalCluster worker processes (default: the machine's cores)
     overwrite: bool = False        # recompute everything, ignoring finished outputs
     quiet: bool = False
-
-
-CONVERT_KEYS = ("fps", "gps", "odometry", "topic", "every", "max_frames", "skip_bad")
-TRAIN_KEYS = ("features", "pca_components", "scales", "finest", "ratio", "levels", "segment_by", "negatives",
-              "include_neighbours", "folds", "grid", "firing", "seed")
-EVAL_KEYS = ("ground_truth", "tolerance", "segment_tolerance", "metres", "seq_length", "baselines")
-
-
-def _pick(options: dict, keys) -> dict:
-    return {k: options[k] for k in keys if k in options}
 
 
 def plan(routes: list[Route], out_dir: Path) -> list[dict]:

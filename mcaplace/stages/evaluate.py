@@ -27,6 +27,7 @@ from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recor
 from mcaplace.io import foxglove as fg
 from mcaplace.io.arrays import read_npz
 from mcaplace.io.schemas import CompressedImage
+from mcaplace.segmentation import segment_of_frames
 from mcaplace.stages.match import MATCH_TOPIC
 from mcaplace.verification import single_scale
 
@@ -200,13 +201,11 @@ def _tables(folder: Path, z, ev: Evaluation, qb_f) -> None:
             "multi_answer": pa.array(multi_answer, pa.int64()),
             "multi_score": z["multi_score"],
             "multi_correct": [a is not None and bool(truth[q, a]) for q, a in enumerate(multi_answer)]}
-    for name in ("nn", "seqslam"):
+    for name in ("nn", "seqslam", f"single:{scales[-1]}"):  # methods answering at the finest segments
         if name in methods:
-            cols[f"{name}_answer"] = [lst[0][0] for lst in methods[name]]
-            cols[f"{name}_correct"] = [bool(truth[q, lst[0][0]]) for q, lst in enumerate(methods[name])]
-    fine_single = methods[f"single:{scales[-1]}"]
-    cols[f"single_{scales[-1]}_answer"] = [lst[0][0] for lst in fine_single]
-    cols[f"single_{scales[-1]}_correct"] = [bool(truth[q, lst[0][0]]) for q, lst in enumerate(fine_single)]
+            column = name.replace(":", "_")
+            cols[f"{column}_answer"] = [lst[0][0] for lst in methods[name]]
+            cols[f"{column}_correct"] = [bool(truth[q, lst[0][0]]) for q, lst in enumerate(methods[name])]
     pq.write_table(pa.table(cols), folder / "per_query.parquet")
     rows = {"method": [], "sweep": [], "point": [], "threshold": [], "precision": [], "recall": []}
     for sweep, by_method in curves.items():
@@ -240,7 +239,7 @@ def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], qb_f, mu
         t0 = int(times[0]) if len(times) else 0
         for name, png in pictures.items():
             out.write(REPORT_IMAGE_PREFIX + name, t0, fg.compressed_image(t0, png, "png", name))
-        seg = np.searchsorted(qb_f, np.arange(len(times)), side="right") - 1
+        seg = segment_of_frames(qb_f, len(times))
         for i, t in enumerate(times.tolist()):
             q = int(seg[i])
             a, true = multi_answer[q], np.nonzero(truth[q])[0]

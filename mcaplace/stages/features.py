@@ -11,7 +11,7 @@ Descriptors are produced chunk by chunk, so that matching a long recording needs
 from __future__ import annotations
 
 import contextlib
-import hashlib
+import itertools
 import logging
 import os
 from dataclasses import dataclass
@@ -24,6 +24,7 @@ import pyarrow as pa
 from mcaplace.errors import McaplaceError
 from mcaplace.features import describe, descriptor_key
 from mcaplace.io import atomic_output, open_recording
+from mcaplace.io.digest import content_hash
 from mcaplace.progress import progress
 
 logger = logging.getLogger("mcaplace")
@@ -47,14 +48,6 @@ class TraverseInfo:
 @dataclass
 class Traverse(TraverseInfo):
     descriptors: np.ndarray | None = None   # (N, D) float32, before PCA
-
-
-def content_hash(path: Path) -> str:
-    h = hashlib.blake2b(digest_size=16)
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def open_traverse(path: str | os.PathLike, topic: str | None = None) -> TraverseInfo:
@@ -148,6 +141,13 @@ class _CacheFile:
         self.sink.close()
 
 
+def _batches(items, n: int):
+    """Lists of n items (the last may be shorter); itertools.batched from Python 3.12."""
+    items = iter(items)
+    while batch := list(itertools.islice(items, n)):
+        yield batch
+
+
 def descriptor_chunks(info: TraverseInfo, conf: dict, cache: bool = True,
                       skip_bad: bool = False) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """(log times, descriptors) chunk by chunk in frame order: from the cache when valid, else computed
@@ -163,19 +163,10 @@ def descriptor_chunks(info: TraverseInfo, conf: dict, cache: bool = True,
     with (atomic_output(target, overwrite=True) if target else contextlib.nullcontext()) as tmp, \
             open_recording(info.path) as rec:
         store = _CacheFile(tmp, info.content_hash, key, conf) if tmp else None
-        frames = rec.iter_frames(info.image_topic, skip_bad=skip_bad)
-        times, images = [], []
-        for frame in progress(frames, desc=f"features {info.path.name}", total=len(info.times)):
-            images.append(frame.image)
-            times.append(frame.log_time)
-            if len(images) == CHUNK:
-                chunk = (np.asarray(times, np.int64), describe(images, conf))
-                if store:
-                    store.write(*chunk)
-                yield chunk
-                times, images = [], []
-        if images:
-            chunk = (np.asarray(times, np.int64), describe(images, conf))
+        frames = progress(rec.iter_frames(info.image_topic, skip_bad=skip_bad), desc=f"features {info.path.name}",
+                          total=len(info.times))
+        for batch in _batches(frames, CHUNK):
+            chunk = (np.asarray([f.log_time for f in batch], np.int64), describe([f.image for f in batch], conf))
             if store:
                 store.write(*chunk)
             yield chunk

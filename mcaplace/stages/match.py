@@ -21,6 +21,7 @@ from mcaplace.errors import McaplaceError
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording
 from mcaplace.io import foxglove as fg
 from mcaplace.io.arrays import npz_bytes
+from mcaplace.io.digest import content_hash
 from mcaplace.io.images import encode_image
 from mcaplace.io.modelfile import read_model
 from mcaplace.io.schemas import CompressedImage, ImageAnnotations, Log
@@ -28,7 +29,7 @@ from mcaplace.matching import MatchResult, match_traverse
 from mcaplace.model import PlaceModel
 from mcaplace.progress import progress
 from mcaplace.segmentation import SegmentationError
-from mcaplace.stages.features import content_hash, descriptor_chunks, open_traverse
+from mcaplace.stages.features import descriptor_chunks, open_traverse
 
 logger = logging.getLogger("mcaplace")
 

@@ -1,4 +1,9 @@
-"""Command line: argument parsing and error reporting (exit 2 with one line for bad input), nothing else."""
+"""Command line: argument parsing and error reporting, nothing else.
+
+The options of every stage come from their declarations in `mcaplace.options`; the stages themselves are
+imported only when their command runs. Bad input exits with status 2 and one line; an interrupt (SIGINT,
+SIGTERM) with 130 / 143 after the stage has removed its temporary files and ended its workers.
+"""
 
 from __future__ import annotations
 
@@ -6,52 +11,55 @@ import argparse
 import json
 import logging
 import os
+import re
+import signal
 import sys
 import traceback
 from pathlib import Path
 
 from mcaplace import __version__
-from mcaplace.errors import McaplaceError
+from mcaplace import options as O
+from mcaplace.errors import McaplaceError, Terminated
 from mcaplace.progress import set_quiet
 
 logger = logging.getLogger("mcaplace")
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", argparse.RawDescriptionHelpFormatter)
+        super().__init__(*args, **kwargs)
+        # "-5,10" and "-0.5" are values (reported by the option's own check), not unknown flags.
+        self._negative_number_matcher = re.compile(r"^-\d[\d,.eE+-]*$|^-\.\d+$")
+
     def error(self, message):  # usage errors: one line, exit 2, like bad input
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars or info; warnings and errors only")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output")
+def _output_file(text: str) -> Path:
+    """`-o` of a command that writes one file: a file name, never a folder."""
+    if text.endswith(("/", os.sep)) or (os.altsep and text.endswith(os.altsep)):
+        raise argparse.ArgumentTypeError(f"{text!r} ends in a separator: name the output file, e.g. {text}out.mcap")
+    return Path(text)
 
 
-def _convert_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("source", type=Path, help="image folder, video file, or MCAP recording (e.g. a ROS 2 bag)")
-    p.add_argument("-o", "--output", type=Path, required=True, help="output .mcap")
-    p.add_argument("--topic", help="image topic of an MCAP input (needed when it has several)")
-    p.add_argument("--fps", type=float, help="frame rate for frame times (image folders default to 1)")
-    p.add_argument("--start-time", help="time of frame 0 with --fps: ISO 8601 or integer ns (default 0)")
-    p.add_argument("--timestamps", type=Path, help="CSV: file name or frame index -> time")
-    p.add_argument("--every", type=int, default=1, help="keep every Nth frame")
-    p.add_argument("--max-frames", type=int, help="stop after N frames")
-    p.add_argument("--name", help="route / traverse name (default: the source's name)")
-    p.add_argument("--odometry", type=Path, help="CSV: time or frame index, x, y[, z][, yaw | qx, qy, qz, qw]")
-    p.add_argument("--gps", type=Path, help="CSV: time or frame index, latitude, longitude[, altitude]")
-    p.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality of video frames (default 90)")
-    p.add_argument("--lossless", action="store_true", help="store video frames as PNG")
-    p.add_argument("--skip-bad", action="store_true", help="skip unreadable images and report how many")
+def _common(p: argparse.ArgumentParser, writes: bool = True) -> None:
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars or info lines; warnings and errors only")
+    if writes:
+        p.add_argument("--overwrite", action="store_true", help="replace an existing output")
 
 
+def _command(sub, name: str, help: str, example: str, func, writes: bool = True) -> argparse.ArgumentParser:
+    p = sub.add_parser(name, help=help, description=help, epilog=f"example:\n  {example}")
+    p.set_defaults(func=func, writes=writes)
+    return p
+
+
+# -- commands ------------------------------------------------------------------------------------------------
 def _cmd_convert(args) -> int:
     from mcaplace.stages import convert
 
-    opts = convert.ConvertOptions(
-        topic=args.topic, fps=args.fps, start_time=args.start_time, timestamps=args.timestamps, every=args.every,
-        max_frames=args.max_frames, name=args.name, odometry=args.odometry, gps=args.gps,
-        jpeg_quality=args.jpeg_quality, lossless=args.lossless, skip_bad=args.skip_bad, overwrite=args.overwrite)
-    summary = convert.main(args.source, args.output, opts)
+    summary = convert.main(args.source, args.output, O.from_args(O.ConvertOptions, args))
     print(f"{args.output}: {summary['frame_count']} frames"
           + (f", distance from {summary['distance_source']}" if summary["distance_source"] else ""))
     return 0
@@ -65,40 +73,157 @@ def _cmd_info(args) -> int:
     return 0
 
 
+def _cmd_train(args) -> int:
+    from mcaplace.stages import train
+
+    model = train.main(args.reference, args.output, O.from_args(O.TrainOptions, args))
+    print(f"{args.output}: {sum(model.scales)} SVMs at scales {','.join(map(str, model.scales))} "
+          f"({model.conf['name']}, by {model.params['segment_by']})")
+    return 0
+
+
+def _cmd_match(args) -> int:
+    from mcaplace.stages import match
+
+    summary = match.main(args.model, args.query, args.output, O.from_args(O.MatchOptions, args))
+    print(f"{args.output}: {summary['coherent']} of {summary['finest_segments']} finest query segments matched "
+          f"coherently ({summary['no_coherent_match']} no coherent match)")
+    return 0
+
+
+def _cmd_evaluate(args) -> int:
+    from mcaplace.stages import evaluate
+
+    report = evaluate.main(args.matches, args.output, O.from_args(O.EvaluateOptions, args))
+    print(evaluate.format_table(report))
+    print(f"wrote {args.output}/ (metrics.json, per_query/pr_curves/scores.parquet, *.png, report.mcap)")
+    return 0
+
+
+def _cmd_run(args) -> int:
+    from mcaplace.stages import run
+
+    result = run.main(args.reference, args.query, args.output, run.RunOptions(
+        convert=O.from_args(O.ConvertOptions, args), train=O.from_args(O.TrainOptions, args),
+        evaluate=O.from_args(O.EvaluateOptions, args), overwrite=args.overwrite))
+    print(run.summary_text(result))
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    from mcaplace.stages import run
+
+    result = run.demo(args.output, overwrite=args.overwrite, jobs=args.jobs)
+    print(run.summary_text(result))
+    print(run.DEMO_HINT.format(out=result["out_dir"]))
+    return 0
+
+
+def _cmd_batch(args) -> int:
+    from mcaplace.stages import batch
+
+    rows = batch.main(args.manifest, args.output, O.from_args(O.BatchOptions, args))
+    print(batch.format_summary(rows))
+    print(f"wrote {args.output}/summary.parquet")
+    failed = [r for r in rows if r["status"] != "ok"]
+    if failed:
+        print(f"mcaplace: error: {len(failed)} of {len(rows)} queries failed (see the table and summary.parquet)",
+              file=sys.stderr)
+        return 2
+    return 0
+
+
+# -- the parser ------------------------------------------------------------------------------------------------
+RUN_CONVERT = ("fps", "gps", "odometry", "skip_bad", "every", "max_frames", "topic")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="mcaplace", description="Multi-scale SVM place recognition on MCAP recordings.")
+    parser = _Parser(prog="mcaplace", description="Multi-scale SVM place recognition on MCAP recordings "
+                                                  "(Chen et al., ICRA 2014).")
     parser.add_argument("--version", action="version", version=f"mcaplace {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
 
-    p = sub.add_parser("convert", help="image folder / video / MCAP -> mcaplace recording")
-    _convert_args(p)
+    p = _command(sub, "convert", "image folder / video / MCAP recording -> mcaplace recording",
+                 "mcaplace convert summer/ -o summer.mcap --fps 1 --gps route.csv", _cmd_convert)
+    p.add_argument("source", type=Path, help="image folder, video file, or MCAP recording (e.g. a ROS 2 bag)")
+    p.add_argument("-o", "--output", type=_output_file, required=True, help="the recording to write (.mcap)")
+    O.add_arguments(p, O.ConvertOptions)
     _common(p)
-    p.set_defaults(func=_cmd_convert)
 
-    p = sub.add_parser("info", help="channels, counts, times, attachments and metadata of any MCAP file")
-    p.add_argument("file", type=Path)
-    p.add_argument("--json", action="store_true", help="print JSON")
+    p = _command(sub, "info", "channels, counts, times, attachments and metadata of any MCAP file",
+                 "mcaplace info model.mcap --json", _cmd_info, writes=False)
+    p.add_argument("file", type=Path, help="an MCAP file (a recording, a model, matches, a report)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    _common(p, writes=False)
+
+    p = _command(sub, "train", "reference recording -> model (SVM arrays at several scales)",
+                 "mcaplace train summer.mcap -o model.mcap --features pca --scales 15,40,85 --jobs 0", _cmd_train)
+    p.add_argument("reference", type=Path, help="the reference traverse (an MCAP recording)")
+    p.add_argument("-o", "--output", type=_output_file, required=True, help="the model to write (.mcap)")
+    O.add_arguments(p, O.TrainOptions, "training (method.md steps 2-4)")
     _common(p)
-    p.set_defaults(func=_cmd_info)
 
-    from mcaplace import commands  # the algorithm stages register themselves here
+    p = _command(sub, "match", "model + query recording -> matches (the query with the match streams added)",
+                 "mcaplace match model.mcap winter.mcap -o matches.mcap --reference summer.mcap", _cmd_match)
+    p.add_argument("model", type=Path, help="a model written by `mcaplace train`")
+    p.add_argument("query", type=Path, help="the query traverse (an MCAP recording)")
+    p.add_argument("-o", "--output", type=_output_file, required=True, help="the matches file to write (.mcap)")
+    O.add_arguments(p, O.MatchOptions)
+    _common(p)
 
-    commands.register(sub, _common)
+    p = _command(sub, "evaluate", "matches -> report folder (precision-recall, baselines, plots, report.mcap)",
+                 "mcaplace evaluate matches.mcap -o report --ground-truth index --tolerance 2", _cmd_evaluate)
+    p.add_argument("matches", type=Path, help="a matches file written by `mcaplace match`")
+    p.add_argument("-o", "--output", type=Path, required=True, help="the report folder to write")
+    O.add_arguments(p, O.EvaluateOptions, "evaluation")
+    _common(p)
+
+    p = _command(sub, "run", "convert (if needed), train, match and evaluate in one go",
+                 "mcaplace run summer/ winter/ -o out --fps 1 --gps route.csv --tolerance 2", _cmd_run)
+    p.add_argument("reference", type=Path, help="reference: an MCAP recording, image folder or video")
+    p.add_argument("query", type=Path, help="query: an MCAP recording, image folder or video")
+    p.add_argument("-o", "--output", type=Path, required=True, help="the output folder to write")
+    O.add_arguments(p, O.ConvertOptions, "conversion of inputs that are not MCAP", only=RUN_CONVERT)
+    O.add_arguments(p, O.TrainOptions, "training")
+    O.add_arguments(p, O.EvaluateOptions, "evaluation")
+    _common(p)
+
+    p = _command(sub, "demo", "run the whole pipeline on the bundled Nordland sample", "mcaplace demo -o demo",
+                 _cmd_demo)
+    p.add_argument("-o", "--output", type=Path, default=Path("mcaplace-demo"), help="output folder (default mcaplace-demo)")
+    p.add_argument("--jobs", type=O.INT.parse, default=0, help="processes for training (default 0: all cores)")
+    _common(p)
+
+    p = _command(sub, "batch", "a manifest of routes and recordings as one Dask task graph",
+                 "mcaplace batch routes.toml -o out --workers 2", _cmd_batch)
+    p.add_argument("manifest", type=Path, help="TOML manifest: [defaults] and [[route]] entries (see the README)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="output folder (reused: finished work is kept)")
+    O.add_arguments(p, O.BatchOptions)
+    _common(p)
     return parser
+
+
+def _terminate(signum, frame):
+    raise Terminated(signum)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     set_quiet(args.quiet)
+    previous = signal.getsignal(signal.SIGTERM)
+    if threading_is_main():
+        signal.signal(signal.SIGTERM, _terminate)  # cleaned up like an interrupt, then exit 143
     try:
         return args.func(args)
     except McaplaceError as exc:
         print(f"mcaplace: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("mcaplace: interrupted; no partial output was left", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        signum = exc.signum if isinstance(exc, Terminated) else signal.SIGINT
+        print(f"mcaplace: {'terminated' if signum == signal.SIGTERM else 'interrupted'}; "
+              "no partial output was left", file=sys.stderr)
+        return 128 + int(signum)
     except BrokenPipeError:
         return 0
     except Exception as exc:  # noqa: BLE001 - a bug: one line, details with MCAPLACE_DEBUG=1
@@ -107,3 +232,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mcaplace: internal error: {type(exc).__name__}: {exc} (set MCAPLACE_DEBUG=1 for details)",
               file=sys.stderr)
         return 1
+    finally:
+        if threading_is_main():
+            signal.signal(signal.SIGTERM, previous)
+
+
+def threading_is_main() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()

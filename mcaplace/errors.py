@@ -12,3 +12,11 @@ class McaplaceError(Exception):
         self.path = None if path is None else os.fspath(path)
         self.problem = problem
         super().__init__(f"{self.path}: {problem}" if self.path else problem)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like an interrupt: temporary outputs are removed, workers ended, exit 128 + signal."""
+
+    def __init__(self, signum: int):
+        self.signum = signum
+        super().__init__(f"signal {signum}")

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import sys
+import threading
 from typing import Iterable, Iterator, TypeVar
 
 from tqdm import tqdm
@@ -36,7 +38,34 @@ def set_quiet(quiet: bool) -> None:
     logger.setLevel(logging.WARNING if quiet else logging.INFO)
 
 
+def _disabled() -> bool:
+    return _quiet or not sys.stderr.isatty()
+
+
 def progress(iterable: Iterable[T], desc: str, total: int | None = None, unit: str = "frame") -> Iterator[T]:
     """Wrap an iterable in a tqdm bar on stderr when it is a terminal and we are not quiet."""
-    disable = _quiet or not sys.stderr.isatty()
-    return iter(tqdm(iterable, desc=desc, total=total, unit=unit, disable=disable, leave=False, file=sys.stderr))
+    return iter(tqdm(iterable, desc=desc, total=total, unit=unit, disable=_disabled(), leave=False, file=sys.stderr))
+
+
+@contextlib.contextmanager
+def work_bar(desc: str, total: float, unit: str, refresh: float = 0.5):
+    """A bar weighted by the work (e.g. training frames) rather than by items, redrawn every `refresh`
+    seconds so that its clock and rate keep moving while one long item runs. Yields the tqdm bar."""
+    bar = tqdm(total=total, desc=desc, unit=unit, unit_scale=True, disable=_disabled(), leave=False,
+               file=sys.stderr, mininterval=refresh)
+    stop = threading.Event()
+
+    def tick():
+        while not stop.wait(refresh):
+            bar.refresh()
+
+    ticker = threading.Thread(target=tick, daemon=True) if not bar.disable else None
+    if ticker:
+        ticker.start()
+    try:
+        yield bar
+    finally:
+        stop.set()
+        if ticker:
+            ticker.join()
+        bar.close()

@@ -144,7 +144,9 @@ def test_paths_stay_inside_the_output_folder(tmp_path):
     from mcaplace.stages.batch import inside, plan
     from mcaplace.errors import McaplaceError
 
-    (tmp_path / "m.toml").write_text('[[route]]\nname = "r"\nreference = "/abs/ref"\nqueries = ["../../q/../x.mcap"]\n')
+    (tmp_path / "ref.mcap").write_bytes(b"")
+    (tmp_path / "m.toml").write_text(f'[[route]]\nname = "r"\nreference = "{tmp_path / "ref.mcap"}"\n'
+                                     'queries = ["../../q/../x.mcap"]\n')
     routes = load_manifest(tmp_path / "m.toml")
     out = tmp_path / "out"
     out.mkdir()

@@ -1,6 +1,5 @@
-"""Named descriptor configurations (in the manner of hloc's `confs`): a new descriptor is one module
-(a function images -> (N, D) float32) and one entry here. The configuration that made a model is
-stored in the model, and a query must be described by the same one."""
+"""The descriptor functions and the named descriptor configurations (declared as data in
+`mcaplace.confs`): a new descriptor is one function images -> (N, D) float32 here and one entry there."""
 
 from __future__ import annotations
 
@@ -11,6 +10,7 @@ import os
 
 import numpy as np
 
+from mcaplace.confs import FEATURES
 from mcaplace.features.gist import gist
 
 
@@ -25,14 +25,7 @@ def gist_threaded(images: np.ndarray) -> np.ndarray:
 
 DESCRIPTORS = {"raw": raw_pixels, "gist": gist_threaded}
 
-CONFS: dict[str, dict] = {
-    # Paper section 3.5: PCA of 64x48 histogram-equalised pixels, 38 components (90 % of the variance).
-    "pca": {"preprocess": {"size": [64, 48], "equalize": True, "interpolation": "area"},
-            "descriptor": "raw", "pca": {"n_components": 38}, "scaling": "standard"},
-    # Paper section 3.6: LMgist of the 64x48 image (512 values), then PCA to 32 components.
-    "gist": {"preprocess": {"size": [64, 48], "equalize": True, "interpolation": "area"},
-             "descriptor": "gist", "pca": {"n_components": 32}, "scaling": "standard"},
-}
+CONFS = FEATURES  # the named descriptor configurations (mcaplace.confs)
 SCALINGS = ("standard", "minmax", "none")
 
 

@@ -1,4 +1,8 @@
-"""Outputs appear complete or not at all: write to a temporary file beside the destination, then rename."""
+"""Outputs appear complete or not at all: write to a temporary file beside the destination, then rename.
+
+While an output is being written, `public(path)` names any path inside it by where it will be once
+renamed, so that logs and the metadata recorded in files never show a temporary name.
+"""
 
 from __future__ import annotations
 
@@ -7,19 +11,55 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Iterator
+from typing import Iterable, Iterator
 
 from mcaplace.errors import McaplaceError
 
+_PENDING: dict[str, Path] = {}  # absolute temporary path -> the final path it is renamed to
 
-def check_output(path: str | os.PathLike, overwrite: bool) -> Path:
-    """Refuse early (before any work) an output that exists, or whose folder does not."""
+
+def public(path: str | os.PathLike) -> Path:
+    """`path` as a user will find it: inside a pending temporary output, its place after the rename."""
     path = Path(path)
+    absolute = os.path.abspath(path)
+    for tmp, final in sorted(_PENDING.items(), key=lambda kv: -len(kv[0])):  # innermost first
+        if absolute == tmp or absolute.startswith(tmp + os.sep):
+            return public(final / os.path.relpath(absolute, tmp)) if absolute != tmp else public(final)
+    return path
+
+
+def _same(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _inside(inner: Path, outer: Path) -> bool:
+    inner, outer = os.path.realpath(inner), os.path.realpath(outer)
+    return inner == outer or inner.startswith(outer.rstrip(os.sep) + os.sep)
+
+
+def check_output(path: str | os.PathLike, overwrite: bool, inputs: Iterable[str | os.PathLike | None] = (),
+                 directory: bool = False) -> Path:
+    """Refuse early (before any work) an output that exists (without `overwrite`), whose folder does not,
+    that is one of the `inputs` (the same file, a hard link or a symlink to it), that would replace a folder
+    holding an input, or (for one-file outputs) that is a folder."""
+    path = Path(path)
+    shown = public(path)
+    for source in (Path(i) for i in inputs if i is not None):
+        if path.exists() and (_same(path, source) or (path.is_dir() and _inside(source, path))):
+            what = "is" if _same(path, source) else "holds"
+            raise McaplaceError(shown, f"the output {what} the input {public(source)}: choose another output")
+    if not directory and path.is_dir():
+        raise McaplaceError(shown, "is a folder: name the output file (e.g. out.mcap)")
+    if directory and path.exists() and not path.is_dir():
+        raise McaplaceError(shown, "exists and is not a folder")
     if path.exists() and not overwrite:
-        raise McaplaceError(path, "output exists (pass --overwrite to replace it)")
+        raise McaplaceError(shown, "output exists (pass --overwrite to replace it)")
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
-        raise McaplaceError(path, f"output folder {parent} does not exist")
+        raise McaplaceError(shown, f"output folder {public(parent)} does not exist")
     return path
 
 
@@ -30,13 +70,14 @@ def _umask() -> int:
 
 
 @contextlib.contextmanager
-def atomic_output(path: str | os.PathLike, overwrite: bool = False, directory: bool = False) -> Iterator[Path]:
+def atomic_output(path: str | os.PathLike, overwrite: bool = False, directory: bool = False,
+                  inputs: Iterable[str | os.PathLike | None] = ()) -> Iterator[Path]:
     """Yield a temporary path beside `path`; on success rename it into place, on failure remove it.
 
     The temporary name starts with a dot so that a crash (SIGKILL) leaves at worst a hidden stray file,
     never a partial file at the destination, and an older output there stays intact until the rename.
     """
-    path = check_output(path, overwrite)
+    path = check_output(path, overwrite, inputs, directory)
     parent = path.parent if str(path.parent) else Path(".")
     if directory:
         tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent))
@@ -46,6 +87,8 @@ def atomic_output(path: str | os.PathLike, overwrite: bool = False, directory: b
         tmp = Path(name)
     # mkstemp/mkdtemp make private files; an output gets the permissions any new file would get.
     os.chmod(tmp, (0o777 if directory else 0o666) & ~_umask())
+    key = os.path.abspath(tmp)
+    _PENDING[key] = path
     try:
         yield tmp
         if directory and path.is_dir() and overwrite:
@@ -63,3 +106,5 @@ def atomic_output(path: str | os.PathLike, overwrite: bool = False, directory: b
             with contextlib.suppress(FileNotFoundError):
                 tmp.unlink()
         raise
+    finally:
+        _PENDING.pop(key, None)

@@ -16,26 +16,17 @@ import json
 import logging
 import os
 import re
-import sys
 import time
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcaplace import __version__
+from mcaplace import options as O
 from mcaplace.errors import McaplaceError
 
 logger = logging.getLogger("mcaplace")
 
-# Manifest keys: name -> (type check, description). Paths are resolved against the manifest's folder.
-OPTION_TYPES = {
-    "features": str, "pca_components": (int, float), "scales": list, "finest": (int, float), "ratio": (int, float),
-    "levels": int, "segment_by": str, "negatives": (int, str), "include_neighbours": bool, "folds": int,
-    "grid": str, "firing": str, "seed": int, "fps": (int, float), "gps": str, "odometry": str, "topic": str,
-    "every": int, "max_frames": int, "skip_bad": bool, "ground_truth": str, "tolerance": int,
-    "segment_tolerance": int, "metres": (int, float), "seq_length": int, "baselines": bool,
-}
-PATH_OPTIONS = ("gps", "odometry")
 ROUTE_KEYS = {"name", "reference", "queries"}
 SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 
@@ -63,24 +54,17 @@ def _route_starts(text: str) -> list[int]:
 
 
 def _check_options(path: Path, text: str, opts: dict, start: int) -> dict:
+    """Manifest options as option values, checked by their declarations (mcaplace.options)."""
+    known = O.manifest_fields()
     out = {}
     for key, value in opts.items():
-        if key not in OPTION_TYPES:
-            raise McaplaceError(path, f"line {_line_of(text, key, start)}: unknown option {key!r}")
-        want = OPTION_TYPES[key]
-        if isinstance(value, bool) and want is not bool and bool not in (want if isinstance(want, tuple) else (want,)):
-            raise McaplaceError(path, f"line {_line_of(text, key, start)}: {key} must not be true/false")
-        if not isinstance(value, want):
-            raise McaplaceError(path, f"line {_line_of(text, key, start)}: {key} has the wrong type ({type(value).__name__})")
-        if key == "scales" and not (value and all(isinstance(v, int) and v > 0 for v in value)):
-            raise McaplaceError(path, f"line {_line_of(text, key, start)}: scales must be a list of positive integers")
-        if key == "negatives" and isinstance(value, str) and value != "all":
-            raise McaplaceError(path, f"line {_line_of(text, key, start)}: negatives must be a number or \"all\"")
-        if key in PATH_OPTIONS:
-            value = str((path.parent / value).resolve())
-        if key == "ground_truth" and value not in ("index", "position"):
-            value = str((path.parent / value).resolve())
-        out[key] = value
+        if key not in known:
+            raise McaplaceError(path, f"line {_line_of(text, key, start)}: unknown option {key!r} "
+                                      f"(known: {', '.join(sorted(known))})")
+        try:
+            out[key] = O.manifest_value(known[key], value, path.parent)
+        except O.OptionError as exc:
+            raise McaplaceError(path, f"line {_line_of(text, key, start)}: {key}: {exc.problem}") from None
     return out
 
 
@@ -133,7 +117,11 @@ def load_manifest(path: str | os.PathLike) -> list[Route]:
                 resolved.extend(hits if hits else [pattern])
             else:
                 resolved.append(Path(full).resolve())
-        routes.append(Route(name, (path.parent / raw["reference"]).resolve(), resolved, options))
+        reference = (path.parent / raw["reference"]).resolve()
+        if not reference.exists():
+            raise McaplaceError(path, f"line {_line_of(text, 'reference', start)}: reference {raw['reference']!r} "
+                                      f"does not exist ({reference})")
+        routes.append(Route(name, reference, resolved, options))
     return routes
 
 
@@ -173,15 +161,10 @@ def inside(out_dir: Path, candidate: Path) -> Path:
 
 
 # -- tasks (run on Dask workers; they return results instead of raising) ---------------------------------
-# Which manifest options each stage reads (they also name its output).
-CONVERT_KEYS = ("fps", "gps", "odometry", "topic", "every", "max_frames", "skip_bad")
-TRAIN_KEYS = ("features", "pca_components", "scales", "finest", "ratio", "levels", "segment_by", "negatives",
-              "include_neighbours", "folds", "grid", "firing", "seed")
-EVAL_KEYS = ("ground_truth", "tolerance", "segment_tolerance", "metres", "seq_length", "baselines")
-
-
-def _pick(options: dict, keys) -> dict:
-    return {k: options[k] for k in keys if k in options}
+def _pick(options: dict, cls) -> dict:
+    """The manifest options that stage `cls` reads (they also name its output)."""
+    names = {f.name for f in O.declared(cls) if f.metadata["manifest"]}
+    return {k: v for k, v in options.items() if k in names}
 
 
 def _ok(path, started, skipped=False, **extra):
@@ -226,24 +209,8 @@ def task_convert(started, source: str, out: str, options: dict) -> dict:
         return _ok(source, started, skipped=True)
     if _finished(out):
         return _ok(out, started, skipped=True)
-    kw = _pick(options, [k for k in CONVERT_KEYS if k not in PATH_OPTIONS])
-    kw.update({k: Path(options[k]) for k in PATH_OPTIONS if options.get(k)})
-    convert.main(source, out, convert.ConvertOptions(**kw, name=source.stem, overwrite=True))
+    convert.main(source, out, O.build(O.ConvertOptions, options, name=source.stem, overwrite=True))
     return _ok(out, started)
-
-
-def train_options(options: dict):
-    """The manifest's training options; what it leaves out keeps TrainOptions' defaults."""
-    from mcaplace.stages.train import TrainOptions
-
-    kw = _pick(options, [k for k in TRAIN_KEYS if k not in ("scales", "negatives", "include_neighbours")])
-    if options.get("scales"):
-        kw["scales"] = tuple(options["scales"])
-    if "negatives" in options:
-        kw["negatives"] = None if options["negatives"] == "all" else options["negatives"]
-    if "include_neighbours" in options:
-        kw["exclude_neighbours"] = not options["include_neighbours"]
-    return TrainOptions(**kw, overwrite=True)
 
 
 @_guard
@@ -254,7 +221,7 @@ def task_train(started, reference: dict, out: str, options: dict, distribute: bo
     if _finished(out):
         return _ok(out, started, skipped=True)
     mapper = _dask_mapper() if distribute else None
-    train.main(reference["path"], out, train_options(options), mapper=mapper)
+    train.main(reference["path"], out, O.build(O.TrainOptions, options, overwrite=True), mapper=mapper)
     return _ok(out, started)
 
 
@@ -283,7 +250,7 @@ def task_match(started, model: dict, query: dict, reference: dict, out: str) -> 
     out = Path(out)
     if _finished(out):
         return _ok(out, started, skipped=True)
-    match.main(model["path"], query["path"], out, match.MatchOptions(reference=Path(reference["path"]), overwrite=True))
+    match.main(model["path"], query["path"], out, O.MatchOptions(reference=Path(reference["path"]), overwrite=True))
     return _ok(out, started)
 
 
@@ -294,23 +261,12 @@ def task_evaluate(started, matches: dict, out: str, options: dict) -> dict:
     out = Path(out)
     skipped = _finished(out)
     if not skipped:
-        kw = _pick(options, EVAL_KEYS)
-        if "metres" in kw:
-            kw["metres"] = float(kw["metres"])
-        evaluate.main(matches["path"], out, evaluate.EvaluateOptions(**kw, overwrite=True))
+        evaluate.main(matches["path"], out, O.build(O.EvaluateOptions, options, overwrite=True))
     metrics = json.loads((out / "metrics.json").read_text())
     return _ok(out, started, skipped=skipped, metrics=metrics["methods"])
 
 
 # -- the graph -------------------------------------------------------------------------------------------
-@dataclass
-class BatchOptions:
-    scheduler: str | None = None   # tcp://HOST:PORT of an existing cluster; None = a LocalCluster here
-    workers: int | None = None     # LocalCluster worker processes (default: the machine's cores)
-    overwrite: bool = False        # recompute everything, ignoring finished outputs
-    quiet: bool = False
-
-
 def plan(routes: list[Route], out_dir: Path) -> list[dict]:
     """Every task with its output path (named by content hashes) and dependencies, in graph order."""
     tasks = []
@@ -324,7 +280,7 @@ def plan(routes: list[Route], out_dir: Path) -> list[dict]:
 
     for route in routes:
         base = inside(out_dir, out_dir / route.name)
-        conv = _pick(route.options, CONVERT_KEYS)
+        conv = _pick(route.options, O.ConvertOptions)
         for v in ("gps", "odometry"):
             if v in conv:
                 conv[f"{v}_hash"] = fp(conv[v])
@@ -332,12 +288,12 @@ def plan(routes: list[Route], out_dir: Path) -> list[dict]:
         ref_id = f"convert-{route.name}-reference-{ref_key}"
         tasks.append({"id": ref_id, "fn": "convert", "args": [str(route.reference),
                       str(inside(out_dir, base / "recordings" / f"{_safe_stem(route.reference)}-{ref_key}.mcap")), conv]})
-        topts = _pick(route.options, TRAIN_KEYS)
+        topts = _pick(route.options, O.TrainOptions)
         model_key = key_of(ref_key, topts, __version__)
         model_id = f"train-{route.name}-{model_key}"
         tasks.append({"id": model_id, "fn": "train", "deps": [ref_id], "args": [
             str(inside(out_dir, base / f"model-{model_key}.mcap")), route.options]})
-        eopts = _pick(route.options, EVAL_KEYS)
+        eopts = _pick(route.options, O.EvaluateOptions)
         if "ground_truth" in eopts and eopts["ground_truth"] not in ("index", "position"):
             eopts["ground_truth_hash"] = fp(eopts["ground_truth"])
         for query in route.queries:
@@ -361,25 +317,71 @@ def plan(routes: list[Route], out_dir: Path) -> list[dict]:
 FUNCTIONS = {"convert": task_convert, "train": task_train, "match": task_match, "evaluate": task_evaluate}
 
 
-def _client(opts: BatchOptions):
+def _client(opts: O.BatchOptions):
+    """A client of the cluster the batch runs on, once at least one worker is there (or a clear error)."""
     import dask
     from distributed import Client, LocalCluster
 
     dask.config.set({"distributed.worker.daemon": False, "distributed.logging.distributed": "error"})
     logging.getLogger("distributed").setLevel(logging.ERROR)
+    wait = opts.worker_timeout
+    cluster = None
     if opts.scheduler:
         try:
-            return Client(opts.scheduler, timeout="20s"), None
-        except (OSError, TimeoutError) as exc:
-            raise McaplaceError(None, f"cannot reach the Dask scheduler at {opts.scheduler} ({exc})") from None
-    workers = opts.workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
-    return Client(cluster), cluster
+            client = Client(opts.scheduler, timeout=f"{wait}s")
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise McaplaceError("--scheduler", f"cannot reach the Dask scheduler at {opts.scheduler} within "
+                                               f"{wait:g} s ({type(exc).__name__})") from None
+    else:
+        # A random port for the scheduler's web server: no dashboard is asked for, and a busy 8787 (another
+        # cluster) must not make Dask warn.
+        cluster = LocalCluster(n_workers=opts.workers or O.cores(), threads_per_worker=1, processes=True,
+                               dashboard_address=":0", silence_logs=logging.ERROR)
+        client = Client(cluster)
+    try:
+        client.wait_for_workers(1, timeout=wait)
+    except (TimeoutError, OSError):
+        _close(client, cluster)
+        raise McaplaceError("--scheduler" if opts.scheduler else None,
+                            f"no Dask worker joined {opts.scheduler or 'the local cluster'} within {wait:g} s"
+                            + (f" (start some with `dask worker {opts.scheduler}`)" if opts.scheduler else "")) from None
+    return client, cluster
 
 
-def main(manifest: str | os.PathLike, out_dir: str | os.PathLike, opts: BatchOptions | None = None) -> list[dict]:
-    opts = opts or BatchOptions()
+def _close(client, cluster) -> None:
+    client.close(timeout=10)
+    if cluster is not None:
+        cluster.close(timeout=10)
+
+
+def _gather(client, futures: list, opts: O.BatchOptions) -> list:
+    """Wait for every future; a cluster left without workers for `worker_timeout` seconds is an error, not a
+    wait forever."""
+    from distributed import wait
+
+    from mcaplace.progress import work_bar
+
+    alone_since = None
+    with work_bar("batch tasks", len(futures), "task") as bar:
+        while True:
+            bar.update(sum(f.done() for f in futures) - bar.n)
+            try:
+                wait(futures, timeout=2)
+                return client.gather(futures)
+            except TimeoutError:
+                pass
+            if client.scheduler_info().get("workers"):
+                alone_since = None
+            elif alone_since is None:
+                alone_since = time.monotonic()
+            elif time.monotonic() - alone_since > opts.worker_timeout:
+                raise McaplaceError("--scheduler" if opts.scheduler else None,
+                                    f"every Dask worker left and none came back within {opts.worker_timeout:g} s; "
+                                    "finished outputs are kept, rerun to continue")
+
+
+def main(manifest: str | os.PathLike, out_dir: str | os.PathLike, opts: O.BatchOptions | None = None) -> list[dict]:
+    opts = opts or O.BatchOptions()
     out_dir = Path(out_dir)
     routes = load_manifest(manifest)
     if out_dir.exists() and not out_dir.is_dir():
@@ -411,14 +413,9 @@ def main(manifest: str | os.PathLike, out_dir: str | os.PathLike, opts: BatchOpt
             else:
                 args = [deps[0], *t["args"]]
             futures[t["id"]] = client.submit(fn, *args, key=t["id"], pure=False)
-        if not opts.quiet and sys.stderr.isatty():
-            from distributed import progress
-            progress(list(futures.values()))
-        results = dict(zip(futures, client.gather(list(futures.values()))))
+        results = dict(zip(futures, _gather(client, list(futures.values()), opts)))
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        _close(client, cluster)
     rows = _summary_rows(tasks, results)
     _write_summary(out_dir, rows)
     logger.info("batch finished in %.1f s", time.perf_counter() - started)

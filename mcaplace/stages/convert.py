@@ -20,11 +20,12 @@ import numpy as np
 
 from mcaplace import __version__
 from mcaplace.errors import McaplaceError
-from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording
+from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
 from mcaplace.io import foxglove as fg
 from mcaplace.io.images import ImageDecodeError, decode_image_bytes, encode_image, sniff_format
 from mcaplace.io.reader import ODOMETER_TOPIC
 from mcaplace.io.schemas import CompressedImage, FrameTransform, LocationFix, PoseInFrame
+from mcaplace.options import ConvertOptions
 from mcaplace.progress import progress
 from mcaplace.tracks import (TIME_KEYS, haversine_path, parse_start_time, path_length, read_gps, read_odometry,
                              read_table, table_interpolator, yaw_to_quaternion)
@@ -35,23 +36,6 @@ IMAGE_TOPIC = "/camera/image/compressed"
 IMAGE_EXTENSIONS = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm", ".pnm"}
 VIDEO_EXTENSIONS = {".mp4", ".avi", ".mkv", ".mov", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv", ".flv"}
 DEFAULT_FPS = 1.0
-
-
-@dataclass
-class ConvertOptions:
-    topic: str | None = None          # image topic of an MCAP input (found automatically if only one)
-    fps: float | None = None          # frame rate for inputs without times (image folders default to 1)
-    start_time: str | None = None     # ISO 8601 or integer ns; the time of frame 0 with --fps
-    timestamps: Path | None = None    # CSV: file name or frame index -> time
-    every: int = 1                    # keep every Nth source frame
-    max_frames: int | None = None     # stop after this many output frames
-    name: str | None = None           # route / traverse name
-    odometry: Path | None = None
-    gps: Path | None = None
-    jpeg_quality: int = 90            # video frames
-    lossless: bool = False            # video frames as PNG instead of JPEG
-    skip_bad: bool = False            # skip unreadable images instead of failing
-    overwrite: bool = False
 
 
 @dataclass
@@ -170,8 +154,6 @@ class FrameClock:
             self.table = read_table(opts.timestamps, {"time": TIME_KEYS}, ("time",), key_kinds=("frame", "file"),
                                     time_values=("time",))
             self.times = dict(zip(self.table.keys, self.table.columns["time"].tolist()))
-        elif self.fps is not None and self.fps <= 0:
-            raise McaplaceError(None, f"--fps must be positive, got {self.fps}")
         elif self.fps is not None and kind == "mcap":
             raise McaplaceError(None, "--fps does not apply to an MCAP input (it has its times)")
         elif self.fps is None and kind == "folder":
@@ -253,16 +235,9 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
     """Convert `source` to the MCAP recording `output`; returns the summary written as metadata."""
     opts = opts or ConvertOptions()
     source, output = Path(source), Path(output)
-    if opts.every < 1:
-        raise McaplaceError(None, f"--every must be at least 1, got {opts.every}")
-    if opts.max_frames is not None and opts.max_frames < 1:
-        raise McaplaceError(None, f"--max-frames must be at least 1, got {opts.max_frames}")
-    if not 0 <= opts.jpeg_quality <= 100:
-        raise McaplaceError(None, f"--jpeg-quality must be 0..100, got {opts.jpeg_quality}")
     kind = source_kind(source)
-    check_output(output, opts.overwrite)
-    if output.exists() and output.resolve() == source.resolve():
-        raise McaplaceError(output, "output would overwrite the input")
+    inputs = (source, opts.timestamps, opts.gps, opts.odometry)
+    check_output(output, opts.overwrite, inputs)
     clock = FrameClock(kind, opts)
     tracks = [Track(k, p) for k, p in (("odometry", opts.odometry), ("gps", opts.gps)) if p is not None]
     stats = {"skipped": 0}
@@ -274,7 +249,7 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
         else:
             frames = folder_frames(source, opts, stats) if kind == "folder" else video_frames(source, opts, stats)
             image_topic = None
-        with atomic_output(output, opts.overwrite) as tmp, RecordingWriter(tmp) as out:
+        with atomic_output(output, opts.overwrite, inputs=inputs) as tmp, RecordingWriter(tmp) as out:
             out.protobuf_channel(IMAGE_TOPIC, CompressedImage)
             for track in tracks:
                 track.register(out)
@@ -307,7 +282,7 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
                 out.copy_records(recording, skip_metadata={"mcaplace.recording"})
             duration = (last_t - first_t) / 1e9
             summary = {
-                "source": str(source), "source_kind": kind, "name": opts.name or source.stem,
+                "source": str(public(source)), "source_kind": kind, "name": opts.name or source.stem,
                 "frame_count": count, "rate_hz": round((count - 1) / duration, 6) if duration > 0 else 0.0,
                 "start_time_ns": first_t, "end_time_ns": last_t, "image_topic": IMAGE_TOPIC,
                 "source_image_topic": image_topic or "", "distance_source": odometer.kind if odometer else "",
@@ -319,5 +294,5 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
             recording.close()
     if stats["skipped"]:
         logger.warning("%s: skipped %d unreadable frame(s)", source, stats["skipped"])
-    logger.info("wrote %s: %d frames, %.1f s", output, count, duration)
+    logger.info("wrote %s: %d frames, %.1f s", public(output), count, duration)
     return summary

@@ -23,10 +23,11 @@ from mcaplace import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.evaluate import baselines, ground_truth, plots
 from mcaplace.evaluate.metrics import figures
-from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording
+from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
 from mcaplace.io import foxglove as fg
 from mcaplace.io.arrays import read_npz
 from mcaplace.io.schemas import CompressedImage
+from mcaplace.options import EvaluateOptions
 from mcaplace.segmentation import segment_of_frames
 from mcaplace.stages.match import MATCH_TOPIC
 from mcaplace.verification import single_scale
@@ -34,17 +35,6 @@ from mcaplace.verification import single_scale
 logger = logging.getLogger("mcaplace")
 EVALUATION_TOPIC = "/mcaplace/evaluation"
 REPORT_IMAGE_PREFIX = "/mcaplace/report/"
-
-
-@dataclass
-class EvaluateOptions:
-    ground_truth: str = "index"        # index | position | a CSV path (query index -> reference indices)
-    tolerance: int = 0                 # frames (index, CSV)
-    segment_tolerance: int = 0         # segments either side of the true one
-    metres: float = 250.0              # position ground truth radius
-    seq_length: int = 10               # SeqSLAM sequence length (frames)
-    baselines: bool = True
-    overwrite: bool = False
 
 
 def load_scores(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
@@ -159,7 +149,7 @@ def evaluate_arrays(z: dict[str, np.ndarray], opts: EvaluateOptions, source: Pat
                "finest_segment_metres": metres, "queries_with_truth": int(truth.any(axis=1).sum())}
     if opts.ground_truth == "position":
         gt_info["tolerance_metres"] = opts.metres
-    report = {"ground_truth": gt_info, "methods": results, "matches": str(source),
+    report = {"ground_truth": gt_info, "methods": results, "matches": str(public(source)),
               "features": meta.get("features"), "segment_by": meta.get("segment_by"), "tool_version": __version__}
     multi_answer = [None if a < 0 else int(a) for a in z["multi_answer"]]
     return Evaluation(report, methods, truths, curves, truth, scales, multi_answer)
@@ -168,7 +158,8 @@ def evaluate_arrays(z: dict[str, np.ndarray], opts: EvaluateOptions, source: Pat
 def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateOptions | None = None) -> dict:
     opts = opts or EvaluateOptions()
     matches, out_dir = Path(matches), Path(out_dir)
-    check_output(out_dir, opts.overwrite)
+    inputs = (matches, opts.truth_file)
+    check_output(out_dir, opts.overwrite, inputs, directory=True)
     z, meta = load_scores(matches)
     ev = evaluate_arrays(z, opts, matches, meta)
     M = len(ev.scales)
@@ -183,7 +174,7 @@ def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateO
     for s, S in enumerate(ev.scales):
         pictures[f"score_matrix_{S}"] = plots.score_matrix(z[f"scale{s}_P"], S)
 
-    with atomic_output(out_dir, opts.overwrite, directory=True) as tmp:
+    with atomic_output(out_dir, opts.overwrite, directory=True, inputs=inputs) as tmp:
         (tmp / "metrics.json").write_text(json.dumps(ev.report, indent=2, sort_keys=True) + "\n")
         _tables(tmp, z, ev, qb_f)
         for name, png in pictures.items():

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -18,7 +17,7 @@ import numpy as np
 
 from mcaplace import __version__
 from mcaplace.errors import McaplaceError
-from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording
+from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
 from mcaplace.io import foxglove as fg
 from mcaplace.io.arrays import npz_bytes
 from mcaplace.io.digest import content_hash
@@ -27,6 +26,7 @@ from mcaplace.io.modelfile import read_model
 from mcaplace.io.schemas import CompressedImage, ImageAnnotations, Log
 from mcaplace.matching import MatchResult, match_traverse
 from mcaplace.model import PlaceModel
+from mcaplace.options import MatchOptions
 from mcaplace.progress import progress
 from mcaplace.segmentation import SegmentationError
 from mcaplace.stages.features import descriptor_chunks, open_traverse
@@ -39,14 +39,6 @@ ANNOTATIONS_TOPIC = "/mcaplace/match/annotations"
 SCORES_TOPIC = "/mcaplace/scores"
 LOG_TOPIC = "/mcaplace/log"
 PANEL_HEIGHT = 192  # the side-by-side image is scaled up so that small frames are visible
-
-
-@dataclass
-class MatchOptions:
-    reference: Path | None = None   # the reference recording, for /mcaplace/match/image
-    topic: str | None = None        # query image topic
-    cache: bool = True
-    overwrite: bool = False
 
 
 def match_messages(model: PlaceModel, result: MatchResult) -> list[dict]:
@@ -141,7 +133,8 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
          opts: MatchOptions | None = None) -> dict:
     opts = opts or MatchOptions()
     model_path, query, output = Path(model_path), Path(query), Path(output)
-    check_output(output, opts.overwrite)
+    inputs = (model_path, query, opts.reference)
+    check_output(output, opts.overwrite, inputs)
     model = read_model(model_path)
     traverse = open_traverse(query, opts.topic)
     try:
@@ -159,10 +152,10 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
         logger.info("no --reference given: %s is not written", IMAGE_TOPIC)
     messages = match_messages(model, result)
     n_coherent = sum(h.coherent for h in result.hypotheses)
-    summary = {"query": str(query), "model": str(model_path), "frames": len(traverse.times),
+    summary = {"query": str(public(query)), "model": str(public(model_path)), "frames": len(traverse.times),
                "finest_segments": len(result.hypotheses), "coherent": n_coherent,
                "no_coherent_match": len(result.hypotheses) - n_coherent, "scales": model.scales}
-    with atomic_output(output, opts.overwrite) as tmp, open_recording(query) as rec, RecordingWriter(tmp) as out:
+    with atomic_output(output, opts.overwrite, inputs=inputs) as tmp, open_recording(query) as rec, RecordingWriter(tmp) as out:
         out.copy_channels(rec)
         out.copy_records(rec)
         out.json_channel(MATCH_TOPIC, "mcaplace.PlaceMatch")
@@ -212,5 +205,5 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
                                             "reference_hash": model.reference["content_hash"],
                                             "query_hash": traverse.content_hash, "tool_version": __version__,
                                             "position_kind": traverse.position_kind or ""})
-    logger.info("%s: %d of %d finest query segments matched coherently", output, n_coherent, len(result.hypotheses))
+    logger.info("%s: %d of %d finest query segments matched coherently", public(output), n_coherent, len(result.hypotheses))
     return summary

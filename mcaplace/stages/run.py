@@ -3,7 +3,6 @@ bundled Nordland sample)."""
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import os
 import shutil
@@ -12,7 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcaplace.errors import McaplaceError
-from mcaplace.io import check_output
+from mcaplace.io import atomic_output
+from mcaplace.options import ConvertOptions, EvaluateOptions, MatchOptions, TrainOptions
 from mcaplace.resources import layout_path, sample_dir
 from mcaplace.stages import convert, evaluate, match, train
 from mcaplace.stages.evaluate import format_table
@@ -29,16 +29,16 @@ plotted against time, where along the route it was right or wrong, and the log.
 
 @dataclass
 class RunOptions:
-    convert: convert.ConvertOptions = field(default_factory=convert.ConvertOptions)
-    train: train.TrainOptions = field(default_factory=train.TrainOptions)
-    evaluate: evaluate.EvaluateOptions = field(default_factory=evaluate.EvaluateOptions)
+    convert: ConvertOptions = field(default_factory=ConvertOptions)
+    train: TrainOptions = field(default_factory=TrainOptions)
+    evaluate: EvaluateOptions = field(default_factory=EvaluateOptions)
     overwrite: bool = False
 
 
-def _as_recording(source: Path, out: Path, name: str, opts: convert.ConvertOptions) -> Path:
+def _as_recording(source: Path, out: Path, name: str, opts: ConvertOptions) -> Path:
     if source.is_file() and convert.source_kind(source) == "mcap":
         return source
-    convert.main(source, out, dataclasses.replace(opts, name=name, overwrite=True))
+    convert.main(source, out, opts.replace(name=name, overwrite=True))
     return out
 
 
@@ -49,27 +49,18 @@ def main(reference: str | os.PathLike, query: str | os.PathLike, out_dir: str | 
     for p in (reference, query):
         if not p.exists():
             raise McaplaceError(p, "no such file or folder")
-    check_output(out_dir, opts.overwrite)
-    # The stages write into a hidden folder beside the output, renamed into place when all succeeded.
-    work = out_dir.with_name(f".{out_dir.name}.partial")
-    shutil.rmtree(work, ignore_errors=True)
-    work.mkdir(parents=True)
+    inputs = (reference, query, opts.convert.gps, opts.convert.odometry, opts.evaluate.truth_file)
     started = time.perf_counter()
-    try:
+    # The stages write into a hidden folder beside the output, renamed into place when all succeeded.
+    with atomic_output(out_dir, opts.overwrite, directory=True, inputs=inputs) as work:
         ref = _as_recording(reference, work / "reference.mcap", reference.stem, opts.convert)
         qry = _as_recording(query, work / "query.mcap", query.stem, opts.convert)
         model = work / "model.mcap"
-        train.main(ref, model, dataclasses.replace(opts.train, overwrite=True))
+        train.main(ref, model, opts.train.replace(overwrite=True))
         matches = work / "matches.mcap"
-        match.main(model, qry, matches, match.MatchOptions(reference=ref, overwrite=True))
-        report = evaluate.main(matches, work / "report", dataclasses.replace(opts.evaluate, overwrite=True))
+        match.main(model, qry, matches, MatchOptions(reference=ref, overwrite=True))
+        report = evaluate.main(matches, work / "report", opts.evaluate.replace(overwrite=True))
         shutil.copyfile(layout_path(), work / "mcaplace-layout.json")
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        os.replace(work, out_dir)
-    except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
-        raise
     files = {"model": out_dir / "model.mcap", "matches": out_dir / "matches.mcap", "report": out_dir / "report",
              "layout": out_dir / "mcaplace-layout.json"}
     for name in ("reference", "query"):
@@ -83,9 +74,9 @@ def demo(out_dir: str | os.PathLike = "mcaplace-demo", overwrite: bool = False, 
     """The whole pipeline on the bundled sample: 300 Nordland frames, summer reference, winter query."""
     sample = sample_dir()
     opts = RunOptions(
-        convert=convert.ConvertOptions(fps=1.0, gps=sample / "gps.csv"),
-        train=train.TrainOptions(features="pca", scales=(10, 20, 40), jobs=jobs),
-        evaluate=evaluate.EvaluateOptions(ground_truth="index", tolerance=2),
+        convert=ConvertOptions(fps=1.0, gps=sample / "gps.csv"),
+        train=TrainOptions(features="pca", scales=(10, 20, 40), jobs=jobs),
+        evaluate=EvaluateOptions(ground_truth="index", tolerance=2),
         overwrite=overwrite)
     logger.info("demo: Nordland sample (NRK, CC BY 3.0), summer as reference, winter as query, scales 10,20,40")
     return main(sample / "summer", sample / "winter", out_dir, opts)

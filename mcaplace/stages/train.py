@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -13,47 +12,25 @@ import numpy as np
 from mcaplace import smo
 from mcaplace.errors import McaplaceError
 from mcaplace.features import FeatureModel, get_conf
-from mcaplace.io import atomic_output, check_output
+from mcaplace.io import atomic_output, check_output, public
 from mcaplace.io.modelfile import write_model
 from mcaplace.model import PlaceModel
-from mcaplace.progress import progress
+from mcaplace.options import TrainOptions, cores
+from mcaplace.parallel import process_map
+from mcaplace.progress import work_bar
 from mcaplace.segmentation import SegmentationError, ladder, segment_bounds
 from mcaplace.stages.features import Traverse, load_traverse
-from mcaplace.svm_array import FIRING, GRIDS, SVMArray, train_segment_svm
+from mcaplace.svm_array import GRIDS, SVMArray, train_segment_svm, training_set
 
 logger = logging.getLogger("mcaplace")
 
 DEFAULT_SCALES = (15, 40, 85)
 
 
-@dataclass
-class TrainOptions:
-    features: str = "pca"                 # a name from mcaplace.features.CONFS
-    pca_components: int | float | None = None  # override: a count, or a variance fraction such as 0.9
-    scales: tuple[int, ...] | None = None  # segments per traverse, any order (sorted coarse to fine)
-    finest: float | None = None           # or a ladder: finest segment size in frames ...
-    ratio: float | None = None            # ... and the ratio between consecutive scales (e.g. 1.414)
-    levels: int = 3
-    segment_by: str = "frames"            # frames | time | distance
-    negatives: int | None = 9             # N other segments per SVM; None = all
-    exclude_neighbours: bool = True       # never draw a segment's immediate neighbours as negatives
-    folds: int = 5
-    grid: str = "paper"
-    firing: str = "logistic"              # how match maps mean decisions to firing scores: logistic | platt
-    seed: int = 0
-    jobs: int = 1
-    threads: int = 1                      # threads per SVM's grid search (gammas in parallel)
-    topic: str | None = None
-    cache: bool = True
-    overwrite: bool = False
-
-
 def resolve_scales(opts: TrainOptions, n_frames: int) -> list[int]:
-    if opts.finest is not None or opts.ratio is not None:
-        if opts.finest is None or opts.ratio is None:
-            raise McaplaceError(None, "a scale ladder needs both --finest and --ratio")
+    if opts.finest is not None:
         return ladder(n_frames, opts.finest, opts.ratio, opts.levels)
-    return sorted(set(opts.scales or DEFAULT_SCALES))
+    return sorted(opts.scales or DEFAULT_SCALES)
 
 
 def reference_bounds(traverse: Traverse, scales: list[int], segment_by: str) -> list[np.ndarray]:
@@ -103,22 +80,30 @@ def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts:
     elsewhere (e.g. as Dask tasks) and returns the results in order; else --jobs processes run them here."""
     Cs, gammas = GRIDS[opts.grid]
     kw = dict(n_negatives=opts.negatives, Cs=Cs, gammas=gammas, folds=opts.folds, seed=opts.seed,
-              exclude_neighbours=opts.exclude_neighbours, threads=max(1, opts.threads))
+              exclude_neighbours=not opts.include_neighbours, threads=max(1, opts.threads))
     tasks = [(si, S, b, i, kw) for si, (S, b) in enumerate(zip(scales, bounds)) for i in range(S)]
     results: dict[tuple[int, int], object] = {}
     if mapper is not None:
         for si, i, svm in mapper(fit_svm, X, tasks):
             results[si, i] = svm
-    elif opts.jobs == 1:
+        return _stack(scales, bounds, results)
+    # The bar counts training frames, not SVMs: a coarse scale's SVM is many times a fine one's work.
+    sizes = [len(training_set(b, i, opts.negatives, opts.seed, S, not opts.include_neighbours)[0])
+             for _, S, b, i, _ in tasks]
+    jobs = cores() if opts.jobs == 0 else opts.jobs
+    if jobs == 1:
         _init_worker(X)
-        for task in progress(tasks, desc="train SVMs", unit="svm"):
-            si, i, svm = _fit_one(task)
-            results[si, i] = svm
+        fits = map(_fit_one, tasks)
     else:
-        jobs = os.cpu_count() if opts.jobs <= 0 else opts.jobs
-        with ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker, initargs=(X,)) as pool:
-            for si, i, svm in progress(pool.map(_fit_one, tasks, chunksize=4), desc="train SVMs", total=len(tasks), unit="svm"):
-                results[si, i] = svm
+        fits = process_map(_fit_one, tasks, jobs, initializer=_init_worker, initargs=(X,))
+    with work_bar("train SVMs", sum(sizes), "frame") as bar:
+        for (si, i, svm), size in zip(fits, sizes):
+            results[si, i] = svm
+            bar.update(size)
+    return _stack(scales, bounds, results)
+
+
+def _stack(scales, bounds, results) -> list[SVMArray]:
     return [SVMArray.stack(b, [results[si, i] for i in range(S)]) for si, (S, b) in enumerate(zip(scales, bounds))]
 
 
@@ -126,19 +111,11 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
          mapper=None) -> PlaceModel:
     opts = opts or TrainOptions()
     reference, output = Path(reference), Path(output)
-    if opts.grid not in GRIDS:
-        raise McaplaceError(None, f"unknown --grid {opts.grid!r} (known: {', '.join(GRIDS)})")
-    if opts.firing not in FIRING:
-        raise McaplaceError(None, f"unknown --firing {opts.firing!r} (known: {', '.join(FIRING)})")
-    if opts.folds < 2:
-        raise McaplaceError(None, f"--folds must be at least 2, got {opts.folds}")
-    if opts.negatives is not None and opts.negatives < 1:
-        raise McaplaceError(None, f"--negatives must be at least 1 or 'all', got {opts.negatives}")
     try:
         conf = get_conf(opts.features, pca_components=opts.pca_components)
     except KeyError as exc:
         raise McaplaceError(None, str(exc.args[0])) from None
-    check_output(output, opts.overwrite)
+    check_output(output, opts.overwrite, [reference])
     traverse = load_traverse(reference, conf, opts.topic, cache=opts.cache)
     n = len(traverse.times)
     try:
@@ -146,7 +123,7 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
     except SegmentationError as exc:
         raise McaplaceError(reference, str(exc)) from None
     bounds = reference_bounds(traverse, scales, opts.segment_by)
-    _check_scales(reference, scales, bounds, opts.negatives, opts.exclude_neighbours)
+    _check_scales(reference, scales, bounds, opts.negatives, not opts.include_neighbours)
     features = FeatureModel(conf, seed=opts.seed).fit(traverse.descriptors)
     X = features.transform(traverse.descriptors)
     logger.info("%s: %d frames, %d features (%s), scales %s by %s", reference.name, n, X.shape[1], conf["name"],
@@ -155,10 +132,10 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
     params = {k: v for k, v in asdict(opts).items() if k not in ("overwrite", "jobs", "threads", "cache", "topic")}
     params.update(scales=scales, features=conf["name"], solver=smo.NAME)
     model = PlaceModel(conf, params, {"name": traverse.name, "content_hash": traverse.content_hash, "frames": n,
-                                      "path": str(reference), "image_topic": traverse.image_topic,
+                                      "path": str(public(reference)), "image_topic": traverse.image_topic,
                                       "position_kind": traverse.position_kind},
                        features, arrays, traverse.times, traverse.distances, X, traverse.positions)
-    with atomic_output(output, opts.overwrite) as tmp:
+    with atomic_output(output, opts.overwrite, inputs=[reference]) as tmp:
         write_model(tmp, model)
     for s, a in zip(scales, arrays):
         logger.info("scale %d: mean CV accuracy %.3f, %d support vectors", s, float(a.cv_accuracy.mean()), len(a.dual))

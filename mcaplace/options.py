@@ -1,0 +1,421 @@
+"""Every option of every stage, declared once: its type, default, check and help.
+
+The command line (`mcaplace.cli`), the batch manifest's checks (`mcaplace.stages.batch`) and the README's
+option tables (`python -m mcaplace.options`, checked by a test) are all made from these declarations.
+An options object checks itself when it is made (`__post_init__`), so a stage never starts on a bad value,
+whoever made it: the command line, a manifest, or Python code. This module imports nothing heavy, so that
+`mcaplace --help` and `mcaplace convert` do not load numba or scikit-learn.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import sys
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Callable
+
+from mcaplace.confs import FEATURES
+from mcaplace.errors import McaplaceError
+
+
+class OptionError(McaplaceError):
+    """A bad option value: reported as `--name: problem` (command line) or with its line (manifest)."""
+
+    def __init__(self, name: str, problem: str):
+        self.option = name
+        super().__init__(flag(name), problem)
+
+
+def flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+# -- kinds of values ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Kind:
+    """How one kind of value is read from the command line (text) and from a manifest (TOML values)."""
+
+    name: str                              # shown in the README's tables
+    parse: Callable[[str], Any]            # command-line text -> value (ValueError: a usage error)
+    accepts: tuple[type, ...]              # Python / TOML types the value may have
+    metavar: str = "X"
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"expected a whole number, got {text!r}") from None
+
+
+def _float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise ValueError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def _scales(text: str) -> tuple[int, ...]:
+    parts = [p.strip() for p in text.split(",")]
+    if not text.strip() or any(not p for p in parts):
+        raise ValueError(f"comma-separated segment counts expected, e.g. 15,40,85; got {text!r}")
+    try:
+        return tuple(int(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"comma-separated segment counts expected, e.g. 15,40,85; got {text!r}") from None
+
+
+def _negatives(text: str) -> int | None:
+    return None if text.strip() == "all" else _int(text)
+
+
+def _components(text: str) -> int | float:
+    return _float(text) if any(c in text for c in ".eE") else _int(text)
+
+
+INT = Kind("integer", _int, (int,), "N")
+FLOAT = Kind("number", _float, (int, float), "X")
+STR = Kind("text", str, (str,), "TEXT")
+PATH = Kind("path", Path, (str, Path), "PATH")
+BOOL = Kind("flag", lambda text: text, (bool,))
+SCALES = Kind("list of integers", _scales, (list, tuple), "S1,S2,...")
+NEGATIVES = Kind("integer or \"all\"", _negatives, (int, str, type(None)), "N|all")
+COMPONENTS = Kind("integer or fraction", _components, (int, float), "K|FRACTION")
+
+
+def opt(default, help: str, kind: Kind = STR, *, choices=None, minimum=None, maximum=None, above=None,
+        below=None, metavar: str | None = None, manifest: bool = True, cli: str | None = None,
+        check: Callable[[Any], str | None] | None = None):
+    """One declared option. `minimum`/`maximum` are inclusive bounds, `above`/`below` exclusive;
+    `cli` overrides the flag; `check(value)` returns a problem or None; `manifest=False` keeps it out of
+    batch manifests."""
+    return field(default=default, metadata={
+        "help": help, "kind": kind, "choices": choices, "minimum": minimum, "maximum": maximum, "above": above,
+        "below": below, "metavar": metavar, "manifest": manifest, "cli": cli, "check": check})
+
+
+def _problem(f: dataclasses.Field, value) -> str | None:
+    """What is wrong with one value of a declared field, or None."""
+    m = f.metadata
+    kind: Kind = m["kind"]
+    if value is None:
+        return None if f.default is None or kind is NEGATIVES else "needs a value"
+    if isinstance(value, bool) and kind is not BOOL:
+        return f"expected {kind.name}, got {value}"
+    if not isinstance(value, kind.accepts):
+        return f"expected {kind.name}, got {value!r}"
+    if m["choices"] is not None and value not in m["choices"]:
+        return f"must be one of {', '.join(map(str, m['choices']))}; got {value!r}"
+    items = value if kind is SCALES else [value] if isinstance(value, (int, float)) and not isinstance(value, bool) else []
+    for v in items:
+        if kind is SCALES and (isinstance(v, bool) or not isinstance(v, int)):
+            return f"expected whole numbers, got {v!r}"
+        if m["minimum"] is not None and v < m["minimum"]:
+            return f"must be at least {m['minimum']}, got {v}"
+        if m["maximum"] is not None and v > m["maximum"]:
+            return f"must be at most {m['maximum']}, got {v}"
+        if m["above"] is not None and not v > m["above"]:
+            return f"must be above {m['above']}, got {v}"
+        if m["below"] is not None and not v < m["below"]:
+            return f"must be below {m['below']}, got {v}"
+        if isinstance(v, float) and not math.isfinite(v):
+            return f"must be finite, got {v}"
+    return m["check"](value) if m["check"] is not None else None
+
+
+class Options:
+    """Base of the options dataclasses: checks every declared field when made, then `validate()`."""
+
+    def __post_init__(self):
+        for f in fields(self):
+            if "kind" in f.metadata:
+                problem = _problem(f, getattr(self, f.name))
+                if problem:
+                    raise OptionError(f.name, problem)
+        self.validate()
+
+    def validate(self) -> None:
+        """Checks that tie several fields together (none by default)."""
+
+    def replace(self, **changes):
+        return dataclasses.replace(self, **changes)
+
+
+def _no_duplicates(scales) -> str | None:
+    if len(set(scales)) != len(scales):
+        return f"a scale is given twice: {','.join(map(str, scales))}"
+    return None
+
+
+def _components_check(value) -> str | None:
+    if isinstance(value, float) and not 0 < value < 1:
+        return f"a variance fraction must be between 0 and 1 (exclusive), got {value}"
+    if isinstance(value, int) and value < 1:
+        return f"a number of components must be at least 1, got {value}"
+    return None
+
+
+def _negatives_check(value) -> str | None:
+    if value is None:
+        return None
+    if isinstance(value, str):
+        return None if value == "all" else f"a number or \"all\", got {value!r}"
+    return None if value >= 1 else f"must be at least 1 or \"all\", got {value}"
+
+
+def _topic():
+    return opt(None, "image topic of an MCAP input (needed when it has several)", metavar="TOPIC", manifest=True)
+
+
+def _cache():
+    return opt(True, "do not read or write feature caches (on: the cache is used)", BOOL, manifest=False)
+
+
+def _overwrite():
+    return opt(False, "replace an existing output", BOOL, manifest=False)
+
+
+# -- the stages' options -------------------------------------------------------------------------------------
+@dataclass
+class ConvertOptions(Options):
+    topic: str | None = _topic()
+    fps: float | None = opt(None, "frame rate of inputs without times (image folders default to 1)", FLOAT,
+                            above=0, metavar="F")
+    start_time: str | None = opt(None, "time of frame 0 with --fps: ISO 8601 or integer ns (default 0)",
+                                 metavar="T", manifest=False)
+    timestamps: Path | None = opt(None, "CSV: `file` or `frame_index`, and `time` (s) or `time_ns`", PATH,
+                                  manifest=False)
+    every: int = opt(1, "keep every Nth source frame", INT, minimum=1)
+    max_frames: int | None = opt(None, "stop after N frames", INT, minimum=1)
+    name: str | None = opt(None, "route / traverse name (default: the source's name)", manifest=False)
+    odometry: Path | None = opt(None, "CSV: time or frame index, x, y[, z][, yaw | qx, qy, qz, qw]", PATH)
+    gps: Path | None = opt(None, "CSV: time or frame index, latitude, longitude[, altitude]", PATH)
+    jpeg_quality: int = opt(90, "JPEG quality of video frames", INT, minimum=0, maximum=100, manifest=False)
+    lossless: bool = opt(False, "store video frames as PNG", BOOL, manifest=False)
+    skip_bad: bool = opt(False, "skip unreadable images and report how many", BOOL)
+    overwrite: bool = _overwrite()
+
+
+@dataclass
+class TrainOptions(Options):
+    features: str = opt("pca", "descriptor configuration", choices=tuple(FEATURES))
+    pca_components: int | float | None = opt(
+        None, "PCA components, or the variance fraction to keep (e.g. 0.9); default: the configuration's",
+        COMPONENTS, check=_components_check)
+    scales: tuple[int, ...] | None = opt(None, "segments per traverse at each scale (default 15,40,85)", SCALES,
+                                         minimum=1, check=_no_duplicates)
+    finest: float | None = opt(None, "scale ladder instead of --scales: finest segment size in frames", FLOAT,
+                               minimum=1)
+    ratio: float | None = opt(None, "scale ladder: ratio between consecutive scales, e.g. 1.414", FLOAT, above=1)
+    levels: int = opt(3, "scale ladder: number of scales", INT, minimum=1, maximum=12)
+    segment_by: str = opt("frames", "cut segments by equal frame counts, durations or distances travelled",
+                          choices=("frames", "time", "distance"))
+    negatives: int | None = opt(9, "negative segments per SVM, or \"all\"", NEGATIVES, check=_negatives_check)
+    include_neighbours: bool = opt(False, "allow a segment's immediate neighbours as its negatives", BOOL)
+    folds: int = opt(5, "cross-validation folds", INT, minimum=2, maximum=50)
+    grid: str = opt("paper", "C x gamma grid: the paper's 12 x 15, or every other power (coarse)",
+                    choices=("paper", "coarse"))
+    firing: str = opt("logistic", "firing score from the mean decision value: logistic, or each SVM's Platt sigmoid",
+                      choices=("logistic", "platt"))
+    seed: int = opt(0, "seed of the negative segments' draw and of the PCA", INT, minimum=0)
+    jobs: int = opt(1, "processes for SVM training (0 = all cores); results do not depend on it", INT, minimum=0,
+                    manifest=False)
+    threads: int = opt(1, "threads per SVM's grid search (its gammas); results do not depend on it", INT,
+                       minimum=1, maximum=256, manifest=False)
+    topic: str | None = _topic()
+    cache: bool = _cache()
+    overwrite: bool = _overwrite()
+
+    def validate(self) -> None:
+        ladder = self.finest is not None or self.ratio is not None
+        if ladder and self.scales is not None:
+            raise OptionError("scales", "give either --scales or a ladder (--finest with --ratio), not both")
+        if ladder and (self.finest is None or self.ratio is None):
+            raise OptionError("finest" if self.finest is None else "ratio", "a scale ladder needs both --finest and --ratio")
+
+
+@dataclass
+class MatchOptions(Options):
+    reference: Path | None = opt(None, "the reference recording, for the side-by-side match image (checked "
+                                       "against the model's content hash)", PATH, manifest=False)
+    topic: str | None = _topic()
+    cache: bool = _cache()
+    overwrite: bool = _overwrite()
+
+
+GROUND_TRUTH_HELP = ("index (frame i of the query is frame i of the reference), position (GPS or poses of both "
+                     "traverses, within --metres), or a CSV file with the columns query,reference (frame indices; "
+                     "several rows per query allowed)")
+
+
+@dataclass
+class EvaluateOptions(Options):
+    ground_truth: str = opt("index", GROUND_TRUTH_HELP, metavar="index|position|FILE.csv")
+    tolerance: int = opt(0, "ground truth tolerance in frames (index and CSV truth)", INT, minimum=0)
+    segment_tolerance: int = opt(0, "accept answers this many segments off", INT, minimum=0)
+    metres: float = opt(250.0, "position ground truth radius in metres", FLOAT, above=0)
+    seq_length: int = opt(10, "sequence length in frames of the SeqSLAM-style baseline", INT, minimum=1,
+                          maximum=10000)
+    baselines: bool = opt(True, "skip the nearest-neighbour and SeqSLAM-style baselines (on: they are evaluated)", BOOL)
+    overwrite: bool = _overwrite()
+
+    @property
+    def truth_file(self) -> Path | None:
+        """The ground-truth CSV, when the truth is a table."""
+        return None if self.ground_truth in ("index", "position") else Path(self.ground_truth)
+
+
+def _scheduler_check(address: str) -> str | None:
+    host, sep, port = address.partition("://")[2].rpartition(":") if "://" in address else address.rpartition(":")
+    protocol = address.partition("://")[0] if "://" in address else "tcp"
+    if protocol not in ("tcp", "tls", "inproc", "ucx", "ws", "wss") or not sep or not host or not port.isdigit() \
+            or not 0 < int(port) < 65536:
+        return f"expected an address such as tcp://HOST:8786, got {address!r}"
+    return None
+
+
+@dataclass
+class BatchOptions(Options):
+    scheduler: str | None = opt(None, "address of an existing Dask scheduler, e.g. tcp://10.0.0.5:8786 "
+                                      "(default: a local cluster)", metavar="ADDRESS", manifest=False,
+                                check=_scheduler_check)
+    workers: int | None = opt(None, "worker processes of the local cluster (default: all cores)", INT, minimum=1,
+                              maximum=1024, manifest=False)
+    worker_timeout: float = opt(60.0, "seconds to wait for a worker (to appear, or while none is left) before "
+                                      "failing", FLOAT, above=0, manifest=False)
+    overwrite: bool = opt(False, "recompute everything, ignoring finished outputs", BOOL, manifest=False)
+    quiet: bool = opt(False, "no progress", BOOL, manifest=False, cli="")
+
+
+STAGE_OPTIONS = {"convert": ConvertOptions, "train": TrainOptions, "match": MatchOptions,
+                 "evaluate": EvaluateOptions, "batch": BatchOptions}
+
+
+def declared(cls) -> list[dataclasses.Field]:
+    return [f for f in fields(cls) if "kind" in f.metadata]
+
+
+# -- command line ----------------------------------------------------------------------------------------------
+def add_arguments(parser, cls, title: str | None = None, only: tuple[str, ...] | None = None,
+                  skip: tuple[str, ...] = ("overwrite",)) -> None:
+    """Add the declared options of `cls` to an argparse parser (in a group when `title` is given). A
+    flag another group already added (e.g. --topic for both conversion and training) is added once."""
+    target = parser.add_argument_group(title) if title else parser
+    taken = {a.dest for a in parser._actions}
+    for f in declared(cls):
+        if f.name in skip or f.metadata["cli"] == "" or (only is not None and f.name not in only) or f.name in taken:
+            continue
+        m, kind = f.metadata, f.metadata["kind"]
+        if kind is BOOL:
+            name = m["cli"] or (flag(f"no_{f.name}") if f.default else flag(f.name))
+            target.add_argument(name, dest=f.name, action="store_false" if f.default else "store_true",
+                                help=m["help"])
+            continue
+        default = "" if f.default is None else f" (default {_show(f.default)})"
+        target.add_argument(m["cli"] or flag(f.name), dest=f.name, type=_argparse_type(kind), default=f.default,
+                            choices=m["choices"], metavar=m["metavar"] or (None if m["choices"] else kind.metavar),
+                            help=m["help"] + default)
+
+
+def _argparse_type(kind: Kind):
+    def parse(text: str):
+        try:
+            return kind.parse(text)
+        except ValueError as exc:
+            import argparse
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    parse.__name__ = kind.name
+    return parse
+
+
+def from_args(cls, args, **extra):
+    """An options object from parsed arguments (fields the parser does not have keep their defaults)."""
+    values = {f.name: getattr(args, f.name) for f in declared(cls) if hasattr(args, f.name)}
+    return cls(**{**values, **extra})
+
+
+# -- manifests --------------------------------------------------------------------------------------------------
+def manifest_fields(classes=(ConvertOptions, TrainOptions, EvaluateOptions)) -> dict[str, dataclasses.Field]:
+    """The options a batch manifest may set, by key (a key shared by stages, such as `topic`, means the same)."""
+    out = {}
+    for cls in classes:
+        for f in declared(cls):
+            if f.metadata["manifest"]:
+                out.setdefault(f.name, f)
+    return out
+
+
+def manifest_value(f: dataclasses.Field, value, base: Path):
+    """A manifest (TOML) value as the option's value: lists of scales as tuples, paths resolved against
+    the manifest's folder. Raises OptionError on a value of the wrong kind."""
+    kind = f.metadata["kind"]
+    if kind is SCALES and isinstance(value, list):
+        value = tuple(value)
+    elif kind is PATH and isinstance(value, str):
+        value = (base / value).resolve()
+    elif kind is NEGATIVES and value == "all":
+        value = None
+    elif f.name == "ground_truth" and isinstance(value, str) and value not in ("index", "position"):
+        value = str((base / value).resolve())
+    problem = _problem(f, value)
+    if problem:
+        raise OptionError(f.name, problem)
+    return value
+
+
+def build(cls, values: dict, **extra):
+    """`cls` from manifest values (those it declares), plus `extra`."""
+    names = {f.name for f in declared(cls)}
+    return cls(**{k: v for k, v in values.items() if k in names}, **extra)
+
+
+# -- README ----------------------------------------------------------------------------------------------------
+def _show(value) -> str:
+    if isinstance(value, tuple):
+        return ",".join(map(str, value))
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    return str(value)
+
+
+def markdown(cls) -> str:
+    rows = ["| option | manifest | default | what it does |", "|---|---|---|---|"]
+    for f in declared(cls):
+        m = f.metadata
+        if m["cli"] == "" or f.name == "overwrite":
+            continue
+        kind = m["kind"]
+        if kind is BOOL:
+            name = m["cli"] or (flag(f"no_{f.name}") if f.default else flag(f.name))
+        else:
+            values = "|".join(m["choices"]) if m["choices"] else (m["metavar"] or kind.metavar)
+            name = f"{m['cli'] or flag(f.name)} {values}"
+        default = "-" if f.default is None else _show(f.default)
+        rows.append(f"| `{name}` | {'`' + f.name + '`' if m['manifest'] else '-'} | {default} | {m['help']} |")
+    return "\n".join(rows)
+
+
+def readme_tables() -> str:
+    """The README's option tables, one per stage (between the `options:begin/end` markers)."""
+    parts = []
+    for stage, cls in STAGE_OPTIONS.items():
+        parts += [f"**{stage}**", "", markdown(cls), ""]
+    return "\n".join(parts).rstrip() + "\n"
+
+
+def cores() -> int:
+    """Cores this process may use (the affinity mask, not the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return max(1, os.cpu_count() or 1)
+
+
+if __name__ == "__main__":  # python -m mcaplace.options: print the README's tables
+    sys.stdout.write(readme_tables())

@@ -1,0 +1,39 @@
+"""Work in worker processes that end with the command.
+
+An error, or an interrupt sent to this process alone (SIGINT, or SIGTERM from a supervisor or `timeout`),
+terminates the workers at once instead of waiting for their queued tasks; Ctrl-C in a terminal, which
+signals the whole process group, is handled by this process alone for the same reason.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import signal
+from typing import Callable, Iterable, Iterator
+
+
+def _worker_start(initializer, initargs) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent handles interrupts and ends the pool
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the parent's handler, inherited by fork
+    if initializer is not None:
+        initializer(*initargs)
+
+
+def process_map(fn: Callable, items: Iterable, jobs: int, initializer: Callable | None = None,
+                initargs: tuple = (), chunksize: int = 1) -> Iterator:
+    """fn(item) for every item in `jobs` worker processes, yielded in order. Large `initargs` (e.g. the
+    training features) reach the workers by fork, without being copied through a pipe."""
+    # The pool starts here, not at the first result: forked before the caller starts threads (progress bars).
+    pool = multiprocessing.get_context("fork").Pool(jobs, _worker_start, (initializer, initargs))
+    return _results(pool, fn, items, chunksize)
+
+
+def _results(pool, fn, items, chunksize) -> Iterator:
+    try:
+        yield from pool.imap(fn, items, chunksize)
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()

@@ -209,7 +209,10 @@ def _terminate(signum, frame):
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # usage errors (2) and --help (0) as a return value, also when called in-process
+        return int(exc.code or 0)
     set_quiet(args.quiet)
     previous = signal.getsignal(signal.SIGTERM)
     if threading_is_main():

@@ -16,7 +16,8 @@ from mcaplace.features import FeatureModel
 from mcaplace.svm_array import SVMArray
 
 FORMAT = "mcaplace.model"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)  # 1: mcaplace 0.1-0.2 (no fire_rate)
 MAX_ARRAY_BYTES = 2 << 30  # a model array larger than 2 GiB is refused as implausible
 
 
@@ -27,8 +28,13 @@ class ModelFormatError(ValueError):
 _SCALE_FIELDS = {  # name -> dtype; shapes are checked from the counts in the description
     "bounds": "int64", "support_vectors": "float32", "support_frames": "int64", "sv_offsets": "int64",
     "dual": "float64", "intercept": "float64", "gamma": "float64", "C": "float64", "cv_accuracy": "float64",
-    "platt_a": "float64", "platt_b": "float64",
+    "platt_a": "float64", "platt_b": "float64", "fire_rate": "float64",
 }
+_ADDED_IN = {"fire_rate": 2}  # per-scale arrays newer than format 1
+
+
+def _scale_fields(version: int) -> dict[str, str]:
+    return {k: v for k, v in _SCALE_FIELDS.items() if _ADDED_IN.get(k, 1) <= version}
 
 
 @dataclass
@@ -46,6 +52,13 @@ class PlaceModel:
     @property
     def scales(self) -> list[int]:
         return [a.n_segments for a in self.arrays]
+
+    def svm_summary(self) -> list[dict]:
+        """Per scale: SVMs, trivial ones (never firing for their own segment), mean CV accuracy, support vectors."""
+        return [{"segments": a.n_segments, "svms": a.n_segments,
+                 "trivial": None if np.isnan(a.fire_rate).any() else int(a.trivial.sum()),
+                 "mean_cv_accuracy": round(float(a.cv_accuracy.mean()), 4), "support_vectors": int(len(a.dual))}
+                for a in self.arrays]
 
     # -- payload ---------------------------------------------------------------------------------------
     def to_payload(self) -> tuple[dict, dict[str, np.ndarray]]:
@@ -74,8 +87,11 @@ class PlaceModel:
         conf = description["conf"]
         features = FeatureModel.from_arrays(conf, arrays)
         scale_arrays = []
-        for s in range(len(description["scales"])):
-            scale_arrays.append(SVMArray(**{name: arrays[f"scale{s}_{name}"] for name in _SCALE_FIELDS}))
+        version = description["format_version"]
+        for s, S in enumerate(description["scales"]):
+            fields = {name: arrays[f"scale{s}_{name}"] for name in _scale_fields(version)}
+            fields.setdefault("fire_rate", np.full(int(S), np.nan))  # format 1 did not record it
+            scale_arrays.append(SVMArray(**fields))
         return cls(conf, description["params"], description["reference"], features, scale_arrays,
                    arrays["reference_times"], arrays.get("reference_distances"), arrays["reference_features"],
                    arrays.get("reference_positions"))
@@ -89,8 +105,10 @@ def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
     """Every declared array present with its dtype and shape, nothing undeclared, values consistent."""
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         _fail(f"not an mcaplace model (format {d.get('format') if isinstance(d, dict) else None!r})")
-    if d.get("format_version") != FORMAT_VERSION:
-        _fail(f"model format version {d.get('format_version')!r} is not supported (this mcaplace reads {FORMAT_VERSION})")
+    if d.get("format_version") not in READABLE_VERSIONS:
+        _fail(f"model format version {d.get('format_version')!r} is not supported (this mcaplace reads "
+              f"{', '.join(map(str, READABLE_VERSIONS))})")
+    version = d["format_version"]
     try:
         scales = [int(s) for s in d["scales"]]
         n_sv = [int(v) for v in d["support_vectors"]]
@@ -117,8 +135,8 @@ def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
     for s, (S, nsv) in enumerate(zip(scales, n_sv)):
         shapes = {"bounds": [S + 1], "support_vectors": [nsv, k], "support_frames": [nsv], "sv_offsets": [S + 1],
                   "dual": [nsv], "intercept": [S], "gamma": [S], "C": [S], "cv_accuracy": [S],
-                  "platt_a": [S], "platt_b": [S]}
-        for name, dtype in _SCALE_FIELDS.items():
+                  "platt_a": [S], "platt_b": [S], "fire_rate": [S]}
+        for name, dtype in _scale_fields(version).items():
             expected[f"scale{s}_{name}"] = (dtype, shapes[name])
     if set(declared) != set(expected) or set(arrays) != set(expected):
         extra = sorted((set(arrays) | set(declared)) ^ set(expected))

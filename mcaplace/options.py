@@ -177,6 +177,11 @@ def _cache():
     return opt(True, "do not read or write feature caches (on: the cache is used)", BOOL, manifest=False)
 
 
+def _cache_dir():
+    return opt(None, "folder for feature caches (default: beside the recording, else the user cache folder)",
+               PATH, manifest=False)
+
+
 def _overwrite():
     return opt(False, "replace an existing output", BOOL, manifest=False)
 
@@ -230,6 +235,7 @@ class TrainOptions(Options):
                        minimum=1, maximum=256, manifest=False)
     topic: str | None = _topic()
     cache: bool = _cache()
+    cache_dir: Path | None = _cache_dir()
     overwrite: bool = _overwrite()
 
     def validate(self) -> None:
@@ -246,6 +252,7 @@ class MatchOptions(Options):
                                        "against the model's content hash)", PATH, manifest=False)
     topic: str | None = _topic()
     cache: bool = _cache()
+    cache_dir: Path | None = _cache_dir()
     overwrite: bool = _overwrite()
 
 
@@ -397,7 +404,8 @@ def markdown(cls) -> str:
             values = "|".join(m["choices"]) if m["choices"] else (m["metavar"] or kind.metavar)
             name = f"{m['cli'] or flag(f.name)} {values}"
         default = "-" if f.default is None else _show(f.default)
-        rows.append(f"| `{name}` | {'`' + f.name + '`' if m['manifest'] else '-'} | {default} | {m['help']} |")
+        name, text = name.replace("|", "\\|"), m["help"].replace("|", "\\|")  # table cells
+        rows.append(f"| `{name}` | {'`' + f.name + '`' if m['manifest'] else '-'} | {default} | {text} |")
     return "\n".join(rows)
 
 

@@ -6,6 +6,7 @@ source checkout has them at the top level. Both are looked for, in that order.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 _PACKAGE = Path(__file__).resolve().parent
@@ -25,6 +26,15 @@ def schemas_dir() -> Path:
 
 def sample_dir() -> Path:
     return _first(_PACKAGE / "sample", _CHECKOUT / "tests" / "data" / "nordland")
+
+
+def cache_root() -> Path:
+    """The user's cache folder for mcaplace: $MCAPLACE_CACHE, else $XDG_CACHE_HOME/mcaplace, else
+    ~/.cache/mcaplace (feature caches that cannot lie beside their recording, and the compiled solver)."""
+    if os.environ.get("MCAPLACE_CACHE"):
+        return Path(os.environ["MCAPLACE_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "mcaplace"
 
 
 def layout_path() -> Path:

@@ -14,10 +14,14 @@ or "down" (as j); the pair (i, j) violates optimality by v_i - v_j.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
+
+from mcaplace.resources import cache_root
 
 NAME = "libsvm C-SVC (SMO, second-order working set, shrinking), warm-started across C: mcaplace.smo"
 TAU = 1e-12      # libsvm's floor for a non-positive curvature
@@ -29,13 +33,31 @@ def _probe():
 
 
 def _can_cache() -> bool:
-    # numba refuses cache=True where no folder is writable for its cache (a read-only install without a
-    # writable home); then each process compiles the solver again (seconds) instead of failing.
+    """Point numba's cache at the user's cache folder and say whether compiled code can be cached there.
+
+    Never in the installed package: numba's default writes `__pycache__/*.nbi` beside the source, and such a
+    folder left behind by `pip uninstall` becomes an empty namespace package that hides the next install.
+    Where no folder is writable (a read-only install without a writable home), each process compiles the
+    solver again (seconds) instead of failing. NUMBA_CACHE_DIR, when set, is used as it is.
+    """
+    from numba.core import config
+
+    if not config.CACHE_DIR:
+        folder = cache_root() / "numba"
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            return False
+        if not os.access(folder, os.W_OK):
+            return False
+        config.CACHE_DIR = str(folder)
     try:
-        njit(cache=True)(_probe)
-        return True
+        probe = njit(cache=True)(_probe)
     except RuntimeError:
         return False
+    # numba falls back to the source tree when the folder above cannot be used: then do not cache at all.
+    where = os.path.abspath(probe._cache._cache_path)
+    return not where.startswith(os.path.dirname(os.path.abspath(__file__)) + os.sep)
 
 
 JIT = dict(cache=_can_cache(), nogil=True, fastmath=True)

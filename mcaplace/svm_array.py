@@ -164,6 +164,7 @@ class TrainedSVM:
     platt_a: float = -1.0         # P(segment | f) = 1 / (1 + exp(platt_a * f + platt_b))
     platt_b: float = 0.0
     n_train: int = 0
+    fire_rate: float = float("nan")  # share of its own segment's frames it fires for (0: a trivial SVM)
 
 
 @one_blas_thread
@@ -177,8 +178,10 @@ def train_segment_svm(X: np.ndarray, bounds: np.ndarray, segment: int, n_negativ
     K = np.exp(-gamma * squared_distances(Xs, Xs))  # the chosen kernel: the final fit and Platt's folds
     sv, dual, b = smo.fit(K, y, C, tol)
     platt_a, platt_b = platt_fit(heldout_decisions(K, y, C, folds, tol), (y > 0).astype(np.float64))
+    own = y > 0
+    fire_rate = float(np.mean(K[np.ix_(own, sv)] @ dual + b > 0))
     return TrainedSVM(Xs[sv].astype(np.float32), frames[sv].astype(np.int64), dual.astype(np.float64), b,
-                      gamma, C, accuracy, platt_a, platt_b, len(frames))
+                      gamma, C, accuracy, platt_a, platt_b, len(frames), fire_rate)
 
 
 @dataclass
@@ -196,6 +199,7 @@ class SVMArray:
     cv_accuracy: np.ndarray       # (S,) float64
     platt_a: np.ndarray           # (S,) float64 Platt sigmoid of each SVM
     platt_b: np.ndarray           # (S,) float64
+    fire_rate: np.ndarray         # (S,) float64 share of its own segment's frames each SVM fires for (NaN: unknown)
 
     @property
     def n_segments(self) -> int:
@@ -209,7 +213,13 @@ class SVMArray:
                    np.concatenate([s.dual for s in svms]), np.array([s.intercept for s in svms]),
                    np.array([s.gamma for s in svms]), np.array([s.C for s in svms]),
                    np.array([s.cv_accuracy for s in svms]), np.array([s.platt_a for s in svms]),
-                   np.array([s.platt_b for s in svms]))
+                   np.array([s.platt_b for s in svms]), np.array([s.fire_rate for s in svms]))
+
+    @property
+    def trivial(self) -> np.ndarray:
+        """(S,) bool: SVMs that never fire for their own segment's frames (cross-validation picked a
+        constant "not this place"; typical for 1:9 classes at C = 2^-1, gamma = 2^-15)."""
+        return self.fire_rate == 0
 
     @one_blas_thread
     def decision(self, Q: np.ndarray) -> np.ndarray:

@@ -56,3 +56,16 @@ def sample_summer(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def sample_winter(tmp_path_factory) -> Path:
     return _converted(tmp_path_factory, "winter")
+
+
+@pytest.fixture(scope="session")
+def sample_trained(tmp_path_factory, sample_summer, sample_winter) -> tuple[Path, Path]:
+    """(model, matches) of the sample: summer trained at scales 10,20,40 (coarse grid), winter matched."""
+    d = tmp_path_factory.mktemp("trained")
+    model = d / "model.mcap"
+    assert cli_main(["train", str(sample_summer), "-o", str(model), "--scales", "10,20,40", "--grid", "coarse",
+                     "-q"]) == 0
+    matches = d / "matches.mcap"
+    assert cli_main(["match", str(model), str(sample_winter), "-o", str(matches), "--reference",
+                     str(sample_summer), "-q"]) == 0
+    return model, matches

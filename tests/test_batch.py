@@ -69,8 +69,21 @@ def _check(out: Path, r):
 
 def test_local_cluster_with_a_broken_query_then_rerun(workspace, run_cli):
     out = workspace / "out"
-    r = run_cli("batch", workspace / "m.toml", "-o", out, "--workers", "2", "-q")
+    busy = socket.socket()  # another cluster's dashboard port: no warning may reach the user
+    try:
+        busy.bind(("127.0.0.1", 8787))
+        busy.listen()
+    except OSError:
+        pass
+    try:
+        r = run_cli("batch", workspace / "m.toml", "-o", out, "--workers", "2", "-q")
+    finally:
+        busy.close()
     _check(out, r)
+    assert "8787" not in r.err and "Warning" not in r.err, r.err
+    # Feature caches stay inside the output folder; nothing is written beside the inputs.
+    assert not list((workspace / "data").rglob("*.features.arrow"))
+    assert list(out.glob("*/cache/*.features.arrow"))
     before = _outputs(out)
     r = run_cli("batch", workspace / "m.toml", "-o", out, "--workers", "2", "-q")
     _check(out, r)

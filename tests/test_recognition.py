@@ -187,17 +187,9 @@ def test_npz_is_deterministic_and_never_pickles():
 SCALES = "10,20,40"
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory, sample_summer, sample_winter):
-    from mcaplace.cli import main
-
-    d = tmp_path_factory.mktemp("trained")
-    model = d / "model.mcap"
-    assert main(["train", str(sample_summer), "-o", str(model), "--scales", SCALES, "--grid", "coarse", "-q"]) == 0
-    matches = d / "matches.mcap"
-    assert main(["match", str(model), str(sample_winter), "-o", str(matches), "--reference", str(sample_summer),
-                 "-q"]) == 0
-    return model, matches
+@pytest.fixture
+def trained(sample_trained):
+    return sample_trained
 
 
 def test_model_file_contents(trained, sample_summer):

@@ -18,6 +18,15 @@ class Curve:
     recall: np.ndarray
     thresholds: np.ndarray   # rank k (rank sweep) or score (threshold sweep) of each point
 
+    @classmethod
+    def no_answer(cls) -> "Curve":
+        """A method that answered nothing: one point at recall 0 (precision 1 by convention, nothing wrong)."""
+        return cls(np.array([1.0]), np.array([0.0]), np.array([np.inf]))
+
+    @property
+    def answered(self) -> bool:
+        return bool(np.isfinite(self.thresholds).any())
+
 
 def _correct(ranked: list[list[tuple[int, float]]], truth: np.ndarray) -> list[np.ndarray]:
     return [np.array([bool(truth[q, r]) for r, _ in lst], dtype=bool) for q, lst in enumerate(ranked)]
@@ -29,6 +38,8 @@ def rank_sweep(ranked: list[list[tuple[int, float]]], truth: np.ndarray) -> Curv
     n_true = max(int(has_truth.sum()), 1)
     correct = _correct(ranked, truth)
     depth = max([len(c) for c in correct] + [0])
+    if depth == 0:
+        return Curve.no_answer()
     P, R, K = [], [], []
     included = hits = 0
     found = np.zeros(len(ranked), dtype=bool)
@@ -51,7 +62,7 @@ def threshold_sweep(ranked: list[list[tuple[int, float]]], truth: np.ndarray) ->
     n_true = max(int(has_truth.sum()), 1)
     best = [(q, lst[0][1], bool(truth[q, lst[0][0]])) for q, lst in enumerate(ranked) if lst]
     if not best:
-        return Curve(np.array([1.0]), np.array([0.0]), np.array([np.inf]))
+        return Curve.no_answer()
     scores = np.array([b[1] for b in best])
     ok = np.array([b[2] for b in best])
     order = np.argsort(-scores, kind="stable")

@@ -72,7 +72,11 @@ def read_model(path: str | os.PathLike) -> PlaceModel:
         if len(raw) > MAX_DESCRIPTION_BYTES:
             raise ModelFormatError("model description is implausibly large")
         description = json.loads(raw)
-        arrays = read_npz(attachments["arrays.npz"].data, max_bytes=8 * MAX_ARRAY_BYTES)
+        declared = description.get("arrays") if isinstance(description, dict) else None
+        if not isinstance(declared, dict):
+            raise ModelFormatError("model description lists no arrays")
+        # Every member's header is checked against the description and its real size before it is read.
+        arrays = read_npz(attachments["arrays.npz"].data, max_bytes=8 * MAX_ARRAY_BYTES, declared=declared)
         return PlaceModel.from_payload(description, arrays)
     except (ModelFormatError, ValueError, TypeError, KeyError) as exc:
         raise McaplaceError(path, f"refused model: {exc}") from None

@@ -164,8 +164,9 @@ class Recording:
         return None
 
     def image_topic(self, topic: str | None = None) -> str:
-        """The camera topic: `topic` if given, else the only image channel (mcaplace's own derived
-        images under /mcaplace/ are not candidates when a camera channel exists)."""
+        """The camera topic: `topic` if given, else the one mcaplace's `convert` wrote (its metadata says
+        which), else the only image channel (mcaplace's own derived images under /mcaplace/ are not
+        candidates when a camera channel exists)."""
         images = [c for c in self.channels() if c.schema_name in IMAGE_SCHEMAS]
         if topic is not None:
             if topic not in self.topics():
@@ -174,9 +175,14 @@ class Recording:
                 raise McaplaceError(self.path, f"topic {topic!r} is not an image topic ({self.schema_of(topic)})")
             return topic
         names = sorted({c.topic for c in images})
+        converted = self.metadata().get("mcaplace.recording", {}).get("image_topic") if names else None
+        if converted in names:
+            return converted
         camera = [t for t in names if not t.startswith("/mcaplace/")]
         if len(camera) == 1:
             return camera[0]
+        if not names and self.truncated and not self._channels:
+            raise McaplaceError(self.path, f"damaged before any message could be read ({self.truncated})")
         if not names:
             raise McaplaceError(self.path, "no image topic (supported: " + ", ".join(sorted(IMAGE_SCHEMAS)) + ")")
         raise McaplaceError(self.path, f"several image topics ({', '.join(names)}); choose one with --topic")

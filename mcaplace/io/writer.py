@@ -87,20 +87,29 @@ class RecordingWriter:
                                  publish_time=int(log_time if publish_time is None else publish_time),
                                  sequence=sequence)
 
-    def copy_channels(self, recording: Recording, exclude: set[str] = frozenset()) -> int:
-        """Copy every channel of `recording` except `exclude` unchanged: raw bytes, same times.
+    @property
+    def topics(self) -> set[str]:
+        """The topics registered so far."""
+        return set(self._channel_ids)
+
+    def copy_channels(self, recording: Recording, exclude: set[str] = frozenset(),
+                      rename: dict[str, str] | None = None) -> int:
+        """Copy every channel of `recording` except `exclude` unchanged: raw bytes, same times; a channel
+        named in `rename` is copied under its new topic.
 
         MCAP has no append, so adding outputs to a recording means writing a new one that holds it.
         """
+        rename = rename or {}
         copied = 0
         topics = [c.topic for c in recording.channels() if c.topic not in exclude]
         if not topics:
             return 0
         for schema, channel, message in recording.iter_messages(topics):
-            if channel.topic not in self._channel_ids:
+            topic = rename.get(channel.topic, channel.topic)
+            if topic not in self._channel_ids:
                 sid = self._schema(schema.name, schema.encoding, schema.data) if schema else 0
-                self._channel(channel.topic, channel.message_encoding, sid, dict(channel.metadata))
-            self._writer.add_message(channel_id=self._channel_ids[channel.topic], log_time=message.log_time,
+                self._channel(topic, channel.message_encoding, sid, dict(channel.metadata))
+            self._writer.add_message(channel_id=self._channel_ids[topic], log_time=message.log_time,
                                      data=message.data, publish_time=message.publish_time,
                                      sequence=message.sequence)
             copied += 1

@@ -192,6 +192,12 @@ def _guard(fn):
     return run
 
 
+def _cache_of(out: Path) -> Path:
+    """The route's feature cache folder (inside the output folder: a batch never writes beside its inputs)."""
+    folder = out.parent if out.parent.name != "matches" else out.parent.parent
+    return folder / "cache"
+
+
 def _finished(out: Path) -> bool:
     """True when `out` is there from an earlier run (outputs are atomic: there means complete)."""
     if out.exists():
@@ -221,7 +227,8 @@ def task_train(started, reference: dict, out: str, options: dict, distribute: bo
     if _finished(out):
         return _ok(out, started, skipped=True)
     mapper = _dask_mapper() if distribute else None
-    train.main(reference["path"], out, O.build(O.TrainOptions, options, overwrite=True), mapper=mapper)
+    train.main(reference["path"], out, O.build(O.TrainOptions, options, overwrite=True, cache_dir=_cache_of(out)),
+               mapper=mapper)
     return _ok(out, started)
 
 
@@ -250,7 +257,8 @@ def task_match(started, model: dict, query: dict, reference: dict, out: str) -> 
     out = Path(out)
     if _finished(out):
         return _ok(out, started, skipped=True)
-    match.main(model["path"], query["path"], out, O.MatchOptions(reference=Path(reference["path"]), overwrite=True))
+    match.main(model["path"], query["path"], out, O.MatchOptions(reference=Path(reference["path"]), overwrite=True,
+                                                                cache_dir=_cache_of(out)))
     return _ok(out, started)
 
 
@@ -465,7 +473,9 @@ def _write_summary(out_dir: Path, rows: list[dict]) -> None:
 
 
 def format_summary(rows: list[dict]) -> str:
-    head = ("route", "query", "status", "R@100P multi", "R@100P best single", "AUC", "s")
+    # Which sweep each figure comes from is in its column's name (evaluate's table prints both).
+    head = ("route", "query", "status", "R@100P multi (threshold sweep)", "R@100P best single (threshold sweep)",
+            "AUC multi (rank sweep)", "s")
     body = []
     for r in rows:
         f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731

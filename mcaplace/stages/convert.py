@@ -230,6 +230,19 @@ class Track:
                 self._write_row(out, row, t)
 
 
+def _kept_aside(recording, image_topic: str, taken: set[str], source: Path) -> dict[str, str]:
+    """Input channels named like a topic mcaplace writes are kept under /input/<topic>, never dropped."""
+    renamed = {}
+    for topic in sorted({c.topic for c in recording.channels()} - {image_topic}):
+        if topic in taken:
+            new = "/input" + topic if topic.startswith("/") else "/input/" + topic
+            while new in taken or new in renamed.values():
+                new += "_"
+            renamed[topic] = new
+            logger.warning("%s: the input's channel %s is kept as %s (mcaplace writes %s)", source, topic, new, topic)
+    return renamed
+
+
 # -- the stage -------------------------------------------------------------------------------------------
 def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOptions | None = None) -> dict:
     """Convert `source` to the MCAP recording `output`; returns the summary written as metadata."""
@@ -278,7 +291,8 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
             for track in tracks:
                 track.write_timed(out, first_t, last_t)
             if recording is not None:
-                out.copy_channels(recording, exclude={image_topic, IMAGE_TOPIC})
+                out.copy_channels(recording, exclude={image_topic}, rename=_kept_aside(recording, image_topic,
+                                                                                   out.topics, source))
                 out.copy_records(recording, skip_metadata={"mcaplace.recording"})
             duration = (last_t - first_t) / 1e9
             summary = {

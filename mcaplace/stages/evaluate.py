@@ -49,32 +49,60 @@ def load_scores(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
         raise McaplaceError(path, str(exc)) from None
 
 
+TRUTH_COLUMNS = {"query": ("query", "query_index", "query_frame"),
+                 "reference": ("reference", "reference_index", "reference_frame")}
+
+
 def read_truth_table(path: Path) -> dict[int, list[int]]:
-    """CSV rows: query index, reference index[, reference index ...] (a header row is allowed)."""
+    """A ground-truth CSV: a header naming the columns `query` and `reference` (frame indices, 0-based),
+    one row per pair; a query with several true places has several rows. Other columns are ignored."""
     mapping: dict[int, list[int]] = {}
     try:
         with open(path, newline="", encoding="utf-8-sig") as f:
-            for line, row in enumerate(csv.reader(f), start=1):
-                cells = [c.strip() for c in row if c.strip()]
-                if not cells:
-                    continue
-                try:
-                    values = [int(c) for c in cells]
-                except ValueError:
-                    if line == 1:
-                        continue  # header
-                    raise McaplaceError(path, f"line {line}: not integers: {row!r}") from None
-                if len(values) < 2 or min(values) < 0:
-                    raise McaplaceError(path, f"line {line}: needs a query index and at least one reference index")
-                mapping.setdefault(values[0], []).extend(values[1:])
-    except OSError as exc:
-        raise McaplaceError(path, f"cannot read ({exc.strerror})") from None
+            rows = [(n, r) for n, r in enumerate(csv.reader(f), start=1) if any(c.strip() for c in r)]
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise McaplaceError(path, f"cannot read the ground-truth CSV ({exc})") from None
+    if not rows:
+        raise McaplaceError(path, "empty ground-truth CSV (a header with the columns query,reference is required)")
+    header = [c.strip().lower() for c in rows[0][1]]
+    cols = {}
+    for name, aliases in TRUTH_COLUMNS.items():
+        found = [header.index(a) for a in aliases if a in header]
+        if not found:
+            raise McaplaceError(path, f"line 1: the header needs the columns query and reference (frame indices); "
+                                      f"it is {','.join(rows[0][1])}")
+        cols[name] = found[0]
+    for line, row in rows[1:]:
+        try:
+            q, r = (int(row[cols[k]].strip()) for k in ("query", "reference"))
+        except (ValueError, IndexError):
+            raise McaplaceError(path, f"line {line}: query and reference must be frame indices, got {row!r}") from None
+        if q < 0 or r < 0:
+            raise McaplaceError(path, f"line {line}: frame indices are 0 or more, got {row!r}")
+        mapping.setdefault(q, []).append(r)
     if not mapping:
-        raise McaplaceError(path, "no ground-truth rows")
+        raise McaplaceError(path, "no ground-truth rows below the header")
     return mapping
 
 
-def truth_matrix(opts: EvaluateOptions, z: dict, qb: np.ndarray, rb: np.ndarray, n_ref: int, source: Path) -> np.ndarray:
+def truth_table(opts: EvaluateOptions, n_query: int, n_ref: int) -> dict[int, list[int]] | None:
+    """The ground-truth CSV, read once, with a warning for rows outside the two traverses."""
+    table = opts.truth_file
+    if table is None:
+        return None
+    if not table.is_file():
+        raise McaplaceError(table, "ground truth is neither index, position nor an existing CSV file")
+    mapping = read_truth_table(table)
+    outside_q = sum(q >= n_query for q in mapping)
+    outside_r = sum(r >= n_ref for refs in mapping.values() for r in refs)
+    if outside_q or outside_r:
+        logger.warning("%s: %d query and %d reference indices lie beyond the traverses (%d query, %d reference "
+                       "frames); they are ignored", table, outside_q, outside_r, n_query, n_ref)
+    return mapping
+
+
+def truth_matrix(opts: EvaluateOptions, z: dict, qb: np.ndarray, rb: np.ndarray, n_ref: int, source: Path,
+                 table: dict[int, list[int]] | None = None) -> np.ndarray:
     gt = opts.ground_truth
     if gt == "index":
         return ground_truth.by_index(qb, rb, n_ref, opts.tolerance, opts.segment_tolerance)
@@ -84,10 +112,7 @@ def truth_matrix(opts: EvaluateOptions, z: dict, qb: np.ndarray, rb: np.ndarray,
         return ground_truth.by_position(z["query_positions"], z["reference_positions"],
                                         "gps" if z["query_positions"].shape[1] == 2 else "pose", qb, rb,
                                         opts.metres, opts.segment_tolerance)
-    table = Path(gt)
-    if not table.is_file():
-        raise McaplaceError(table, "ground truth is neither index, position nor an existing CSV file")
-    return ground_truth.by_table(read_truth_table(table), qb, rb, n_ref, opts.tolerance, opts.segment_tolerance)
+    return ground_truth.by_table(table, qb, rb, n_ref, opts.tolerance, opts.segment_tolerance)
 
 
 @dataclass
@@ -108,7 +133,16 @@ def evaluate_arrays(z: dict[str, np.ndarray], opts: EvaluateOptions, source: Pat
     n_ref = len(z["reference_times"])
     scales = [int(z[f"scale{s}_P"].shape[0]) for s in range(M)]
     qb_f, rb_f = z[f"scale{M - 1}_query_bounds"], z[f"scale{M - 1}_reference_bounds"]
-    truth = truth_matrix(opts, z, qb_f, rb_f, n_ref, source)
+    n_query = len(z["query_times"])
+    table = truth_table(opts, n_query, n_ref)
+    truth = truth_matrix(opts, z, qb_f, rb_f, n_ref, source, table)
+    covered = int(truth.any(axis=1).sum())
+    if covered < 0.5 * len(truth):
+        logger.warning("%s: the ground truth (%s) covers %d of %d finest query segments; the figures describe "
+                       "only those", public(source), opts.ground_truth, covered, len(truth))
+    if opts.baselines and opts.seq_length > n_query:
+        logger.warning("--seq-length %d is longer than the query (%d frames): the SeqSLAM-style baseline's "
+                       "sequences are cut to the query", opts.seq_length, n_query)
 
     methods: dict[str, list[list[tuple[int, float]]]] = {}
     truths: dict[str, np.ndarray] = {}
@@ -118,7 +152,7 @@ def evaluate_arrays(z: dict[str, np.ndarray], opts: EvaluateOptions, source: Pat
     for s, S in enumerate(scales):
         qb, rb = z[f"scale{s}_query_bounds"], z[f"scale{s}_reference_bounds"]
         methods[f"single:{S}"] = single_scale(z[f"scale{s}_P"])
-        truths[f"single:{S}"] = truth if s == M - 1 else truth_matrix(opts, z, qb, rb, n_ref, source)
+        truths[f"single:{S}"] = truth if s == M - 1 else truth_matrix(opts, z, qb, rb, n_ref, source, table)
     if opts.baselines:
         methods["nn"] = baselines.nearest_neighbour(z["reference_features"], z["query_features"], qb_f, rb_f)
         methods["seqslam"] = baselines.seqslam(z["reference_features"], z["query_features"], qb_f, rb_f,

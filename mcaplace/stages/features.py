@@ -26,6 +26,7 @@ from mcaplace.features import describe, descriptor_key
 from mcaplace.io import atomic_output, open_recording
 from mcaplace.io.digest import content_hash
 from mcaplace.progress import progress
+from mcaplace.resources import cache_root
 
 logger = logging.getLogger("mcaplace")
 CHUNK = 256  # frames described at once: bounds the memory of decoded images
@@ -64,10 +65,11 @@ def open_traverse(path: str | os.PathLike, topic: str | None = None) -> Traverse
                         None if where is None else where[0], None if where is None else where[1], topic)
 
 
-def _cache_paths(path: Path, key: str, digest: str) -> list[Path]:
+def _cache_paths(path: Path, key: str, digest: str, cache_dir: Path | None = None) -> list[Path]:
+    if cache_dir is not None:
+        return [Path(cache_dir) / f"{digest}.{key}.features.arrow"]
     beside = path.with_name(f"{path.name}.{key}.features.arrow")
-    home = Path(os.environ.get("MCAPLACE_CACHE", Path.home() / ".cache" / "mcaplace"))
-    return [beside, home / f"{digest}.{key}.features.arrow"]
+    return [beside, cache_root() / f"{digest}.{key}.features.arrow"]
 
 
 def _stored(conf: dict) -> tuple[pa.DataType, float]:
@@ -148,12 +150,12 @@ def _batches(items, n: int):
         yield batch
 
 
-def descriptor_chunks(info: TraverseInfo, conf: dict, cache: bool = True,
-                      skip_bad: bool = False) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+def descriptor_chunks(info: TraverseInfo, conf: dict, cache: bool = True, skip_bad: bool = False,
+                      cache_dir: Path | None = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """(log times, descriptors) chunk by chunk in frame order: from the cache when valid, else computed
-    (and cached as they come)."""
+    (and cached as they come), beside the recording or in `cache_dir`."""
     key = descriptor_key(conf)
-    candidates = _cache_paths(info.path, key, info.content_hash)
+    candidates = _cache_paths(info.path, key, info.content_hash, cache_dir)
     cached = _read_cache(candidates, info.content_hash, key, conf) if cache else None
     if cached is not None:
         yield from cached
@@ -175,10 +177,10 @@ def descriptor_chunks(info: TraverseInfo, conf: dict, cache: bool = True,
 
 
 def load_traverse(path: str | os.PathLike, conf: dict, topic: str | None = None, cache: bool = True,
-                  skip_bad: bool = False) -> Traverse:
+                  skip_bad: bool = False, cache_dir: Path | None = None) -> Traverse:
     """A recording with all its descriptors in memory (what training needs)."""
     info = open_traverse(path, topic)
-    chunks = list(descriptor_chunks(info, conf, cache, skip_bad))
+    chunks = list(descriptor_chunks(info, conf, cache, skip_bad, cache_dir))
     times = np.concatenate([t for t, _ in chunks])
     desc = np.concatenate([d for _, d in chunks])
     if not np.array_equal(times, info.times):

@@ -20,7 +20,8 @@ def main(path: str | Path) -> dict:
                 c.message_count = counts.get(c.topic, 0)
         span = rec.time_range()
         library, profile = rec.header()
-        return {
+        model = "mcaplace.model" in rec.metadata()
+        info = {
             "path": str(path), "size_bytes": rec.size, "library": library, "profile": profile,
             "indexed": rec.indexed, "damaged": rec.truncated,
             "start_time_ns": span[0] if span else None, "end_time_ns": span[1] if span else None,
@@ -32,6 +33,10 @@ def main(path: str | Path) -> dict:
                             for a in rec.attachments()],
             "metadata": rec.metadata(),
         }
+    if model:  # a model: how its SVM arrays turned out, trivial SVMs included
+        from mcaplace.io.modelfile import read_model
+        info["svms"] = read_model(path).svm_summary()
+    return info
 
 
 def _time(ns: int | None) -> str:
@@ -56,6 +61,12 @@ def format_text(info: dict) -> str:
     lines.append(f"attachments: {len(info['attachments'])}")
     for a in info["attachments"]:
         lines.append(f"  {a['name']}  {a['media_type']}  {a['size_bytes']} bytes")
+    if "svms" in info:
+        lines.append("SVM arrays:")
+        for row in info["svms"]:
+            trivial = "unknown (model format 1)" if row["trivial"] is None else f"{row['trivial']} trivial"
+            lines.append(f"  scale {row['segments']:>4}: {row['svms']} SVMs, {trivial} (never fire for their own "
+                         f"segment), mean CV accuracy {row['mean_cv_accuracy']:.3f}, {row['support_vectors']} support vectors")
     lines.append(f"metadata:   {len(info['metadata'])}")
     for name, data in info["metadata"].items():
         lines.append(f"  {name}: {json.dumps(data, sort_keys=True)}")

@@ -139,7 +139,7 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
     traverse = open_traverse(query, opts.topic)
     try:
         # Descriptors stream chunk by chunk (from the cache or computed): bounded memory on long queries.
-        chunks = descriptor_chunks(traverse, model.conf, cache=opts.cache)
+        chunks = descriptor_chunks(traverse, model.conf, cache=opts.cache, cache_dir=opts.cache_dir)
         result = match_traverse(model, chunks, traverse.times, traverse.distances)
     except SegmentationError as exc:
         raise McaplaceError(query, f"cannot segment the query as the model's reference: {exc}") from None

@@ -85,7 +85,9 @@ def demo(out_dir: str | os.PathLike = "mcaplace-demo", overwrite: bool = False, 
 def summary_text(result: dict) -> str:
     gt = result["report"]["ground_truth"]
     lines = [format_table(result["report"]), "",
-             f"ground truth: {gt['source']}, tolerance {gt['tolerance_frames']} frames, segment level "
+             f"ground truth: {gt['source']}, tolerance "
+             + (f"{gt['tolerance_metres']:g} m" if gt.get("tolerance_metres") is not None
+                else f"{gt['tolerance_frames']} frames") + ", segment level "
              f"({gt['finest_segments']} finest segments of {gt['finest_segment_frames']:.1f} frames"
              + (f", about {gt['finest_segment_metres']:.0f} m" if gt.get("finest_segment_metres") else "") + ")",
              f"finished in {result['seconds']} s; wrote:"]

@@ -116,7 +116,7 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
     except KeyError as exc:
         raise McaplaceError(None, str(exc.args[0])) from None
     check_output(output, opts.overwrite, [reference])
-    traverse = load_traverse(reference, conf, opts.topic, cache=opts.cache)
+    traverse = load_traverse(reference, conf, opts.topic, cache=opts.cache, cache_dir=opts.cache_dir)
     n = len(traverse.times)
     try:
         scales = resolve_scales(opts, n)
@@ -129,7 +129,7 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
     logger.info("%s: %d frames, %d features (%s), scales %s by %s", reference.name, n, X.shape[1], conf["name"],
                 ",".join(map(str, scales)), opts.segment_by)
     arrays = fit_arrays(X, scales, bounds, opts, mapper)
-    params = {k: v for k, v in asdict(opts).items() if k not in ("overwrite", "jobs", "threads", "cache", "topic")}
+    params = {k: v for k, v in asdict(opts).items() if k not in ("overwrite", "jobs", "threads", "cache", "cache_dir", "topic")}
     params.update(scales=scales, features=conf["name"], solver=smo.NAME)
     model = PlaceModel(conf, params, {"name": traverse.name, "content_hash": traverse.content_hash, "frames": n,
                                       "path": str(public(reference)), "image_topic": traverse.image_topic,
@@ -137,6 +137,11 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
                        features, arrays, traverse.times, traverse.distances, X, traverse.positions)
     with atomic_output(output, opts.overwrite, inputs=[reference]) as tmp:
         write_model(tmp, model)
-    for s, a in zip(scales, arrays):
-        logger.info("scale %d: mean CV accuracy %.3f, %d support vectors", s, float(a.cv_accuracy.mean()), len(a.dual))
+    for row in model.svm_summary():
+        logger.info("scale %d: mean CV accuracy %.3f, %d support vectors", row["segments"], row["mean_cv_accuracy"],
+                    row["support_vectors"])
+        if row["trivial"]:
+            logger.warning("scale %d: %d of %d SVMs are trivial: they never fire for their own segment's frames "
+                           "(cross-validation chose a constant \"not this place\"); those places can only be "
+                           "recognised through other scales", row["segments"], row["trivial"], row["svms"])
     return model

@@ -20,6 +20,20 @@ class MatchResult:
     hypotheses: list[Hypothesis]          # per finest query segment
     frame_segment: np.ndarray             # (n_query_frames,) finest query segment of each frame
     features: np.ndarray                  # (n_query_frames, k) the query's scaled features
+    place_frame: np.ndarray               # (n_query_frames,) int64 reference frame recognised, -1 = none
+    confidence: np.ndarray                # (n_query_frames,) float64 how sure (the threshold sweep's score)
+
+
+def places_in_segments(answers: np.ndarray, query_bounds: np.ndarray, ref_bounds: np.ndarray) -> np.ndarray:
+    """(n_query_frames,) the reference frame of each query frame when its segment's answer is a reference
+    segment: the frame at the same relative offset inside the answer (-1 where the answer is -1)."""
+    n = int(query_bounds[-1])
+    seg = segment_of_frames(query_bounds, n)
+    a = answers[seg]
+    frac = (np.arange(n) - query_bounds[seg]) / np.diff(query_bounds)[seg]
+    ok = a >= 0
+    start, length = ref_bounds[np.where(ok, a, 0)], np.diff(ref_bounds)[np.where(ok, a, 0)]
+    return np.where(ok, start + np.minimum((frac * length).astype(np.int64), length - 1), -1).astype(np.int64)
 
 
 def _descriptor_chunks(descriptors, chunk: int):
@@ -62,4 +76,7 @@ def match_traverse(model: PlaceModel, descriptors, times: np.ndarray, distances:
     P = [recognition_distribution(f) for f in F]
     hypotheses = verify(P, [a.bounds for a in model.arrays], query_bounds)
     Q = np.concatenate(features) if features else np.empty((0, model.features.n_features), np.float32)
-    return MatchResult(query_bounds, P, F, hypotheses, segs[-1], Q)
+    answers = np.array([-1 if h.answer is None else h.answer for h in hypotheses], np.int64)
+    place = places_in_segments(answers, query_bounds[-1], model.arrays[-1].bounds)
+    confidence = np.array([h.score for h in hypotheses])[segs[-1]]
+    return MatchResult(query_bounds, P, F, hypotheses, segs[-1], Q, place, confidence)

@@ -228,8 +228,10 @@ def test_matches_file_contents(trained, sample_winter):
     assert [m["frame_index"] for m in msgs] == list(range(300))
     assert all(len(m["scales"]) == 3 for m in msgs)
     coherent = [m for m in msgs if m["coherent"]]
-    assert all(m["answer"] is not None and m["answer_span"] for m in coherent)
-    assert all(m["answer"] is None for m in msgs if not m["coherent"])
+    assert coherent and all(m["answer"] >= 0 and m["answer_first_frame"] <= m["place_frame"] <= m["answer_last_frame"]
+                            for m in coherent)
+    assert all(m["answer"] == -1 and m["place_frame"] == -1 for m in msgs if not m["coherent"])
+    assert all("place_latitude" in m for m in coherent)  # the sample's reference has GPS
 
 
 def test_model_reloads_and_scores_identically_in_a_new_process(trained, sample_winter):

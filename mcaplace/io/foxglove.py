@@ -51,14 +51,14 @@ def color(r: float, g: float, b: float, a: float = 1.0) -> Color:
 
 
 def image_annotations(t_ns: int, texts: list[tuple[float, float, str]], box: tuple[float, float, float, float] | None,
-                      box_color: Color, font_size: float = 12.0) -> ImageAnnotations:
-    """Text labels at (x, y) pixel positions and an optional outline box (x0, y0, x1, y1)."""
+                      box_color: Color, font_size: float = 12.0, thickness: float = 2.0) -> ImageAnnotations:
+    """Text labels at (x, y) pixel positions and an optional outline box (x0, y0, x1, y1), a line loop."""
     points = []
     if box is not None:
         x0, y0, x1, y1 = box
         points.append(PointsAnnotation(timestamp=stamp(t_ns), type=PointsAnnotation.LINE_LOOP, outline_color=box_color,
-                                       thickness=2.0, points=[Point2(x=x0, y=y0), Point2(x=x1, y=y0),
-                                                              Point2(x=x1, y=y1), Point2(x=x0, y=y1)]))
+                                       thickness=thickness, points=[Point2(x=x0, y=y0), Point2(x=x1, y=y0),
+                                                                    Point2(x=x1, y=y1), Point2(x=x0, y=y1)]))
     return ImageAnnotations(
         points=points,
         texts=[TextAnnotation(timestamp=stamp(t_ns), position=Point2(x=x, y=y), text=text, font_size=font_size,

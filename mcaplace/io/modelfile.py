@@ -7,6 +7,8 @@ import json
 import os
 from pathlib import Path
 
+import numpy as np
+
 from mcaplace import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.io.arrays import npz_bytes, read_npz
@@ -24,13 +26,16 @@ def segment_records(model: PlaceModel) -> list[tuple[int, dict]]:
     for s, a in enumerate(model.arrays):
         for i in range(a.n_segments):
             first, last = int(a.bounds[i]), int(a.bounds[i + 1]) - 1
-            records.append((int(times[first]), {
+            record = {
                 "scale": s, "segments": a.n_segments, "segment": i, "first_frame": first, "last_frame": last,
                 "start_time_ns": int(times[first]), "end_time_ns": int(times[last]),
-                "start_distance_m": None if dist is None else round(float(dist[first]), 3),
-                "end_distance_m": None if dist is None else round(float(dist[last]), 3),
                 "C": float(a.C[i]), "gamma": float(a.gamma[i]), "cv_accuracy": round(float(a.cv_accuracy[i]), 6),
-                "support_vectors": int(a.sv_offsets[i + 1] - a.sv_offsets[i])}))
+                "support_vectors": int(a.sv_offsets[i + 1] - a.sv_offsets[i])}
+            if dist is not None:  # absent, not null, where there is no distance (mcaplace.Segment version 2)
+                record.update(start_distance_m=round(float(dist[first]), 3), end_distance_m=round(float(dist[last]), 3))
+            if np.isfinite(a.fire_rate[i]):
+                record["fire_rate"] = round(float(a.fire_rate[i]), 6)
+            records.append((int(times[first]), record))
     records.sort(key=lambda r: (r[0], r[1]["scale"], r[1]["segment"]))
     return records
 

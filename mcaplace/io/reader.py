@@ -280,31 +280,38 @@ class Recording:
 
     # -- positions and distance travelled ------------------------------------------------------------
     @functools.cached_property
-    def _track(self) -> tuple[np.ndarray, np.ndarray, str, str] | None:
-        """(times, positions, kind, topic) of the first GPS channel, else of the first pose channel.
-        Decoded once per open recording: positions and distances both read it."""
+    def _track(self) -> tuple[np.ndarray, np.ndarray, str, str, str] | None:
+        """(times, positions, kind, topic, frame id) of the first GPS channel, else of the first pose
+        channel. Decoded once per open recording: positions and distances both read it."""
         chans = self.channels()
         ros2 = Ros2DecoderFactory()
         for schemas, kind in ((GPS_SCHEMAS, "gps"), (POSE_SCHEMAS, "pose")):
             for channel in (c for c in chans if c.schema_name in schemas):
-                t, xy, decoders = [], [], {}
+                t, xy, decoders, frame_id = [], [], {}, ""
                 for schema, ch, m in self.iter_messages([channel.topic]):
                     if ch.id not in decoders and ch.message_encoding == "cdr":
                         decoders[ch.id] = ros2.decoder_for(ch.message_encoding, schema)
-                    point = _position(schema, ch, m, decoders.get(ch.id))
-                    if point is not None:
+                    found = _position(schema, ch, m, decoders.get(ch.id))
+                    if found is not None:
                         t.append(m.log_time)
-                        xy.append(point)
+                        xy.append(found[0])
+                        frame_id = frame_id or found[1]
                 if t:
-                    return np.asarray(t, np.int64), np.asarray(xy, np.float64), kind, channel.topic
+                    return np.asarray(t, np.int64), np.asarray(xy, np.float64), kind, channel.topic, frame_id
         return None
+
+    @property
+    def position_frame(self) -> str:
+        """The frame id of the pose channel positions come from ("" for GPS or none)."""
+        track = self._track
+        return track[4] if track is not None and track[2] == "pose" else ""
 
     def positions(self, frame_times: np.ndarray) -> tuple[np.ndarray, str] | None:
         """Position at each frame time ((lat, lon) for GPS, (x, y, z) for poses), interpolated; or None."""
         track = self._track
         if track is None:
             return None
-        t, xy, kind, _ = track
+        t, xy, kind = track[:3]
         t0 = t[0]
         cols = [np.interp((frame_times - t0).astype(np.float64), (t - t0).astype(np.float64), xy[:, c])
                 for c in range(xy.shape[1])]
@@ -325,33 +332,36 @@ class Recording:
         track = self._track
         if track is None:
             return None
-        t, xy, kind, topic = track
+        t, xy, kind, topic = track[:4]
         cumulative = haversine_path(xy[:, 0], xy[:, 1]) if kind == "gps" else path_length(xy)
         return interpolate_distance(t, cumulative, frame_times), f"{kind}:{topic}"
 
 
 def _position(schema, channel, message, decoder):
-    """(lat, lon) or (x, y, z) from one GPS or pose message; None when it holds no fix."""
+    """((lat, lon) or (x, y, z), frame id) from one GPS or pose message; None when it holds no fix."""
     name = schema.name if schema else ""
     if name == "foxglove.LocationFix" and channel.message_encoding == "protobuf":
         fix = LocationFix.FromString(message.data)
-        return (fix.latitude, fix.longitude) if np.isfinite(fix.latitude) and np.isfinite(fix.longitude) else None
+        ok = np.isfinite(fix.latitude) and np.isfinite(fix.longitude)
+        return ((fix.latitude, fix.longitude), fix.frame_id) if ok else None
     if name == "foxglove.PoseInFrame" and channel.message_encoding == "protobuf":
-        p = PoseInFrame.FromString(message.data).pose.position
-        return (p.x, p.y, p.z)
+        msg = PoseInFrame.FromString(message.data)
+        p = msg.pose.position
+        return (p.x, p.y, p.z), msg.frame_id
     if channel.message_encoding == "json":
         obj = json.loads(message.data)
         if "latitude" in obj:
-            return (obj["latitude"], obj["longitude"])
+            return (obj["latitude"], obj["longitude"]), obj.get("frame_id", "")
         p = obj.get("pose", {}).get("position", {})
-        return (p.get("x", 0.0), p.get("y", 0.0), p.get("z", 0.0))
+        return (p.get("x", 0.0), p.get("y", 0.0), p.get("z", 0.0)), obj.get("frame_id", "")
     if decoder is None:
         return None
     msg = decoder(message.data)
+    frame_id = msg.header.frame_id
     if name == "sensor_msgs/msg/NavSatFix":
-        return None if msg.status.status < 0 else (msg.latitude, msg.longitude)
+        return None if msg.status.status < 0 else ((msg.latitude, msg.longitude), frame_id)
     pose = msg.pose.pose if name == "nav_msgs/msg/Odometry" else msg.pose
-    return (pose.position.x, pose.position.y, pose.position.z)
+    return (pose.position.x, pose.position.y, pose.position.z), frame_id
 
 
 def open_recording(path: str | os.PathLike) -> Recording:

@@ -54,3 +54,47 @@ def json_schema(name: str) -> dict:
 
 def json_schema_names() -> list[str]:
     return sorted(p.name[: -len(".json")] for p in schemas_dir().glob("mcaplace.*.json"))
+
+
+VIEWER_TYPES = ("boolean", "string", "number", "integer", "object", "array")
+
+
+def viewer_problems(schema: dict, where: str = "") -> list[str]:
+    """What in a JSON Schema Foxglove viewers cannot read (Studio 1.48 and Lichtblick, whose reader is
+    `parseJsonSchema.ts`): an object needs `type: "object"` and `properties`; every property one `type`
+    string from VIEWER_TYPES (arrays with typed `items`), or `oneOf` made only of numeric `const` values;
+    no type lists (such as ["integer", "null"]), no `$ref`, no `anyOf`/`allOf`, no `null`. Such a schema
+    makes the viewer drop the whole channel."""
+    problems = []
+    where = where or schema.get("title", "schema")
+    if schema.get("type") != "object" or not isinstance(schema.get("properties"), dict):
+        return [f"{where}: an object needs \"type\": \"object\" and \"properties\""]
+    for name, prop in schema["properties"].items():
+        path = f"{where}.{name}"
+        if not isinstance(prop, dict):
+            problems.append(f"{path}: not a schema")
+            continue
+        for word in ("$ref", "anyOf", "allOf"):
+            if word in prop:
+                problems.append(f"{path}: uses {word}")
+        if "oneOf" in prop:
+            if not all(isinstance(alt, dict) and isinstance(alt.get("const"), (int, float))
+                       and not isinstance(alt.get("const"), bool) for alt in prop["oneOf"]):
+                problems.append(f"{path}: oneOf of anything but numeric const values")
+            continue
+        kind = prop.get("type")
+        if kind not in VIEWER_TYPES:
+            problems.append(f"{path}: type {json.dumps(kind)} (one of {', '.join(VIEWER_TYPES)} is needed)")
+        elif kind == "object":
+            problems += viewer_problems(prop, path)
+        elif kind == "array":
+            items = prop.get("items")
+            if not isinstance(items, dict) or items.get("type") not in VIEWER_TYPES or "$ref" in items:
+                problems.append(f"{path}: array items need one type from {', '.join(VIEWER_TYPES)}")
+            elif items["type"] == "object":
+                problems += viewer_problems(items, path + "[]")
+            elif items["type"] == "string" and "contentEncoding" in items:
+                problems.append(f"{path}: contentEncoding on array items")
+        elif kind == "string" and prop.get("contentEncoding") not in (None, "base64"):
+            problems.append(f"{path}: contentEncoding {prop['contentEncoding']!r}")
+    return problems

@@ -22,6 +22,7 @@ from mcaplace import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
 from mcaplace.io import foxglove as fg
+from mcaplace.io.content_time import exif_time, video_time
 from mcaplace.io.images import ImageDecodeError, decode_image_bytes, encode_image, sniff_format
 from mcaplace.io.reader import ODOMETER_TOPIC
 from mcaplace.io.schemas import CompressedImage, FrameTransform, LocationFix, PoseInFrame
@@ -67,10 +68,14 @@ def source_kind(source: Path) -> str:
 
 
 # -- sources --------------------------------------------------------------------------------------------
+def _image_names(folder: Path) -> list[str]:
+    return sorted((e.name for e in os.scandir(folder)
+                   if os.path.splitext(e.name)[1].lower() in IMAGE_EXTENSIONS and e.is_file()), key=natural_key)
+
+
 def folder_frames(folder: Path, opts: ConvertOptions, stats: dict) -> Iterator[SourceFrame]:
     # Names only (not Path objects): the listing is the one thing here that grows with the folder.
-    names = sorted((e.name for e in os.scandir(folder)
-                    if os.path.splitext(e.name)[1].lower() in IMAGE_EXTENSIONS and e.is_file()), key=natural_key)
+    names = _image_names(folder)
     if not names:
         raise McaplaceError(folder, f"no images in folder (looked for {', '.join(sorted(IMAGE_EXTENSIONS))})")
     for index, name in enumerate(names):
@@ -139,15 +144,35 @@ def mcap_frames(recording, topic: str, opts: ConvertOptions, stats: dict) -> Ite
     stats["skipped"] += getattr(recording, "skipped_frames", 0)
 
 
+def content_start(source: Path, kind: str) -> tuple[int, str] | None:
+    """When the source says it was recorded: a video's container time, the first photo's EXIF time."""
+    if kind == "video":
+        return video_time(source)
+    if kind == "folder":
+        names = _image_names(source)
+        for name in names[:1]:
+            try:
+                return exif_time((source / name).read_bytes(), name)
+            except OSError:
+                return None
+    return None
+
+
 # -- times ----------------------------------------------------------------------------------------------
 class FrameClock:
     """Assigns a log time to each source frame: from a timestamps CSV, from --fps, or from the source."""
 
-    def __init__(self, kind: str, opts: ConvertOptions):
+    def __init__(self, kind: str, opts: ConvertOptions, content_start: tuple[int, str] | None = None):
         self.kind, self.last = kind, None
         self.times: dict | None = None
         self.fps = opts.fps
-        self.start = parse_start_time(opts.start_time) if opts.start_time else 0
+        # Frame 0's time: --start-time, else the content's own (EXIF, the video's creation time), else 0.
+        if opts.start_time:
+            self.start, start_note = parse_start_time(opts.start_time), "--start-time"
+        elif content_start is not None:
+            self.start, start_note = content_start
+        else:
+            self.start, start_note = 0, "none in the source: 1970-01-01 (give --start-time)"
         if opts.timestamps is not None:
             if kind == "mcap":
                 raise McaplaceError(opts.timestamps, "--timestamps does not apply to an MCAP input (it has its times)")
@@ -159,6 +184,13 @@ class FrameClock:
         elif self.fps is None and kind == "folder":
             self.fps = DEFAULT_FPS
             logger.info("no --fps or --timestamps given: assuming %g frame/s", DEFAULT_FPS)
+        if self.times is not None:
+            self.source = f"--timestamps {opts.timestamps.name}"
+        elif kind == "mcap":
+            self.source = "the input's log times"
+        else:
+            rate = f"{self.fps:g} frame/s" if self.fps is not None else "the video's frame times"
+            self.source = f"{rate}; start: {start_note}"
 
     def time_of(self, frame: SourceFrame) -> int:
         if self.times is not None:
@@ -251,7 +283,7 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
     kind = source_kind(source)
     inputs = (source, opts.timestamps, opts.gps, opts.odometry)
     check_output(output, opts.overwrite, inputs)
-    clock = FrameClock(kind, opts)
+    clock = FrameClock(kind, opts, None if opts.start_time or opts.timestamps else content_start(source, kind))
     tracks = [Track(k, p) for k, p in (("odometry", opts.odometry), ("gps", opts.gps)) if p is not None]
     stats = {"skipped": 0}
     recording = open_recording(source) if kind == "mcap" else None
@@ -298,7 +330,8 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
             summary = {
                 "source": str(public(source)), "source_kind": kind, "name": opts.name or source.stem,
                 "frame_count": count, "rate_hz": round((count - 1) / duration, 6) if duration > 0 else 0.0,
-                "start_time_ns": first_t, "end_time_ns": last_t, "image_topic": IMAGE_TOPIC,
+                "start_time_ns": first_t, "end_time_ns": last_t, "time_source": clock.source,
+                "image_topic": IMAGE_TOPIC,
                 "source_image_topic": image_topic or "", "distance_source": odometer.kind if odometer else "",
                 "skipped_frames": stats["skipped"], "every": opts.every, "tool": "mcaplace", "tool_version": __version__,
             }

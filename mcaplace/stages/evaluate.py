@@ -26,14 +26,16 @@ from mcaplace.evaluate.metrics import figures
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
 from mcaplace.io import foxglove as fg
 from mcaplace.io.arrays import read_npz
-from mcaplace.io.schemas import CompressedImage
+from mcaplace.io.schemas import CompressedImage, ImageAnnotations
 from mcaplace.options import EvaluateOptions
 from mcaplace.segmentation import segment_of_frames
-from mcaplace.stages.match import MATCH_TOPIC
+from mcaplace.stages.match import (CORRECT_COLOUR, MATCH_TOPIC, NO_MATCH_COLOUR, NO_TRUTH_COLOUR, WRONG_COLOUR,
+                                   outcome_annotations)
 from mcaplace.verification import single_scale
 
 logger = logging.getLogger("mcaplace")
 EVALUATION_TOPIC = "/mcaplace/evaluation"
+EVALUATION_ANNOTATIONS_TOPIC = "/mcaplace/evaluation/annotations"
 REPORT_IMAGE_PREFIX = "/mcaplace/report/"
 
 
@@ -213,7 +215,7 @@ def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateO
         _tables(tmp, z, ev, qb_f)
         for name, png in pictures.items():
             (tmp / f"{name}.png").write_bytes(png)
-        _report_mcap(tmp / "report.mcap", matches, pictures, qb_f, ev.multi_answer, ev.truth)
+        _report_mcap(tmp / "report.mcap", matches, pictures, qb_f, ev.multi_answer, ev.truth, z.get("place_frame"))
     return ev.report
 
 
@@ -252,13 +254,22 @@ def _tables(folder: Path, z, ev: Evaluation, qb_f) -> None:
     pq.write_table(pa.concat_tables(parts), folder / "scores.parquet")
 
 
-def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], qb_f, multi_answer, truth) -> None:
-    """The matches file with the pictures and per-frame correctness, for Foxglove."""
+OUTCOME_COLOURS = {"tp": CORRECT_COLOUR, "fp": WRONG_COLOUR, "no_match": NO_MATCH_COLOUR, "no_truth": NO_TRUTH_COLOUR}
+OUTCOME_TEXT = {"tp": "correct", "fp": "wrong place", "no_match": "no coherent match", "no_truth": "no ground truth"}
+
+
+def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], qb_f, multi_answer, truth,
+                 place_frame: np.ndarray | None) -> None:
+    """The matches file with the pictures and per-frame correctness (mcaplace.Evaluation, and a border on
+    the query image: green correct, red wrong, orange no coherent match, grey no truth), for Foxglove."""
     with open_recording(matches) as rec, RecordingWriter(path) as out:
         out.copy_channels(rec)
         out.copy_records(rec)
         times = rec.message_times(MATCH_TOPIC)
+        topic = rec.image_topic()
+        size = next((f.image.shape[:2] for f in rec.iter_frames(topic)), (48, 64))
         out.json_channel(EVALUATION_TOPIC, "mcaplace.Evaluation")
+        out.protobuf_channel(EVALUATION_ANNOTATIONS_TOPIC, ImageAnnotations)
         for name in pictures:
             out.protobuf_channel(REPORT_IMAGE_PREFIX + name, CompressedImage)
         t0 = int(times[0]) if len(times) else 0
@@ -274,10 +285,15 @@ def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], qb_f, mu
                 outcome = "no_match"
             else:
                 outcome = "tp" if truth[q, a] else "fp"
-            err = None if a is None or not len(true) else int(a - true[np.argmin(np.abs(true - a))])
-            out.write(EVALUATION_TOPIC, t, {"frame_index": i, "query_segment": q, "answer": a,
-                                            "truth": true.tolist(), "correct": int(outcome == "tp"),
-                                            "outcome": outcome, "error_segments": err})
+            place = int(place_frame[i]) if place_frame is not None else -1
+            msg = {"frame_index": i, "query_segment": q, "answer": -1 if a is None else a, "place_frame": place,
+                   "truth": true.tolist(), "correct": int(outcome == "tp"), "outcome": outcome}
+            if a is not None and len(true):
+                msg["error_segments"] = int(a - true[np.argmin(np.abs(true - a))])
+            out.write(EVALUATION_TOPIC, t, msg)
+            lines = [OUTCOME_TEXT[outcome]] + ([f"error {msg['error_segments']:+d} segments"] if "error_segments" in msg else [])
+            out.write(EVALUATION_ANNOTATIONS_TOPIC, t, outcome_annotations(t, size, lines, OUTCOME_COLOURS[outcome],
+                                                                           ring=1, first_line=2))
 
 
 def format_table(report: dict) -> str:

@@ -44,6 +44,7 @@ class TraverseInfo:
     positions: np.ndarray | None     # (N, 2) lat/lon or (N, 3) x/y/z at each frame, None when none
     position_kind: str | None        # "gps" or "pose"
     image_topic: str
+    position_frame: str = ""         # frame id of the poses ("" for GPS or none)
 
 
 @dataclass
@@ -61,8 +62,9 @@ def open_traverse(path: str | os.PathLike, topic: str | None = None) -> Traverse
         if len(times) == 0:
             raise McaplaceError(path, f"no frames on {topic}")
         found, where = rec.distances(times), rec.positions(times)
+        frame_id = rec.position_frame
     return TraverseInfo(path, name, content_hash(path), times, None if found is None else found[0],
-                        None if where is None else where[0], None if where is None else where[1], topic)
+                        None if where is None else where[0], None if where is None else where[1], topic, frame_id)
 
 
 def _cache_paths(path: Path, key: str, digest: str, cache_dir: Path | None = None) -> list[Path]:

@@ -50,8 +50,11 @@ def format_text(info: dict) -> str:
              + (f", profile {info['profile']!r}" if info["profile"] else "") + ")"]
     if info["damaged"]:
         lines.append(f"damaged:    {info['damaged']}")
-    lines += [f"start:      {_time(info['start_time_ns'])}", f"end:        {_time(info['end_time_ns'])}",
-              f"duration:   {info['duration_s']:.3f} s", f"messages:   {info['message_count']}",
+    times = info["metadata"].get("mcaplace.recording", {}).get("time_source")
+    lines += [f"start:      {_time(info['start_time_ns'])}", f"end:        {_time(info['end_time_ns'])}"]
+    if times:
+        lines.append(f"times from: {times}")
+    lines += [f"duration:   {info['duration_s']:.3f} s", f"messages:   {info['message_count']}",
               f"channels:   {len(info['channels'])}"]
     width = max([len(c["topic"]) for c in info["channels"]] + [5])
     swidth = max([len(c["schema"]) for c in info["channels"]] + [6])

@@ -1,9 +1,17 @@
 """`mcaplace match`: a model and a query recording -> the query with the fused match streams added.
 
-Adds /mcaplace/match (mcaplace.PlaceMatch per query frame), /mcaplace/match/annotations
-(foxglove.ImageAnnotations on the query image), /mcaplace/match/image (foxglove.CompressedImage: the query
-beside the matched reference segment; needs --reference), /mcaplace/scores (mcaplace.ScaleScores per
-finest query segment, and the attachment scores.npz of every scale's distributions) and /mcaplace/log.
+Adds, at each query frame's log time:
+- /mcaplace/match (mcaplace.PlaceMatch): the recognised place (reference frame, time, position), its
+  confidence, and the multi-scale answer with each scale's candidates;
+- /mcaplace/match/annotations (foxglove.ImageAnnotations on the query image): a coloured border (an answer,
+  or no coherent match) and the answer as text;
+- /mcaplace/match/location (foxglove.LocationFix) where the reference has GPS, or /mcaplace/match/pose
+  (foxglove.PoseInFrame, in the reference's pose frame) where it has odometry: where mcaplace thinks the
+  query is, for the Map or 3D panel beside the query's own track;
+- /mcaplace/match/image (foxglove.CompressedImage, with --reference): the query beside the recognised
+  reference frame;
+- /mcaplace/scores (mcaplace.ScaleScores per finest query segment) and /mcaplace/log (foxglove.Log);
+and the attachment scores.npz, which `evaluate` reads.
 """
 
 from __future__ import annotations
@@ -23,7 +31,7 @@ from mcaplace.io.arrays import npz_bytes
 from mcaplace.io.digest import content_hash
 from mcaplace.io.images import encode_image
 from mcaplace.io.modelfile import read_model
-from mcaplace.io.schemas import CompressedImage, ImageAnnotations, Log
+from mcaplace.io.schemas import CompressedImage, ImageAnnotations, LocationFix, Log, PoseInFrame
 from mcaplace.matching import MatchResult, match_traverse
 from mcaplace.model import PlaceModel
 from mcaplace.options import MatchOptions
@@ -36,70 +44,112 @@ logger = logging.getLogger("mcaplace")
 MATCH_TOPIC = "/mcaplace/match"
 IMAGE_TOPIC = "/mcaplace/match/image"
 ANNOTATIONS_TOPIC = "/mcaplace/match/annotations"
+LOCATION_TOPIC = "/mcaplace/match/location"
+POSE_TOPIC = "/mcaplace/match/pose"
 SCORES_TOPIC = "/mcaplace/scores"
 LOG_TOPIC = "/mcaplace/log"
 PANEL_HEIGHT = 192  # the side-by-side image is scaled up so that small frames are visible
 
+# Outcome colours, the same in every file mcaplace writes (the README has the legend).
+ANSWER_COLOUR = (0.15, 0.55, 1.0)     # blue: an answer (matches.mcap)
+NO_MATCH_COLOUR = (1.0, 0.6, 0.0)     # orange: no coherent match
+CORRECT_COLOUR = (0.1, 0.85, 0.2)     # green: a correct answer (report.mcap)
+WRONG_COLOUR = (0.95, 0.15, 0.15)     # red: a wrong answer (report.mcap)
+NO_TRUTH_COLOUR = (0.6, 0.6, 0.6)     # grey: no ground truth (report.mcap)
 
-def match_messages(model: PlaceModel, result: MatchResult) -> list[dict]:
-    """The mcaplace.PlaceMatch message of every finest query segment (shared by its frames)."""
+
+def match_message(model: PlaceModel, result: MatchResult, i: int) -> dict:
+    """The mcaplace.PlaceMatch message of query frame i (version 2: -1 where there is no value)."""
+    q = int(result.frame_segment[i])
+    h = result.hypotheses[q]
     fine = model.arrays[-1]
-    out = []
-    for h in result.hypotheses:
-        span = None
-        if h.answer is not None:
-            first, last = int(fine.bounds[h.answer]), int(fine.bounds[h.answer + 1]) - 1
-            span = {"first_frame": first, "last_frame": last, "start_time_ns": int(model.reference_times[first]),
-                    "end_time_ns": int(model.reference_times[last])}
-        scales = [{"segments": a.n_segments, "query_segment": ps["query_segment"], "k": ps["k"],
-                   "best": ps["candidates"][0][0],
-                   "candidates": [{"segment": c, "score": round(v, 9)} for c, v in ps["candidates"]]}
-                  for a, ps in zip(model.arrays, h.per_scale)]
-        out.append({"query_segment": h.query_segment, "answer": h.answer, "coherent": h.coherent,
-                    "score": round(h.score, 9), "scales_in_agreement": h.agreement, "answer_span": span,
-                    "scales": scales})
-    return out
+    place = int(result.place_frame[i])
+    msg = {"frame_index": i, "query_segment": q, "answer": -1 if h.answer is None else h.answer,
+           "coherent": int(h.coherent), "place_frame": place,
+           "place_time_ns": int(model.reference_times[place]) if place >= 0 else 0,
+           "confidence": round(float(result.confidence[i]), 9), "score": round(h.score, 9),
+           "scales_in_agreement": h.agreement, "answer_first_frame": -1, "answer_last_frame": -1,
+           "answer_start_time_ns": 0, "answer_end_time_ns": 0,
+           "scales": [{"segments": a.n_segments, "query_segment": ps["query_segment"], "k": ps["k"],
+                       "best": ps["candidates"][0][0],
+                       "candidates": [{"segment": c, "score": round(v, 9)} for c, v in ps["candidates"]]}
+                      for a, ps in zip(model.arrays, h.per_scale)]}
+    if h.answer is not None:
+        first, last = int(fine.bounds[h.answer]), int(fine.bounds[h.answer + 1]) - 1
+        msg.update(answer_first_frame=first, answer_last_frame=last,
+                   answer_start_time_ns=int(model.reference_times[first]),
+                   answer_end_time_ns=int(model.reference_times[last]))
+    if place >= 0 and model.reference_positions is not None:
+        pos = model.reference_positions[place]
+        if model.reference.get("position_kind") == "gps":
+            msg.update(place_latitude=float(pos[0]), place_longitude=float(pos[1]))
+        else:
+            msg.update(place_x=float(pos[0]), place_y=float(pos[1]), place_z=float(pos[2]))
+    return msg
 
 
-def _panel(image: np.ndarray, label: str, colour: tuple[int, int, int]) -> np.ndarray:
+def outcome_annotations(t: int, size: tuple[int, int], lines: list[str], rgb: tuple[float, float, float],
+                        ring: int = 0, first_line: int = 0):
+    """A coloured border around the image (drawn by every Foxglove version) and text lines (drawn where
+    the viewer draws text), sized to the image: a tenth of its height per line. `ring` 1 draws the border
+    inside ring 0's, so that the match's outcome and the evaluation's both show on one image."""
+    height, width = size
+    font, thick = max(1.0, height / 10), max(1.0, height / 24)
+    inset = thick * (0.5 + 1.2 * ring)
+    texts = [(thick * 3, thick * 3 + font * (first_line + k + 1) * 1.1, line) for k, line in enumerate(lines)]
+    return fg.image_annotations(t, texts, (inset, inset, width - inset, height - inset), fg.color(*rgb),
+                                font_size=font, thickness=thick)
+
+
+def _panel_image(image: np.ndarray) -> np.ndarray:
     if image.ndim == 2:
         image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
     scale = PANEL_HEIGHT / image.shape[0]
-    image = cv2.resize(image, (max(1, int(round(image.shape[1] * scale))), PANEL_HEIGHT), interpolation=cv2.INTER_NEAREST)
+    return cv2.resize(image, (max(1, int(round(image.shape[1] * scale))), PANEL_HEIGHT),
+                      interpolation=cv2.INTER_NEAREST if scale >= 1 else cv2.INTER_AREA)
+
+
+def _labelled(image: np.ndarray, label: str, colour: tuple[int, int, int]) -> np.ndarray:
+    image = image.copy()
     cv2.rectangle(image, (0, 0), (image.shape[1], 22), (0, 0, 0), -1)
     cv2.putText(image, label, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv2.LINE_AA)
     return image
 
 
-def side_by_side(query: np.ndarray, reference: np.ndarray | None, q_label: str, r_label: str) -> np.ndarray:
-    left = _panel(query, q_label, (255, 255, 255))
+def side_by_side(query: np.ndarray, reference: np.ndarray | None, q_label: str, r_label: str,
+                 border: tuple[float, float, float]) -> np.ndarray:
+    """The query frame (left) beside the recognised reference frame (right), framed in the outcome colour."""
+    left = _labelled(_panel_image(query), q_label, (255, 255, 255))
     if reference is None:
         right = np.zeros_like(left)
         cv2.putText(right, "no coherent match", (8, PANEL_HEIGHT // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
-                    (60, 60, 255), 2, cv2.LINE_AA)
+                    (0, 150, 255), 2, cv2.LINE_AA)
     else:
-        right = _panel(reference, r_label, (120, 255, 120))
-        right = cv2.resize(right, (left.shape[1], PANEL_HEIGHT), interpolation=cv2.INTER_NEAREST)
-    return np.hstack([left, np.full((PANEL_HEIGHT, 4, 3), 255, np.uint8), right])
+        right = _labelled(cv2.resize(reference, (left.shape[1], PANEL_HEIGHT), interpolation=cv2.INTER_NEAREST),
+                          r_label, (120, 255, 120))
+    image = np.hstack([left, np.full((PANEL_HEIGHT, 4, 3), 255, np.uint8), right])
+    bgr = tuple(int(255 * c) for c in border[::-1])
+    cv2.rectangle(image, (1, 1), (image.shape[1] - 2, image.shape[0] - 2), bgr, 3)
+    return image
 
 
-def reference_frames(path: Path, model: PlaceModel) -> dict[int, np.ndarray]:
-    """The middle frame of every finest reference segment (what the match image shows)."""
+def reference_frames(path: Path, model: PlaceModel, wanted: set[int]) -> dict[int, np.ndarray]:
+    """The reference frames the match image shows (every recognised place), decoded once and kept at the
+    panel's height, so that memory depends on the places, not on the reference's image size."""
     if content_hash(path) != model.reference["content_hash"]:
         raise McaplaceError(path, "is not the recording this model was trained on (content hash differs)")
-    b = model.arrays[-1].bounds
-    wanted = {int((b[i] + b[i + 1] - 1) // 2): i for i in range(len(b) - 1)}
     frames = {}
     with open_recording(path) as rec:
         for frame in rec.iter_frames(model.reference.get("image_topic")):
             if frame.index in wanted:
-                frames[wanted[frame.index]] = frame.image
+                frames[frame.index] = _panel_image(frame.image)
     return frames
 
 
 def score_arrays(model: PlaceModel, traverse, result: MatchResult) -> dict[str, np.ndarray]:
     """What evaluation reads back (the attachment scores.npz): every scale's distributions and bounds,
-    the multi-scale answers and ranked hypotheses, frame times, distances, positions and features."""
+    the multi-scale answers and ranked hypotheses, each frame's place and confidence, frame times,
+    distances, positions and features."""
     arrays = {}
     for s, (qb, P, F) in enumerate(zip(result.query_bounds, result.P, result.F)):
         arrays[f"scale{s}_query_bounds"], arrays[f"scale{s}_P"], arrays[f"scale{s}_F"] = qb, P, F
@@ -114,6 +164,7 @@ def score_arrays(model: PlaceModel, traverse, result: MatchResult) -> dict[str, 
         for j, (r, v) in enumerate(h.supported):
             ranked[q, j], ranked_score[q, j] = r, v
     arrays["multi_ranked"], arrays["multi_ranked_score"] = ranked, ranked_score
+    arrays["place_frame"], arrays["place_confidence"] = result.place_frame, result.confidence
     arrays["query_times"] = traverse.times
     # Frame features of both traverses, so that evaluation can run the baselines on the same features.
     arrays["query_features"] = result.features
@@ -127,6 +178,12 @@ def score_arrays(model: PlaceModel, traverse, result: MatchResult) -> dict[str, 
     if model.reference_distances is not None:
         arrays["reference_distances"] = model.reference_distances
     return arrays
+
+
+def _first_image_size(rec, topic: str) -> tuple[int, int]:
+    for frame in rec.iter_frames(topic):
+        return frame.image.shape[:2]
+    return (48, 64)
 
 
 def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | os.PathLike,
@@ -147,49 +204,61 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
         raise McaplaceError(query, f"frames could not all be read ({exc})") from None
     refs = None
     if opts.reference is not None:
-        refs = reference_frames(Path(opts.reference), model)
+        refs = reference_frames(Path(opts.reference), model, set(result.place_frame[result.place_frame >= 0].tolist()))
     else:
         logger.info("no --reference given: %s is not written", IMAGE_TOPIC)
-    messages = match_messages(model, result)
     n_coherent = sum(h.coherent for h in result.hypotheses)
     summary = {"query": str(public(query)), "model": str(public(model_path)), "frames": len(traverse.times),
                "finest_segments": len(result.hypotheses), "coherent": n_coherent,
                "no_coherent_match": len(result.hypotheses) - n_coherent, "scales": model.scales}
-    with atomic_output(output, opts.overwrite, inputs=inputs) as tmp, open_recording(query) as rec, RecordingWriter(tmp) as out:
+    kind = model.reference.get("position_kind") if model.reference_positions is not None else None
+    with atomic_output(output, opts.overwrite, inputs=inputs) as tmp, open_recording(query) as rec, \
+            RecordingWriter(tmp) as out:
         out.copy_channels(rec)
         out.copy_records(rec)
         out.json_channel(MATCH_TOPIC, "mcaplace.PlaceMatch")
         out.protobuf_channel(ANNOTATIONS_TOPIC, ImageAnnotations)
         out.json_channel(SCORES_TOPIC, "mcaplace.ScaleScores")
         out.protobuf_channel(LOG_TOPIC, Log)
+        if kind == "gps":
+            out.protobuf_channel(LOCATION_TOPIC, LocationFix)
+        elif kind == "pose":
+            out.protobuf_channel(POSE_TOPIC, PoseInFrame)
         if refs is not None:
             out.protobuf_channel(IMAGE_TOPIC, CompressedImage)
-        fine_q = result.query_bounds[-1]
+        size = _first_image_size(rec, traverse.image_topic)
+        fine_q, fine_r = result.query_bounds[-1], model.arrays[-1].bounds
         # The query's frames are decoded again for the match image rather than kept from the feature pass:
         # memory stays bounded on long recordings.
         frames = rec.iter_frames(traverse.image_topic) if refs is not None else None
         for i, t in enumerate(progress(traverse.times.tolist(), desc=f"match {query.name}")):
             q = int(result.frame_segment[i])
-            h, msg = result.hypotheses[q], messages[q]
+            h = result.hypotheses[q]
             if i == fine_q[q]:  # a segment's distributions at its first frame
                 out.write(SCORES_TOPIC, t, {"query_segment": q, "scales": [
                     {"segments": a.n_segments, "query_segment": ps["query_segment"],
                      "distribution": [round(float(v), 9) for v in P[:, ps["query_segment"]]]}
                     for a, ps, P in zip(model.arrays, h.per_scale, result.P)]})
-            out.write(MATCH_TOPIC, t, {"frame_index": i, **msg})
-            text = (f"match: reference segment {h.answer} (score {h.score:.3f})" if h.coherent
-                    else "no coherent match")
-            agree = f"scales in agreement: {h.agreement}/{len(model.scales)}; query segment {q}"
-            colour = fg.color(0.2, 0.9, 0.2) if h.coherent else fg.color(0.95, 0.25, 0.25)
-            out.write(ANNOTATIONS_TOPIC, t, fg.image_annotations(t, [(2, 10, text), (2, 24, agree)], None, colour,
-                                                                  font_size=10))
+            msg = match_message(model, result, i)
+            out.write(MATCH_TOPIC, t, msg)
+            place = msg["place_frame"]
+            colour = ANSWER_COLOUR if place >= 0 else NO_MATCH_COLOUR
+            lines = ([f"place: reference frame {place} (segment {h.answer})", f"confidence {msg['confidence']:.3f}"]
+                     if place >= 0 else ["no coherent match", f"scales in agreement {h.agreement}/{len(model.scales)}"])
+            out.write(ANNOTATIONS_TOPIC, t, outcome_annotations(t, size, lines, colour))
+            if place >= 0 and kind == "gps":
+                out.write(LOCATION_TOPIC, t, fg.location_fix(t, msg["place_latitude"], msg["place_longitude"],
+                                                             frame_id="recognised_place"))
+            elif place >= 0 and kind == "pose":
+                out.write(POSE_TOPIC, t, fg.pose_in_frame(t, (msg["place_x"], msg["place_y"], msg["place_z"]),
+                                                          (0.0, 0.0, 0.0, 1.0),
+                                                          model.reference.get("position_frame") or "odom"))
             if frames is not None:
                 frame = next(frames)
-                ref_img = refs.get(h.answer) if h.coherent else None
-                fb = model.arrays[-1].bounds
-                r_label = (f"reference segment {h.answer} (frames {fb[h.answer]}-{fb[h.answer + 1] - 1})"
-                           if h.coherent else "")
-                img = side_by_side(frame.image, ref_img, f"query frame {i} (segment {q})", r_label)
+                r_label = (f"reference frame {place} (segment {h.answer}, frames {fine_r[h.answer]}-"
+                           f"{fine_r[h.answer + 1] - 1})" if place >= 0 else "")
+                img = side_by_side(frame.image, refs.get(place) if place >= 0 else None,
+                                   f"query frame {i} (segment {q})", r_label, colour)
                 out.write(IMAGE_TOPIC, t, fg.compressed_image(t, encode_image(img, "jpeg", 85), "jpeg", "match"))
         t_end = int(traverse.times[-1])
         out.write(LOG_TOPIC, int(traverse.times[0]), fg.log(int(traverse.times[0]),
@@ -205,5 +274,6 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
                                             "reference_hash": model.reference["content_hash"],
                                             "query_hash": traverse.content_hash, "tool_version": __version__,
                                             "position_kind": traverse.position_kind or ""})
-    logger.info("%s: %d of %d finest query segments matched coherently", public(output), n_coherent, len(result.hypotheses))
+    logger.info("%s: %d of %d finest query segments matched coherently", public(output), n_coherent,
+                len(result.hypotheses))
     return summary

@@ -133,7 +133,8 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
     params.update(scales=scales, features=conf["name"], solver=smo.NAME)
     model = PlaceModel(conf, params, {"name": traverse.name, "content_hash": traverse.content_hash, "frames": n,
                                       "path": str(public(reference)), "image_topic": traverse.image_topic,
-                                      "position_kind": traverse.position_kind},
+                                      "position_kind": traverse.position_kind,
+                                      "position_frame": traverse.position_frame},
                        features, arrays, traverse.times, traverse.distances, X, traverse.positions)
     with atomic_output(output, opts.overwrite, inputs=[reference]) as tmp:
         write_model(tmp, model)

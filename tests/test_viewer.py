@@ -1,0 +1,192 @@
+"""Every output opens in a real Foxglove viewer (issue #12): schemas in the subset the viewers read, the
+recognised place on the map, outcome borders on the images, and a check in the real viewer."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+
+from conftest import SAMPLE, SHARED
+from mcaplace.io import open_recording
+from mcaplace.io.schemas import ImageAnnotations, LocationFix, PoseInFrame, json_schema, json_schema_names, viewer_problems
+
+RENDER = SHARED / "tools" / "foxglove-view" / "render.sh"
+
+
+def test_every_schema_is_one_the_viewers_read():
+    names = json_schema_names()
+    assert {"mcaplace.PlaceMatch", "mcaplace.Evaluation", "mcaplace.Segment", "mcaplace.ScaleScores",
+            "mcaplace.Odometer"} <= set(names)
+    for name in names:
+        schema = json_schema(name)
+        jsonschema.Draft202012Validator.check_schema(schema)
+        assert viewer_problems(schema) == [], name
+        assert schema["x-mcaplace-version"] >= 1
+    # The checker itself catches what the viewers drop (version 1 of PlaceMatch had all of these).
+    bad = {"type": "object", "properties": {
+        "answer": {"type": ["integer", "null"]}, "span": {"oneOf": [{"$ref": "#/$defs/span"}, {"type": "null"}]},
+        "items": {"type": "array", "items": {"$ref": "#/$defs/x"}}, "n": {"type": "null"}}}
+    assert len(viewer_problems(bad)) == 4
+
+
+def _schemas_in(path: Path) -> dict[str, dict]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    return {s.name: json.loads(s.data) for s in summary.schemas.values() if s.encoding == "jsonschema"}
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    from mcaplace.cli import main
+
+    out = tmp_path_factory.mktemp("viewer") / "demo"
+    assert main(["demo", "-o", str(out), "-q"]) == 0
+    return out
+
+
+def test_what_is_written_validates_and_stays_in_the_subset(demo_run):
+    for name in ("model.mcap", "matches.mcap", "report/report.mcap"):
+        schemas = _schemas_in(demo_run / name)
+        assert schemas, name
+        for schema in schemas.values():
+            assert viewer_problems(schema) == []
+        with open_recording(demo_run / name) as rec:
+            for c in rec.channels():
+                if c.message_encoding != "json":
+                    continue
+                assert c.metadata["schema_version"] == str(schemas[c.schema_name]["x-mcaplace-version"])
+                for k, (_, _, m) in enumerate(rec.iter_messages([c.topic])):
+                    if k % 29 == 0:
+                        jsonschema.validate(json.loads(m.data), schemas[c.schema_name])
+
+
+def test_the_map_shows_where_the_query_is_recognised(demo_run):
+    with open_recording(demo_run / "matches.mcap") as rec:
+        matches = {m.log_time: json.loads(m.data) for _, _, m in rec.iter_messages(["/mcaplace/match"])}
+        fixes = [(m.log_time, LocationFix.FromString(m.data)) for _, _, m in rec.iter_messages(["/mcaplace/match/location"])]
+        assert "/gps" in rec.topics()  # the query's own track, beside it
+    answered = [t for t, m in matches.items() if m["place_frame"] >= 0]
+    assert fixes and [t for t, _ in fixes] == answered
+    for t, fix in fixes:
+        assert (fix.latitude, fix.longitude) == (matches[t]["place_latitude"], matches[t]["place_longitude"])
+
+
+def test_an_odometry_reference_gives_poses_in_its_frame(tmp_path, run_cli):
+    odo = tmp_path / "odo.csv"
+    odo.write_text("frame_index,x,y,yaw\n" + "".join(f"{i},{i * 2.0},{np.sin(i / 9):.4f},0\n" for i in range(300)))
+    out = tmp_path / "out"
+    r = run_cli("run", SAMPLE / "summer", SAMPLE / "winter", "-o", out, "--fps", "1", "--odometry", odo,
+                "--scales", "10,20", "--grid", "coarse", "-q")
+    assert r.code == 0, r.err
+    with open_recording(out / "matches.mcap") as rec:
+        poses = [PoseInFrame.FromString(m.data) for _, _, m in rec.iter_messages(["/mcaplace/match/pose"])]
+        msgs = [json.loads(m.data) for _, _, m in rec.iter_messages(["/mcaplace/match"])]
+    assert poses and all(p.frame_id == "odom" for p in poses)
+    placed = [m for m in msgs if m["place_frame"] >= 0]
+    assert [p.pose.position.x for p in poses] == [m["place_x"] for m in placed]
+    assert all(m["place_x"] == 2.0 * m["place_frame"] for m in placed)
+
+
+def test_outcomes_are_borders_sized_to_the_image(demo_run):
+    def first(path, topic):
+        with open_recording(path) as rec:
+            return [ImageAnnotations.FromString(m.data) for _, _, m in rec.iter_messages([topic])]
+
+    match = first(demo_run / "matches.mcap", "/mcaplace/match/annotations")
+    evaluation = first(demo_run / "report" / "report.mcap", "/mcaplace/evaluation/annotations")
+    assert len(match) == len(evaluation) == 300
+    colours = set()
+    for a in match + evaluation:
+        (loop,) = a.points
+        assert loop.type == loop.LINE_LOOP and len(loop.points) == 4
+        assert max(p.x for p in loop.points) < 64 and max(p.y for p in loop.points) < 32  # inside 64x32 frames
+        colours.add((round(loop.outline_color.r, 2), round(loop.outline_color.g, 2), round(loop.outline_color.b, 2)))
+        assert all(t.font_size <= 32 / 8 for t in a.texts)  # a tenth of the image height, not 10 px
+    assert len(colours) >= 3  # answer / no coherent match, and correct / wrong at least
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1200)
+@pytest.mark.skipif(not RENDER.is_file(), reason="../shared/tools/foxglove-view not present")
+def test_the_demo_opens_in_a_real_foxglove_viewer(demo_run, tmp_path):
+    layout = demo_run / "mcaplace-layout.json"
+    for name in ("matches.mcap", "report/report.mcap", "model.mcap"):
+        shots = tmp_path / Path(name).stem
+        run = subprocess.run(["bash", str(RENDER), str(demo_run / name), str(layout), str(shots)],
+                             env={**os.environ, "STRICT": "1"}, capture_output=True, text=True, timeout=900)
+        assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+        stem = Path(name).stem
+        summary = json.loads((shots / f"{stem}-summary.json").read_text())
+        assert not summary["player_problems_from_console"] and not summary["boot_errors"], summary
+        for kind in ("layout", "problems"):
+            png = shots / f"{stem}-{kind}.png"
+            assert png.is_file() and png.read_bytes()[:4] == b"\x89PNG"
+
+
+# -- real times where the source has them -------------------------------------------------------------------
+def _exif_jpeg(path: Path, when: str, offset: str | None = None) -> None:
+    from PIL import Image
+
+    image = Image.fromarray(np.full((32, 64, 3), 120, np.uint8))
+    exif = Image.Exif()
+    sub = exif.get_ifd(0x8769)
+    sub[0x9003] = when
+    if offset:
+        sub[0x9011] = offset
+    image.save(path, exif=exif)
+
+
+def test_image_folder_times_start_at_the_exif_time(tmp_path, run_cli):
+    from mcaplace.tracks import parse_time_ns
+
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    _exif_jpeg(folder / "a.jpg", "2024:05:01 12:00:00", "+02:00")
+    _exif_jpeg(folder / "b.jpg", "2024:05:01 12:00:07", "+02:00")
+    out = tmp_path / "o.mcap"
+    assert run_cli("convert", folder, "-o", out, "--fps", "2").code == 0
+    with open_recording(out) as rec:
+        times = rec.message_times("/camera/image/compressed")
+    assert times[0] == parse_time_ns("2024-05-01T10:00:00Z") and times[1] - times[0] == 500_000_000
+    info = run_cli("info", out).out
+    assert "times from: 2 frame/s; start: EXIF DateTimeOriginal of a.jpg" in info and "2024-05-01T10:00:00" in info
+    # --start-time wins; copies of the files give the same outputs (file times are never read).
+    os.utime(folder / "a.jpg", (0, 0))
+    again = tmp_path / "again.mcap"
+    assert run_cli("convert", folder, "-o", again, "--fps", "2").code == 0
+    with open_recording(again) as rec:
+        assert np.array_equal(rec.message_times("/camera/image/compressed"), times)
+
+
+def test_video_times_start_at_its_creation_time(tmp_path, run_cli):
+    import cv2
+    import struct
+
+    from mcaplace.tracks import parse_time_ns
+
+    video = tmp_path / "v.mp4"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 5, (64, 48))
+    for i in range(6):
+        w.write(np.full((48, 64, 3), 40 * i, np.uint8))
+    w.release()
+    data = bytearray(video.read_bytes())
+    at = data.find(b"mvhd") + 8  # version/flags, then creation_time (seconds since 1904, UTC)
+    seconds = (parse_time_ns("2023-07-14T06:30:00Z") // 10**9) + 2_082_844_800
+    data[at:at + 4] = struct.pack(">I", seconds)
+    video.write_bytes(bytes(data))
+    out = tmp_path / "v.mcap"
+    r = run_cli("convert", video, "-o", out)
+    assert r.code == 0, r.err
+    with open_recording(out) as rec:
+        times = rec.message_times("/camera/image/compressed")
+    assert times[0] == parse_time_ns("2023-07-14T06:30:00Z")
+    assert "the video's creation time" in run_cli("info", out).out

@@ -171,8 +171,8 @@ def compare_with_gridsearchcv(X: np.ndarray, scales, n_per_scale: int, threads: 
     from sklearn.model_selection import GridSearchCV
     from sklearn.svm import SVC
 
-    from mcaplace.segmentation import segment_bounds
-    from mcaplace.svm_array import GRIDS, grid_search, training_set
+    from mcaplace.recognition.segmentation import segment_bounds
+    from mcaplace.recognition.svm_array import GRIDS, grid_search, training_set
 
     Cs, gammas = GRIDS["paper"]
     grid_search(X[:40], np.r_[np.ones(10), -np.ones(30)].astype(int), Cs[:2], gammas[:2], 5)  # compile the solver

@@ -86,8 +86,8 @@ def _cmd_match(args) -> int:
     from mcaplace.stages import match
 
     summary = match.main(args.model, args.query, args.output, O.from_args(O.MatchOptions, args))
-    print(f"{args.output}: {summary['coherent']} of {summary['finest_segments']} finest query segments matched "
-          f"coherently ({summary['no_coherent_match']} no coherent match)")
+    print(f"{args.output}: {summary['answered']} of {summary['frames']} query frames have a place"
+          + (f" ({summary['no_coherent_match']} no coherent match)" if summary["no_coherent_match"] else ""))
     return 0
 
 
@@ -115,7 +115,8 @@ def _cmd_demo(args) -> int:
 
     result = run.demo(args.output, overwrite=args.overwrite, jobs=args.jobs)
     print(run.summary_text(result))
-    print(run.DEMO_HINT.format(out=result["out_dir"]))
+    from mcaplace.resources import sample_dir
+    print(run.DEMO_HINT.format(out=result["out_dir"], sample=sample_dir()))
     return 0
 
 
@@ -157,7 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p, writes=False)
 
     p = _command(sub, "train", "reference recording -> model (SVM arrays at several scales)",
-                 "mcaplace train summer.mcap -o model.mcap --features pca --scales 15,40,85 --jobs 0", _cmd_train)
+                 "mcaplace train summer.mcap -o model.mcap   (the paper's method: --config paper)", _cmd_train)
     p.add_argument("reference", type=Path, help="the reference traverse (an MCAP recording)")
     p.add_argument("-o", "--output", type=_output_file, required=True, help="the model to write (.mcap)")
     O.add_arguments(p, O.TrainOptions, "training (method.md steps 2-4)")

@@ -16,3 +16,36 @@ FEATURES: dict[str, dict] = {
     "gist": {"preprocess": {"size": [64, 48], "equalize": True, "interpolation": "area"},
              "descriptor": "gist", "pca": {"n_components": 32}, "scaling": "standard"},
 }
+
+# Recognisers (`--config`): how the SVM arrays are trained and how their evidence becomes a place. Both are
+# built on the same parts: segment SVM arrays at several scales and evidence across scales.
+RECOGNISERS: dict[str, dict] = {
+    # Measured best on Nordland summer -> winter and a sideways-shifted winter (docs/results.md, README):
+    # exemplar-sized segments (1, 2 and 4 frames) with one fixed C and gamma on standardised features (no grid
+    # search: cross-validation on 1:N classes picks constant classifiers), negatives from 29 places at least
+    # 10 frames away; each SVM's decisions standardised across the query (an SVM that fires for every
+    # winter frame says nothing), summed over scales weighted by 1/size, added at a quarter weight to the
+    # contrast-enhanced feature distances, and a straight-line sequence search of 20 frames over the result.
+    # Every query frame gets a place; its confidence is the margin to the best place 10 frames away or more.
+    "default": {
+        "scales": {"sizes": [1, 2, 4]},
+        "svm": {"grid": "fixed", "C": 1.0, "gamma": 2.0 ** -5, "negatives": 29, "exclusion": 10,
+                "firing": "logistic"},
+        "query_cut": "size",
+        "decide": "sequence",
+        "sequence": {"length": 20, "velocities": [0.8, 0.9, 1.0, 1.1, 1.25], "contrast_window": 10,
+                     "svm_weight": 0.25, "margin_window": 10, "candidates": 10},
+        "in_segment": "offset",
+    },
+    # The paper (Chen et al., ICRA 2014; method.md steps 1-7): 15, 40 and 85 segments per traverse, C and
+    # gamma by 5-fold cross-validation over the paper's grid, 9 negative segments, logistic firing scores,
+    # the query cut into as many segments as the reference, and multi-scale verification (an answer only
+    # where every scale agrees, else "no coherent match").
+    "paper": {
+        "scales": {"counts": [15, 40, 85]},
+        "svm": {"grid": "paper", "negatives": 9, "exclusion": 0, "firing": "logistic"},
+        "query_cut": "count",
+        "decide": "verify",
+        "in_segment": "offset",
+    },
+}

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable
 
-from mcaplace.confs import FEATURES
+from mcaplace.confs import FEATURES, RECOGNISERS
 from mcaplace.errors import McaplaceError
 
 
@@ -71,8 +71,15 @@ def _scales(text: str) -> tuple[int, ...]:
         raise ValueError(f"comma-separated segment counts expected, e.g. 15,40,85; got {text!r}") from None
 
 
-def _negatives(text: str) -> int | None:
-    return None if text.strip() == "all" else _int(text)
+def _negatives(text: str) -> int | str:
+    return "all" if text.strip() == "all" else _int(text)
+
+
+def _sizes(text: str) -> tuple[float, ...]:
+    parts = [p.strip() for p in text.split(",")]
+    if not text.strip() or any(not p for p in parts):
+        raise ValueError(f"comma-separated segment sizes expected, e.g. 1,2,4; got {text!r}")
+    return tuple(_float(p) for p in parts)
 
 
 def _components(text: str) -> int | float:
@@ -85,7 +92,8 @@ STR = Kind("text", str, (str,), "TEXT")
 PATH = Kind("path", Path, (str, Path), "PATH")
 BOOL = Kind("flag", lambda text: text, (bool,))
 SCALES = Kind("list of integers", _scales, (list, tuple), "S1,S2,...")
-NEGATIVES = Kind("integer or \"all\"", _negatives, (int, str, type(None)), "N|all")
+NEGATIVES = Kind("integer or \"all\"", _negatives, (int, str), "N|all")
+SIZES = Kind("list of numbers", _sizes, (list, tuple), "Z1,Z2,...")
 COMPONENTS = Kind("integer or fraction", _components, (int, float), "K|FRACTION")
 
 
@@ -105,17 +113,19 @@ def _problem(f: dataclasses.Field, value) -> str | None:
     m = f.metadata
     kind: Kind = m["kind"]
     if value is None:
-        return None if f.default is None or kind is NEGATIVES else "needs a value"
+        return None if f.default is None else "needs a value"
     if isinstance(value, bool) and kind is not BOOL:
         return f"expected {kind.name}, got {value}"
     if not isinstance(value, kind.accepts):
         return f"expected {kind.name}, got {value!r}"
     if m["choices"] is not None and value not in m["choices"]:
         return f"must be one of {', '.join(map(str, m['choices']))}; got {value!r}"
-    items = value if kind is SCALES else [value] if isinstance(value, (int, float)) and not isinstance(value, bool) else []
+    items = value if kind in (SCALES, SIZES) else [value] if isinstance(value, (int, float)) and not isinstance(value, bool) else []
     for v in items:
         if kind is SCALES and (isinstance(v, bool) or not isinstance(v, int)):
             return f"expected whole numbers, got {v!r}"
+        if kind is SIZES and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            return f"expected numbers, got {v!r}"
         if m["minimum"] is not None and v < m["minimum"]:
             return f"must be at least {m['minimum']}, got {v}"
         if m["maximum"] is not None and v > m["maximum"]:
@@ -162,8 +172,6 @@ def _components_check(value) -> str | None:
 
 
 def _negatives_check(value) -> str | None:
-    if value is None:
-        return None
     if isinstance(value, str):
         return None if value == "all" else f"a number or \"all\", got {value!r}"
     return None if value >= 1 else f"must be at least 1 or \"all\", got {value}"
@@ -207,27 +215,39 @@ class ConvertOptions(Options):
     overwrite: bool = _overwrite()
 
 
+FROM_CONFIG = "; default: the --config's"
+
+
 @dataclass
 class TrainOptions(Options):
+    config: str = opt("default", "recogniser: default (the best one measured, see the README) or paper (the "
+                                 "paper's method as published)", choices=tuple(RECOGNISERS))
     features: str = opt("pca", "descriptor configuration", choices=tuple(FEATURES))
     pca_components: int | float | None = opt(
         None, "PCA components, or the variance fraction to keep (e.g. 0.9); default: the configuration's",
         COMPONENTS, check=_components_check)
-    scales: tuple[int, ...] | None = opt(None, "segments per traverse at each scale (default 15,40,85)", SCALES,
-                                         minimum=1, check=_no_duplicates)
+    scales: tuple[int, ...] | None = opt(None, "segments per traverse at each scale (paper: 15,40,85)" + FROM_CONFIG,
+                                         SCALES, minimum=1, check=_no_duplicates)
+    segment_sizes: tuple[float, ...] | None = opt(
+        None, "frames (or seconds, or metres, with --segment-by) per segment at each scale (default: 1,2,4); "
+              "a longer route gets more segments, not longer ones" + FROM_CONFIG, SIZES, above=0, check=_no_duplicates)
     finest: float | None = opt(None, "scale ladder instead of --scales: finest segment size in frames", FLOAT,
                                minimum=1)
     ratio: float | None = opt(None, "scale ladder: ratio between consecutive scales, e.g. 1.414", FLOAT, above=1)
     levels: int = opt(3, "scale ladder: number of scales", INT, minimum=1, maximum=12)
     segment_by: str = opt("frames", "cut segments by equal frame counts, durations or distances travelled",
                           choices=("frames", "time", "distance"))
-    negatives: int | None = opt(9, "negative segments per SVM, or \"all\"", NEGATIVES, check=_negatives_check)
-    include_neighbours: bool = opt(False, "allow a segment's immediate neighbours as its negatives", BOOL)
+    negatives: int | str | None = opt(None, "negative segments per SVM, or \"all\" (default 29, paper 9)",
+                                      NEGATIVES, check=_negatives_check)
+    include_neighbours: bool = opt(False, "allow a segment's neighbours (the default: places within 10 frames; the "
+                                          "paper: the adjacent segments) as its negatives", BOOL)
     folds: int = opt(5, "cross-validation folds", INT, minimum=2, maximum=50)
-    grid: str = opt("paper", "C x gamma grid: the paper's 12 x 15, or every other power (coarse)",
-                    choices=("paper", "coarse"))
-    firing: str = opt("logistic", "firing score from the mean decision value: logistic, or each SVM's Platt sigmoid",
-                      choices=("logistic", "platt"))
+    grid: str | None = opt(None, "C and gamma: cross-validated over the paper's 12 x 15 grid, over every other power "
+                                 "(coarse), or fixed (C = 1, gamma = 2^-5; the default)", choices=("paper", "coarse", "fixed"))
+    firing: str | None = opt(None, "paper: the firing score from the mean decision value, logistic (default) or each "
+                                   "SVM's Platt sigmoid", choices=("logistic", "platt"))
+    sequence_length: int | None = opt(None, "default recogniser: frames in the sequence search (default 20; longer "
+                                            "is surer, but places need that many frames)", INT, minimum=1, maximum=1000)
     seed: int = opt(0, "seed of the negative segments' draw and of the PCA", INT, minimum=0)
     jobs: int = opt(1, "processes for SVM training (0 = all cores); results do not depend on it", INT, minimum=0,
                     manifest=False)
@@ -244,6 +264,8 @@ class TrainOptions(Options):
             raise OptionError("scales", "give either --scales or a ladder (--finest with --ratio), not both")
         if ladder and (self.finest is None or self.ratio is None):
             raise OptionError("finest" if self.finest is None else "ratio", "a scale ladder needs both --finest and --ratio")
+        if self.segment_sizes is not None and (self.scales is not None or ladder):
+            raise OptionError("segment_sizes", "give one of --segment-sizes, --scales or a ladder (--finest, --ratio)")
 
 
 @dataclass
@@ -267,8 +289,11 @@ class EvaluateOptions(Options):
     tolerance: int = opt(0, "ground truth tolerance in frames (index and CSV truth)", INT, minimum=0)
     segment_tolerance: int = opt(0, "accept answers this many segments off", INT, minimum=0)
     metres: float = opt(250.0, "position ground truth radius in metres", FLOAT, above=0)
-    seq_length: int = opt(10, "sequence length in frames of the SeqSLAM-style baseline", INT, minimum=1,
-                          maximum=10000)
+    level: str = opt("frame", "frame: every query frame's answer is judged (within --tolerance frames or --metres; "
+                              "VPR-Bench, SeqSLAM); segment: every finest query segment's (the paper)",
+                     choices=("frame", "segment"))
+    seq_length: int | None = opt(None, "sequence length in frames of the SeqSLAM-style baseline (default: the "
+                                       "recogniser's, else 20)", INT, minimum=1, maximum=10000)
     baselines: bool = opt(True, "skip the nearest-neighbour and SeqSLAM-style baselines (on: they are evaluated)", BOOL)
     overwrite: bool = _overwrite()
 
@@ -362,12 +387,10 @@ def manifest_value(f: dataclasses.Field, value, base: Path):
     """A manifest (TOML) value as the option's value: lists of scales as tuples, paths resolved against
     the manifest's folder. Raises OptionError on a value of the wrong kind."""
     kind = f.metadata["kind"]
-    if kind is SCALES and isinstance(value, list):
+    if kind in (SCALES, SIZES) and isinstance(value, list):
         value = tuple(value)
     elif kind is PATH and isinstance(value, str):
         value = (base / value).resolve()
-    elif kind is NEGATIVES and value == "all":
-        value = None
     elif f.name == "ground_truth" and isinstance(value, str) and value not in ("index", "position"):
         value = str((base / value).resolve())
     problem = _problem(f, value)

@@ -60,12 +60,24 @@ def sample_winter(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def sample_trained(tmp_path_factory, sample_summer, sample_winter) -> tuple[Path, Path]:
-    """(model, matches) of the sample: summer trained at scales 10,20,40 (coarse grid), winter matched."""
+    """(model, matches) of the sample with the paper's method: summer trained at scales 10,20,40 (coarse
+    grid), winter matched."""
     d = tmp_path_factory.mktemp("trained")
     model = d / "model.mcap"
-    assert cli_main(["train", str(sample_summer), "-o", str(model), "--scales", "10,20,40", "--grid", "coarse",
-                     "-q"]) == 0
+    assert cli_main(["train", str(sample_summer), "-o", str(model), "--config", "paper", "--scales", "10,20,40",
+                     "--grid", "coarse", "-q"]) == 0
     matches = d / "matches.mcap"
+    assert cli_main(["match", str(model), str(sample_winter), "-o", str(matches), "--reference",
+                     str(sample_summer), "-q"]) == 0
+    return model, matches
+
+
+@pytest.fixture(scope="session")
+def sample_default(tmp_path_factory, sample_summer, sample_winter) -> tuple[Path, Path]:
+    """(model, matches) of the sample with the default recogniser."""
+    d = tmp_path_factory.mktemp("default")
+    model, matches = d / "model.mcap", d / "matches.mcap"
+    assert cli_main(["train", str(sample_summer), "-o", str(model), "-q"]) == 0
     assert cli_main(["match", str(model), str(sample_winter), "-o", str(matches), "--reference",
                      str(sample_summer), "-q"]) == 0
     return model, matches

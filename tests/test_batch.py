@@ -57,7 +57,8 @@ def _check(out: Path, r):
     by_query = {(row["route"], Path(row["query"]).name): row for row in table}
     ok = by_query[("summer-winter", "winter")]
     assert ok["status"] == "ok" and ok["error"] == "" and ok["auc"] is not None
-    assert ok["multi_recall_at_100p"] is not None and ok["best_single_recall_at_100p"] is not None
+    assert ok["method"] == "mcaplace" and ok["level"] == "frame"
+    assert ok["recall_at_1"] is not None and ok["recall_at_100p"] is not None and ok["seqslam_auc"] is not None
     broken = by_query[("summer-winter", "broken.mcap")]
     assert broken["status"] == "failed" and "broken.mcap" in broken["error"]
     assert by_query[("winter-summer", "summer")]["status"] == "ok"

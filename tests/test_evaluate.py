@@ -9,11 +9,11 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from conftest import SAMPLE, assert_bad_input
-from mcaplace.evaluate import baselines, ground_truth
+from mcaplace.evaluate import frames, baselines, ground_truth
 from mcaplace.evaluate.metrics import figures, rank_sweep, threshold_sweep
 from mcaplace.io import open_recording
 from mcaplace.resources import layout_path
-from mcaplace.segmentation import segment_bounds
+from mcaplace.recognition.segmentation import segment_bounds
 
 EYE = np.eye(4, dtype=bool)
 
@@ -93,9 +93,20 @@ def test_baselines_find_a_shifted_copy():
     query = ref + rng.normal(scale=0.3, size=ref.shape)
     qb = rb = segment_bounds(12, 120)
     truth = np.eye(12, dtype=bool)
+    ftruth = frames.truth_by_index(120, 120, 1)
     for method in (baselines.nearest_neighbour, baselines.seqslam):
-        f, _ = figures(method(ref, query, qb, rb), truth, "rank")
+        places, confidence = method(ref, query)
+        assert places.shape == (120, 10) and confidence.shape == (120,)
+        f, _ = frames.figures(places, confidence, ftruth)
         assert f["recall_at_1"] >= 0.9, method.__name__
+        f, _ = figures(baselines.by_vote(places[:, 0], confidence, qb, rb, 120), truth, "rank")
+        assert f["recall_at_1"] >= 0.9, method.__name__
+    # The baseline is the recogniser's own sequence search on contrast-enhanced distances.
+    from mcaplace.recognition.sequence import best_places, local_contrast, sequence_scores
+    D = -np.sqrt(((ref[:, None, :] - query[None, :, :]) ** 2).sum(-1))
+    expect = best_places(sequence_scores(local_contrast(D, 10), 20), 10, 10)
+    got = baselines.seqslam(ref, query, length=20)
+    assert np.array_equal(got[0], expect[0]) and np.allclose(got[1], expect[2])
 
 
 def test_layout_names_only_topics_the_tool_writes(tmp_path, run_cli):
@@ -109,22 +120,40 @@ def test_layout_names_only_topics_the_tool_writes(tmp_path, run_cli):
     out = tmp_path / "demo"
     r = run_cli("demo", "-o", out, "-q", "--jobs", "1")
     assert r.code == 0, r.err
+    paper = tmp_path / "paper"
+    r = run_cli("run", SAMPLE / "summer", SAMPLE / "winter", "-o", paper, "--config", "paper", "--scales", "10,20,40",
+                "--grid", "coarse", "--fps", "1", "--gps", SAMPLE / "gps.csv", "--tolerance", "2", "--level", "segment",
+                "-q")
+    assert r.code == 0, r.err
     with open_recording(out / "report" / "report.mcap") as rec:
         written = set(rec.topics())
+    with open_recording(paper / "report" / "report.mcap") as rec:
+        written |= set(rec.topics())
     assert named and named <= written, named - written
     panels = {k.split("!")[0] for k in layout["configById"]}
     assert {"Image", "Plot", "RosOut", "map"} <= panels
     # The demo's run outputs, and metrics.json's documented keys.
     for name in ("model.mcap", "matches.mcap", "reference.mcap", "query.mcap", "mcaplace-layout.json"):
         assert (out / name).is_file()
+    keys = {"recall_at_100p", "auc", "recall_at_1", "recall_at_5", "recall_at_10", "best_f1", "no_match_fraction",
+            "sweep", "level"}
+    # The default recogniser, judged frame by frame.
     report = out / "report"
-    for name in ("metrics.json", "per_query.parquet", "pr_curves.parquet", "scores.parquet", "pr_curves.png",
-                 "ground_truth.png", "score_matrix_40.png", "report.mcap"):
+    for name in ("metrics.json", "per_query.parquet", "pr_curves.parquet", "pr_curves.png", "ground_truth.png",
+                 "report.mcap"):
         assert (report / name).is_file(), name
     metrics = json.loads((report / "metrics.json").read_text())
-    assert {"ground_truth", "methods"} <= set(metrics)
-    keys = {"recall_at_100p", "auc", "recall_at_1", "recall_at_5", "recall_at_10", "best_f1", "no_match_fraction",
-            "sweep"}
+    assert metrics["recogniser"] == "default" and metrics["ground_truth"]["level"] == "frame"
+    for name in ("mcaplace", "nn", "seqslam"):
+        assert keys <= set(metrics["methods"][name]) and metrics["methods"][name]["level"] == "frame", name
+    assert metrics["methods"]["mcaplace"]["recall_at_1"] >= 0.95  # the sample: summer -> winter, +-2 frames
+    table = pq.read_table(report / "per_query.parquet")
+    assert table.num_rows == 300 and {"mcaplace_place", "mcaplace_correct", "mcaplace_error_metres"} <= set(table.column_names)
+    # The paper's method, judged segment by segment as the paper does.
+    report = paper / "report"
+    for name in ("scores.parquet", "score_matrix_40.png"):
+        assert (report / name).is_file(), name
+    metrics = json.loads((report / "metrics.json").read_text())
     for name in ("multi", "multi/threshold", "single:10", "single:40", "nn", "seqslam", "seqslam/threshold"):
         assert keys <= set(metrics["methods"][name]), name
     assert metrics["methods"]["multi/threshold"]["sweep"] == "threshold"
@@ -145,7 +174,7 @@ def test_run_from_image_folders_and_bad_ground_truth(tmp_path, run_cli):
     r = run_cli("run", SAMPLE / "summer", SAMPLE / "winter", "-o", out, "--fps", "1", "--gps", SAMPLE / "gps.csv",
                 "--scales", "10,20", "--grid", "coarse", "--ground-truth", "position", "--metres", "600", "-q")
     assert r.code == 0, r.err
-    assert "multi" in r.out and "R@100P" in r.out
+    assert "mcaplace" in r.out and "R@100P" in r.out
     metrics = json.loads((out / "report" / "metrics.json").read_text())
     assert metrics["ground_truth"]["source"] == "position" and metrics["ground_truth"]["tolerance_metres"] == 600
     bad = tmp_path / "gt.csv"

@@ -66,7 +66,7 @@ def test_solver_cache_lives_in_the_user_cache_not_in_the_package(tmp_path):
     # next (editable) install as an empty namespace package.
     env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "MCAPLACE_CACHE")}
     env["XDG_CACHE_HOME"] = str(tmp_path)
-    code = ("import numpy as np, mcaplace.smo as smo; K = np.eye(4); y = np.array([1., 1., -1., -1.]);"
+    code = ("import numpy as np, mcaplace.recognition.smo as smo; K = np.eye(4); y = np.array([1., 1., -1., -1.]);"
             "smo.fit(K, y, 1.0, 1e-3); print(smo.JIT['cache'], smo._smo_active._cache._cache_path)")
     out = subprocess.run([PY, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
@@ -131,7 +131,7 @@ def test_batch_checks_the_reference_before_any_cluster_starts(tmp_path, run_cli)
 def test_interrupting_train_ends_its_workers(tmp_path, sample_summer, sig, code):
     out = tmp_path / "m.mcap"
     proc = subprocess.Popen([PY, "-m", "mcaplace", "train", str(sample_summer), "-o", str(out), "--jobs", "2",
-                             "--scales", "10,20,40", "--no-cache"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                             "--config", "paper", "--scales", "10,20,40", "--no-cache"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True)
     workers: set[int] = set()
     deadline = time.monotonic() + 60
@@ -170,8 +170,8 @@ def test_terminating_batch_ends_its_local_cluster(tmp_path):
 
 # -- 5. a method with no answer at all is a result ------------------------------------------------------------
 def _scores(rng, n_ref, n_q, scales, kind) -> dict:
-    from mcaplace.segmentation import segment_bounds
-    from mcaplace.verification import verify
+    from mcaplace.recognition.segmentation import segment_bounds
+    from mcaplace.recognition.verification import verify
 
     z = {}
     P, rbs, qbs = [], [], []
@@ -211,7 +211,7 @@ def test_evaluation_never_fails_on_a_legal_outcome(n_ref, n_q, kind, scales, see
 
     scales = sorted(scales)
     z = _scores(np.random.default_rng(seed), n_ref, n_q, scales, kind)
-    ev = evaluate_arrays(z, EvaluateOptions(tolerance=tolerance, seq_length=seq), Path("x.mcap"))
+    ev = evaluate_arrays(z, EvaluateOptions(tolerance=tolerance, seq_length=seq, level="segment"), Path("x.mcap"))
     for name, m in ev.report["methods"].items():
         for key in ("recall_at_100p", "auc", "recall_at_1", "best_f1", "no_match_fraction"):
             assert 0.0 <= m[key] <= 1.0, (name, key, m[key])
@@ -219,7 +219,14 @@ def test_evaluation_never_fails_on_a_legal_outcome(n_ref, n_q, kind, scales, see
         assert ev.report["methods"]["multi"]["recall_at_1"] == 0.0
         assert ev.report["methods"]["multi"]["no_match_fraction"] == 1.0
     assert plots.pr_curves(ev.curves, "t")[:4] == b"\x89PNG"
-    assert plots.ground_truth_plot({"multi": ev.multi_answer}, ev.truth, "t")[:4] == b"\x89PNG"
+    assert plots.ground_truth_plot(ev.along_route, ev.unit, "t")[:4] == b"\x89PNG"
+    frame = evaluate_arrays(z, EvaluateOptions(tolerance=tolerance, seq_length=seq, level="frame"), Path("x.mcap"))
+    for name, m in frame.report["methods"].items():
+        assert all(0.0 <= m[k] <= 1.0 for k in ("recall_at_100p", "auc", "recall_at_1", "best_f1")), (name, m)
+    if kind == "zeros":
+        assert frame.report["methods"]["multi"]["recall_at_1"] == 0.0
+    assert plots.pr_curves(frame.curves, "t")[:4] == b"\x89PNG"
+    assert plots.ground_truth_plot(frame.along_route, frame.unit, "t")[:4] == b"\x89PNG"
 
 
 # -- 6. outputs never replace inputs ---------------------------------------------------------------------------
@@ -356,7 +363,9 @@ def test_ground_truth_tables_are_checked(tmp_path, run_cli, sample_trained):
     few.write_text("query,reference\n" + "".join(f"{i},{i}\n" for i in range(150, 158)))  # one segment
     r = run_cli("evaluate", matches, "-o", tmp_path / "r2", "--ground-truth", few)
     assert r.code == 0, r.err
-    assert "covers 1 of 40 finest query segments" in r.err
+    assert "covers 8 of 300 query frames" in r.err
+    r = run_cli("evaluate", matches, "-o", tmp_path / "r3", "--ground-truth", few, "--level", "segment")
+    assert r.code == 0 and "covers 1 of 40 query segments" in r.err
 
 
 def test_help_says_what_each_option_is_with_an_example(run_cli):
@@ -371,7 +380,8 @@ def test_help_says_what_each_option_is_with_an_example(run_cli):
                 assert action.help, (name, action.dest)
     assert "--overwrite" not in sub.choices["info"].format_help()
     train = sub.choices["train"].format_help()
-    assert "{pca,gist}" in train and "{paper,coarse}" in train and "{frames,time,distance}" in train
+    assert "{pca,gist}" in train and "{paper,coarse,fixed}" in train and "{frames,time,distance}" in train
+    assert "{default,paper}" in train
     assert "query,reference" in " ".join(sub.choices["evaluate"].format_help().split())
 
 

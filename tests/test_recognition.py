@@ -13,15 +13,15 @@ from sklearn.model_selection import GridSearchCV
 from sklearn.svm import SVC
 
 from conftest import assert_bad_input
-from mcaplace import smo
+from mcaplace.recognition import smo
 from mcaplace.io import open_recording
 from mcaplace.io.arrays import npz_bytes, read_npz
 from mcaplace.io.modelfile import read_model
 from mcaplace.io.schemas import json_schema
-from mcaplace.segmentation import (SegmentationError, containing_segment, ladder, overlap_matrix, segment_bounds,
+from mcaplace.recognition.segmentation import (SegmentationError, containing_segment, ladder, overlap_matrix, segment_bounds,
                                    segment_of_frames)
-from mcaplace.svm_array import SVMArray, cv_folds, grid_search, squared_distances, train_segment_svm
-from mcaplace.verification import verify
+from mcaplace.recognition.svm_array import SVMArray, cv_folds, grid_search, squared_distances, train_segment_svm
+from mcaplace.recognition.verification import verify
 
 
 # -- segmentation ---------------------------------------------------------------------------------------
@@ -196,7 +196,7 @@ def test_model_file_contents(trained, sample_summer):
     model_path, _ = trained
     with open_recording(model_path) as rec:
         names = {a.name: a.media_type for a in rec.attachments()}
-        meta = rec.metadata()["mcaplace.model"]
+        meta = rec.metadata()["mcaplace.recognition.model"]
         segs = [json.loads(m.data) for _, _, m in rec.iter_messages(["/mcaplace/segments"])]
     assert names == {"model.json": "application/json", "arrays.npz": "application/x-npz"}
     assert meta["scales"] == SCALES and meta["reference_name"] == "nordland-summer"
@@ -237,13 +237,13 @@ def test_matches_file_contents(trained, sample_winter):
 def test_model_reloads_and_scores_identically_in_a_new_process(trained, sample_winter):
     model_path, _ = trained
     code = ("import sys, numpy as np; from mcaplace.io.modelfile import read_model;"
-            "from mcaplace.stages.features import load_traverse; from mcaplace.matching import match_traverse;"
+            "from mcaplace.stages.features import load_traverse; from mcaplace.recognition.matching import match_traverse;"
             "m = read_model(sys.argv[1]); t = load_traverse(sys.argv[2], m.conf);"
             "r = match_traverse(m, t.descriptors, t.times, t.distances);"
             "sys.stdout.write(np.concatenate([p.ravel() for p in r.P]).tobytes().hex())")
     out = subprocess.run([sys.executable, "-c", code, str(model_path), str(sample_winter)], capture_output=True,
                          text=True, check=True).stdout
-    from mcaplace.matching import match_traverse
+    from mcaplace.recognition.matching import match_traverse
     from mcaplace.stages.features import load_traverse
     m = read_model(model_path)
     t = load_traverse(sample_winter, m.conf)
@@ -251,11 +251,13 @@ def test_model_reloads_and_scores_identically_in_a_new_process(trained, sample_w
     assert here.tobytes().hex() == out
 
 
-def test_same_seed_gives_identical_outputs(tmp_path, trained, sample_summer, sample_winter, run_cli):
-    model_path, matches = trained
+@pytest.mark.parametrize("config", ["paper", "default"])
+def test_same_seed_gives_identical_outputs(tmp_path, trained, sample_default, sample_summer, sample_winter, run_cli,
+                                           config):
+    model_path, matches = trained if config == "paper" else sample_default
     again = tmp_path / "again.mcap"
-    assert run_cli("train", sample_summer, "-o", again, "--scales", SCALES, "--grid", "coarse", "-q",
-                   "--jobs", "2", "--threads", "2").code == 0
+    args = ["--config", "paper", "--scales", SCALES, "--grid", "coarse"] if config == "paper" else []
+    assert run_cli("train", sample_summer, "-o", again, *args, "-q", "--jobs", "2", "--threads", "2").code == 0
     with open_recording(model_path) as a, open_recording(again) as b:
         assert [x.data for x in a.attachments()] == [x.data for x in b.attachments()]
     m2 = tmp_path / "m2.mcap"
@@ -268,9 +270,9 @@ def test_same_seed_gives_identical_outputs(tmp_path, trained, sample_summer, sam
 def test_train_and_match_bad_input(tmp_path, run_cli, sample_summer, sample_winter, trained):
     model_path, _ = trained
     out = tmp_path / "m.mcap"
-    assert_bad_input(run_cli("train", sample_summer, "-o", out, "--scales", "5,10"), "scale 5", "N + 1")
-    assert_bad_input(run_cli("train", sample_summer, "-o", out, "--scales", "10,200"), "scale 200",
-                     "at least 2")
+    assert_bad_input(run_cli("train", sample_summer, "-o", out, "--scales", "1,10"), "scale 1", "other segment")
+    assert_bad_input(run_cli("train", sample_summer, "-o", out, "--config", "paper", "--scales", "10,200"),
+                     "scale 200", "at least 2")
     # A recording without odometry or GPS cannot be segmented by distance.
     from mcaplace.cli import main
     plain = tmp_path / "plain.mcap"

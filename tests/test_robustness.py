@@ -195,7 +195,8 @@ def test_sigkill_loses_nothing(tmp_path, stage, sample_summer, sample_winter):
         cmd = ["convert", _big_folder(tmp_path), "-o", dest, "--overwrite", "--fps", "5"]
         after = 0.1
     elif stage == "train":
-        cmd = ["train", sample_summer, "-o", dest, "--overwrite", "--scales", "10,20,40", "--no-cache"]
+        cmd = ["train", sample_summer, "-o", dest, "--overwrite", "--config", "paper", "--scales", "10,20,40",
+               "--no-cache"]
         after = 0.0
     else:
         model = tmp_path / "model.mcap"
@@ -232,7 +233,7 @@ def test_ctrl_c_stops_cleanly(tmp_path):
 def test_solver_works_where_numba_cannot_cache(tmp_path):
     # A read-only install without a writable home: numba finds no cache folder. Training must still run.
     env = {**os.environ, "NUMBA_CACHE_LOCATOR_CLASSES": "IPythonCacheLocator"}  # a locator that never applies
-    code = ("import numpy as np; from mcaplace import smo; from mcaplace.svm_array import grid_search;"
+    code = ("import numpy as np; from mcaplace.recognition import smo; from mcaplace.recognition.svm_array import grid_search;"
             "y = np.r_[np.ones(10), -np.ones(30)].astype(int); X = np.random.default_rng(0).normal(size=(40, 3));"
             "X[:10] += 2; print(smo.JIT['cache'], grid_search(X, y, [1.0, 2.0], [0.5])[:2])")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)

@@ -24,7 +24,7 @@ sys.path.insert(0, str(ROOT))
 
 from mcaplace.evaluate import plots  # noqa: E402
 from mcaplace.io.modelfile import read_model  # noqa: E402
-from mcaplace.matching import match_traverse  # noqa: E402
+from mcaplace.recognition.matching import match_traverse  # noqa: E402
 from mcaplace.progress import set_quiet  # noqa: E402
 from mcaplace.stages import convert, train  # noqa: E402
 from mcaplace.stages.evaluate import EvaluateOptions, evaluate_arrays  # noqa: E402

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mcaplace.segmentation import segment_of_frames
+from mcaplace.recognition.segmentation import segment_of_frames
 from mcaplace.tracks import EARTH_RADIUS_M
 
 
@@ -57,6 +57,15 @@ def pairwise_metres(a: np.ndarray, b: np.ndarray, kind: str) -> np.ndarray:
         h = np.sin((lat2 - lat1) / 2) ** 2 + np.cos(lat1) * np.cos(lat2) * np.sin((lon2 - lon1) / 2) ** 2
         return 2 * EARTH_RADIUS_M * np.arcsin(np.sqrt(np.clip(h, 0, 1)))
     return np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
+
+
+def point_metres(a: np.ndarray, b: np.ndarray, kind: str) -> np.ndarray:
+    """(n,) distances between a[i] and b[i]: haversine for (lat, lon), Euclidean for (x, y[, z])."""
+    if kind == "gps":
+        lat1, lon1, lat2, lon2 = (np.radians(v) for v in (a[:, 0], a[:, 1], b[:, 0], b[:, 1]))
+        h = np.sin((lat2 - lat1) / 2) ** 2 + np.cos(lat1) * np.cos(lat2) * np.sin((lon2 - lon1) / 2) ** 2
+        return 2 * EARTH_RADIUS_M * np.arcsin(np.sqrt(np.clip(h, 0, 1)))
+    return np.linalg.norm(a - b, axis=1)
 
 
 def by_position(query_positions: np.ndarray, ref_positions: np.ndarray, kind: str, query_bounds: np.ndarray,

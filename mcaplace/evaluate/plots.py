@@ -25,10 +25,10 @@ def _png(fig) -> bytes:
 def pr_curves(curves: dict[str, dict[str, Curve]], title: str) -> bytes:
     """curves[sweep][method] -> one panel per sweep."""
     sweeps = list(curves)
-    fig, axes = plt.subplots(1, len(sweeps), figsize=(6 * len(sweeps), 5.4), squeeze=False)
+    fig, axes = plt.subplots(1, len(sweeps), figsize=(max(7.0, 6 * len(sweeps)), 5.4), squeeze=False)
     for ax, sweep in zip(axes[0], sweeps):
         for name, c in curves[sweep].items():
-            style = {"linewidth": 2.4, "color": "black"} if name == "multi" else {"linewidth": 1.2}
+            style = {"linewidth": 2.4, "color": "black"} if name in ("multi", "mcaplace") else {"linewidth": 1.2}
             if not c.answered:  # a legal outcome (e.g. no coherent match anywhere): said, not drawn
                 ax.plot([], [], label=f"{name} (no answer: recall 0)", linestyle=":", **style)
                 continue
@@ -38,7 +38,7 @@ def pr_curves(curves: dict[str, dict[str, Curve]], title: str) -> bytes:
         ax.set_ylim(0, 1.02)
         ax.set_xlabel("recall")
         ax.set_ylabel("precision")
-        ax.set_title(f"{sweep} sweep")
+        ax.set_title(f"{sweep} sweep" + (" (over the confidence)" if sweep == "threshold" else " (the paper's)"))
         ax.grid(alpha=0.3)
     # One legend below both panels: inside the axes it covers the curves it names.
     handles, labels = axes[0][0].get_legend_handles_labels()
@@ -64,34 +64,35 @@ def score_matrix(P: np.ndarray, segments: int) -> bytes:
     return _png(fig)
 
 
-def ground_truth_plot(panels: dict[str, list[int | None]], truth: np.ndarray, title: str) -> bytes:
-    """Per method, along the route: true positives (green circles) drawn over false positives (blue
-    squares) at the answer, wrong answers' misses (small red stars at the true place) behind both, and
-    "no coherent match" (grey crosses at the true place) with a marker of its own."""
+def ground_truth_plot(panels: dict[str, tuple], unit: str, title: str) -> bytes:
+    """The paper's Figure 10, per method along the route: correct answers (green circles) drawn over wrong
+    ones (blue squares) at the answer, the true place of wrong answers (small red stars) behind both, and
+    "no coherent match" (grey crosses at the true place). `panels[name]` = (answers, correct, no answer,
+    true place), one entry per query frame or segment (`unit`)."""
     from matplotlib.ticker import MaxNLocator
 
     fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 5.0), squeeze=False)
-    true_seg = np.array([np.nonzero(row)[0].mean() if row.any() else np.nan for row in truth])
-    q = np.arange(len(truth))
-    has_truth = truth.any(axis=1)
-    for ax, (name, answers) in zip(axes[0], panels.items()):
-        ax.plot(q, true_seg, color="0.75", linewidth=1, label="ground truth", zorder=1)
-        a = np.array([np.nan if x is None else x for x in answers], dtype=float)
-        ok = np.array([x is not None and bool(truth[i, x]) for i, x in enumerate(answers)], dtype=bool)
-        wrong = np.array([x is not None and not truth[i, x] for i, x in enumerate(answers)], dtype=bool)
-        none = np.array([x is None for x in answers], dtype=bool)
-        ax.scatter(q[wrong & has_truth], true_seg[wrong & has_truth], s=10, marker="*", color="red", alpha=0.6,
+    for ax, (name, (answers, ok, none, true)) in zip(axes[0], panels.items()):
+        q = np.arange(len(answers))
+        a = np.where(np.asarray(answers) >= 0, answers, np.nan).astype(float)
+        ok, none = np.asarray(ok, bool), np.asarray(none, bool)
+        known = np.isfinite(true)
+        wrong = ~ok & ~none
+        small = 10 if len(q) <= 500 else 3
+        ax.plot(q, true, color="0.75", linewidth=1, label="ground truth", zorder=1)
+        ax.scatter(q[wrong & known], true[wrong & known], s=small, marker="*", color="red", alpha=0.6,
                    label="false negative (true place)", zorder=2)
-        ax.scatter(q[none & has_truth], true_seg[none & has_truth], s=22, marker="x", color="0.35",
+        ax.scatter(q[none & known], true[none & known], s=2 * small, marker="x", color="0.35",
                    label="no coherent match (true place)", zorder=3)
-        ax.scatter(q[wrong], a[wrong], s=16, marker="s", color="tab:blue", label="false positive", zorder=4)
-        ax.scatter(q[ok], a[ok], s=20, facecolors="none", edgecolors="green", linewidths=1.2,
+        ax.scatter(q[wrong], a[wrong], s=1.6 * small, marker="s", color="tab:blue", label="false positive", zorder=4)
+        ax.scatter(q[ok], a[ok], s=2 * small, facecolors="none", edgecolors="green", linewidths=1.0,
                    label="true positive", zorder=5)
-        ax.set_xlabel("query segment")
-        ax.set_ylabel("reference segment")
+        ax.set_xlabel(f"query {unit}")
+        ax.set_ylabel(f"reference {unit}")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.yaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.set_title(name)
+        share = ok[known].mean() if known.any() else 0.0
+        ax.set_title(f"{name}: {share:.0%} correct")
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=5, fontsize=8, frameon=False)
     fig.suptitle(title)

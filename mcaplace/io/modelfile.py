@@ -1,4 +1,4 @@
-"""The model as an MCAP file: attachments `model.json` + `arrays.npz`, metadata `mcaplace.model`, and a
+"""The model as an MCAP file: attachments `model.json` + `arrays.npz`, metadata `mcaplace.recognition.model`, and a
 `/mcaplace/segments` channel (mcaplace.Segment) on the reference's timeline."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from mcaplace.errors import McaplaceError
 from mcaplace.io.arrays import npz_bytes, read_npz
 from mcaplace.io.reader import open_recording
 from mcaplace.io.writer import RecordingWriter, dumps
-from mcaplace.model import MAX_ARRAY_BYTES, ModelFormatError, PlaceModel
+from mcaplace.recognition.model import MAX_ARRAY_BYTES, ModelFormatError, PlaceModel
 
 SEGMENTS_TOPIC = "/mcaplace/segments"
 MAX_DESCRIPTION_BYTES = 16 << 20
@@ -33,8 +33,9 @@ def segment_records(model: PlaceModel) -> list[tuple[int, dict]]:
                 "support_vectors": int(a.sv_offsets[i + 1] - a.sv_offsets[i])}
             if dist is not None:  # absent, not null, where there is no distance (mcaplace.Segment version 2)
                 record.update(start_distance_m=round(float(dist[first]), 3), end_distance_m=round(float(dist[last]), 3))
-            if np.isfinite(a.fire_rate[i]):
-                record["fire_rate"] = round(float(a.fire_rate[i]), 6)
+            for name in ("separation", "fire_rate"):
+                if np.isfinite(getattr(a, name)[i]):
+                    record[name] = round(float(getattr(a, name)[i]), 6)
             records.append((int(times[first]), record))
     records.sort(key=lambda r: (r[0], r[1]["scale"], r[1]["segment"]))
     return records
@@ -48,7 +49,7 @@ def write_model(path: str | os.PathLike, model: PlaceModel) -> None:
             out.write(SEGMENTS_TOPIC, t, record)
         out.attach("model.json", "application/json", dumps(description))
         out.attach("arrays.npz", "application/x-npz", npz_bytes(arrays))
-        out.add_metadata("mcaplace.model", {
+        out.add_metadata("mcaplace.recognition.model", {
             "format": description["format"], "format_version": description["format_version"],
             "features": model.conf["name"], "scales": ",".join(map(str, model.scales)),
             "segment_by": model.params["segment_by"], "negatives": model.params["negatives"],

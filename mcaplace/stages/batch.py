@@ -430,28 +430,37 @@ def main(manifest: str | os.PathLike, out_dir: str | os.PathLike, opts: O.BatchO
     return rows
 
 
+SUMMARY_COLUMNS = (("route", "string"), ("query", "string"), ("status", "string"), ("error", "string"),
+                   ("level", "string"), ("method", "string"), ("recall_at_1", "float64"), ("recall_at_100p", "float64"),
+                   ("auc", "float64"), ("seqslam_recall_at_1", "float64"), ("seqslam_auc", "float64"),
+                   ("seconds", "float64"), ("report", "string"))
+
+
+def _headline(metrics: dict) -> tuple[str, dict, dict | None]:
+    """The recogniser's figures (threshold sweep) and the SeqSLAM-style baseline's, at either level."""
+    suffix = "/threshold" if any(k.endswith("/threshold") for k in metrics) else ""
+    method = "mcaplace" if f"mcaplace{suffix}" in metrics else "multi"
+    return method, metrics[f"{method}{suffix}"], metrics.get(f"seqslam{suffix}")
+
+
 def _summary_rows(tasks: list[dict], results: dict) -> list[dict]:
     rows = []
     for t in tasks:
         if not t.get("summary"):
             continue
         r = results[t["id"]]
-        row = {"route": t["route"], "query": t["query"], "status": r["status"], "error": r.get("error", ""),
-               "multi_recall_at_100p": None, "multi_recall_at_100p_threshold": None,
-               "best_single_recall_at_100p": None, "best_single_recall_at_100p_threshold": None,
-               "auc": None, "seconds": None, "report": r.get("path", "")}
+        row = {name: None for name, _ in SUMMARY_COLUMNS}
+        row.update(route=t["route"], query=t["query"], status=r["status"], error=r.get("error", ""),
+                   report=r.get("path", ""))
         # Seconds of the query's own chain (convert, match, evaluate), excluding the shared training.
         match_task = next(x for x in tasks if x["id"] == t["deps"][0])
         chain = [t["id"], match_task["id"], match_task["deps"][1]]  # evaluate, match, the query's convert
         row["seconds"] = round(sum(results[c].get("seconds", 0.0) for c in chain if c in results), 2)
         if r["status"] == "ok":
-            m = r["metrics"]
-            singles = [k for k in m if k.startswith("single:") and "/" not in k]
-            row.update(multi_recall_at_100p=m["multi"]["recall_at_100p"],
-                       multi_recall_at_100p_threshold=m["multi/threshold"]["recall_at_100p"],
-                       best_single_recall_at_100p=max(m[k]["recall_at_100p"] for k in singles),
-                       best_single_recall_at_100p_threshold=max(m[f"{k}/threshold"]["recall_at_100p"] for k in singles),
-                       auc=m["multi"]["auc"])
+            method, m, base = _headline(r["metrics"])
+            row.update(level=m.get("level", "segment"), method=method, recall_at_1=m["recall_at_1"],
+                       recall_at_100p=m["recall_at_100p"], auc=m["auc"],
+                       seqslam_recall_at_1=base["recall_at_1"] if base else None, seqslam_auc=base["auc"] if base else None)
         rows.append(row)
     return rows
 
@@ -462,25 +471,21 @@ def _write_summary(out_dir: Path, rows: list[dict]) -> None:
 
     from mcaplace.io import atomic_output
 
-    schema = pa.schema([("route", pa.string()), ("query", pa.string()), ("status", pa.string()),
-                        ("error", pa.string()), ("multi_recall_at_100p", pa.float64()),
-                        ("multi_recall_at_100p_threshold", pa.float64()), ("best_single_recall_at_100p", pa.float64()),
-                        ("best_single_recall_at_100p_threshold", pa.float64()), ("auc", pa.float64()),
-                        ("seconds", pa.float64()), ("report", pa.string())])
+    schema = pa.schema([(name, getattr(pa, kind)()) for name, kind in SUMMARY_COLUMNS])
     table = pa.Table.from_pylist(rows, schema=schema)
     with atomic_output(out_dir / "summary.parquet", overwrite=True) as tmp:
         pq.write_table(table, tmp)
 
 
 def format_summary(rows: list[dict]) -> str:
-    # Which sweep each figure comes from is in its column's name (evaluate's table prints both).
-    head = ("route", "query", "status", "R@100P multi (threshold sweep)", "R@100P best single (threshold sweep)",
-            "AUC multi (rank sweep)", "s")
+    # The figures are the threshold sweep over the confidence, at the evaluation's level (in its column).
+    head = ("route", "query", "status", "level", "method", "R@1", "R@100P", "AUC", "SeqSLAM R@1", "SeqSLAM AUC", "s")
     body = []
     for r in rows:
         f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
         body.append((r["route"], Path(r["query"]).name, r["status"] + (f": {r['error']}" if r["error"] else ""),
-                     f(r["multi_recall_at_100p_threshold"]), f(r["best_single_recall_at_100p_threshold"]),
-                     f(r["auc"]), f"{r['seconds']:.1f}" if r["seconds"] is not None else "-"))
+                     r["level"] or "-", r["method"] or "-", f(r["recall_at_1"]), f(r["recall_at_100p"]), f(r["auc"]),
+                     f(r["seqslam_recall_at_1"]), f(r["seqslam_auc"]),
+                     f"{r['seconds']:.1f}" if r["seconds"] is not None else "-"))
     widths = [max(len(str(x[i])) for x in [head, *body]) for i in range(len(head))]
     return "\n".join("  ".join(str(c).ljust(w) for c, w in zip(row, widths)) for row in [head, *body])

@@ -1,9 +1,14 @@
 """`mcaplace evaluate`: a matches file -> a report folder (metrics.json, Parquet tables, PNGs, report.mcap).
 
-Method names in metrics.json: `multi` (multi-scale verification), `single:<S>` (one scale of S segments
-alone, at its own segments), `nn` (nearest neighbour on the same features, voted to the finest segments),
-`seqslam` (sequence matching, voted likewise). Each appears with the paper's rank sweep under its name
-and with the threshold sweep under `<name>/threshold`.
+Method names in metrics.json: `mcaplace` (the default recogniser), `multi` (the paper's multi-scale
+verification), `single:<S>` (one scale of S segments alone), `nn` (nearest neighbour on the same
+features), `seqslam` (sequence matching on the same features, with the same sequence search).
+
+`--level frame` (the default) judges every query frame's answer (a reference frame) within the tolerance,
+with the threshold sweep over its confidence, as VPR-Bench and the SeqSLAM literature report; segment
+methods answer with the frame of their answer segment at the query frame's relative offset. `--level
+segment` is the paper's: every finest query segment's answer, with the rank sweep under the method's name
+and the threshold sweep under `<name>/threshold`; frame methods vote their frames' answers to segments.
 """
 
 from __future__ import annotations
@@ -21,17 +26,18 @@ import pyarrow.parquet as pq
 
 from mcaplace import __version__
 from mcaplace.errors import McaplaceError
-from mcaplace.evaluate import baselines, ground_truth, plots
-from mcaplace.evaluate.metrics import figures
+from mcaplace.evaluate import baselines, frames, ground_truth, plots
+from mcaplace.evaluate.metrics import Curve, figures
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
 from mcaplace.io import foxglove as fg
 from mcaplace.io.arrays import read_npz
 from mcaplace.io.schemas import CompressedImage, ImageAnnotations
 from mcaplace.options import EvaluateOptions
-from mcaplace.segmentation import segment_of_frames
+from mcaplace.recognition.segmentation import segment_of_frames
 from mcaplace.stages.match import (CORRECT_COLOUR, MATCH_TOPIC, NO_MATCH_COLOUR, NO_TRUTH_COLOUR, WRONG_COLOUR,
                                    outcome_annotations)
-from mcaplace.verification import single_scale
+from mcaplace.recognition.matching import frames_in_segments
+from mcaplace.recognition.verification import single_scale, top_k
 
 logger = logging.getLogger("mcaplace")
 EVALUATION_TOPIC = "/mcaplace/evaluation"
@@ -120,75 +126,220 @@ def truth_matrix(opts: EvaluateOptions, z: dict, qb: np.ndarray, rb: np.ndarray,
 @dataclass
 class Evaluation:
     report: dict                                   # what metrics.json holds
-    methods: dict[str, list]                       # method -> per query ranked [(segment, score)]
-    truths: dict[str, np.ndarray]                  # method -> (S_query, S_ref) truth at its segments
-    curves: dict[str, dict]                        # sweep -> method -> Curve
-    truth: np.ndarray                              # finest-segment truth
+    curves: dict[str, dict[str, Curve]]            # sweep -> method -> Curve
+    table: dict[str, object]                       # per_query.parquet's columns
+    along_route: dict[str, tuple]                  # picture panel -> (answers, correct, no-answer, truth line)
+    unit: str                                      # "frame" or "segment": what a query is
+    main: str                                      # the method whose outcome report.mcap shows
+    outcome: list[str]                             # per query frame: tp / fp / no_match / no_truth
+    place: np.ndarray                              # per query frame: the main method's place (-1: none)
+    answer: np.ndarray                             # per query frame: its finest reference segment (-1: none)
+    truth: list[np.ndarray]                        # per query frame: true finest reference segments
+    error: np.ndarray                              # per query frame: error in frames or segments (NaN: none)
     scales: list[int]
-    multi_answer: list[int | None]
+
+
+def _scales(z) -> list[int]:
+    """Segments per traverse at each scale, from the bounds match stored."""
+    M = sum(1 for k in z if k.endswith("_reference_bounds"))
+    return [len(z[f"scale{s}_reference_bounds"]) - 1 for s in range(M)]
+
+
+def _places(z) -> tuple[np.ndarray, np.ndarray]:
+    """The matched places and confidences (files of mcaplace 0.2 hold only the segment answers)."""
+    if "place_candidates" in z:
+        return z["place_candidates"], z["place_confidence"]
+    M = len(_scales(z))
+    qb, rb = z[f"scale{M - 1}_query_bounds"], z[f"scale{M - 1}_reference_bounds"]
+    seg = segment_of_frames(qb, int(qb[-1]))
+    place = frames_in_segments(z["multi_answer"][seg], seg, qb, rb)
+    return place[:, None], z["multi_score"][seg]
+
+
+def _frame_methods(z, opts: EvaluateOptions, length: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Every method's ranked answers per query frame (n, k) and confidence (n,)."""
+    out = {}
+    recogniser = str(z["recogniser"][0]) if "recogniser" in z else "paper"
+    out["mcaplace" if recogniser != "paper" else "multi"] = _places(z)
+    n = len(z["query_times"])
+    for s, S in enumerate(_scales(z)):
+        if f"scale{s}_P" not in z:
+            continue
+        P, qb, rb = z[f"scale{s}_P"], z[f"scale{s}_query_bounds"], z[f"scale{s}_reference_bounds"]
+        seg = segment_of_frames(qb, n)
+        ranked = np.stack([top_k(P[:, j], min(10, P.shape[0])) for j in range(P.shape[1])])  # (S_q, k)
+        cand = np.stack([frames_in_segments(ranked[seg, r], seg, qb, rb) for r in range(ranked.shape[1])], axis=1)
+        out[f"single:{S}"] = cand, P[ranked[seg, 0], seg]
+    if opts.baselines:
+        out["nn"] = baselines.nearest_neighbour(z["reference_features"], z["query_features"])
+        out["seqslam"] = baselines.seqslam(z["reference_features"], z["query_features"], length=length)
+    return out
+
+
+def frame_truth(opts: EvaluateOptions, z, table, source: Path) -> frames.FrameTruth:
+    n_q, n_ref = len(z["query_times"]), len(z["reference_times"])
+    if opts.ground_truth == "index":
+        return frames.truth_by_index(n_q, n_ref, opts.tolerance)
+    if opts.ground_truth == "position":
+        if "query_positions" not in z:
+            raise McaplaceError(source, "position ground truth needs GPS or poses in both the reference and the query")
+        kind = "gps" if z["query_positions"].shape[1] == 2 else "pose"
+        return frames.truth_by_position(z["query_positions"], z["reference_positions"], kind, opts.metres)
+    return frames.truth_by_table(table, n_q, n_ref, opts.tolerance)
+
+
+def _sequence_length(opts: EvaluateOptions, z) -> int:
+    if opts.seq_length is not None:
+        return opts.seq_length
+    stored = int(z["sequence_length"][0]) if "sequence_length" in z else 0
+    return stored if stored > 0 else 20
 
 
 def evaluate_arrays(z: dict[str, np.ndarray], opts: EvaluateOptions, source: Path, meta: dict | None = None) -> Evaluation:
-    """Every method's figures from the arrays `match` writes (scores.npz)."""
+    """Every method's figures from the arrays `match` writes (scores.npz), at `opts.level`."""
     meta = meta or {}
-    M = sum(1 for k in z if k.endswith("_P"))
-    n_ref = len(z["reference_times"])
-    scales = [int(z[f"scale{s}_P"].shape[0]) for s in range(M)]
-    qb_f, rb_f = z[f"scale{M - 1}_query_bounds"], z[f"scale{M - 1}_reference_bounds"]
-    n_query = len(z["query_times"])
+    n_query, n_ref = len(z["query_times"]), len(z["reference_times"])
     table = truth_table(opts, n_query, n_ref)
-    truth = truth_matrix(opts, z, qb_f, rb_f, n_ref, source, table)
-    covered = int(truth.any(axis=1).sum())
-    if covered < 0.5 * len(truth):
-        logger.warning("%s: the ground truth (%s) covers %d of %d finest query segments; the figures describe "
-                       "only those", public(source), opts.ground_truth, covered, len(truth))
-    if opts.baselines and opts.seq_length > n_query:
+    length = _sequence_length(opts, z)
+    if opts.baselines and length > n_query:
         logger.warning("--seq-length %d is longer than the query (%d frames): the SeqSLAM-style baseline's "
-                       "sequences are cut to the query", opts.seq_length, n_query)
-
-    methods: dict[str, list[list[tuple[int, float]]]] = {}
-    truths: dict[str, np.ndarray] = {}
-    ranked = [[(int(r), float(v)) for r, v in zip(row, vals) if r >= 0]
-              for row, vals in zip(z["multi_ranked"], z["multi_ranked_score"])]
-    methods["multi"], truths["multi"] = ranked, truth
-    for s, S in enumerate(scales):
-        qb, rb = z[f"scale{s}_query_bounds"], z[f"scale{s}_reference_bounds"]
-        methods[f"single:{S}"] = single_scale(z[f"scale{s}_P"])
-        truths[f"single:{S}"] = truth if s == M - 1 else truth_matrix(opts, z, qb, rb, n_ref, source, table)
-    if opts.baselines:
-        methods["nn"] = baselines.nearest_neighbour(z["reference_features"], z["query_features"], qb_f, rb_f)
-        methods["seqslam"] = baselines.seqslam(z["reference_features"], z["query_features"], qb_f, rb_f,
-                                               length=opts.seq_length)
-        truths["nn"] = truths["seqslam"] = truth
-
-    results, curves = {}, {"rank": {}, "threshold": {}}
-    for name, lists in methods.items():
-        for sweep in ("rank", "threshold"):
-            fig, curve = figures(lists, truths[name], sweep)
-            results[name if sweep == "rank" else f"{name}/threshold"] = fig
-            curves[sweep][name] = curve
-    singles = [f"single:{S}" for S in scales]
-    for sweep in ("rank", "threshold"):
-        suffix = "" if sweep == "rank" else "/threshold"
-        multi = results[f"multi{suffix}"]
-        multi["improvement_over_best_single"] = multi["recall_at_100p"] - max(
-            results[f"{n}{suffix}"]["recall_at_100p"] for n in singles)
-        multi["improvement_over_finest_single"] = multi["recall_at_100p"] - results[f"{singles[-1]}{suffix}"]["recall_at_100p"]
-
+                       "sequences are cut to the query", length, n_query)
+    ev = (_frame_level if opts.level == "frame" else _segment_level)(z, opts, source, table, length)
+    scales = ev.scales
+    rb_f = z[f"scale{len(scales) - 1}_reference_bounds"]
     metres = None
     if "reference_distances" in z:
         d = z["reference_distances"]
         metres = float(np.mean(d[rb_f[1:] - 1] - d[rb_f[:-1]]))
-    gt_info = {"source": opts.ground_truth, "tolerance_frames": opts.tolerance,
-               "segment_tolerance": opts.segment_tolerance, "level": "segment", "scales": scales,
-               "finest_segments": int(len(qb_f) - 1), "finest_segment_frames": float(np.diff(rb_f).mean()),
-               "finest_segment_metres": metres, "queries_with_truth": int(truth.any(axis=1).sum())}
+    gt = ev.report["ground_truth"]
+    gt.update(source=opts.ground_truth, tolerance_frames=opts.tolerance, level=opts.level, scales=scales,
+              finest_segment_frames=float(np.diff(rb_f).mean()), finest_segment_metres=metres,
+              baseline_sequence_length=length if opts.baselines else None)
     if opts.ground_truth == "position":
-        gt_info["tolerance_metres"] = opts.metres
-    report = {"ground_truth": gt_info, "methods": results, "matches": str(public(source)),
-              "features": meta.get("features"), "segment_by": meta.get("segment_by"), "tool_version": __version__}
-    multi_answer = [None if a < 0 else int(a) for a in z["multi_answer"]]
-    return Evaluation(report, methods, truths, curves, truth, scales, multi_answer)
+        gt["tolerance_metres"] = opts.metres
+    ev.report.update(matches=str(public(source)), features=meta.get("features"), segment_by=meta.get("segment_by"),
+                     recogniser=str(z["recogniser"][0]) if "recogniser" in z else "paper", tool_version=__version__)
+    if gt["queries_with_truth"] < 0.5 * gt["queries"]:
+        logger.warning("%s: the ground truth (%s) covers %d of %d query %ss; the figures describe only those",
+                       public(source), opts.ground_truth, gt["queries_with_truth"], gt["queries"], ev.unit)
+    return ev
+
+
+def _frame_level(z, opts: EvaluateOptions, source: Path, table, length: int) -> Evaluation:
+    truth = frame_truth(opts, z, table, source)
+    methods = _frame_methods(z, opts, length)
+    results, curves = {}, {"threshold": {}}
+    correct = {}
+    for name, (cand, conf) in methods.items():
+        results[name], curves["threshold"][name] = frames.figures(cand, conf, truth)
+        correct[name] = truth.correct(cand[:, :1])[:, 0]
+    scales = _scales(z)
+    singles = [f"single:{S}" for S in scales if f"single:{S}" in results]
+    if "multi" in results and singles:
+        best = max(results[n]["recall_at_100p"] for n in singles)
+        results["multi"]["improvement_over_best_single"] = results["multi"]["recall_at_100p"] - best
+    main = "mcaplace" if "mcaplace" in methods else "multi"
+    place = methods[main][0][:, 0]
+    n = len(place)
+    fine_r = z[f"scale{len(scales) - 1}_reference_bounds"]
+    ref_seg = segment_of_frames(fine_r, len(z["reference_times"]))
+    has = truth.has_truth
+    outcome = ["no_truth" if not has[i] else "no_match" if place[i] < 0 else "tp" if correct[main][i] else "fp"
+               for i in range(n)]
+    true_segs = [np.unique(ref_seg[truth.frames[truth.indptr[i]:truth.indptr[i + 1]]]) for i in range(n)]
+    cols = {"frame_index": np.arange(n), "time_ns": z["query_times"],
+            "truth": [truth.frames[truth.indptr[i]:truth.indptr[i + 1]].tolist() for i in range(n)]}
+    for name, (cand, conf) in methods.items():
+        c = name.replace(":", "_")
+        cols[f"{c}_place"], cols[f"{c}_confidence"], cols[f"{c}_correct"] = cand[:, 0], conf, correct[name]
+        cols[f"{c}_error_frames"] = truth.error(cand[:, 0])
+    if "query_positions" in z and "reference_positions" in z:
+        kind = "gps" if z["query_positions"].shape[1] == 2 else "pose"
+        from mcaplace.evaluate.ground_truth import point_metres
+        ok = place >= 0
+        err = np.full(n, np.nan)
+        err[ok] = point_metres(z["query_positions"][ok], z["reference_positions"][place[ok]], kind)
+        cols[f"{main}_error_metres"] = err
+    truth_line = np.array([np.mean(truth.frames[truth.indptr[i]:truth.indptr[i + 1]]) if has[i] else np.nan
+                           for i in range(n)])
+    panels = [p for p in (main, "seqslam") if p in methods]
+    along = {p: (methods[p][0][:, 0], correct[p], methods[p][0][:, 0] < 0, truth_line) for p in panels}
+    report = {"ground_truth": {"queries": n, "queries_with_truth": int(has.sum())}, "methods": results, "level": "frame"}
+    return Evaluation(report, curves, cols, along, "frame", main, outcome, place,
+                      np.where(place >= 0, ref_seg[np.maximum(place, 0)], -1), true_segs, truth.error(place), scales)
+
+
+def _segment_level(z, opts: EvaluateOptions, source: Path, table, length: int) -> Evaluation:
+    scales = _scales(z)
+    M = len(scales)
+    n_ref = len(z["reference_times"])
+    qb_f, rb_f = z[f"scale{M - 1}_query_bounds"], z[f"scale{M - 1}_reference_bounds"]
+    truth = truth_matrix(opts, z, qb_f, rb_f, n_ref, source, table)
+    methods: dict[str, list[list[tuple[int, float]]]] = {}
+    truths: dict[str, np.ndarray] = {}
+    if "multi_ranked" in z:
+        methods["multi"] = [[(int(r), float(v)) for r, v in zip(row, vals) if r >= 0]
+                            for row, vals in zip(z["multi_ranked"], z["multi_ranked_score"])]
+    else:
+        cand, conf = _places(z)
+        methods["mcaplace"] = baselines.by_vote(cand[:, 0], conf, qb_f, rb_f, n_ref)
+    truths[next(iter(methods))] = truth
+    for s, S in enumerate(scales):
+        if f"scale{s}_P" in z:
+            qb, rb = z[f"scale{s}_query_bounds"], z[f"scale{s}_reference_bounds"]
+            methods[f"single:{S}"] = single_scale(z[f"scale{s}_P"])
+            truths[f"single:{S}"] = truth if s == M - 1 else truth_matrix(opts, z, qb, rb, n_ref, source, table)
+    if opts.baselines:
+        for name, fn in (("nn", baselines.nearest_neighbour), ("seqslam", baselines.seqslam)):
+            cand, conf = (fn(z["reference_features"], z["query_features"], length=length) if name == "seqslam"
+                          else fn(z["reference_features"], z["query_features"]))
+            methods[name] = baselines.by_vote(cand[:, 0], conf, qb_f, rb_f, n_ref)
+            truths[name] = truth
+    results, curves = {}, {"rank": {}, "threshold": {}}
+    for name, lists in methods.items():
+        for sweep in ("rank", "threshold"):
+            fig, curve = figures(lists, truths[name], sweep)
+            results[name if sweep == "rank" else f"{name}/threshold"] = {**fig, "level": "segment"}
+            curves[sweep][name] = curve
+    singles = [f"single:{S}" for S in scales if f"single:{S}" in methods]
+    if "multi" in methods and singles:
+        for suffix in ("", "/threshold"):
+            multi = results[f"multi{suffix}"]
+            multi["improvement_over_best_single"] = multi["recall_at_100p"] - max(
+                results[f"{n}{suffix}"]["recall_at_100p"] for n in singles)
+            multi["improvement_over_finest_single"] = multi["recall_at_100p"] - results[f"{singles[-1]}{suffix}"]["recall_at_100p"]
+    main = next(iter(methods))
+    answers = np.array([lst[0][0] if lst else -1 for lst in methods[main]], np.int64)
+    n = int(qb_f[-1])
+    seg = segment_of_frames(qb_f, n)
+    has = truth.any(axis=1)
+    place = _places(z)[0][:, 0]
+    outcome = ["no_truth" if not has[q] else "no_match" if answers[q] < 0 else "tp" if truth[q, answers[q]] else "fp"
+               for q in seg]
+    true_segs = [np.nonzero(truth[q])[0] for q in seg]
+    error = np.array([np.nan if answers[q] < 0 or not len(t) else float(answers[q] - t[np.argmin(np.abs(t - answers[q]))])
+                      for q, t in zip(seg, true_segs)])
+    t = z["query_times"]
+    cols = {"query_segment": np.arange(len(qb_f) - 1), "first_frame": qb_f[:-1], "last_frame": qb_f[1:] - 1,
+            "start_time_ns": t[qb_f[:-1]], "truth": [np.nonzero(r)[0].tolist() for r in truth]}
+    for name, lists in methods.items():
+        c = name.replace(":", "_")
+        if name.startswith("single:") and name != f"single:{scales[-1]}":
+            continue  # coarser scales answer at their own segments
+        first = np.array([lst[0][0] if lst else -1 for lst in lists], np.int64)
+        cols[f"{c}_answer"], cols[f"{c}_score"] = first, [lst[0][1] if lst else 0.0 for lst in lists]
+        cols[f"{c}_correct"] = [bool(a >= 0 and truth[q, a]) for q, a in enumerate(first)]
+    true_line = np.array([np.nonzero(row)[0].mean() if row.any() else np.nan for row in truth])
+    along = {}
+    for name in ([f"single:{scales[-1]}"] if f"single:{scales[-1]}" in methods else []) + [main]:
+        first = np.array([lst[0][0] if lst else -1 for lst in methods[name]], np.int64)
+        ok = np.array([a >= 0 and bool(truth[q, a]) for q, a in enumerate(first)])
+        along[name] = (first, ok, first < 0, true_line)
+    report = {"ground_truth": {"queries": int(len(truth)), "queries_with_truth": int(has.sum()),
+                               "segment_tolerance": opts.segment_tolerance, "finest_segments": int(len(qb_f) - 1)},
+              "methods": results, "level": "segment"}
+    return Evaluation(report, curves, cols, along, "segment", main, outcome, place, answers[seg], true_segs, error,
+                      scales)
 
 
 def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateOptions | None = None) -> dict:
@@ -198,44 +349,26 @@ def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateO
     check_output(out_dir, opts.overwrite, inputs, directory=True)
     z, meta = load_scores(matches)
     ev = evaluate_arrays(z, opts, matches, meta)
-    M = len(ev.scales)
-    qb_f = z[f"scale{M - 1}_query_bounds"]
-    finest = f"single:{ev.scales[-1]}"
-    pictures = {
-        "pr_curves": plots.pr_curves(ev.curves, f"{matches.stem}: {meta.get('features')} features, scales {ev.scales}"),
-        "ground_truth": plots.ground_truth_plot(
-            {f"{finest} (finest, single scale)": [lst[0][0] for lst in ev.methods[finest]],
-             "multi-scale": ev.multi_answer}, ev.truth, "answers along the route (finest segments)"),
-    }
+    title = f"{matches.stem}: {meta.get('features')} features, scales {ev.scales}, {ev.unit} level"
+    pictures = {"pr_curves": plots.pr_curves(ev.curves, title),
+                "ground_truth": plots.ground_truth_plot(ev.along_route, ev.unit,
+                                                        f"answers along the route ({ev.unit}s)")}
     for s, S in enumerate(ev.scales):
-        pictures[f"score_matrix_{S}"] = plots.score_matrix(z[f"scale{s}_P"], S)
-
+        if f"scale{s}_P" in z:
+            pictures[f"score_matrix_{S}"] = plots.score_matrix(z[f"scale{s}_P"], S)
     with atomic_output(out_dir, opts.overwrite, directory=True, inputs=inputs) as tmp:
         (tmp / "metrics.json").write_text(json.dumps(ev.report, indent=2, sort_keys=True) + "\n")
-        _tables(tmp, z, ev, qb_f)
+        _tables(tmp, z, ev)
         for name, png in pictures.items():
             (tmp / f"{name}.png").write_bytes(png)
-        _report_mcap(tmp / "report.mcap", matches, pictures, qb_f, ev.multi_answer, ev.truth, z.get("place_frame"))
+        _report_mcap(tmp / "report.mcap", matches, pictures, ev)
     return ev.report
 
 
-def _tables(folder: Path, z, ev: Evaluation, qb_f) -> None:
-    methods, curves, scales, multi_answer, truth = ev.methods, ev.curves, ev.scales, ev.multi_answer, ev.truth
-    nq = len(qb_f) - 1
-    t = z["query_times"]
-    cols = {"query_segment": np.arange(nq), "first_frame": qb_f[:-1], "last_frame": qb_f[1:] - 1,
-            "start_time_ns": t[qb_f[:-1]], "truth": [np.nonzero(r)[0].tolist() for r in truth],
-            "multi_answer": pa.array(multi_answer, pa.int64()),
-            "multi_score": z["multi_score"],
-            "multi_correct": [a is not None and bool(truth[q, a]) for q, a in enumerate(multi_answer)]}
-    for name in ("nn", "seqslam", f"single:{scales[-1]}"):  # methods answering at the finest segments
-        if name in methods:
-            column = name.replace(":", "_")
-            cols[f"{column}_answer"] = [lst[0][0] for lst in methods[name]]
-            cols[f"{column}_correct"] = [bool(truth[q, lst[0][0]]) for q, lst in enumerate(methods[name])]
-    pq.write_table(pa.table(cols), folder / "per_query.parquet")
+def _tables(folder: Path, z, ev: Evaluation) -> None:
+    pq.write_table(pa.table(ev.table), folder / "per_query.parquet")
     rows = {"method": [], "sweep": [], "point": [], "threshold": [], "precision": [], "recall": []}
-    for sweep, by_method in curves.items():
+    for sweep, by_method in ev.curves.items():
         for name, c in by_method.items():
             for i in range(len(c.precision)):
                 rows["method"].append(name)
@@ -246,20 +379,22 @@ def _tables(folder: Path, z, ev: Evaluation, qb_f) -> None:
                 rows["recall"].append(float(c.recall[i]))
     pq.write_table(pa.table(rows), folder / "pr_curves.parquet")
     parts = []
-    for s, S in enumerate(scales):
+    for s, S in enumerate(ev.scales):
+        if f"scale{s}_P" not in z:
+            continue
         P, F = z[f"scale{s}_P"], z[f"scale{s}_F"]
         i, j = np.meshgrid(np.arange(P.shape[0]), np.arange(P.shape[1]), indexing="ij")
         parts.append(pa.table({"segments": np.full(P.size, S), "reference_segment": i.ravel(),
                                "query_segment": j.ravel(), "P": P.ravel(), "F": F.ravel()}))
-    pq.write_table(pa.concat_tables(parts), folder / "scores.parquet")
+    if parts:
+        pq.write_table(pa.concat_tables(parts), folder / "scores.parquet")
 
 
 OUTCOME_COLOURS = {"tp": CORRECT_COLOUR, "fp": WRONG_COLOUR, "no_match": NO_MATCH_COLOUR, "no_truth": NO_TRUTH_COLOUR}
 OUTCOME_TEXT = {"tp": "correct", "fp": "wrong place", "no_match": "no coherent match", "no_truth": "no ground truth"}
 
 
-def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], qb_f, multi_answer, truth,
-                 place_frame: np.ndarray | None) -> None:
+def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Evaluation) -> None:
     """The matches file with the pictures and per-frame correctness (mcaplace.Evaluation, and a border on
     the query image: green correct, red wrong, orange no coherent match, grey no truth), for Foxglove."""
     with open_recording(matches) as rec, RecordingWriter(path) as out:
@@ -268,30 +403,25 @@ def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], qb_f, mu
         times = rec.message_times(MATCH_TOPIC)
         topic = rec.image_topic()
         size = next((f.image.shape[:2] for f in rec.iter_frames(topic)), (48, 64))
-        out.json_channel(EVALUATION_TOPIC, "mcaplace.Evaluation")
+        segments = {m["frame_index"]: m["query_segment"] for m in
+                    (json.loads(msg.data) for _, _, msg in rec.iter_messages([MATCH_TOPIC]))}
+        out.json_channel(EVALUATION_TOPIC, "mcaplace.Evaluation", {"level": ev.unit, "method": ev.main})
         out.protobuf_channel(EVALUATION_ANNOTATIONS_TOPIC, ImageAnnotations)
         for name in pictures:
             out.protobuf_channel(REPORT_IMAGE_PREFIX + name, CompressedImage)
         t0 = int(times[0]) if len(times) else 0
         for name, png in pictures.items():
             out.write(REPORT_IMAGE_PREFIX + name, t0, fg.compressed_image(t0, png, "png", name))
-        seg = segment_of_frames(qb_f, len(times))
+        unit = "frames" if ev.unit == "frame" else "segments"
         for i, t in enumerate(times.tolist()):
-            q = int(seg[i])
-            a, true = multi_answer[q], np.nonzero(truth[q])[0]
-            if not len(true):
-                outcome = "no_truth"
-            elif a is None:
-                outcome = "no_match"
-            else:
-                outcome = "tp" if truth[q, a] else "fp"
-            place = int(place_frame[i]) if place_frame is not None else -1
-            msg = {"frame_index": i, "query_segment": q, "answer": -1 if a is None else a, "place_frame": place,
-                   "truth": true.tolist(), "correct": int(outcome == "tp"), "outcome": outcome}
-            if a is not None and len(true):
-                msg["error_segments"] = int(a - true[np.argmin(np.abs(true - a))])
+            outcome = ev.outcome[i]
+            msg = {"frame_index": i, "query_segment": int(segments.get(i, 0)), "answer": int(ev.answer[i]),
+                   "place_frame": int(ev.place[i]), "truth": ev.truth[i].tolist(), "correct": int(outcome == "tp"),
+                   "outcome": outcome}
+            if np.isfinite(ev.error[i]):
+                msg[f"error_{unit}"] = int(ev.error[i])
             out.write(EVALUATION_TOPIC, t, msg)
-            lines = [OUTCOME_TEXT[outcome]] + ([f"error {msg['error_segments']:+d} segments"] if "error_segments" in msg else [])
+            lines = [OUTCOME_TEXT[outcome]] + ([f"error {int(ev.error[i]):+d} {unit}"] if np.isfinite(ev.error[i]) else [])
             out.write(EVALUATION_ANNOTATIONS_TOPIC, t, outcome_annotations(t, size, lines, OUTCOME_COLOURS[outcome],
                                                                            ring=1, first_line=2))
 

@@ -20,7 +20,7 @@ def main(path: str | Path) -> dict:
                 c.message_count = counts.get(c.topic, 0)
         span = rec.time_range()
         library, profile = rec.header()
-        model = "mcaplace.model" in rec.metadata()
+        model = "mcaplace.recognition.model" in rec.metadata()
         info = {
             "path": str(path), "size_bytes": rec.size, "library": library, "profile": profile,
             "indexed": rec.indexed, "damaged": rec.truncated,
@@ -68,8 +68,8 @@ def format_text(info: dict) -> str:
         lines.append("SVM arrays:")
         for row in info["svms"]:
             trivial = "unknown (model format 1)" if row["trivial"] is None else f"{row['trivial']} trivial"
-            lines.append(f"  scale {row['segments']:>4}: {row['svms']} SVMs, {trivial} (never fire for their own "
-                         f"segment), mean CV accuracy {row['mean_cv_accuracy']:.3f}, {row['support_vectors']} support vectors")
+            lines.append(f"  scale {row['segments']:>4}: {row['svms']} SVMs, {trivial} (saying nothing of "
+                         f"their segment), mean CV accuracy {row['mean_cv_accuracy']:.3f}, {row['support_vectors']} support vectors")
     lines.append(f"metadata:   {len(info['metadata'])}")
     for name, data in info["metadata"].items():
         lines.append(f"  {name}: {json.dumps(data, sort_keys=True)}")

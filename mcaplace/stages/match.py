@@ -32,11 +32,11 @@ from mcaplace.io.digest import content_hash
 from mcaplace.io.images import encode_image
 from mcaplace.io.modelfile import read_model
 from mcaplace.io.schemas import CompressedImage, ImageAnnotations, LocationFix, Log, PoseInFrame
-from mcaplace.matching import MatchResult, match_traverse
-from mcaplace.model import PlaceModel
+from mcaplace.recognition.matching import MatchResult, match_traverse
+from mcaplace.recognition.model import PlaceModel
 from mcaplace.options import MatchOptions
 from mcaplace.progress import progress
-from mcaplace.segmentation import SegmentationError
+from mcaplace.recognition.segmentation import SegmentationError, segment_of_frames
 from mcaplace.stages.features import descriptor_chunks, open_traverse
 
 logger = logging.getLogger("mcaplace")
@@ -58,24 +58,23 @@ WRONG_COLOUR = (0.95, 0.15, 0.15)     # red: a wrong answer (report.mcap)
 NO_TRUTH_COLOUR = (0.6, 0.6, 0.6)     # grey: no ground truth (report.mcap)
 
 
-def match_message(model: PlaceModel, result: MatchResult, i: int) -> dict:
-    """The mcaplace.PlaceMatch message of query frame i (version 2: -1 where there is no value)."""
-    q = int(result.frame_segment[i])
-    h = result.hypotheses[q]
+def match_message(model: PlaceModel, result: MatchResult, i: int, query_segments: list[np.ndarray]) -> dict:
+    """The mcaplace.PlaceMatch message of query frame i (version 2: -1 where there is no value);
+    `query_segments[s]` is the query segment of every frame at scale s."""
     fine = model.arrays[-1]
-    place = int(result.place_frame[i])
-    msg = {"frame_index": i, "query_segment": q, "answer": -1 if h.answer is None else h.answer,
-           "coherent": int(h.coherent), "place_frame": place,
+    place, answer = int(result.place_frame[i]), int(result.answer[i])
+    msg = {"frame_index": i, "query_segment": int(result.frame_segment[i]), "answer": answer,
+           "coherent": int(place >= 0), "place_frame": place,
            "place_time_ns": int(model.reference_times[place]) if place >= 0 else 0,
-           "confidence": round(float(result.confidence[i]), 9), "score": round(h.score, 9),
-           "scales_in_agreement": h.agreement, "answer_first_frame": -1, "answer_last_frame": -1,
+           "confidence": round(float(result.confidence[i]), 9), "score": round(float(result.score[i]), 9),
+           "scales_in_agreement": int(result.agreement[i]), "answer_first_frame": -1, "answer_last_frame": -1,
            "answer_start_time_ns": 0, "answer_end_time_ns": 0,
-           "scales": [{"segments": a.n_segments, "query_segment": ps["query_segment"], "k": ps["k"],
-                       "best": ps["candidates"][0][0],
-                       "candidates": [{"segment": c, "score": round(v, 9)} for c, v in ps["candidates"]]}
-                      for a, ps in zip(model.arrays, h.per_scale)]}
-    if h.answer is not None:
-        first, last = int(fine.bounds[h.answer]), int(fine.bounds[h.answer + 1]) - 1
+           "scales": [{"segments": a.n_segments, "query_segment": int(qs[i]), "k": len(cands[i]),
+                       "best": cands[i][0][0],
+                       "candidates": [{"segment": c, "score": round(v, 9)} for c, v in cands[i]]}
+                      for a, qs, cands in zip(model.arrays, query_segments, result.scale_candidates)]}
+    if answer >= 0:
+        first, last = int(fine.bounds[answer]), int(fine.bounds[answer + 1]) - 1
         msg.update(answer_first_frame=first, answer_last_frame=last,
                    answer_start_time_ns=int(model.reference_times[first]),
                    answer_end_time_ns=int(model.reference_times[last]))
@@ -154,17 +153,24 @@ def score_arrays(model: PlaceModel, traverse, result: MatchResult) -> dict[str, 
     for s, (qb, P, F) in enumerate(zip(result.query_bounds, result.P, result.F)):
         arrays[f"scale{s}_query_bounds"], arrays[f"scale{s}_P"], arrays[f"scale{s}_F"] = qb, P, F
         arrays[f"scale{s}_reference_bounds"] = model.arrays[s].bounds
-    arrays["multi_answer"] = np.array([-1 if h.answer is None else h.answer for h in result.hypotheses], np.int64)
-    arrays["multi_score"] = np.array([h.score for h in result.hypotheses])
-    # Supported hypotheses ranked by summed score, padded with -1: the multi-scale rank sweep reads them.
-    depth = max([len(h.supported) for h in result.hypotheses] + [1])
-    ranked = np.full((len(result.hypotheses), depth), -1, np.int64)
-    ranked_score = np.zeros((len(result.hypotheses), depth))
-    for q, h in enumerate(result.hypotheses):
-        for j, (r, v) in enumerate(h.supported):
-            ranked[q, j], ranked_score[q, j] = r, v
-    arrays["multi_ranked"], arrays["multi_ranked_score"] = ranked, ranked_score
+    if result.hypotheses:  # multi-scale verification (the paper)
+        arrays["multi_answer"] = np.array([-1 if h.answer is None else h.answer for h in result.hypotheses], np.int64)
+        arrays["multi_score"] = np.array([h.score for h in result.hypotheses])
+        # Supported hypotheses ranked by summed score, padded with -1: the multi-scale rank sweep reads them.
+        depth = max([len(h.supported) for h in result.hypotheses] + [1])
+        ranked = np.full((len(result.hypotheses), depth), -1, np.int64)
+        ranked_score = np.zeros((len(result.hypotheses), depth))
+        for q, h in enumerate(result.hypotheses):
+            for j, (r, v) in enumerate(h.supported):
+                ranked[q, j], ranked_score[q, j] = r, v
+        arrays["multi_ranked"], arrays["multi_ranked_score"] = ranked, ranked_score
+    else:  # the recogniser answers every frame: its segments are the query cut by the reference's size
+        for s, qb in enumerate(result.query_bounds):
+            arrays[f"scale{s}_query_bounds"], arrays[f"scale{s}_reference_bounds"] = qb, model.arrays[s].bounds
     arrays["place_frame"], arrays["place_confidence"] = result.place_frame, result.confidence
+    arrays["place_candidates"] = result.candidates
+    arrays["recogniser"] = np.array([model.params.get("config", "paper")])
+    arrays["sequence_length"] = np.array([int(model.params.get("sequence", {}).get("length", 0))])
     arrays["query_times"] = traverse.times
     # Frame features of both traverses, so that evaluation can run the baselines on the same features.
     arrays["query_features"] = result.features
@@ -207,10 +213,12 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
         refs = reference_frames(Path(opts.reference), model, set(result.place_frame[result.place_frame >= 0].tolist()))
     else:
         logger.info("no --reference given: %s is not written", IMAGE_TOPIC)
-    n_coherent = sum(h.coherent for h in result.hypotheses)
+    answered = int(result.coherent.sum())
     summary = {"query": str(public(query)), "model": str(public(model_path)), "frames": len(traverse.times),
-               "finest_segments": len(result.hypotheses), "coherent": n_coherent,
-               "no_coherent_match": len(result.hypotheses) - n_coherent, "scales": model.scales}
+               "answered": answered, "no_coherent_match": len(traverse.times) - answered,
+               "finest_segments": len(result.query_bounds[-1]) - 1, "scales": model.scales,
+               "config": model.params.get("config", "paper")}
+    query_segments = [segment_of_frames(qb, len(traverse.times)) for qb in result.query_bounds]
     kind = model.reference.get("position_kind") if model.reference_positions is not None else None
     with atomic_output(output, opts.overwrite, inputs=inputs) as tmp, open_recording(query) as rec, \
             RecordingWriter(tmp) as out:
@@ -218,7 +226,8 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
         out.copy_records(rec)
         out.json_channel(MATCH_TOPIC, "mcaplace.PlaceMatch")
         out.protobuf_channel(ANNOTATIONS_TOPIC, ImageAnnotations)
-        out.json_channel(SCORES_TOPIC, "mcaplace.ScaleScores")
+        if result.P:  # the paper's distributions, per finest query segment
+            out.json_channel(SCORES_TOPIC, "mcaplace.ScaleScores")
         out.protobuf_channel(LOG_TOPIC, Log)
         if kind == "gps":
             out.protobuf_channel(LOCATION_TOPIC, LocationFix)
@@ -233,18 +242,19 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
         frames = rec.iter_frames(traverse.image_topic) if refs is not None else None
         for i, t in enumerate(progress(traverse.times.tolist(), desc=f"match {query.name}")):
             q = int(result.frame_segment[i])
-            h = result.hypotheses[q]
-            if i == fine_q[q]:  # a segment's distributions at its first frame
+            if result.P and i == fine_q[q]:  # a segment's distributions at its first frame
+                h = result.hypotheses[q]
                 out.write(SCORES_TOPIC, t, {"query_segment": q, "scales": [
                     {"segments": a.n_segments, "query_segment": ps["query_segment"],
                      "distribution": [round(float(v), 9) for v in P[:, ps["query_segment"]]]}
                     for a, ps, P in zip(model.arrays, h.per_scale, result.P)]})
-            msg = match_message(model, result, i)
+            msg = match_message(model, result, i, query_segments)
             out.write(MATCH_TOPIC, t, msg)
-            place = msg["place_frame"]
+            place, answer = msg["place_frame"], msg["answer"]
             colour = ANSWER_COLOUR if place >= 0 else NO_MATCH_COLOUR
-            lines = ([f"place: reference frame {place} (segment {h.answer})", f"confidence {msg['confidence']:.3f}"]
-                     if place >= 0 else ["no coherent match", f"scales in agreement {h.agreement}/{len(model.scales)}"])
+            lines = ([f"place: reference frame {place} (segment {answer})", f"confidence {msg['confidence']:.3f}"]
+                     if place >= 0 else ["no coherent match",
+                                         f"scales in agreement {msg['scales_in_agreement']}/{len(model.scales)}"])
             out.write(ANNOTATIONS_TOPIC, t, outcome_annotations(t, size, lines, colour))
             if place >= 0 and kind == "gps":
                 out.write(LOCATION_TOPIC, t, fg.location_fix(t, msg["place_latitude"], msg["place_longitude"],
@@ -255,8 +265,8 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
                                                           model.reference.get("position_frame") or "odom"))
             if frames is not None:
                 frame = next(frames)
-                r_label = (f"reference frame {place} (segment {h.answer}, frames {fine_r[h.answer]}-"
-                           f"{fine_r[h.answer + 1] - 1})" if place >= 0 else "")
+                r_label = (f"reference frame {place} (segment {answer}, frames {fine_r[answer]}-"
+                           f"{fine_r[answer + 1] - 1})" if place >= 0 else "")
                 img = side_by_side(frame.image, refs.get(place) if place >= 0 else None,
                                    f"query frame {i} (segment {q})", r_label, colour)
                 out.write(IMAGE_TOPIC, t, fg.compressed_image(t, encode_image(img, "jpeg", 85), "jpeg", "match"))
@@ -264,8 +274,8 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
         out.write(LOG_TOPIC, int(traverse.times[0]), fg.log(int(traverse.times[0]),
                   f"mcaplace {__version__} match: model {model_path.name} (scales {model.scales}, {model.conf['name']}), "
                   f"query {query.name}, {len(traverse.times)} frames"))
-        out.write(LOG_TOPIC, t_end, fg.log(t_end, f"{n_coherent} of {len(result.hypotheses)} finest query segments "
-                                                  f"matched coherently; {summary['no_coherent_match']} no coherent match"))
+        out.write(LOG_TOPIC, t_end, fg.log(t_end, f"{answered} of {len(traverse.times)} query frames have a place; "
+                                                  f"{summary['no_coherent_match']} no coherent match"))
         arrays = score_arrays(model, traverse, result)
         out.attach("scores.npz", "application/x-npz", npz_bytes(arrays))
         out.add_metadata("mcaplace.match", {**{k: str(v) for k, v in summary.items()},
@@ -274,6 +284,6 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
                                             "reference_hash": model.reference["content_hash"],
                                             "query_hash": traverse.content_hash, "tool_version": __version__,
                                             "position_kind": traverse.position_kind or ""})
-    logger.info("%s: %d of %d finest query segments matched coherently", public(output), n_coherent,
-                len(result.hypotheses))
+    logger.info("%s: %d of %d query frames have a place (%s recogniser)", public(output), answered,
+                len(traverse.times), summary["config"])
     return summary

@@ -13,11 +13,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from mcaplace.features import FeatureModel
-from mcaplace.svm_array import SVMArray
+from mcaplace.recognition.svm_array import SVMArray
 
-FORMAT = "mcaplace.model"
+FORMAT = "mcaplace.recognition.model"
 FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)  # 1: mcaplace 0.1-0.2 (no fire_rate)
+READABLE_VERSIONS = (1, 2)  # 1: mcaplace 0.1-0.2 (no separation, fire_rate)
 MAX_ARRAY_BYTES = 2 << 30  # a model array larger than 2 GiB is refused as implausible
 
 
@@ -28,9 +28,9 @@ class ModelFormatError(ValueError):
 _SCALE_FIELDS = {  # name -> dtype; shapes are checked from the counts in the description
     "bounds": "int64", "support_vectors": "float32", "support_frames": "int64", "sv_offsets": "int64",
     "dual": "float64", "intercept": "float64", "gamma": "float64", "C": "float64", "cv_accuracy": "float64",
-    "platt_a": "float64", "platt_b": "float64", "fire_rate": "float64",
+    "platt_a": "float64", "platt_b": "float64", "separation": "float64", "fire_rate": "float64",
 }
-_ADDED_IN = {"fire_rate": 2}  # per-scale arrays newer than format 1
+_ADDED_IN = {"separation": 2, "fire_rate": 2}  # per-scale arrays newer than format 1
 
 
 def _scale_fields(version: int) -> dict[str, str]:
@@ -53,10 +53,15 @@ class PlaceModel:
     def scales(self) -> list[int]:
         return [a.n_segments for a in self.arrays]
 
+    @property
+    def by_sign(self) -> bool:
+        """Whether the recogniser reads an SVM's decisions by their sign (the paper's firing scores)."""
+        return self.params.get("decide", "verify") == "verify"
+
     def svm_summary(self) -> list[dict]:
-        """Per scale: SVMs, trivial ones (never firing for their own segment), mean CV accuracy, support vectors."""
+        """Per scale: SVMs, trivial ones (SVMArray.trivial), mean CV accuracy (-1: fixed C and gamma), support vectors."""
         return [{"segments": a.n_segments, "svms": a.n_segments,
-                 "trivial": None if np.isnan(a.fire_rate).any() else int(a.trivial.sum()),
+                 "trivial": None if np.isnan(a.fire_rate).any() else int(a.trivial(self.by_sign).sum()),
                  "mean_cv_accuracy": round(float(a.cv_accuracy.mean()), 4), "support_vectors": int(len(a.dual))}
                 for a in self.arrays]
 
@@ -90,7 +95,8 @@ class PlaceModel:
         version = description["format_version"]
         for s, S in enumerate(description["scales"]):
             fields = {name: arrays[f"scale{s}_{name}"] for name in _scale_fields(version)}
-            fields.setdefault("fire_rate", np.full(int(S), np.nan))  # format 1 did not record it
+            for name in _ADDED_IN:  # format 1 did not record them
+                fields.setdefault(name, np.full(int(S), np.nan))
             scale_arrays.append(SVMArray(**fields))
         return cls(conf, description["params"], description["reference"], features, scale_arrays,
                    arrays["reference_times"], arrays.get("reference_distances"), arrays["reference_features"],
@@ -135,7 +141,7 @@ def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
     for s, (S, nsv) in enumerate(zip(scales, n_sv)):
         shapes = {"bounds": [S + 1], "support_vectors": [nsv, k], "support_frames": [nsv], "sv_offsets": [S + 1],
                   "dual": [nsv], "intercept": [S], "gamma": [S], "C": [S], "cv_accuracy": [S],
-                  "platt_a": [S], "platt_b": [S], "fire_rate": [S]}
+                  "platt_a": [S], "platt_b": [S], "separation": [S], "fire_rate": [S]}
         for name, dtype in _scale_fields(version).items():
             expected[f"scale{s}_{name}"] = (dtype, shapes[name])
     if set(declared) != set(expected) or set(arrays) != set(expected):

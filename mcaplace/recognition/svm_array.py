@@ -2,7 +2,7 @@
 
 Training picks (C, gamma) by k-fold cross-validation over the paper's grid, fast and with libsvm's
 decisions: the squared distances of a training set are computed once and every gamma's kernel is made
-from them (precomputed kernels); libsvm's solver (`mcaplace.smo`) sweeps each fold's Cs in ascending order,
+from them (precomputed kernels); libsvm's solver (`mcaplace.recognition.smo`) sweeps each fold's Cs in ascending order,
 each fit starting from the previous solution, and stops fitting once a solution has no bounded support
 vector, since every larger C then gives the same (hard-margin) solution.
 """
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from sklearn.model_selection import StratifiedKFold
 
-from mcaplace import smo
+from mcaplace.recognition import smo
 from mcaplace.determinism import one_blas_thread
 
 GRIDS = {
@@ -34,9 +34,13 @@ def squared_distances(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 
 def negative_segments(segment: int, n_segments: int, n_negatives: int | None, rng: np.random.Generator,
-                      exclude_neighbours: bool = True) -> np.ndarray:
-    """The N other segments whose frames are the negatives of `segment` (None: all others)."""
-    others = [k for k in range(n_segments) if k != segment and not (exclude_neighbours and abs(k - segment) == 1)]
+                      exclude_neighbours: bool = True, allowed: np.ndarray | None = None) -> np.ndarray:
+    """The N other segments whose frames are the negatives of `segment` (None: all others): any but the
+    segment and (with `exclude_neighbours`) its immediate neighbours, or those `allowed` (a mask)."""
+    if allowed is not None:
+        others = [k for k in np.nonzero(allowed)[0] if k != segment]
+    else:
+        others = [k for k in range(n_segments) if k != segment and not (exclude_neighbours and abs(k - segment) == 1)]
     if not others:  # tiny scales: neighbours are all there is
         others = [k for k in range(n_segments) if k != segment]
     others = np.asarray(others, dtype=np.int64)
@@ -140,14 +144,31 @@ def heldout_decisions(K: np.ndarray, y: np.ndarray, C: float, folds: int, tol: f
 
 
 def training_set(bounds: np.ndarray, segment: int, n_negatives: int | None, seed: int, scale_id: int,
-                 exclude_neighbours: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                 exclude_neighbours: bool = True, exclusion: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """The reference frames of one segment's SVM and their labels: +1.0 for the segment's own frames,
-    -1.0 for the frames of the N negative segments (drawn independently of the order or process)."""
+    -1.0 for the frames of the N negative segments (drawn independently of the order or process). With
+    `exclusion` > 0, no negative segment comes within that many frames of the segment (the same place,
+    seen a moment earlier or later, is no counter-example); else only the immediate neighbours are kept
+    out (`exclude_neighbours`, the paper's setting)."""
     rng = np.random.default_rng([seed, scale_id, segment])
-    negatives = negative_segments(segment, len(bounds) - 1, n_negatives, rng, exclude_neighbours)
+    allowed = None
+    if exclusion > 0:
+        first, last = bounds[segment], bounds[segment + 1] - 1
+        gap = np.maximum(bounds[:-1] - last, first - (bounds[1:] - 1))
+        allowed = gap > exclusion
+    negatives = negative_segments(segment, len(bounds) - 1, n_negatives, rng, exclude_neighbours, allowed)
     pos = np.arange(bounds[segment], bounds[segment + 1])
     neg = np.concatenate([np.arange(bounds[k], bounds[k + 1]) for k in negatives])
     return np.concatenate([pos, neg]), np.concatenate([np.ones(len(pos)), -np.ones(len(neg))])
+
+
+def ranking_separation(decision: np.ndarray, y: np.ndarray) -> float:
+    """The share of (positive, negative) training pairs whose decisions are in the right order (ties count
+    half): 1 when the SVM tells its place from every negative, 0.5 when it tells nothing."""
+    pos, neg = np.sort(decision[y > 0]), np.sort(decision[y <= 0])
+    below = np.searchsorted(neg, pos, side="left")
+    ties = np.searchsorted(neg, pos, side="right") - below
+    return float((below + 0.5 * ties).sum() / max(1, len(pos) * len(neg)))
 
 
 @dataclass
@@ -164,24 +185,33 @@ class TrainedSVM:
     platt_a: float = -1.0         # P(segment | f) = 1 / (1 + exp(platt_a * f + platt_b))
     platt_b: float = 0.0
     n_train: int = 0
-    fire_rate: float = float("nan")  # share of its own segment's frames it fires for (0: a trivial SVM)
+    separation: float = float("nan")  # share of (own frame, negative frame) pairs it ranks right (<= 0.5: trivial)
+    fire_rate: float = float("nan")   # share of its own frames with a positive decision (0: never fires)
 
 
 @one_blas_thread
 def train_segment_svm(X: np.ndarray, bounds: np.ndarray, segment: int, n_negatives: int | None, Cs, gammas,
                       folds: int, seed: int, scale_id: int, exclude_neighbours: bool = True,
-                      tol: float = 1e-3, threads: int = 1) -> TrainedSVM:
-    """Train the SVM of one reference segment: positives its frames, negatives N other segments' frames."""
-    frames, y = training_set(bounds, segment, n_negatives, seed, scale_id, exclude_neighbours)
+                      tol: float = 1e-3, threads: int = 1, exclusion: int = 0) -> TrainedSVM:
+    """Train the SVM of one reference segment: positives its frames, negatives N other segments' frames.
+    With one C and one gamma, they are used as they are: no cross-validation (cv_accuracy -1) and no
+    Platt sigmoid (an exemplar SVM of one frame could not be cross-validated anyway)."""
+    frames, y = training_set(bounds, segment, n_negatives, seed, scale_id, exclude_neighbours, exclusion)
     Xs = X[frames].astype(np.float64)
-    C, gamma, accuracy, _ = grid_search(Xs, y, np.asarray(Cs), np.asarray(gammas), folds, tol, threads)
+    Cs, gammas = np.atleast_1d(np.asarray(Cs, np.float64)), np.atleast_1d(np.asarray(gammas, np.float64))
+    fixed = len(Cs) == 1 and len(gammas) == 1
+    if fixed:
+        C, gamma, accuracy = float(Cs[0]), float(gammas[0]), -1.0
+    else:
+        C, gamma, accuracy, _ = grid_search(Xs, y, Cs, gammas, folds, tol, threads)
     K = np.exp(-gamma * squared_distances(Xs, Xs))  # the chosen kernel: the final fit and Platt's folds
     sv, dual, b = smo.fit(K, y, C, tol)
-    platt_a, platt_b = platt_fit(heldout_decisions(K, y, C, folds, tol), (y > 0).astype(np.float64))
-    own = y > 0
-    fire_rate = float(np.mean(K[np.ix_(own, sv)] @ dual + b > 0))
+    platt_a, platt_b = (-1.0, 0.0) if fixed else platt_fit(heldout_decisions(K, y, C, folds, tol),
+                                                           (y > 0).astype(np.float64))
+    decision = K[:, sv] @ dual + b
     return TrainedSVM(Xs[sv].astype(np.float32), frames[sv].astype(np.int64), dual.astype(np.float64), b,
-                      gamma, C, accuracy, platt_a, platt_b, len(frames), fire_rate)
+                      gamma, C, accuracy, platt_a, platt_b, len(frames), ranking_separation(decision, y),
+                      float(np.mean(decision[y > 0] > 0)))
 
 
 @dataclass
@@ -199,7 +229,8 @@ class SVMArray:
     cv_accuracy: np.ndarray       # (S,) float64
     platt_a: np.ndarray           # (S,) float64 Platt sigmoid of each SVM
     platt_b: np.ndarray           # (S,) float64
-    fire_rate: np.ndarray         # (S,) float64 share of its own segment's frames each SVM fires for (NaN: unknown)
+    separation: np.ndarray         # (S,) float64 share of training pairs each SVM ranks right (NaN: unknown)
+    fire_rate: np.ndarray          # (S,) float64 share of its own frames each SVM fires for (NaN: unknown)
 
     @property
     def n_segments(self) -> int:
@@ -213,13 +244,24 @@ class SVMArray:
                    np.concatenate([s.dual for s in svms]), np.array([s.intercept for s in svms]),
                    np.array([s.gamma for s in svms]), np.array([s.C for s in svms]),
                    np.array([s.cv_accuracy for s in svms]), np.array([s.platt_a for s in svms]),
-                   np.array([s.platt_b for s in svms]), np.array([s.fire_rate for s in svms]))
+                   np.array([s.platt_b for s in svms]), np.array([s.separation for s in svms]),
+                   np.array([s.fire_rate for s in svms]))
 
-    @property
-    def trivial(self) -> np.ndarray:
-        """(S,) bool: SVMs that never fire for their own segment's frames (cross-validation picked a
-        constant "not this place"; typical for 1:9 classes at C = 2^-1, gamma = 2^-15)."""
-        return self.fire_rate == 0
+    def weights(self, n_reference: int):
+        """(n_reference, S) sparse matrix of the dual coefficients by support frame: with one gamma for all
+        SVMs, decisions = K(query, reference frames) @ weights + intercept, for every SVM at once."""
+        from scipy.sparse import csc_matrix
+
+        owner = np.repeat(np.arange(self.n_segments), np.diff(self.sv_offsets))
+        return csc_matrix((self.dual, (self.support_frames, owner)), shape=(n_reference, self.n_segments))
+
+    def trivial(self, by_sign: bool) -> np.ndarray:
+        """(S,) bool: SVMs that say nothing of their place. Where firing scores come from the decision's
+        sign and size (the paper), an SVM that never fires for its own frames (the constant "not this
+        place" that cross-validation on 1:9 classes picks at C = 2^-1, gamma = 2^-15); where decisions are
+        compared across frames (the default recogniser), one that does not rank its own frames above its
+        negatives."""
+        return self.fire_rate == 0 if by_sign else self.separation <= 0.5 + 1e-9
 
     @one_blas_thread
     def decision(self, Q: np.ndarray) -> np.ndarray:

@@ -23,7 +23,7 @@ from numba.extending import intrinsic
 
 from mcaplace.resources import cache_root
 
-NAME = "libsvm C-SVC (SMO, second-order working set, shrinking), warm-started across C: mcaplace.smo"
+NAME = "libsvm C-SVC (SMO, second-order working set, shrinking), warm-started across C: mcaplace.recognition.smo"
 TAU = 1e-12      # libsvm's floor for a non-positive curvature
 BIG = 1e300      # "cannot move" marker; finite, so that fastmath may assume no infinities
 

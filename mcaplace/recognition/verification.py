@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mcaplace.segmentation import containing_segment, k_of, overlap_matrix
+from mcaplace.recognition.segmentation import containing_segment, k_of, overlap_matrix
 
 
 @dataclass

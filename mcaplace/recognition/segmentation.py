@@ -60,6 +60,28 @@ def ladder(n_frames: int, finest_size: float, ratio: float, levels: int) -> list
     return counts
 
 
+def extent(n_frames: int, by: str = "frames", times: np.ndarray | None = None,
+           distances: np.ndarray | None = None) -> float:
+    """How long a traverse is in the unit segments are cut by: frames, seconds or metres."""
+    if by == "frames":
+        return float(n_frames)
+    axis = times if by == "time" else distances
+    if axis is None:
+        what = "frame times" if by == "time" else "distance travelled (convert with --gps or --odometry)"
+        raise SegmentationError(f"segment-by {by} needs {what}; this traverse has none")
+    span = float(axis[-1] - axis[0])
+    return span / 1e9 if by == "time" else span
+
+
+def counts_for_sizes(sizes, n_frames: int, by: str = "frames", times: np.ndarray | None = None,
+                     distances: np.ndarray | None = None) -> list[int]:
+    """Segment counts, coarse to fine, that cut a traverse into segments of the given sizes (frames, seconds
+    or metres per segment): a longer route gets more segments, not longer ones."""
+    length = extent(n_frames, by, times, distances)
+    counts = sorted({max(1, min(n_frames, int(round(length / float(size))))) for size in sizes})
+    return counts
+
+
 def segment_of_frames(bounds: np.ndarray, n_frames: int) -> np.ndarray:
     """(n_frames,) segment index of every frame."""
     return np.searchsorted(bounds, np.arange(n_frames), side="right") - 1

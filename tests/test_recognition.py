@@ -12,7 +12,7 @@ import pytest
 from sklearn.model_selection import GridSearchCV
 from sklearn.svm import SVC
 
-from conftest import assert_bad_input
+from conftest import SAMPLE, assert_bad_input
 from mcaplace.recognition import smo
 from mcaplace.io import open_recording
 from mcaplace.io.arrays import npz_bytes, read_npz
@@ -196,7 +196,7 @@ def test_model_file_contents(trained, sample_summer):
     model_path, _ = trained
     with open_recording(model_path) as rec:
         names = {a.name: a.media_type for a in rec.attachments()}
-        meta = rec.metadata()["mcaplace.recognition.model"]
+        meta = rec.metadata()["mcaplace.model"]
         segs = [json.loads(m.data) for _, _, m in rec.iter_messages(["/mcaplace/segments"])]
     assert names == {"model.json": "application/json", "arrays.npz": "application/x-npz"}
     assert meta["scales"] == SCALES and meta["reference_name"] == "nordland-summer"
@@ -319,3 +319,66 @@ def test_tampered_models_are_refused(tmp_path, trained, run_cli, sample_winter):
     for name, (d, a, words) in cases.items():
         p = write(f"{name}.mcap", d, a)
         assert_bad_input(run_cli("match", p, sample_winter, "-o", tmp_path / "o.mcap"), f"{name}.mcap", words)
+
+
+# -- the default recogniser --------------------------------------------------------------------------------
+def test_the_configuration_is_recorded_and_followed(sample_default, trained):
+    from mcaplace.confs import RECOGNISERS
+
+    model = read_model(sample_default[0])
+    assert model.params["config"] == "default" and model.params["decide"] == "sequence"
+    assert model.params["sequence"] == RECOGNISERS["default"]["sequence"]
+    assert model.params["grid"] == "fixed" and set(np.concatenate([a.gamma for a in model.arrays])) == {2.0 ** -5}
+    assert [a.n_segments for a in model.arrays] == [75, 150, 300]  # 4, 2 and 1 frames per segment
+    with open_recording(sample_default[0]) as rec:
+        assert json.loads(rec.metadata()["mcaplace.model"]["params"])["config"] == "default"
+    assert read_model(trained[0]).params["config"] == "paper"
+
+
+@pytest.mark.parametrize("sizes", ["1", "2", "4", "1,2,4"])
+def test_a_self_match_finds_every_frame_at_every_scale(tmp_path, run_cli, sample_summer, sizes):
+    model, out = tmp_path / "m.mcap", tmp_path / "x.mcap"
+    assert run_cli("train", sample_summer, "-o", model, "--segment-sizes", sizes, "-q").code == 0
+    assert run_cli("match", model, sample_summer, "-o", out, "-q").code == 0
+    with open_recording(out) as rec:
+        place = np.array([json.loads(m.data)["place_frame"] for _, _, m in rec.iter_messages(["/mcaplace/match"])])
+    assert np.mean(place == np.arange(300)) >= 0.99, sizes
+
+
+def test_a_clip_at_another_speed_is_cut_by_the_reference_segment_size(tmp_path, run_cli, sample_summer):
+    from mcaplace.recognition.matching import query_bounds
+
+    # The middle third of the winter traverse at every second frame, as a recording of its own.
+    clip_dir = tmp_path / "clip"
+    clip_dir.mkdir()
+    names = sorted((SAMPLE / "winter").glob("*.png"))[100:200:2]
+    for p in names:
+        (clip_dir / p.name).write_bytes(p.read_bytes())
+    gps = tmp_path / "gps.csv"
+    rows = (SAMPLE / "gps.csv").read_text().splitlines()
+    header, body = rows[0], rows[1:]
+    keyed = {int(r.split(",")[0]): r.split(",", 1)[1] for r in body}
+    gps.write_text(header + "\n" + "".join(f"{i},{keyed[100 + 2 * i]}\n" for i in range(len(names)) if 100 + 2 * i in keyed))
+    clip = tmp_path / "clip.mcap"
+    assert run_cli("convert", clip_dir, "-o", clip, "--fps", "1", "--gps", gps, "-q").code == 0
+    table = tmp_path / "truth.csv"
+    table.write_text("query,reference\n" + "".join(f"{i},{100 + 2 * i}\n" for i in range(len(names))))
+    for config in ("default", "paper"):
+        model = tmp_path / f"{config}.mcap"
+        args = ["--config", "paper", "--scales", "10,20,40", "--grid", "coarse"] if config == "paper" else []
+        assert run_cli("train", sample_summer, "-o", model, "--segment-by", "distance", *args, "-q").code == 0
+        m = read_model(model)
+        from mcaplace.stages.features import open_traverse
+        info = open_traverse(clip)
+        bounds = query_bounds(m, len(info.times), info.times, info.distances)
+        counts = [len(b) - 1 for b in bounds]
+        if config == "default":  # a third of the route's distance: about a third of the reference's segments
+            want = [min(len(names), S / 3) for S in m.scales]  # (a segment needs a frame)
+            assert all(abs(c - w) <= 0.15 * w + 1 for c, w in zip(counts, want)), (counts, m.scales)
+        else:  # the paper cuts every query into as many segments as the reference
+            assert counts == m.scales
+        out = tmp_path / f"{config}-x.mcap"
+        assert run_cli("match", model, clip, "-o", out, "-q").code == 0
+        for truth in (["--ground-truth", table, "--tolerance", "2"], ["--ground-truth", "position", "--metres", "300"]):
+            r = run_cli("evaluate", out, "-o", tmp_path / f"{config}-{truth[1].__class__.__name__}-{len(truth)}", *truth, "-q")
+            assert r.code == 0, r.err

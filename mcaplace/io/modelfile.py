@@ -49,7 +49,7 @@ def write_model(path: str | os.PathLike, model: PlaceModel) -> None:
             out.write(SEGMENTS_TOPIC, t, record)
         out.attach("model.json", "application/json", dumps(description))
         out.attach("arrays.npz", "application/x-npz", npz_bytes(arrays))
-        out.add_metadata("mcaplace.recognition.model", {
+        out.add_metadata("mcaplace.model", {
             "format": description["format"], "format_version": description["format_version"],
             "features": model.conf["name"], "scales": ",".join(map(str, model.scales)),
             "segment_by": model.params["segment_by"], "negatives": model.params["negatives"],

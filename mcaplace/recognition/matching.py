@@ -54,7 +54,7 @@ def query_bounds(model: PlaceModel, n: int, times: np.ndarray, distances: np.nda
     ref_extent = extent(len(model.reference_times), by, model.reference_times, model.reference_distances)
     q_extent = extent(n, by, times, distances)
     counts = [max(1, min(n, int(round(q_extent * S / ref_extent)))) for S in model.scales]
-    return [segment_bounds(c, n, by, times, distances) for c in counts]
+    return [segment_bounds(c, n, by, times, distances, drop_empty=True) for c in counts]
 
 
 def places_in_segments(answers: np.ndarray, query_bounds: np.ndarray, ref_bounds: np.ndarray) -> np.ndarray:

@@ -15,7 +15,7 @@ import numpy as np
 from mcaplace.features import FeatureModel
 from mcaplace.recognition.svm_array import SVMArray
 
-FORMAT = "mcaplace.recognition.model"
+FORMAT = "mcaplace.model"
 FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)  # 1: mcaplace 0.1-0.2 (no separation, fire_rate)
 MAX_ARRAY_BYTES = 2 << 30  # a model array larger than 2 GiB is refused as implausible

@@ -18,8 +18,10 @@ class SegmentationError(ValueError):
 
 
 def segment_bounds(n_segments: int, n_frames: int, by: str = "frames", times: np.ndarray | None = None,
-                   distances: np.ndarray | None = None) -> np.ndarray:
-    """(n_segments + 1,) frame indices: the boundaries of equal segments by frames, time or distance."""
+                   distances: np.ndarray | None = None, drop_empty: bool = False) -> np.ndarray:
+    """(n_segments + 1,) frame indices: the boundaries of equal segments by frames, time or distance.
+    A segment with no frame (the traverse jumped over it) is an error, or with `drop_empty` left out (then
+    there are fewer segments)."""
     if by not in SEGMENT_BY:
         raise SegmentationError(f"segment-by must be one of {', '.join(SEGMENT_BY)}, got {by!r}")
     if n_segments < 1:
@@ -42,6 +44,8 @@ def segment_bounds(n_segments: int, n_frames: int, by: str = "frames", times: np
         # Interior edges at equal steps; a frame belongs to the segment its value falls in.
         edges = axis[0] + span * np.arange(1, n_segments) / n_segments
         bounds = np.concatenate([[0], np.searchsorted(axis, edges, side="left"), [n_frames]]).astype(np.int64)
+    if drop_empty:
+        bounds = np.unique(bounds)
     sizes = np.diff(bounds)
     if np.any(sizes < 1):
         k = int(np.argmin(sizes))
@@ -74,10 +78,11 @@ def extent(n_frames: int, by: str = "frames", times: np.ndarray | None = None,
 
 
 def counts_for_sizes(sizes, n_frames: int, by: str = "frames", times: np.ndarray | None = None,
-                     distances: np.ndarray | None = None) -> list[int]:
+                     distances: np.ndarray | None = None, in_frames: bool = False) -> list[int]:
     """Segment counts, coarse to fine, that cut a traverse into segments of the given sizes (frames, seconds
-    or metres per segment): a longer route gets more segments, not longer ones."""
-    length = extent(n_frames, by, times, distances)
+    or metres per segment, as `by` says; or frames on average whatever `by`, with `in_frames`): a longer
+    route gets more segments, not longer ones."""
+    length = float(n_frames) if in_frames else extent(n_frames, by, times, distances)
     counts = sorted({max(1, min(n_frames, int(round(length / float(size))))) for size in sizes})
     return counts
 

@@ -37,13 +37,14 @@ def negative_segments(segment: int, n_segments: int, n_negatives: int | None, rn
                       exclude_neighbours: bool = True, allowed: np.ndarray | None = None) -> np.ndarray:
     """The N other segments whose frames are the negatives of `segment` (None: all others): any but the
     segment and (with `exclude_neighbours`) its immediate neighbours, or those `allowed` (a mask)."""
+    k = np.arange(n_segments)
     if allowed is not None:
-        others = [k for k in np.nonzero(allowed)[0] if k != segment]
+        others = k[np.asarray(allowed, bool) & (k != segment)]
     else:
-        others = [k for k in range(n_segments) if k != segment and not (exclude_neighbours and abs(k - segment) == 1)]
-    if not others:  # tiny scales: neighbours are all there is
-        others = [k for k in range(n_segments) if k != segment]
-    others = np.asarray(others, dtype=np.int64)
+        others = k[(k != segment) & ~(exclude_neighbours & (np.abs(k - segment) == 1))]
+    if not len(others):  # tiny scales: neighbours are all there is
+        others = k[k != segment]
+    others = others.astype(np.int64)
     if n_negatives is None or n_negatives >= len(others):
         return others
     return np.sort(rng.choice(others, size=n_negatives, replace=False))

@@ -20,7 +20,7 @@ def main(path: str | Path) -> dict:
                 c.message_count = counts.get(c.topic, 0)
         span = rec.time_range()
         library, profile = rec.header()
-        model = "mcaplace.recognition.model" in rec.metadata()
+        model = "mcaplace.model" in rec.metadata()
         info = {
             "path": str(path), "size_bytes": rec.size, "library": library, "profile": profile,
             "indexed": rec.indexed, "damaged": rec.truncated,

@@ -29,7 +29,7 @@ from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recor
 from mcaplace.io import foxglove as fg
 from mcaplace.io.arrays import npz_bytes
 from mcaplace.io.digest import content_hash
-from mcaplace.io.images import encode_image
+from mcaplace.io.images import decode_image_bytes, encode_image
 from mcaplace.io.modelfile import read_model
 from mcaplace.io.schemas import CompressedImage, ImageAnnotations, LocationFix, Log, PoseInFrame
 from mcaplace.recognition.matching import MatchResult, match_traverse
@@ -132,17 +132,23 @@ def side_by_side(query: np.ndarray, reference: np.ndarray | None, q_label: str, 
     return image
 
 
-def reference_frames(path: Path, model: PlaceModel, wanted: set[int]) -> dict[int, np.ndarray]:
-    """The reference frames the match image shows (every recognised place), decoded once and kept at the
-    panel's height, so that memory depends on the places, not on the reference's image size."""
-    if content_hash(path) != model.reference["content_hash"]:
-        raise McaplaceError(path, "is not the recording this model was trained on (content hash differs)")
-    frames = {}
-    with open_recording(path) as rec:
-        for frame in rec.iter_frames(model.reference.get("image_topic")):
-            if frame.index in wanted:
-                frames[frame.index] = _panel_image(frame.image)
-    return frames
+class ReferenceFrames:
+    """The reference frames the match image shows (every recognised place), read once and kept compressed
+    (as stored where that is small, else as a JPEG at the panel's height): memory is kilobytes a place."""
+
+    def __init__(self, path: Path, model: PlaceModel, wanted: set[int]):
+        if content_hash(path) != model.reference["content_hash"]:
+            raise McaplaceError(path, "is not the recording this model was trained on (content hash differs)")
+        self._bytes: dict[int, bytes] = {}
+        with open_recording(path) as rec:
+            for frame in rec.iter_frames(model.reference.get("image_topic")):
+                if frame.index in wanted:
+                    small = frame.data is not None and len(frame.data) <= 32 << 10
+                    self._bytes[frame.index] = frame.data if small else encode_image(_panel_image(frame.image), "jpeg", 90)
+
+    def get(self, index: int) -> np.ndarray | None:
+        data = self._bytes.get(index)
+        return None if data is None else _panel_image(decode_image_bytes(data))
 
 
 def score_arrays(model: PlaceModel, traverse, result: MatchResult) -> dict[str, np.ndarray]:
@@ -210,7 +216,7 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
         raise McaplaceError(query, f"frames could not all be read ({exc})") from None
     refs = None
     if opts.reference is not None:
-        refs = reference_frames(Path(opts.reference), model, set(result.place_frame[result.place_frame >= 0].tolist()))
+        refs = ReferenceFrames(Path(opts.reference), model, set(result.place_frame[result.place_frame >= 0].tolist()))
     else:
         logger.info("no --reference given: %s is not written", IMAGE_TOPIC)
     answered = int(result.coherent.sum())

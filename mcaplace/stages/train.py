@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from mcaplace.confs import RECOGNISERS
+from mcaplace.determinism import blas_one_thread
 from mcaplace.errors import McaplaceError
 from mcaplace.features import FeatureModel, get_conf
 from mcaplace.io import atomic_output, check_output, public
@@ -60,16 +61,23 @@ def resolve_scales(opts: TrainOptions, params: dict, traverse: Traverse) -> list
     if opts.scales is not None:
         return sorted(opts.scales)
     if "sizes" in params:
-        return counts_for_sizes(params["sizes"], n, params["segment_by"], traverse.times, traverse.distances)
+        # The configuration's sizes are frames per segment on average, whatever --segment-by; a user's
+        # --segment-sizes are in --segment-by's unit.
+        return counts_for_sizes(params["sizes"], n, params["segment_by"], traverse.times, traverse.distances,
+                                in_frames=opts.segment_sizes is None)
     return sorted(params["counts"])
 
 
-def reference_bounds(traverse: Traverse, scales: list[int], segment_by: str) -> list[np.ndarray]:
+def reference_bounds(traverse: Traverse, scales: list[int], segment_by: str, drop_empty: bool = False) -> list[np.ndarray]:
+    """Each scale's segment bounds; with `drop_empty` (segments of a size) a segment the traverse jumped over
+    is left out, and equal scales are kept once."""
     try:
-        return [segment_bounds(S, len(traverse.times), segment_by, traverse.times, traverse.distances)
-                for S in scales]
+        bounds = [segment_bounds(S, len(traverse.times), segment_by, traverse.times, traverse.distances, drop_empty)
+                  for S in scales]
     except SegmentationError as exc:
         raise McaplaceError(traverse.path, str(exc)) from None
+    unique = {len(b): b for b in bounds}
+    return [unique[k] for k in sorted(unique)]
 
 
 def _check_scales(path: Path, scales: list[int], bounds: list[np.ndarray], params: dict) -> None:
@@ -94,8 +102,13 @@ _WORKER_X: np.ndarray | None = None
 
 
 def _init_worker(X: np.ndarray) -> None:
-    global _WORKER_X
+    global _WORKER_X, _WORKER_BLAS
     _WORKER_X = X
+    _WORKER_BLAS = blas_one_thread()  # for the worker's life: one limit, not one per SVM
+    _WORKER_BLAS.__enter__()
+
+
+_WORKER_BLAS = None
 
 
 def fit_svm(X: np.ndarray, task):
@@ -128,8 +141,9 @@ def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts:
              for _, S, b, i, _ in tasks]
     jobs = cores() if opts.jobs == 0 else opts.jobs
     if jobs == 1:
-        _init_worker(X)
-        fits = map(_fit_one, tasks)
+        global _WORKER_X
+        _WORKER_X = X
+        fits = _in_process(tasks)
     else:
         # Many small fits (exemplar SVMs): hand them out in chunks, so that the pool's traffic stays small.
         fits = process_map(_fit_one, tasks, jobs, initializer=_init_worker, initargs=(X,),
@@ -139,6 +153,11 @@ def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts:
             results[si, i] = svm
             bar.update(size)
     return _stack(scales, bounds, results)
+
+
+def _in_process(tasks):
+    with blas_one_thread():
+        yield from map(_fit_one, tasks)
 
 
 def _stack(scales, bounds, results) -> list[SVMArray]:
@@ -161,7 +180,8 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
         scales = resolve_scales(opts, params, traverse)
     except SegmentationError as exc:
         raise McaplaceError(reference, str(exc)) from None
-    bounds = reference_bounds(traverse, scales, params["segment_by"])
+    bounds = reference_bounds(traverse, scales, params["segment_by"], drop_empty="sizes" in params)
+    scales = [len(b) - 1 for b in bounds]
     _check_scales(reference, scales, bounds, params)
     features = FeatureModel(conf, seed=opts.seed).fit(traverse.descriptors)
     X = features.transform(traverse.descriptors)

@@ -229,10 +229,10 @@ def bench_svm(tmp: Path, quick: bool) -> None:
     model_path = tmp / "model.mcap"
     jobs = os.cpu_count() or 1
     t = time.perf_counter()
-    train.main(rec, model_path, train.TrainOptions(scales=scales, jobs=jobs, overwrite=True,
+    train.main(rec, model_path, train.TrainOptions(config="paper", scales=scales, jobs=jobs, overwrite=True,
                                                    grid="coarse" if quick else "paper"))
     wall = time.perf_counter() - t
-    report(f"train {len(X)} frames, PCA, scales {scales}, --jobs {jobs}", f"{wall:.0f} s wall")
+    report(f"train {len(X)} frames, paper, PCA, scales {scales}, --jobs {jobs}", f"{wall:.0f} s wall")
     model = read_model(model_path)
     model.arrays[-1].decision(model.features.transform(tr.descriptors[:50]))  # warm
 
@@ -318,10 +318,215 @@ def bench_long(tmp: Path, quick: bool) -> None:
         report(f"long recording: match {n} query frames, peak memory", f"{mem:.0f} MB")
 
 
+# -- accuracy and the whole run (issues #13 and #14) -----------------------------------------------------------
+PEERS = {10: (0.54, 0.29, 0.52), 20: (0.75, 0.52, 0.74)}  # pySeqSLAM's own code, frame level +-2 (method.md)
+
+
+def _nordland_recordings(tmp: Path) -> dict[str, Path]:
+    """summer, winter and a sideways-shifted winter (12 % of the width cropped from the left, resized back:
+    the viewpoint change the recognition issue asks for) as recordings with GPS."""
+    from mcaplace.stages import convert
+
+    gps = NORDLAND / "gps" / "route_approx.csv"
+    recs = {}
+    for name in ("summer", "winter"):
+        recs[name] = tmp / f"{name}.mcap"
+        if not recs[name].exists():
+            convert.main(NORDLAND / name, recs[name], convert.ConvertOptions(fps=1, gps=gps, name=name))
+    shifted = tmp / "shifted"
+    if not shifted.is_dir():
+        shifted.mkdir()
+        for p in sorted((NORDLAND / "winter").glob("*.png")):
+            im = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+            cut = int(round(0.12 * im.shape[1]))
+            cv2.imwrite(str(shifted / p.name), cv2.resize(im[:, cut:], (im.shape[1], im.shape[0]),
+                                                          interpolation=cv2.INTER_AREA))
+    recs["shifted"] = tmp / "shifted.mcap"
+    if not recs["shifted"].exists():
+        convert.main(shifted, recs["shifted"], convert.ConvertOptions(fps=1, gps=gps, name="shifted"))
+    return recs
+
+
+def _frame_figures(model_path: Path, query: Path, tmp: Path, length: int | None = None) -> dict:
+    from mcaplace.options import EvaluateOptions, MatchOptions
+    from mcaplace.stages import evaluate, match
+
+    out = tmp / f"{model_path.stem}-{query.stem}.mcap"
+    match.main(model_path, query, out, MatchOptions(overwrite=True))
+    report = evaluate.main(out, tmp / f"{out.stem}-report", EvaluateOptions(tolerance=2, seq_length=length,
+                                                                             overwrite=True))
+    return report["methods"]
+
+
+def _fmt(m: dict) -> str:
+    return f"R@1 {m['recall_at_1']:.3f}, AUC {m['auc']:.3f}, R@100P {m['recall_at_100p']:.3f}"
+
+
+def bench_accuracy(tmp: Path, quick: bool) -> None:
+    """Frame level, +-2 frames, full Nordland summer -> winter (and the shifted winter): the default
+    recogniser against the SeqSLAM-style baseline on the same features and sequence length, the peers,
+    its single scales, the paper's method; targets from the recognition issue."""
+    if not NORDLAND.is_dir():
+        report("accuracy", "skipped: ../shared Nordland data not present")
+        return
+    from mcaplace.options import TrainOptions
+    from mcaplace.stages import train
+
+    recs = _nordland_recordings(tmp)
+    model = tmp / "default.mcap"
+    train.main(recs["summer"], model, TrainOptions(jobs=0, overwrite=True))
+    L = 20
+    figures = {q: _frame_figures(model, recs[q], tmp) for q in ("winter", "shifted")}
+    m, b = figures["winter"]["mcaplace"], figures["winter"]["seqslam"]
+    report(f"default recogniser, winter (sequence {L})", _fmt(m),
+           check(m["recall_at_1"] >= 0.92 and m["auc"] >= 0.92 and m["recall_at_100p"] >= 0.80)
+           + " (R@1, AUC >= 0.92, R@100P >= 0.80)")
+    report(f"  SeqSLAM-style baseline, same features, sequence {L}", _fmt(b),
+           check(m["recall_at_1"] >= b["recall_at_1"] and m["auc"] >= b["auc"]) + " (default at least as good)")
+    p = PEERS[20]
+    report("  pySeqSLAM (its own code), sequence 20", f"R@1 {p[0]:.2f}, AUC {p[2]:.2f}, R@100P {p[1]:.2f}",
+           f"default ahead by {m['recall_at_1'] - p[0]:+.3f} R@1")
+    ms, bs = figures["shifted"]["mcaplace"], figures["shifted"]["seqslam"]
+    report("default recogniser, shifted winter (viewpoint)", _fmt(ms))
+    report("  SeqSLAM-style baseline, shifted winter", _fmt(bs),
+           check(ms["recall_at_1"] > bs["recall_at_1"] and ms["auc"] > bs["auc"]) + " (default ahead)")
+    # Multi-scale against its own single scales: the recogniser with segments of 1, 2 and 4 frames together,
+    # and each alone (the default is the measured best of these: 1 frame alone).
+    runs = {}
+    for sizes in ((1.0, 2.0, 4.0), (1.0,), (2.0,), (4.0,)):
+        path = tmp / f"sizes{'-'.join(str(int(z)) for z in sizes)}.mcap"
+        train.main(recs["summer"], path, TrainOptions(segment_sizes=sizes, jobs=0, overwrite=True))
+        runs[sizes] = {q: _frame_figures(path, recs[q], tmp)["mcaplace"] for q in ("winter", "shifted")}
+        report(f"  segments of {','.join(str(int(z)) for z in sizes)} frame(s): winter / shifted",
+               f"R@1 {runs[sizes]['winter']['recall_at_1']:.3f} / {runs[sizes]['shifted']['recall_at_1']:.3f}, "
+               f"AUC {runs[sizes]['winter']['auc']:.3f} / {runs[sizes]['shifted']['auc']:.3f}")
+    multi, single = runs[(1.0, 2.0, 4.0)]["winter"], max((runs[s]["winter"] for s in runs if len(s) == 1),
+                                                          key=lambda x: x["recall_at_1"])
+    report("multi-scale (1, 2, 4 frames) against its best single scale, winter",
+           f"R@1 {multi['recall_at_1']:.3f} vs {single['recall_at_1']:.3f}, AUC {multi['auc']:.3f} vs {single['auc']:.3f}",
+           check(multi["recall_at_1"] >= single["recall_at_1"] and multi["auc"] >= single["auc"]))
+    if quick:
+        return
+    paper = tmp / "paper.mcap"
+    train.main(recs["summer"], paper, TrainOptions(config="paper", jobs=0, overwrite=True))
+    pm = _frame_figures(paper, recs["winter"], tmp, length=L)
+    report("paper's method (15,40,85), frame level, winter", _fmt(pm["multi"]))
+    for S in (15, 40, 85):
+        report(f"  its single scale {S}", _fmt(pm[f"single:{S}"]))
+    _in_segment(paper, recs["winter"])
+
+
+def _in_segment(model_path: Path, query: Path) -> None:
+    """Which frame of an answer segment is the place: the same relative offset, or the nearest in features."""
+    from mcaplace.evaluate import frames
+    from mcaplace.io.modelfile import read_model
+    from mcaplace.recognition.matching import match_traverse, nearest_in_segments
+    from mcaplace.stages.features import load_traverse
+
+    model = read_model(model_path)
+    q = load_traverse(query, model.conf)
+    result = match_traverse(model, q.descriptors, q.times, q.distances)
+    truth = frames.truth_by_index(len(q.times), len(model.reference_times), 2)
+    fine = model.arrays[-1].bounds
+    near = nearest_in_segments(result.answer, fine, result.features, model.reference_features)
+    for name, place in (("same relative offset", result.place_frame), ("nearest in feature space", near)):
+        f, _ = frames.figures(place[:, None], result.confidence, truth)
+        report(f"  paper, the frame inside the answer segment: {name}", _fmt(f))
+
+
+def _timed_run(args: list[str], tmp: Path) -> tuple[float, float, str]:
+    """Wall seconds, peak memory (MB) and stderr of one mcaplace command in a process of its own."""
+    code = ("import resource, subprocess, sys, time; t = time.perf_counter();"
+            " p = subprocess.run(sys.argv[1:], capture_output=True, text=True); w = time.perf_counter() - t;"
+            " sys.stderr.write(p.stderr); print(w, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss,"
+            " p.returncode)")
+    out = subprocess.run([PY, "-c", code, PY, "-m", "mcaplace", *args], capture_output=True, text=True, check=True)
+    wall, rss, rc = out.stdout.split()
+    if rc != "0":
+        raise RuntimeError(out.stderr[-2000:])
+    return float(wall), int(rss) / 1024, out.stderr
+
+
+def _folder_of(n: int, tmp: Path) -> Path:
+    """A reference of n frames: Nordland's summer and winter traverses end to end, as often as needed
+    (hard links; frame times run on at 1 frame/s)."""
+    folder = tmp / f"ref{n}"
+    if not folder.is_dir():
+        folder.mkdir()
+        frames = sorted((NORDLAND / "summer").glob("*.png")) + sorted((NORDLAND / "winter").glob("*.png"))
+        for i in range(n):
+            os.link(frames[i % len(frames)], folder / f"{i:06d}.png")
+    return folder
+
+
+def bench_pipeline(tmp: Path, quick: bool) -> None:
+    """The whole run on full Nordland (convert to report, baselines included), with the default and with
+    the paper; where the time goes; and how training and matching cost grow with the reference."""
+    if not NORDLAND.is_dir():
+        report("pipeline", "skipped: ../shared Nordland data not present")
+        return
+    gps = NORDLAND / "gps" / "route_approx.csv"
+    common = [str(NORDLAND / "summer"), str(NORDLAND / "winter"), "--fps", "1", "--gps", str(gps), "--tolerance", "2"]
+    for config, target in (("default", 60), ("paper", 120)):
+        wall, mb, err = _timed_run(["run", *common, "-o", str(tmp / f"run-{config}"), "--config", config,
+                                    "--overwrite"], tmp)
+        report(f"mcaplace run, full Nordland, --config {config}", f"{wall:.1f} s wall, {mb:.0f} MB peak",
+               check(wall <= target and (config != "default" or mb <= 1024)) + f" (<= {target} s"
+               + (", <= 1 GB)" if config == "default" else ")"))
+    # Where the time goes: each stage alone, on the run's own files.
+    run = tmp / "run-default"
+    stages = [("convert (both traverses)", None),
+              ("train", ["train", str(run / "reference.mcap"), "-o", str(tmp / "m.mcap"), "--overwrite"]),
+              ("match (with the match image)", ["match", str(tmp / "m.mcap"), str(run / "query.mcap"), "-o",
+                                                str(tmp / "x.mcap"), "--reference", str(run / "reference.mcap"),
+                                                "--overwrite"]),
+              ("evaluate (with the baselines)", ["evaluate", str(tmp / "x.mcap"), "-o", str(tmp / "r"),
+                                                 "--tolerance", "2", "--overwrite"])]
+    for name, args in stages:
+        if args is None:
+            wall = sum(_timed_run(["convert", str(NORDLAND / s), "-o", str(tmp / f"c{s}.mcap"), "--fps", "1",
+                                   "--gps", str(gps), "--overwrite"], tmp)[0] for s in ("summer", "winter"))
+            mb = float("nan")
+        else:
+            wall, mb, _ = _timed_run(args, tmp)
+        report(f"  stage: {name}", f"{wall:.1f} s, {mb:.0f} MB peak")
+    # How cost grows: train on n reference frames; match the winter traverse (3,576 frames) against them.
+    sizes = (1000, 3576) if quick else (1000, 3576, 10000, 30000)
+    rows = []
+    for n in sizes:
+        ref = tmp / f"ref{n}.mcap"
+        if not ref.exists():
+            _timed_run(["convert", str(_folder_of(n, tmp)), "-o", str(ref), "--fps", "1"], tmp)
+        model = tmp / f"model{n}.mcap"
+        t_train, m_train, _ = _timed_run(["train", str(ref), "-o", str(model), "--overwrite"], tmp)
+        t_match, m_match, _ = _timed_run(["match", str(model), str(run / "query.mcap"), "-o",
+                                          str(tmp / f"x{n}.mcap"), "--overwrite"], tmp)
+        rows.append((n, t_train, m_train, t_match, m_match))
+        report(f"  {n} reference frames: train / match 3,576 query frames",
+               f"{t_train:.1f} s, {m_train:.0f} MB / {t_match:.1f} s, {m_match:.0f} MB")
+    n = np.log([r[0] for r in rows])
+    for col, name in ((1, "train time"), (2, "train memory"), (3, "match time"), (4, "match memory")):
+        slope = np.polyfit(n, np.log([r[col] for r in rows]), 1)[0]
+        verdict = {1: check(slope <= 1.15) + " (<= linear)", 2: check(slope <= 1.15) + " (<= linear)",
+                   3: "at most linear: an exhaustive search of the reference", 4: "bounded: blocks of query frames"}
+        report(f"  growth exponent of {name} with the reference", f"{slope:.2f}", verdict[col])
+    # Matching cost per query frame as the query grows, against one reference.
+    per = []
+    for m in (1000, 3576):
+        q = tmp / f"q{m}.mcap"
+        _timed_run(["convert", str(run / "query.mcap"), "-o", str(q), "--max-frames", str(m), "--overwrite"], tmp)
+        wall, _, _ = _timed_run(["match", str(tmp / "model3576.mcap"), str(q), "-o", str(tmp / f"y{m}.mcap"),
+                                 "--overwrite"], tmp)
+        per.append(wall / m * 1000)
+    report("  match cost per query frame, 1,000 vs 3,576 query frames", f"{per[0]:.2f} vs {per[1]:.2f} ms",
+           check(per[1] <= 1.2 * per[0]) + " (flat)")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="smaller sizes; bundled sample only")
-    ap.add_argument("--only", choices=("convert", "features", "svm", "agreement", "batch", "long"), help="run one group")
+    ap.add_argument("--only", choices=("convert", "features", "svm", "agreement", "batch", "long", "accuracy",
+                                       "pipeline"), help="run one group")
     args = ap.parse_args()
     from mcaplace.progress import set_quiet
     set_quiet(True)
@@ -340,6 +545,10 @@ def main() -> int:
             bench_batch(tmp, args.quick)
         if args.only in (None, "long"):
             bench_long(tmp, args.quick)
+        if args.only in (None, "accuracy"):
+            bench_accuracy(tmp, args.quick)
+        if args.only in (None, "pipeline"):
+            bench_pipeline(tmp, args.quick)
     return 0
 
 

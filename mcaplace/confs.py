@@ -21,14 +21,15 @@ FEATURES: dict[str, dict] = {
 # built on the same parts: segment SVM arrays at several scales and evidence across scales.
 RECOGNISERS: dict[str, dict] = {
     # Measured best on Nordland summer -> winter and a sideways-shifted winter (docs/results.md, README):
-    # exemplar-sized segments (1, 2 and 4 frames) with one fixed C and gamma on standardised features (no grid
-    # search: cross-validation on 1:N classes picks constant classifiers), negatives from 29 places at least
-    # 10 frames away; each SVM's decisions standardised across the query (an SVM that fires for every
-    # winter frame says nothing), summed over scales weighted by 1/size, added at a quarter weight to the
+    # an exemplar SVM per reference frame (segments of one frame; coarser scales added to it, as
+    # --segment-sizes 1,2,4, measured slightly worse) with one fixed C and gamma on standardised features (no
+    # grid search: cross-validation on 1:N classes picks constant classifiers), negatives from 29 places at
+    # least 10 frames away; each SVM's decisions standardised across the query (an SVM that fires for every
+    # winter frame says nothing), summed over the scales weighted by 1/size, added at a quarter weight to the
     # contrast-enhanced feature distances, and a straight-line sequence search of 20 frames over the result.
     # Every query frame gets a place; its confidence is the margin to the best place 10 frames away or more.
     "default": {
-        "scales": {"sizes": [1, 2, 4]},
+        "scales": {"sizes": [1]},
         "svm": {"grid": "fixed", "C": 1.0, "gamma": 2.0 ** -5, "negatives": 29, "exclusion": 10,
                 "firing": "logistic"},
         "query_cut": "size",

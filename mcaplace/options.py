@@ -229,7 +229,7 @@ class TrainOptions(Options):
     scales: tuple[int, ...] | None = opt(None, "segments per traverse at each scale (paper: 15,40,85)" + FROM_CONFIG,
                                          SCALES, minimum=1, check=_no_duplicates)
     segment_sizes: tuple[float, ...] | None = opt(
-        None, "frames (or seconds, or metres, with --segment-by) per segment at each scale (default: 1,2,4); "
+        None, "frames (or seconds, or metres, with --segment-by) per segment at each scale (default 1: an exemplar SVM per frame); "
               "a longer route gets more segments, not longer ones" + FROM_CONFIG, SIZES, above=0, check=_no_duplicates)
     finest: float | None = opt(None, "scale ladder instead of --scales: finest segment size in frames", FLOAT,
                                minimum=1)
@@ -249,10 +249,10 @@ class TrainOptions(Options):
     sequence_length: int | None = opt(None, "default recogniser: frames in the sequence search (default 20; longer "
                                             "is surer, but places need that many frames)", INT, minimum=1, maximum=1000)
     seed: int = opt(0, "seed of the negative segments' draw and of the PCA", INT, minimum=0)
-    jobs: int = opt(1, "processes for SVM training (0 = all cores); results do not depend on it", INT, minimum=0,
+    jobs: int = opt(0, "processes for SVM training (0 = all cores); results do not depend on it", INT, minimum=0,
                     manifest=False)
-    threads: int = opt(1, "threads per SVM's grid search (its gammas); results do not depend on it", INT,
-                       minimum=1, maximum=256, manifest=False)
+    threads: int = opt(0, "threads per SVM's grid search (its gammas; 0 = the cores left to each process); results "
+                          "do not depend on it", INT, minimum=0, maximum=256, manifest=False)
     topic: str | None = _topic()
     cache: bool = _cache()
     cache_dir: Path | None = _cache_dir()

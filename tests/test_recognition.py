@@ -329,7 +329,7 @@ def test_the_configuration_is_recorded_and_followed(sample_default, trained):
     assert model.params["config"] == "default" and model.params["decide"] == "sequence"
     assert model.params["sequence"] == RECOGNISERS["default"]["sequence"]
     assert model.params["grid"] == "fixed" and set(np.concatenate([a.gamma for a in model.arrays])) == {2.0 ** -5}
-    assert [a.n_segments for a in model.arrays] == [75, 150, 300]  # 4, 2 and 1 frames per segment
+    assert [a.n_segments for a in model.arrays] == [300]  # one exemplar SVM per frame
     with open_recording(sample_default[0]) as rec:
         assert json.loads(rec.metadata()["mcaplace.model"]["params"])["config"] == "default"
     assert read_model(trained[0]).params["config"] == "paper"

@@ -1,6 +1,8 @@
 """The paper's kind of experiment on the whole Nordland data: summer reference, winter query (3576 frames
 each), several scale combinations (coarse plus fine, as the paper's Figures 8 and 9), with PCA and with GIST,
-single scale against multi-scale, plus the baselines. Writes docs/results.md and docs/results/*.png.
+single scale against multi-scale, plus the baselines, at the paper's segment level and at frame level; and
+the default recogniser at frame level on the winter and on a sideways-shifted winter traverse. Writes
+docs/results.md and docs/results/*.png.
 
     python tools/reproduce_paper.py [--data ../shared/data/nordland_seqslam_trimmed] [--grid paper] [--jobs 0]
 
@@ -59,7 +61,11 @@ def main() -> int:
         if not recs[season].exists():
             convert.main(args.data / season, recs[season], convert.ConvertOptions(fps=1, gps=gps, name=season))
     scales = sorted({s for c in COMBINATIONS for s in c})
-    eopts = EvaluateOptions(ground_truth="index", tolerance=args.tolerance)
+    # The paper's evaluation (segments; the baseline's sequences of 10 frames as in earlier versions), and
+    # the field's (frames, sequences of 20).
+    eopts = EvaluateOptions(ground_truth="index", tolerance=args.tolerance, level="segment", seq_length=10)
+    fopts = EvaluateOptions(ground_truth="index", tolerance=args.tolerance, level="frame", seq_length=20)
+    frame_rows = []
     rows, timings, pictures, degenerate = [], {}, {}, []
     for feat in args.features:
         model_path = work / f"model-{feat}-{args.grid}-{args.firing}.mcap"
@@ -67,7 +73,8 @@ def main() -> int:
         if not model_path.exists():
             t = time.perf_counter()
             train.main(recs["summer"], model_path, train.TrainOptions(
-                features=feat, scales=tuple(scales), grid=args.grid, firing=args.firing, jobs=args.jobs))
+                config="paper", features=feat, scales=tuple(scales), grid=args.grid, firing=args.firing,
+                jobs=args.jobs))
             seconds_file.write_text(f"{time.perf_counter() - t:.1f}")
         # A reused model reports the time it took when it was trained.
         trained = float(seconds_file.read_text()) if seconds_file.exists() else float("nan")
@@ -84,12 +91,51 @@ def main() -> int:
             ev = evaluate_arrays(z, eopts, recs["winter"], {"features": feat})
             timings[f"match + evaluate {feat} {combo}"] = time.perf_counter() - t
             rows.append((feat, combo, ev.report))
+            frame_rows.append((f"paper {feat}", combo, "winter",
+                               evaluate_arrays(z, fopts, recs["winter"], {"features": feat}).report))
             name = f"pr_{feat}_{'_'.join(map(str, combo))}"
             pictures[name] = plots.pr_curves(ev.curves, f"Nordland summer -> winter, {feat}, scales {combo}")
+    frame_rows += default_rows(args, work, recs, fopts, timings)
     total = time.perf_counter() - started
     args.degenerate = degenerate
+    args.frame_rows = frame_rows
     write_results(args, rows, timings, pictures, total)
     return 0
+
+
+def default_rows(args, work: Path, recs: dict, fopts, timings: dict) -> list:
+    """The default recogniser, frame level: winter, and winter shifted sideways (12 % of the width cropped
+    from the left and resized back: a viewpoint change)."""
+    import cv2
+
+    shifted = work / "shifted"
+    if not shifted.is_dir():
+        shifted.mkdir()
+        for p in sorted((args.data / "winter").glob("*.png")):
+            im = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+            cut = int(round(0.12 * im.shape[1]))
+            cv2.imwrite(str(shifted / p.name), cv2.resize(im[:, cut:], (im.shape[1], im.shape[0]),
+                                                          interpolation=cv2.INTER_AREA))
+    recs = {**recs, "shifted": work / "shifted.mcap"}
+    if not recs["shifted"].exists():
+        convert.main(shifted, recs["shifted"], convert.ConvertOptions(fps=1, gps=args.data / "gps" / "route_approx.csv",
+                                                                      name="shifted"))
+    out = []
+    for feat in args.features:
+        model_path = work / f"model-{feat}-default.mcap"
+        t = time.perf_counter()
+        train.main(recs["summer"], model_path, train.TrainOptions(features=feat, jobs=args.jobs, overwrite=True))
+        timings[f"train {feat}, default recogniser"] = time.perf_counter() - t
+        model = read_model(model_path)
+        for query in ("winter", "shifted"):
+            q = load_traverse(recs[query], model.conf)
+            t = time.perf_counter()
+            result = match_traverse(model, q.descriptors, q.times, q.distances)
+            z = score_arrays(model, q, result)
+            out.append((f"default {feat}", tuple(model.scales), query,
+                        evaluate_arrays(z, fopts, recs[query], {"features": feat}).report))
+            timings[f"match + evaluate {feat} {query}, default recogniser"] = time.perf_counter() - t
+    return out
 
 
 def _f(x) -> str:
@@ -140,7 +186,25 @@ def write_results(args, rows, timings, pictures, total) -> None:
                      f"{_f(m['nn/threshold']['auc'])} | {_f(m['seqslam/threshold']['auc'])} | "
                      f"{_f(m['multi']['recall_at_1'])} | {_f(m[fs]['recall_at_1'])} | {_f(m['nn']['recall_at_1'])} | "
                      f"{_f(m['seqslam']['recall_at_1'])} | {_f(m['multi']['no_match_fraction'])} |")
-    lines += ["", "AUC is average precision (Σ (R_k − R_{k−1}) P_k from recall 0).", "", "## Run time", ""]
+    lines += ["", "AUC is average precision (Σ (R_k − R_{k−1}) P_k from recall 0).", ""]
+    lines += ["## Frame level (the field's convention): the default recogniser and the paper's", "",
+              f"Every query frame is judged: its answer is right within ±{args.tolerance} frames of the true place; "
+              "the threshold sweep runs over each frame's confidence; AUC is average precision. `mcaplace` is the "
+              "recogniser of the configuration (the default: exemplar-sized SVM arrays, evidence standardised "
+              "across the query and fused over scales with the contrast-enhanced distances, a sequence search "
+              "of 20 frames); `multi` is the paper's verification, a frame's place being the frame of the answer "
+              "segment at the same relative offset; `seqslam` is the baseline on the same features with the same "
+              "sequence search (20 frames); pySeqSLAM's own code with 20-frame sequences gets R@1 0.75, R@100P "
+              "0.52, AUC 0.74 on this pair (method.md).", "",
+              "| recogniser | scales | query | answer | R@1 | R@100P | AUC | seqslam R@1 | seqslam R@100P | seqslam AUC | nn R@1 |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, combo, query, rep in args.frame_rows:
+        m = rep["methods"]
+        main = "mcaplace" if "mcaplace" in m else "multi"
+        lines.append(f"| {name} | {','.join(map(str, combo))} | {query} | {main} | {_f(m[main]['recall_at_1'])} | "
+                     f"{_f(m[main]['recall_at_100p'])} | {_f(m[main]['auc'])} | {_f(m['seqslam']['recall_at_1'])} | "
+                     f"{_f(m['seqslam']['recall_at_100p'])} | {_f(m['seqslam']['auc'])} | {_f(m['nn']['recall_at_1'])} |")
+    lines += ["", "## Run time", ""]
     lines += [f"- {k}: {v:.0f} s" for k, v in timings.items()]
     lines += ["", "## PR curves", ""]
     lines += [f"![{name}](results/{name}.png)" for name in pictures]

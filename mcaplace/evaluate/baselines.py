@@ -31,7 +31,8 @@ def nearest_neighbour(ref_features: np.ndarray, query_features: np.ndarray, k: i
     """Each query frame's nearest reference frames (Euclidean on the scaled features): (places (n, k),
     confidence (n,))."""
     distances = _distances(ref_features, query_features)
-    places, _, confidence = search(lambda lo, hi: -distances(lo, hi), len(query_features), 1, (1.0,), k, window)
+    places, _, confidence = search(lambda lo, hi: -distances(lo, hi), len(query_features), 1, (1.0,), k, window,
+                                   n_reference=len(ref_features))
     return places, confidence
 
 
@@ -41,7 +42,7 @@ def seqslam(ref_features: np.ndarray, query_features: np.ndarray, length: int = 
     the feature distances, then the straight-line sequence search: (places (n, k), confidence (n,))."""
     distances = _distances(ref_features, query_features)
     places, _, confidence = search(lambda lo, hi: local_contrast(-distances(lo, hi), window),
-                                   len(query_features), length, velocities, k, window)
+                                   len(query_features), length, velocities, k, window, n_reference=len(ref_features))
     return places, confidence
 
 

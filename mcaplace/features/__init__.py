@@ -31,6 +31,9 @@ def describe(images, conf: dict) -> np.ndarray:
     return np.ascontiguousarray(out, dtype=np.float32)
 
 
+MAX_FIT = 10_000  # frames the PCA is fitted on, at most
+
+
 class FeatureModel:
     """PCA + scaling fitted on reference descriptors (method.md step 2)."""
 
@@ -41,7 +44,12 @@ class FeatureModel:
 
     @one_blas_thread
     def fit(self, descriptors: np.ndarray) -> "FeatureModel":
-        self.pca = PCA(self.conf["pca"]["n_components"], seed=self.seed).fit(descriptors)
+        # A long reference's PCA is fitted on MAX_FIT frames spread evenly along it: the subspace is the
+        # same to the eye, and memory stays bounded (the SVD needs the descriptors in float64).
+        fit_on = descriptors
+        if len(descriptors) > MAX_FIT:
+            fit_on = descriptors[np.linspace(0, len(descriptors) - 1, MAX_FIT).round().astype(np.int64)]
+        self.pca = PCA(self.conf["pca"]["n_components"], seed=self.seed).fit(fit_on)
         z = self.pca.transform(descriptors).astype(np.float64)
         if self.conf["scaling"] == "standard":
             center, width = z.mean(axis=0), z.std(axis=0)

@@ -65,8 +65,11 @@ class PCA:
         U, Vt = svd_flip(U, Vt)  # deterministic signs
         return U, S, Vt
 
-    def transform(self, X: np.ndarray) -> np.ndarray:
-        return ((np.asarray(X, dtype=np.float64) - self.mean_) @ self.components_.T).astype(np.float32)
+    def transform(self, X: np.ndarray, chunk: int = 10_000) -> np.ndarray:
+        """Projections, float32; long inputs in chunks (the float64 copy of 30,000 raw frames is 0.7 GB)."""
+        if len(X) <= chunk:
+            return ((np.asarray(X, dtype=np.float64) - self.mean_) @ self.components_.T).astype(np.float32)
+        return np.concatenate([self.transform(X[s:s + chunk], chunk) for s in range(0, len(X), chunk)])
 
     # -- plain arrays for the model file ---------------------------------------------------------------
     def to_arrays(self, prefix: str = "pca_") -> dict[str, np.ndarray]:

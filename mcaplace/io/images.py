@@ -25,6 +25,15 @@ _RAW_ENCODINGS = {
     "bgr8": (np.uint8, 3, None), "8UC3": (np.uint8, 3, None),
     "rgb8": (np.uint8, 3, cv2.COLOR_RGB2BGR),
     "bgra8": (np.uint8, 4, cv2.COLOR_BGRA2BGR), "rgba8": (np.uint8, 4, cv2.COLOR_RGBA2BGR),
+    # Bayer mosaics: OpenCV names a pattern by its second row (as cv_bridge maps them).
+    "bayer_rggb8": (np.uint8, 1, cv2.COLOR_BayerBG2BGR), "bayer_bggr8": (np.uint8, 1, cv2.COLOR_BayerRG2BGR),
+    "bayer_gbrg8": (np.uint8, 1, cv2.COLOR_BayerGR2BGR), "bayer_grbg8": (np.uint8, 1, cv2.COLOR_BayerGB2BGR),
+    "bayer_rggb16": (np.uint16, 1, cv2.COLOR_BayerBG2BGR), "bayer_bggr16": (np.uint16, 1, cv2.COLOR_BayerRG2BGR),
+    "bayer_gbrg16": (np.uint16, 1, cv2.COLOR_BayerGR2BGR), "bayer_grbg16": (np.uint16, 1, cv2.COLOR_BayerGB2BGR),
+    # YUV 4:2:2, two bytes a pixel: ROS's "yuv422" is UYVY; "yuyv"/"yuv422_yuy2" the other order.
+    "yuv422": (np.uint8, 2, cv2.COLOR_YUV2BGR_UYVY), "uyvy": (np.uint8, 2, cv2.COLOR_YUV2BGR_UYVY),
+    "yuyv": (np.uint8, 2, cv2.COLOR_YUV2BGR_YUYV), "yuv422_yuy2": (np.uint8, 2, cv2.COLOR_YUV2BGR_YUYV),
+    "32FC1": (np.float32, 1, None),
 }
 
 
@@ -60,7 +69,8 @@ def normalise_image(image: np.ndarray) -> np.ndarray:
 
 def decode_raw(width: int, height: int, encoding: str, step: int, data: bytes, big_endian: bool = False) -> np.ndarray:
     if encoding not in _RAW_ENCODINGS:
-        raise ImageDecodeError(f"unsupported raw image encoding {encoding!r}")
+        raise ImageDecodeError(f"unsupported raw image encoding {encoding!r} (supported: "
+                               f"{', '.join(sorted(_RAW_ENCODINGS))})")
     dtype, channels, conversion = _RAW_ENCODINGS[encoding]
     itemsize = np.dtype(dtype).itemsize
     row_bytes = width * channels * itemsize
@@ -72,7 +82,7 @@ def decode_raw(width: int, height: int, encoding: str, step: int, data: bytes, b
     image = np.ascontiguousarray(rows).view(np.dtype(dtype).newbyteorder(">" if big_endian else "<"))
     image = image.reshape(height, width, channels).astype(dtype)
     if conversion is not None:
-        image = cv2.cvtColor(image, conversion)
+        image = cv2.cvtColor(image[:, :, 0] if channels == 1 else image, conversion)
     return normalise_image(image)
 
 

@@ -28,7 +28,7 @@ from mcaplace.recognition.segmentation import segment_of_frames
 from mcaplace.recognition.sequence import local_contrast, search, standardise_columns
 from mcaplace.recognition.svm_array import SVMArray, squared_distances
 
-BLOCK = 512  # query frames per block
+BLOCK_CELLS = 1 << 21  # query frames x reference frames per block: a block's matrices stay in tens of MB
 PER_SCALE = 5  # candidates per scale kept for the match messages
 
 
@@ -62,11 +62,12 @@ class _Decisions:
 
 @one_blas_thread
 def recognise(arrays: list[SVMArray], reference: np.ndarray, Q: np.ndarray, params: dict,
-              block: int = BLOCK) -> Recognition:
+              block: int | None = None) -> Recognition:
     """Places for every query frame (Q: the query's scaled features, reference: the reference's)."""
     seq = params["sequence"]
     L, velocities = int(seq["length"]), tuple(seq["velocities"])
     n, n_ref = len(Q), len(reference)
+    block = block or int(np.clip(BLOCK_CELLS // max(n_ref, 1), 32, 512))
     decide = _Decisions(arrays, reference)
     X = np.asarray(reference, np.float64)
     Q = np.asarray(Q, np.float64)
@@ -102,6 +103,6 @@ def recognise(arrays: list[SVMArray], reference: np.ndarray, Q: np.ndarray, para
             scale_segments[s][lo:hi], scale_scores[s][lo:hi] = top, np.take_along_axis(z, top, axis=1)
         return distance + np.float32(seq["svm_weight"]) * standardise_columns(svm)
 
-    places, values, confidence = search(evidence, n, L, velocities, k, int(seq["margin_window"]), block)
+    places, values, confidence = search(evidence, n, L, velocities, k, int(seq["margin_window"]), block, n_ref)
     return Recognition(places[:, 0].copy(), confidence, values[:, 0].copy(), places, values, scale_segments,
                        scale_scores)

@@ -130,12 +130,13 @@ def best_places(scores: np.ndarray, k: int = 10, window: int = 10) -> tuple[np.n
 
 
 def search(evidence, n_query: int, length: int, velocities=VELOCITIES, k: int = 10, window: int = 10,
-           block: int = 512):
+           block: int | None = None, n_reference: int | None = None):
     """The sequence search over a whole query, block by block: `evidence(lo, hi)` gives the evidence
     columns of query frames lo..hi-1 (n_ref, hi - lo); each block is searched with the context its lines
     reach into, so memory is a block times the reference however long the query. Returns best_places'
     (places (n, k), scores (n, k), confidence (n,))."""
     h = halo(length, velocities)
+    block = block or (int(np.clip((1 << 21) // max(n_reference or 1, 1), 32, 512)) if n_reference else 512)
     places = np.full((n_query, k), -1, np.int64)
     values = np.full((n_query, k), -np.inf)
     confidence = np.zeros(n_query)

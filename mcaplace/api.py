@@ -1,0 +1,329 @@
+"""The Python API: one class in the manner of scikit-learn, the code path the `train` and `match` stages use.
+
+    from mcaplace import PlaceRecognizer
+
+    recognizer = PlaceRecognizer(config="default")            # the options of `mcaplace train`
+    recognizer.fit(summer_images, times=summer_times)         # images (arrays) or descriptors (N, D)
+    places = recognizer.match(winter_images)                  # a Places: one place per query frame
+    places.frame, places.confidence, places.time_ns           # reference frame, how sure, its time
+    recognizer.save("model.mcap")                             # the model file `mcaplace match` reads
+    recognizer = PlaceRecognizer.load("model.mcap")
+
+Images are decoded frames (grey or BGR uint8 arrays of any size), preprocessed and described as the
+features configuration says (`features="pca"` or `"gist"`); or a descriptor array (N, D) of your own
+(NetVLAD, CosPlace, DINOv2, ...), which then takes the place of the configuration's descriptor: PCA and
+scaling are fitted on it as on raw pixels or GIST.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mcaplace.confs import RECOGNISERS
+from mcaplace.determinism import blas_one_thread
+from mcaplace.errors import McaplaceError
+from mcaplace.features import FeatureModel, describe, get_conf
+from mcaplace.options import TrainOptions, cores
+from mcaplace.parallel import process_map
+from mcaplace.progress import work_bar
+from mcaplace.recognition import smo
+from mcaplace.recognition.matching import MatchResult, match_traverse
+from mcaplace.recognition.model import PlaceModel
+from mcaplace.recognition.segmentation import SegmentationError, counts_for_sizes, ladder, segment_bounds
+from mcaplace.recognition.svm_array import GRIDS, SVMArray, train_segment_svm, training_set
+
+logger = logging.getLogger("mcaplace")
+
+
+@dataclass
+class Places:
+    """One recognised place per query frame (-1 where the paper's verification found no coherent match)."""
+
+    frame: np.ndarray              # (n,) int64 reference frame
+    confidence: np.ndarray         # (n,) how sure (higher is surer)
+    time_ns: np.ndarray            # (n,) int64 the reference frame's time (0 where none)
+    position: np.ndarray | None    # (n, 2) lat/lon or (n, 3) x/y/z where the reference has positions (NaN: none)
+    candidates: np.ndarray         # (n, k) int64 the best distinct places, best first (-1 padded)
+    result: MatchResult = field(repr=False)  # everything else: segments, per-scale candidates, the paper's P
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+
+def settings(opts: TrainOptions) -> dict:
+    """The training settings: the configuration's, overridden by every option that is set."""
+    conf = copy.deepcopy(RECOGNISERS[opts.config])
+    svm = conf["svm"]
+    grid = opts.grid or svm["grid"]
+    out = {"config": opts.config, "segment_by": opts.segment_by, "seed": opts.seed, "folds": opts.folds,
+           "grid": grid, "firing": opts.firing or svm["firing"], "include_neighbours": opts.include_neighbours,
+           "negatives": svm["negatives"] if opts.negatives is None else opts.negatives,
+           "exclusion": 0 if opts.include_neighbours else svm["exclusion"], "query_cut": conf["query_cut"],
+           "decide": conf["decide"], "in_segment": conf["in_segment"]}
+    if grid == "fixed":
+        out["C"], out["gamma"] = svm.get("C", 1.0), svm.get("gamma", 2.0 ** -5)
+    if "sequence" in conf:
+        out["sequence"] = {**conf["sequence"], **({"length": opts.sequence_length} if opts.sequence_length else {})}
+    if opts.scales is None and opts.finest is None and opts.segment_sizes is None:
+        out.update(conf["scales"])  # counts or sizes
+    elif opts.segment_sizes is not None:
+        out["sizes"] = list(opts.segment_sizes)
+    return out
+
+
+def resolve_scales(opts: TrainOptions, params: dict, times, distances) -> list[int]:
+    """Segments per traverse at each scale, coarse to fine: given, from a ladder, or from segment sizes."""
+    n = len(times)
+    if opts.finest is not None:
+        return ladder(n, opts.finest, opts.ratio, opts.levels)
+    if opts.scales is not None:
+        return sorted(opts.scales)
+    if "sizes" in params:
+        # The configuration's sizes are frames per segment on average, whatever --segment-by; a user's
+        # --segment-sizes are in --segment-by's unit.
+        return counts_for_sizes(params["sizes"], n, params["segment_by"], times, distances,
+                                in_frames=opts.segment_sizes is None)
+    return sorted(params["counts"])
+
+
+def _check_scales(scales: list[int], bounds: list[np.ndarray], params: dict) -> None:
+    negatives = None if params["negatives"] == "all" else params["negatives"]
+    for S, b in zip(scales, bounds):
+        available = S - 3 if not params["include_neighbours"] else S - 1
+        if negatives is not None and S >= negatives + 1 and available < negatives:
+            logger.info("scale %d: fewer than %d segments besides each segment and its neighbours; "
+                        "segments near the middle get %d negatives", S, negatives, max(available, 1))
+        if S < 2:
+            raise SegmentationError(f"scale {S}: an SVM needs at least one other segment for its negatives")
+        if negatives is not None and S < negatives + 1:
+            logger.warning("scale %d has fewer segments than N + 1 = %d: each SVM takes all the others as "
+                           "negatives", S, negatives + 1)
+        if params["grid"] != "fixed" and int(np.diff(b).min()) < 2:  # cross-validation needs 2 of each class
+            raise SegmentationError(f"scale {S}: a segment of {int(np.diff(b).min())} frame(s); cross-validating "
+                                    "an SVM needs at least 2 (use fewer segments, or --grid fixed)")
+
+
+_WORKER_X: np.ndarray | None = None
+_WORKER_BLAS = None
+
+
+def _init_worker(X: np.ndarray) -> None:
+    global _WORKER_X, _WORKER_BLAS
+    _WORKER_X = X
+    _WORKER_BLAS = blas_one_thread()  # for the worker's life: one limit, not one per SVM
+    _WORKER_BLAS.__enter__()
+
+
+def fit_svm(X: np.ndarray, task):
+    """One SVM fit: a task of its own (in a process pool, or on a Dask cluster)."""
+    scale_index, S, bounds, segment, kw = task
+    return scale_index, segment, train_segment_svm(X, bounds, segment, scale_id=S, **kw)
+
+
+def _fit_one(task):
+    return fit_svm(_WORKER_X, task)
+
+
+def _in_process(tasks):
+    with blas_one_thread():
+        yield from map(_fit_one, tasks)
+
+
+def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts: TrainOptions, params: dict,
+               mapper=None) -> list[SVMArray]:
+    """Train every SVM of every scale. `mapper(fn, X, tasks)`, when given, runs `fn(X, task)` for each task
+    elsewhere (e.g. as Dask tasks) and returns the results in order; else --jobs processes run them here."""
+    global _WORKER_X
+    Cs, gammas = ([params["C"]], [params["gamma"]]) if params["grid"] == "fixed" else GRIDS[params["grid"]]
+    negatives = None if params["negatives"] == "all" else params["negatives"]
+    jobs = cores() if opts.jobs == 0 else opts.jobs
+    threads = opts.threads or max(1, cores() // jobs)
+    kw = dict(n_negatives=negatives, Cs=Cs, gammas=gammas, folds=params["folds"], seed=params["seed"],
+              exclude_neighbours=not params["include_neighbours"], threads=threads, exclusion=params["exclusion"])
+    tasks = [(si, S, b, i, kw) for si, (S, b) in enumerate(zip(scales, bounds)) for i in range(S)]
+    results: dict[tuple[int, int], object] = {}
+    if mapper is not None:
+        for si, i, svm in mapper(fit_svm, X, tasks):
+            results[si, i] = svm
+    else:
+        # The bar counts training frames, not SVMs: a coarse scale's SVM is many times a fine one's work.
+        sizes = [len(training_set(b, i, negatives, params["seed"], S, kw["exclude_neighbours"], kw["exclusion"])[0])
+                 for _, S, b, i, _ in tasks]
+        if jobs == 1:
+            _WORKER_X = X
+            fits = _in_process(tasks)
+        else:
+            # Many small fits (exemplar SVMs): hand them out in chunks, so that the pool's traffic stays small.
+            fits = process_map(_fit_one, tasks, jobs, initializer=_init_worker, initargs=(X,),
+                               chunksize=max(1, min(64, len(tasks) // (8 * jobs))))
+        with work_bar("train SVMs", sum(sizes), "frame") as bar:
+            for (si, i, svm), size in zip(fits, sizes):
+                results[si, i] = svm
+                bar.update(size)
+    return [SVMArray.stack(b, [results[si, i] for i in range(S)]) for si, (S, b) in enumerate(zip(scales, bounds))]
+
+
+def _array(descriptors) -> np.ndarray:
+    descriptors = np.ascontiguousarray(descriptors, dtype=np.float32)
+    if descriptors.ndim != 2 or not np.all(np.isfinite(descriptors)):
+        raise ValueError("descriptors must be a finite (N, D) array")
+    return descriptors
+
+
+def _times(times, n: int) -> np.ndarray:
+    if times is None:
+        return np.arange(n, dtype=np.int64) * 1_000_000_000  # one frame a second
+    times = np.asarray(times, np.int64)
+    if times.shape != (n,) or np.any(np.diff(times) <= 0):
+        raise ValueError(f"times must be {n} increasing integers (ns)")
+    return times
+
+
+def descriptor_conf(conf: dict, descriptors: np.ndarray, name: str) -> dict:
+    """The features configuration of descriptors made elsewhere: their name, dimension and a hash take the
+    place of the preprocessing and descriptor (PCA and scaling are the configuration's)."""
+    conf = copy.deepcopy(conf)
+    conf["descriptor"] = "given"
+    conf["given"] = {"name": name, "dim": int(descriptors.shape[1]), "hash": descriptors_hash(descriptors)}
+    return conf
+
+
+def descriptors_hash(descriptors: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(descriptors, np.float32).tobytes()).hexdigest()[:16]
+
+
+class PlaceRecognizer:
+    """Place recognition on arrays: the constructor takes the training options (`mcaplace.options.TrainOptions`,
+    checked at once), `fit` learns a reference traverse, `match` recognises the place of every query frame."""
+
+    def __init__(self, **options):
+        options.setdefault("cache", False)
+        self.options = TrainOptions(**options)
+        self.model_: PlaceModel | None = None
+
+    @classmethod
+    def from_options(cls, options: TrainOptions) -> "PlaceRecognizer":
+        recognizer = cls.__new__(cls)
+        recognizer.options, recognizer.model_ = options, None
+        return recognizer
+
+    # -- learning -------------------------------------------------------------------------------------------
+    def fit(self, images=None, *, descriptors=None, times=None, distances=None, positions=None,
+            position_kind: str | None = None, name: str = "reference",
+            descriptor_name: str = "descriptors") -> "PlaceRecognizer":
+        """Learn the reference traverse: its images (decoded frames), or `descriptors` (N, D) made
+        elsewhere; with its frame times (ns; default one a second), distance travelled (m) and positions
+        ((N, 2) lat/lon with `position_kind` "gps", or (N, 3) x/y/z with "pose") where known."""
+        conf = get_conf(self.options.features, pca_components=self.options.pca_components)
+        if (images is None) == (descriptors is None):
+            raise ValueError("give the reference's images or its descriptors (one of them)")
+        if descriptors is not None:
+            descriptors = _array(descriptors)
+            conf = descriptor_conf(conf, descriptors, descriptor_name)
+        else:
+            descriptors = describe(list(images), conf)
+        return self.fit_descriptors(descriptors, conf, times, distances, positions, position_kind,
+                                    {"name": name, "content_hash": descriptors_hash(descriptors)})
+
+    def fit_descriptors(self, descriptors: np.ndarray, conf: dict, times=None, distances=None, positions=None,
+                        position_kind: str | None = None, reference: dict | None = None,
+                        mapper=None) -> "PlaceRecognizer":
+        """`fit` on descriptors made by `conf` (what the `train` stage calls with a recording's)."""
+        opts = self.options
+        n = len(descriptors)
+        times = _times(times, n)
+        distances = None if distances is None else np.asarray(distances, np.float64)
+        params = settings(opts)
+        scales = resolve_scales(opts, params, times, distances)
+        bounds = [segment_bounds(S, n, params["segment_by"], times, distances, drop_empty="sizes" in params)
+                  for S in scales]
+        bounds = sorted({len(b): b for b in bounds}.values(), key=len)  # equal scales once
+        scales = [len(b) - 1 for b in bounds]
+        _check_scales(scales, bounds, params)
+        features = FeatureModel(conf, seed=opts.seed).fit(descriptors)
+        X = features.transform(descriptors)
+        info = {"name": "reference", "content_hash": "", "frames": n, "path": "", "image_topic": "",
+                "position_kind": position_kind, "position_frame": "", **(reference or {})}
+        logger.info("%s: %d frames, %d features (%s), %s recogniser, scales %s by %s", info["name"], n, X.shape[1],
+                    conf["name"], opts.config, ",".join(map(str, scales)), params["segment_by"])
+        arrays = fit_arrays(X, scales, bounds, opts, params, mapper)
+        params.update(scales=scales, features=conf["name"], solver=smo.NAME)
+        self.model_ = PlaceModel(conf, params, info, features, arrays, times, distances, X,
+                                 None if positions is None else np.asarray(positions, np.float64))
+        return self
+
+    # -- recognising ----------------------------------------------------------------------------------------
+    def match(self, images=None, *, descriptors=None, times=None, distances=None) -> Places:
+        """The place of every query frame: its images, or descriptors made as the reference's were."""
+        model = self._fitted()
+        if (images is None) == (descriptors is None):
+            raise ValueError("give the query's images or its descriptors (one of them)")
+        if descriptors is not None:
+            descriptors = _array(descriptors)
+            self.check_descriptors(descriptors)
+        elif model.conf.get("descriptor") == "given":
+            raise ValueError(f"this model was trained on {model.conf['given']['name']} descriptors; give the "
+                             "query's descriptors, not images")
+        else:
+            descriptors = describe(list(images), model.conf)
+        result = match_traverse(model, descriptors, _times(times, len(descriptors)),
+                                None if distances is None else np.asarray(distances, np.float64))
+        return self.places(result)
+
+    def places(self, result: MatchResult) -> Places:
+        model = self._fitted()
+        place = result.place_frame
+        ok = place >= 0
+        time_ns = np.where(ok, model.reference_times[np.maximum(place, 0)], 0)
+        position = None
+        if model.reference_positions is not None:
+            position = np.where(ok[:, None], model.reference_positions[np.maximum(place, 0)], np.nan)
+        return Places(place, result.confidence, time_ns, position, result.candidates, result)
+
+    def check_descriptors(self, descriptors: np.ndarray) -> None:
+        """Refuse a query's descriptors that are not of the kind the model was trained on."""
+        model = self._fitted()
+        want = int(model.features.pca.mean_.shape[0])
+        if descriptors.ndim != 2 or descriptors.shape[1] != want:
+            raise ValueError(f"descriptors of dimension {descriptors.shape[-1]}; the model's are {want}"
+                             + (f" ({model.conf['given']['name']})" if "given" in model.conf else ""))
+
+    def _fitted(self) -> PlaceModel:
+        if self.model_ is None:
+            raise RuntimeError("PlaceRecognizer is not fitted: call fit() or load() first")
+        return self.model_
+
+    # -- files ----------------------------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike, overwrite: bool = False) -> Path:
+        """Write the model file (the one `mcaplace match` reads), atomically."""
+        from mcaplace.io import atomic_output
+        from mcaplace.io.modelfile import write_model
+
+        with atomic_output(path, overwrite) as tmp:
+            write_model(tmp, self._fitted())
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "PlaceRecognizer":
+        """A recognizer from a model file (checked as `match` checks it)."""
+        from mcaplace.io.modelfile import read_model
+
+        model = read_model(path)
+        options = {k: v for k, v in model.params.items() if k in ("config", "features", "segment_by", "seed")}
+        recognizer = cls(**options)
+        recognizer.model_ = model
+        return recognizer
+
+    @property
+    def model(self) -> PlaceModel:
+        return self._fitted()
+
+
+__all__ = ["PlaceRecognizer", "Places", "McaplaceError"]

@@ -110,6 +110,14 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_locate(args) -> int:
+    from mcaplace.stages import locate
+
+    rows = locate.main(args.model, args.images)
+    print(json.dumps(rows, indent=2) if args.json else locate.format_table(rows))
+    return 0
+
+
 def _cmd_demo(args) -> int:
     from mcaplace.stages import run
 
@@ -185,9 +193,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("query", type=Path, help="query: an MCAP recording, image folder or video")
     p.add_argument("-o", "--output", type=Path, required=True, help="the output folder to write")
     O.add_arguments(p, O.ConvertOptions, "conversion of inputs that are not MCAP", only=RUN_CONVERT)
-    O.add_arguments(p, O.TrainOptions, "training")
+    O.add_arguments(p, O.TrainOptions, "training", skip=("overwrite", "descriptors", "descriptor_column"))
     O.add_arguments(p, O.EvaluateOptions, "evaluation")
     _common(p)
+
+    p = _command(sub, "locate", "where a few images were taken: the recognised place and confidence of each",
+                 "mcaplace locate model.mcap photo.jpg clip_folder/ --json", _cmd_locate, writes=False)
+    p.add_argument("model", type=Path, help="a model written by `mcaplace train`")
+    p.add_argument("images", nargs="+", type=Path,
+                   help="image files (each located alone) or folders (each a short sequence, in name order)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    _common(p, writes=False)
 
     p = _command(sub, "demo", "run the whole pipeline on the bundled Nordland sample", "mcaplace demo -o demo",
                  _cmd_demo)

@@ -181,6 +181,22 @@ def _topic():
     return opt(None, "image topic of an MCAP input (needed when it has several)", metavar="TOPIC", manifest=True)
 
 
+def _gps_topic():
+    return opt(None, "the GPS channel (foxglove.LocationFix, NavSatFix) positions and distances come from "
+                     "(default: the first)", metavar="TOPIC")
+
+
+def _odometry_topic():
+    return opt(None, "the odometry channel (PoseInFrame, Odometry, PoseStamped) positions and distances come from "
+                     "(default: the first, where there is no GPS)", metavar="TOPIC")
+
+
+def _clock():
+    return opt(None, "frame and position times of an MCAP input: log (when each message was recorded; the "
+                     "default) or header (its header.stamp, as the sensor stamped it); a converted recording "
+                     "keeps convert's choice", choices=("log", "header"))
+
+
 def _cache():
     return opt(True, "do not read or write feature caches (on: the cache is used)", BOOL, manifest=False)
 
@@ -188,6 +204,17 @@ def _cache():
 def _cache_dir():
     return opt(None, "folder for feature caches (default: beside the recording, else the user cache folder)",
                PATH, manifest=False)
+
+
+def _descriptors():
+    return opt(None, "descriptors made elsewhere (NetVLAD, CosPlace, DINOv2, ...) in place of the features' own: a "
+                     "Parquet or Arrow table, one row per frame keyed by frame_index or time_ns, one list column "
+                     "(PCA and scaling are --features')", PATH, manifest=False)
+
+
+def _descriptor_column():
+    return opt(None, "the descriptor column of --descriptors (default: its only list column)", manifest=False,
+               metavar="NAME")
 
 
 def _overwrite():
@@ -198,6 +225,9 @@ def _overwrite():
 @dataclass
 class ConvertOptions(Options):
     topic: str | None = _topic()
+    gps_topic: str | None = _gps_topic()
+    odometry_topic: str | None = _odometry_topic()
+    time: str | None = _clock()
     fps: float | None = opt(None, "frame rate of inputs without times (image folders default to 1)", FLOAT,
                             above=0, metavar="F")
     start_time: str | None = opt(None, "time of frame 0 with --fps: ISO 8601 or integer ns (default 0)",
@@ -254,6 +284,11 @@ class TrainOptions(Options):
     threads: int = opt(0, "threads per SVM's grid search (its gammas; 0 = the cores left to each process); results "
                           "do not depend on it", INT, minimum=0, maximum=256, manifest=False)
     topic: str | None = _topic()
+    gps_topic: str | None = _gps_topic()
+    odometry_topic: str | None = _odometry_topic()
+    time: str | None = _clock()
+    descriptors: Path | None = _descriptors()
+    descriptor_column: str | None = _descriptor_column()
     cache: bool = _cache()
     cache_dir: Path | None = _cache_dir()
     overwrite: bool = _overwrite()
@@ -273,6 +308,11 @@ class MatchOptions(Options):
     reference: Path | None = opt(None, "the reference recording, for the side-by-side match image (checked "
                                        "against the model's content hash)", PATH, manifest=False)
     topic: str | None = _topic()
+    gps_topic: str | None = _gps_topic()
+    odometry_topic: str | None = _odometry_topic()
+    time: str | None = _clock()
+    descriptors: Path | None = _descriptors()
+    descriptor_column: str | None = _descriptor_column()
     cache: bool = _cache()
     cache_dir: Path | None = _cache_dir()
     overwrite: bool = _overwrite()

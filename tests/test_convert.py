@@ -173,8 +173,10 @@ def test_ros2_recording_images_and_pass_through(tmp_path, run_cli, raw):
     for frame, img in zip(frames, images):
         np.testing.assert_array_equal(frame.image, img)
     assert messages(out, "/chatter") == messages(bag, "/chatter")
+    # A ROS 2 bag stays one: its profile and its own camera channel, beside mcaplace's (it still replays).
+    assert messages(out, "/cam/image") == messages(bag, "/cam/image")
     with open_recording(out) as rec:
-        assert "/cam/image" not in rec.topics()
+        assert rec.header()[1] == "ros2" and rec.image_topic() == "/camera/image/compressed"
 
 
 def test_foxglove_raw_image_json_input(tmp_path, run_cli):

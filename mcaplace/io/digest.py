@@ -14,6 +14,13 @@ def feed(h, path: Path) -> None:
 
 
 def content_hash(path: Path) -> str:
+    """Of a file, or of a bag folder's MCAP splits (names and bytes, in name order)."""
     h = hashlib.blake2b(digest_size=16)
-    feed(h, path)
+    path = Path(path)
+    if path.is_dir():
+        for p in sorted(path.glob("*.mcap")):
+            h.update(p.name.encode() + b"\0")
+            feed(h, p)
+    else:
+        feed(h, path)
     return h.hexdigest()

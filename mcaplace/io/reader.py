@@ -24,7 +24,7 @@ from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from mcaplace.errors import McaplaceError
 from mcaplace.io.images import IMAGE_SCHEMAS, ImageDecodeError, decode_image_message
-from mcaplace.io.schemas import LocationFix, PoseInFrame
+from mcaplace.io.schemas import FOXGLOVE_TYPES, LocationFix, PoseInFrame
 from mcaplace.tracks import haversine_path, interpolate_distance, path_length
 
 logger = logging.getLogger("mcaplace")
@@ -220,8 +220,35 @@ class Recording:
         channel = self._channels[message.channel_id]
         return self._schemas.get(channel.schema_id), channel, message
 
+    # -- which clock, which track ----------------------------------------------------------------------
+    clock = "log"                  # "log": when the message was recorded; "header": its header.stamp
+    gps_topic: str | None = None   # the GPS channel positions and distances come from (default: the first)
+    pose_topic: str | None = None  # the pose / odometry channel (default: the first, where there is no GPS)
+
+    def choose(self, clock: str = "log", gps_topic: str | None = None, pose_topic: str | None = None) -> "Recording":
+        """Which clock frame times follow, and which GPS or pose channel gives positions (checked here)."""
+        for topic, schemas, what in ((gps_topic, GPS_SCHEMAS, "GPS"), (pose_topic, POSE_SCHEMAS, "odometry")):
+            if topic is not None and self.schema_of(topic) not in schemas:
+                found = [c.topic for c in self.channels() if c.schema_name in schemas]
+                raise McaplaceError(self.path, f"no {what} topic {topic!r} ({what} topics: {', '.join(found) or 'none'})")
+        self.clock, self.gps_topic, self.pose_topic = clock, gps_topic, pose_topic
+        self.__dict__.pop("_track", None)
+        return self
+
+    def _time_of(self, schema, channel, message, decoders: dict) -> int:
+        if self.clock == "log":
+            return message.log_time
+        stamp = _header_stamp(schema, channel, message, decoders)
+        if stamp is None:
+            raise McaplaceError(self.path, f"{channel.topic} has no header stamp (--time header); use --time log")
+        return stamp
+
     def message_times(self, topic: str) -> np.ndarray:
-        return np.fromiter((m.log_time for _, _, m in self.iter_messages([topic])), dtype=np.int64)
+        decoders: dict = {}
+        times = np.fromiter((self._time_of(s, c, m, decoders) for s, c, m in self.iter_messages([topic])), dtype=np.int64)
+        if self.clock == "header" and np.any(np.diff(times) <= 0):
+            raise McaplaceError(self.path, f"{topic}: header stamps do not increase in log-time order")
+        return times
 
     def iter_frames(self, topic: str | None = None, skip_bad: bool = False) -> Iterator[Frame]:
         """Decoded frames of the image topic in log-time order; a bad frame fails, or is skipped and
@@ -229,6 +256,7 @@ class Recording:
         topic = self.image_topic(topic)
         self.skipped_frames = 0
         decoders: dict[int, object] = {}
+        stamps: dict = {}
         ros2 = Ros2DecoderFactory()
         index = 0
         for schema, channel, message in self.iter_messages([topic]):
@@ -242,7 +270,7 @@ class Recording:
                     self.skipped_frames += 1
                     continue
                 raise McaplaceError(self.path, f"{topic} message at log time {message.log_time}: {exc}") from None
-            yield Frame(index, message.log_time, image, data, fmt)
+            yield Frame(index, self._time_of(schema, channel, message, stamps), image, data, fmt)
             index += 1
 
     # -- metadata and attachments ----------------------------------------------------------------------
@@ -285,15 +313,16 @@ class Recording:
         channel. Decoded once per open recording: positions and distances both read it."""
         chans = self.channels()
         ros2 = Ros2DecoderFactory()
+        chosen = self.gps_topic or self.pose_topic
         for schemas, kind in ((GPS_SCHEMAS, "gps"), (POSE_SCHEMAS, "pose")):
-            for channel in (c for c in chans if c.schema_name in schemas):
-                t, xy, decoders, frame_id = [], [], {}, ""
+            for channel in (c for c in chans if c.schema_name in schemas and (chosen is None or c.topic == chosen)):
+                t, xy, decoders, frame_id, stamps = [], [], {}, "", {}
                 for schema, ch, m in self.iter_messages([channel.topic]):
                     if ch.id not in decoders and ch.message_encoding == "cdr":
                         decoders[ch.id] = ros2.decoder_for(ch.message_encoding, schema)
                     found = _position(schema, ch, m, decoders.get(ch.id))
                     if found is not None:
-                        t.append(m.log_time)
+                        t.append(self._time_of(schema, ch, m, stamps))
                         xy.append(found[0])
                         frame_id = frame_id or found[1]
                 if t:
@@ -323,7 +352,7 @@ class Recording:
         Read from /mcaplace/odometer (written by `convert`) when present, else computed from a GPS
         (LocationFix/NavSatFix) or pose (PoseInFrame/Odometry/PoseStamped) channel, interpolated in time.
         """
-        if ODOMETER_TOPIC in self.topics():
+        if ODOMETER_TOPIC in self.topics() and not (self.gps_topic or self.pose_topic):
             t, d = [], []
             for _, _, m in self.iter_messages([ODOMETER_TOPIC]):
                 t.append(m.log_time)
@@ -364,5 +393,119 @@ def _position(schema, channel, message, decoder):
     return (pose.position.x, pose.position.y, pose.position.z), frame_id
 
 
+def _header_stamp(schema, channel, message, decoders: dict) -> int | None:
+    """A message's own time: header.stamp (ROS 2), or the `timestamp` of Foxglove messages; None if none."""
+    name = schema.name if schema else ""
+    try:
+        if channel.message_encoding == "protobuf" and name in FOXGLOVE_TYPES:
+            ts = FOXGLOVE_TYPES[name].FromString(message.data).timestamp
+            return ts.seconds * 1_000_000_000 + ts.nanos
+        if channel.message_encoding == "json":
+            ts = json.loads(message.data).get("timestamp") or {}
+            return int(ts.get("sec", 0)) * 1_000_000_000 + int(ts.get("nsec", 0)) if ts else None
+        if channel.message_encoding == "cdr" and schema is not None:
+            if channel.id not in decoders:
+                decoders[channel.id] = Ros2DecoderFactory().decoder_for("cdr", schema)
+            stamp = decoders[channel.id](message.data).header.stamp
+            return stamp.sec * 1_000_000_000 + stamp.nanosec
+    except (AttributeError, ValueError, TypeError, KeyError, McapError):
+        return None
+    return None
+
+
+def bag_splits(folder: Path) -> list[Path] | None:
+    """The split files of a ROS 2 bag folder (`ros2 bag record -s mcap`: metadata.yaml and .mcap splits),
+    in order: as metadata.yaml lists them, else in natural name order; None if the folder is not a bag."""
+    listed = folder / "metadata.yaml"
+    files = sorted(p for p in folder.glob("*.mcap") if p.is_file())
+    if listed.is_file():
+        names, inside = [], False
+        for line in listed.read_text(encoding="utf-8", errors="replace").splitlines():
+            stripped = line.strip()
+            if stripped.startswith("relative_file_paths:"):
+                inside = True
+                continue
+            if inside:
+                if stripped.startswith("- "):
+                    names.append(stripped[2:].strip().strip("'\""))
+                elif stripped:
+                    inside = False
+        if names:
+            missing = [n for n in names if not (folder / n).is_file()]
+            if missing:
+                raise McaplaceError(folder, f"split {missing[0]} listed in metadata.yaml is missing "
+                                            f"({len(missing)} of {len(names)} splits missing)")
+            return [folder / n for n in names]
+    if not files:
+        return None
+    import re
+    return sorted(files, key=lambda p: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.name)])
+
+
+class BagFolder(Recording):
+    """A ROS 2 bag folder as one recording: its splits in order, channels merged by topic, messages in
+    log-time order across splits (each split is read as a Recording, a damaged one up to its damage, with a
+    warning that names it)."""
+
+    def __init__(self, path: Path, splits: list[Path]):
+        self.path, self.splits = path, splits
+        self.parts = []
+        try:
+            for split in splits:
+                self.parts.append(Recording(split))
+        except BaseException:
+            self.close()
+            raise
+        self.size = sum(p.size for p in self.parts)
+        self.summary = None
+        damaged = [f"{p.path.name}: {p.truncated}" for p in self.parts if p.truncated]
+        self.truncated = "; ".join(damaged) or None
+        self.indexed = all(p.indexed for p in self.parts)
+
+    def close(self) -> None:
+        for p in self.parts:
+            p.close()
+
+    def channels(self) -> list[ChannelInfo]:
+        merged: dict[str, ChannelInfo] = {}
+        for part in self.parts:
+            for c in part.channels():
+                if c.topic in merged:
+                    if merged[c.topic].message_count is not None and c.message_count is not None:
+                        merged[c.topic].message_count += c.message_count
+                else:
+                    merged[c.topic] = ChannelInfo(len(merged) + 1, c.topic, c.schema_name, c.schema_encoding,
+                                                  c.message_encoding, c.message_count, c.metadata)
+        return list(merged.values())
+
+    def iter_messages(self, topics: list[str] | None = None):
+        streams = [p.iter_messages(topics) for p in self.parts]
+        # Splits follow each other in time; merged by log time, so that an overlap keeps the order too.
+        yield from heapq.merge(*streams, key=lambda item: item[2].log_time)
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        out: dict[str, dict[str, str]] = {}
+        for p in self.parts:
+            out.update(p.metadata())
+        return out
+
+    def attachments(self) -> list[Attachment]:
+        return [a for p in self.parts for a in p.attachments()]
+
+    def header(self) -> tuple[str, str]:
+        return self.parts[0].header()
+
+    def time_range(self) -> tuple[int, int] | None:
+        spans = [s for s in (p.time_range() for p in self.parts) if s]
+        return (min(s[0] for s in spans), max(s[1] for s in spans)) if spans else None
+
+
 def open_recording(path: str | os.PathLike) -> Recording:
+    """An MCAP file, or a ROS 2 bag folder of MCAP splits, as one Recording."""
+    path = Path(path)
+    if path.is_dir():
+        splits = bag_splits(path)
+        if splits is None:
+            raise McaplaceError(path, "is a folder without MCAP files (not a ROS 2 bag)")
+        return BagFolder(path, splits)
     return Recording(path)

@@ -24,12 +24,13 @@ def dumps(obj) -> bytes:
 class RecordingWriter:
     """An MCAP file being written. Call `close()` (or use `with`) to write the summary and index."""
 
-    def __init__(self, path: str | os.PathLike, compression: str = "zstd"):
+    def __init__(self, path: str | os.PathLike, compression: str = "zstd", profile: str = ""):
         self.path = Path(path)
         self._file = open(self.path, "wb")
         # Small chunks: a recording cut short (crash, full disk) loses at most one chunk of messages.
         self._writer = Writer(self._file, chunk_size=256 * 1024, compression=CompressionType[compression.upper()])
-        self._writer.start(profile="", library=LIBRARY)
+        # The input's profile (e.g. "ros2") is kept, so that the file still replays with its tools.
+        self._writer.start(profile=profile, library=LIBRARY)
         self._schema_ids: dict[tuple[str, str, bytes], int] = {}
         self._channel_ids: dict[str, int] = {}
         self._closed = False

@@ -30,6 +30,7 @@ from mcaplace.recognition.svm_array import SVMArray, squared_distances
 
 BLOCK_CELLS = 1 << 21  # query frames x reference frames per block: a block's matrices stay in tens of MB
 PER_SCALE = 5  # candidates per scale kept for the match messages
+MIN_QUERY = 30  # query frames below which each SVM is standardised by its decisions on the reference
 
 
 @dataclass
@@ -74,16 +75,18 @@ def recognise(arrays: list[SVMArray], reference: np.ndarray, Q: np.ndarray, para
     frame_seg = [segment_of_frames(a.bounds, n_ref) for a in arrays]
     weights = np.array([a.n_segments for a in arrays], np.float64) / arrays[-1].n_segments  # 1 / relative size
 
-    # Pass 1: each SVM's mean and spread of decisions over the whole query.
+    # Pass 1: each SVM's mean and spread of decisions over the whole query; a query of a few frames (as
+    # `mcaplace locate` gives) says too little of them, and the reference's own decisions stand in.
+    sample = Q if n >= MIN_QUERY else X
     total = [np.zeros(a.n_segments) for a in arrays]
     square = [np.zeros(a.n_segments) for a in arrays]
-    for start in range(0, n, block):
-        Qb = Q[start:start + block]
+    for start in range(0, len(sample), block):
+        Qb = sample[start:start + block]
         for s, d in enumerate(decide(Qb, squared_distances(Qb, X))):
             total[s] += d.sum(axis=0)
             square[s] += (d * d).sum(axis=0)
-    mean = [t / n for t in total]
-    spread = [np.sqrt(np.maximum(q / n - m * m, 0.0)) for q, m in zip(square, mean)]
+    mean = [t / len(sample) for t in total]
+    spread = [np.sqrt(np.maximum(q / len(sample) - m * m, 0.0)) for q, m in zip(square, mean)]
     spread = [np.where(s > 1e-12, s, 1.0) for s in spread]
 
     # Pass 2: the fused evidence of each block of frames (with the context the lines need), searched.

@@ -211,7 +211,7 @@ def task_convert(started, source: str, out: str, options: dict) -> dict:
     from mcaplace.stages import convert
 
     source, out = Path(source), Path(out)
-    if source.is_file() and convert.source_kind(source) == "mcap" and not options.get("every", 1) > 1:
+    if convert.source_kind(source) == "mcap" and not options.get("every", 1) > 1:
         return _ok(source, started, skipped=True)
     if _finished(out):
         return _ok(out, started, skipped=True)

@@ -57,7 +57,11 @@ def source_kind(source: Path) -> str:
     if not source.exists():
         raise McaplaceError(source, "no such file or folder")
     if source.is_dir():
-        return "folder"
+        # A ROS 2 bag folder (metadata.yaml and MCAP splits) is one recording; any other is images.
+        has_bag = (source / "metadata.yaml").is_file() or (any(source.glob("*.mcap"))
+                                                         and not any(p.suffix.lower() in IMAGE_EXTENSIONS
+                                                                     for p in source.iterdir()))
+        return "mcap" if has_bag else "folder"
     with open(source, "rb") as f:
         head = f.read(8)
     if head == b"\x89MCAP0\r\n":
@@ -187,7 +191,7 @@ class FrameClock:
         if self.times is not None:
             self.source = f"--timestamps {opts.timestamps.name}"
         elif kind == "mcap":
-            self.source = "the input's log times"
+            self.source = "the input's header stamps" if opts.time == "header" else "the input's log times"
         else:
             rate = f"{self.fps:g} frame/s" if self.fps is not None else "the video's frame times"
             self.source = f"{rate}; start: {start_note}"
@@ -262,10 +266,10 @@ class Track:
                 self._write_row(out, row, t)
 
 
-def _kept_aside(recording, image_topic: str, taken: set[str], source: Path) -> dict[str, str]:
+def _kept_aside(recording, exclude: set[str], taken: set[str], source: Path) -> dict[str, str]:
     """Input channels named like a topic mcaplace writes are kept under /input/<topic>, never dropped."""
     renamed = {}
-    for topic in sorted({c.topic for c in recording.channels()} - {image_topic}):
+    for topic in sorted({c.topic for c in recording.channels()} - exclude):
         if topic in taken:
             new = "/input" + topic if topic.startswith("/") else "/input/" + topic
             while new in taken or new in renamed.values():
@@ -281,6 +285,8 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
     opts = opts or ConvertOptions()
     source, output = Path(source), Path(output)
     kind = source_kind(source)
+    if kind != "mcap" and (opts.time or opts.gps_topic or opts.odometry_topic):
+        raise McaplaceError(source, "--time, --gps-topic and --odometry-topic apply to MCAP inputs")
     inputs = (source, opts.timestamps, opts.gps, opts.odometry)
     check_output(output, opts.overwrite, inputs)
     clock = FrameClock(kind, opts, None if opts.start_time or opts.timestamps else content_start(source, kind))
@@ -290,11 +296,16 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
     try:
         if recording is not None:
             image_topic = recording.image_topic(opts.topic)
+            recording.choose(opts.time or "log", opts.gps_topic, opts.odometry_topic)
             frames = mcap_frames(recording, image_topic, opts, stats)
         else:
             frames = folder_frames(source, opts, stats) if kind == "folder" else video_frames(source, opts, stats)
             image_topic = None
-        with atomic_output(output, opts.overwrite, inputs=inputs) as tmp, RecordingWriter(tmp) as out:
+        # A ROS 2 bag keeps its profile and every channel, its camera topic included, in its own encoding (so
+        # that `ros2 bag play` still replays it); mcaplace's channels are added beside them.
+        profile = recording.header()[1] if recording is not None else ""
+        keep_source = profile == "ros2"
+        with atomic_output(output, opts.overwrite, inputs=inputs) as tmp, RecordingWriter(tmp, profile=profile) as out:
             out.protobuf_channel(IMAGE_TOPIC, CompressedImage)
             for track in tracks:
                 track.register(out)
@@ -323,8 +334,8 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
             for track in tracks:
                 track.write_timed(out, first_t, last_t)
             if recording is not None:
-                out.copy_channels(recording, exclude={image_topic}, rename=_kept_aside(recording, image_topic,
-                                                                                   out.topics, source))
+                exclude = set() if keep_source else {image_topic}
+                out.copy_channels(recording, exclude=exclude, rename=_kept_aside(recording, exclude, out.topics, source))
                 out.copy_records(recording, skip_metadata={"mcaplace.recording"})
             duration = (last_t - first_t) / 1e9
             summary = {
@@ -334,6 +345,7 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
                 "image_topic": IMAGE_TOPIC,
                 "source_image_topic": image_topic or "", "distance_source": odometer.kind if odometer else "",
                 "skipped_frames": stats["skipped"], "every": opts.every, "tool": "mcaplace", "tool_version": __version__,
+                "time": opts.time or "log", "gps_topic": opts.gps_topic or "", "odometry_topic": opts.odometry_topic or "",
             }
             out.add_metadata("mcaplace.recording", summary)
     finally:

@@ -45,6 +45,8 @@ class TraverseInfo:
     position_kind: str | None        # "gps" or "pose"
     image_topic: str
     position_frame: str = ""         # frame id of the poses ("" for GPS or none)
+    log_times: np.ndarray | None = None  # (N,) when each frame was recorded (times follow --time)
+    sources: dict | None = None      # the clock and the GPS / odometry topics chosen
 
 
 @dataclass
@@ -52,19 +54,30 @@ class Traverse(TraverseInfo):
     descriptors: np.ndarray | None = None   # (N, D) float32, before PCA
 
 
-def open_traverse(path: str | os.PathLike, topic: str | None = None) -> TraverseInfo:
-    """Frame times, distances and positions of a recording (no image is decoded)."""
+def open_traverse(path: str | os.PathLike, topic: str | None = None, clock: str | None = None,
+                  gps_topic: str | None = None, odometry_topic: str | None = None) -> TraverseInfo:
+    """Frame times (by `clock`: log or header), distances and positions (from `gps_topic` or
+    `odometry_topic`, else the first such channel) of a recording; no image is decoded."""
     path = Path(path)
     with open_recording(path) as rec:
         topic = rec.image_topic(topic)
+        log_times = rec.message_times(topic)
+        converted = rec.metadata().get("mcaplace.recording", {})  # the topics chosen at conversion, if any
+        gps_topic = gps_topic or converted.get("gps_topic") or None
+        odometry_topic = odometry_topic or converted.get("odometry_topic") or None
+        clock = clock or converted.get("time") or "log"
+        rec.choose(clock, gps_topic, odometry_topic)
         name = rec.metadata().get("mcaplace.recording", {}).get("name") or path.stem
-        times = rec.message_times(topic)
+        times = rec.message_times(topic) if clock != "log" else log_times
         if len(times) == 0:
             raise McaplaceError(path, f"no frames on {topic}")
         found, where = rec.distances(times), rec.positions(times)
         frame_id = rec.position_frame
+        sources = {"time": clock, "gps_topic": gps_topic or "", "odometry_topic": odometry_topic or "",
+                   "distance_source": found[1] if found else ""}
     return TraverseInfo(path, name, content_hash(path), times, None if found is None else found[0],
-                        None if where is None else where[0], None if where is None else where[1], topic, frame_id)
+                        None if where is None else where[0], None if where is None else where[1], topic, frame_id,
+                        log_times, sources)
 
 
 def _cache_paths(path: Path, key: str, digest: str, cache_dir: Path | None = None) -> list[Path]:
@@ -179,15 +192,72 @@ def descriptor_chunks(info: TraverseInfo, conf: dict, cache: bool = True, skip_b
 
 
 def load_traverse(path: str | os.PathLike, conf: dict, topic: str | None = None, cache: bool = True,
-                  skip_bad: bool = False, cache_dir: Path | None = None) -> Traverse:
+                  skip_bad: bool = False, cache_dir: Path | None = None, clock: str | None = None,
+                  gps_topic: str | None = None, odometry_topic: str | None = None) -> Traverse:
     """A recording with all its descriptors in memory (what training needs)."""
-    info = open_traverse(path, topic)
+    info = open_traverse(path, topic, clock, gps_topic, odometry_topic)
     chunks = list(descriptor_chunks(info, conf, cache, skip_bad, cache_dir))
-    times = np.concatenate([t for t, _ in chunks])
+    times = np.concatenate([t for t, _ in chunks])  # log times: the cache's key of each frame
     desc = np.concatenate([d for _, d in chunks])
-    if not np.array_equal(times, info.times):
-        keep = np.isin(info.times, times)  # frames skipped as unreadable
-        info.times = info.times[keep]
+    if not np.array_equal(times, info.log_times):
+        keep = np.isin(info.log_times, times)  # frames skipped as unreadable
+        info.times, info.log_times = info.times[keep], info.log_times[keep]
         info.distances = None if info.distances is None else info.distances[keep]
         info.positions = None if info.positions is None else info.positions[keep]
     return Traverse(**vars(info), descriptors=desc)
+
+
+def table_descriptors(info: TraverseInfo, path: Path, column: str | None = None) -> tuple[np.ndarray, str]:
+    """Descriptors made elsewhere, one per frame of the recording: a Parquet or Arrow IPC table with a key
+    column (frame_index: the frame's position in the recording; or time_ns: its log time) and one list or
+    fixed-size-list column of numbers. Returns ((N, D) float32 in frame order, the column's name)."""
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    if not path.is_file():
+        raise McaplaceError(path, "no such descriptor table")
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowException, OSError):
+        try:
+            with pa.OSFile(str(path), "rb") as f:
+                table = pa.ipc.open_file(f).read_all()
+        except (pa.ArrowException, OSError):
+            try:
+                with pa.OSFile(str(path), "rb") as f:
+                    table = pa.ipc.open_stream(f).read_all()
+            except (pa.ArrowException, OSError):
+                raise McaplaceError(path, "not a Parquet or Arrow table") from None
+    lists = [f.name for f in table.schema if pa.types.is_list(f.type) or pa.types.is_fixed_size_list(f.type)
+             or pa.types.is_large_list(f.type)]
+    if column is None:
+        if len(lists) != 1:
+            raise McaplaceError(path, f"needs one list column of descriptors, has {len(lists)} ({', '.join(lists)}); "
+                                      "name it with --descriptor-column")
+        column = lists[0]
+    elif column not in lists:
+        raise McaplaceError(path, f"no list column {column!r} (list columns: {', '.join(lists) or 'none'})")
+    names = table.schema.names
+    key = "frame_index" if "frame_index" in names else "time_ns" if "time_ns" in names else None
+    if key is None:
+        raise McaplaceError(path, "needs a key column frame_index or time_ns")
+    try:
+        values = table.column(column).combine_chunks()
+        lengths = np.unique(values.value_lengths().to_numpy(zero_copy_only=False)) if not \
+            pa.types.is_fixed_size_list(values.type) else np.array([values.type.list_size])
+        if len(lengths) != 1 or lengths[0] < 1:
+            raise McaplaceError(path, f"descriptors in {column!r} have different lengths ({lengths[:5].tolist()})")
+        flat = values.flatten().to_numpy(zero_copy_only=False).astype(np.float32)
+        desc = flat.reshape(len(table), int(lengths[0]))
+        keys = table.column(key).to_numpy().astype(np.int64)
+    except (pa.ArrowException, ValueError, TypeError) as exc:
+        raise McaplaceError(path, f"unreadable descriptors ({exc})") from None
+    if not np.all(np.isfinite(desc)):
+        raise McaplaceError(path, "descriptors hold NaN or infinite values")
+    wanted = np.arange(len(info.times)) if key == "frame_index" else info.times
+    order = {int(k): i for i, k in enumerate(keys)}
+    missing = [i for i, k in enumerate(wanted) if int(k) not in order]
+    if missing:
+        raise McaplaceError(path, f"{len(missing)} of {len(wanted)} frames of {info.path.name} have no row "
+                                  f"(by {key}; the first: frame {missing[0]})")
+    return np.ascontiguousarray(desc[[order[int(k)] for k in wanted]]), column

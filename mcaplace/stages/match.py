@@ -37,7 +37,7 @@ from mcaplace.recognition.model import PlaceModel
 from mcaplace.options import MatchOptions
 from mcaplace.progress import progress
 from mcaplace.recognition.segmentation import SegmentationError, segment_of_frames
-from mcaplace.stages.features import descriptor_chunks, open_traverse
+from mcaplace.stages.features import descriptor_chunks, open_traverse, table_descriptors
 
 logger = logging.getLogger("mcaplace")
 
@@ -192,6 +192,22 @@ def score_arrays(model: PlaceModel, traverse, result: MatchResult) -> dict[str, 
     return arrays
 
 
+def _given_descriptors(model: PlaceModel, traverse, opts: MatchOptions, model_path: Path) -> np.ndarray:
+    """The query's descriptors made elsewhere, refused unless they are of the model's kind."""
+    given = model.conf.get("given")
+    if given is None:
+        raise McaplaceError(model_path, f"computes its own {model.conf['name']} descriptors: --descriptors does "
+                                        "not apply")
+    if opts.descriptors is None:
+        raise McaplaceError(model_path, f"was trained on {given['name']} descriptors made elsewhere ({given['dim']}-D): "
+                                        "give the query's with --descriptors")
+    descriptors, column = table_descriptors(traverse, opts.descriptors, opts.descriptor_column)
+    if column != given["name"] or descriptors.shape[1] != given["dim"]:
+        raise McaplaceError(opts.descriptors, f"{column!r} descriptors of dimension {descriptors.shape[1]} do not "
+                                              f"match the model's {given['name']!r} of dimension {given['dim']}")
+    return descriptors
+
+
 def _first_image_size(rec, topic: str) -> tuple[int, int]:
     for frame in rec.iter_frames(topic):
         return frame.image.shape[:2]
@@ -202,13 +218,17 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
          opts: MatchOptions | None = None) -> dict:
     opts = opts or MatchOptions()
     model_path, query, output = Path(model_path), Path(query), Path(output)
-    inputs = (model_path, query, opts.reference)
+    inputs = (model_path, query, opts.reference, opts.descriptors)
     check_output(output, opts.overwrite, inputs)
     model = read_model(model_path)
-    traverse = open_traverse(query, opts.topic)
-    try:
+    traverse = open_traverse(query, opts.topic, opts.time, opts.gps_topic, opts.odometry_topic)
+    given = model.conf.get("given")
+    if given is not None or opts.descriptors is not None:
+        chunks = _given_descriptors(model, traverse, opts, model_path)
+    else:
         # Descriptors stream chunk by chunk (from the cache or computed): bounded memory on long queries.
         chunks = descriptor_chunks(traverse, model.conf, cache=opts.cache, cache_dir=opts.cache_dir)
+    try:
         result = match_traverse(model, chunks, traverse.times, traverse.distances)
     except SegmentationError as exc:
         raise McaplaceError(query, f"cannot segment the query as the model's reference: {exc}") from None
@@ -289,7 +309,8 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
                                             "reference_name": model.reference["name"],
                                             "reference_hash": model.reference["content_hash"],
                                             "query_hash": traverse.content_hash, "tool_version": __version__,
-                                            "position_kind": traverse.position_kind or ""})
+                                            "position_kind": traverse.position_kind or "",
+                                            **{f"query_{k}": v for k, v in (traverse.sources or {}).items()}})
     logger.info("%s: %d of %d query frames have a place (%s recogniser)", public(output), answered,
                 len(traverse.times), summary["config"])
     return summary

@@ -38,7 +38,7 @@ class RunOptions:
 
 
 def _as_recording(source: Path, out: Path, name: str, opts: ConvertOptions) -> Path:
-    if source.is_file() and convert.source_kind(source) == "mcap":
+    if convert.source_kind(source) == "mcap":
         return source
     convert.main(source, out, opts.replace(name=name, overwrite=True))
     return out

@@ -12,7 +12,7 @@ import logging
 import os
 from pathlib import Path
 
-from mcaplace.api import PlaceRecognizer
+from mcaplace.api import PlaceRecognizer, descriptor_conf
 from mcaplace.errors import McaplaceError
 from mcaplace.features import get_conf
 from mcaplace.io import atomic_output, check_output, public
@@ -20,7 +20,7 @@ from mcaplace.io.modelfile import write_model
 from mcaplace.options import TrainOptions
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.segmentation import SegmentationError
-from mcaplace.stages.features import load_traverse
+from mcaplace.stages.features import Traverse, load_traverse, open_traverse, table_descriptors
 
 logger = logging.getLogger("mcaplace")
 
@@ -33,17 +33,25 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
         conf = get_conf(opts.features, pca_components=opts.pca_components)
     except KeyError as exc:
         raise McaplaceError(None, str(exc.args[0])) from None
-    check_output(output, opts.overwrite, [reference])
-    traverse = load_traverse(reference, conf, opts.topic, cache=opts.cache, cache_dir=opts.cache_dir)
+    check_output(output, opts.overwrite, [reference, opts.descriptors])
+    if opts.descriptors is not None:  # made elsewhere: they take the place of the features' descriptor
+        traverse = open_traverse(reference, opts.topic, opts.time, opts.gps_topic, opts.odometry_topic)
+        descriptors, column = table_descriptors(traverse, opts.descriptors, opts.descriptor_column)
+        conf = descriptor_conf(conf, descriptors, column)
+        traverse = Traverse(**vars(traverse), descriptors=descriptors)
+    else:
+        traverse = load_traverse(reference, conf, opts.topic, cache=opts.cache, cache_dir=opts.cache_dir,
+                                 clock=opts.time, gps_topic=opts.gps_topic, odometry_topic=opts.odometry_topic)
     info = {"name": traverse.name, "content_hash": traverse.content_hash, "path": str(public(reference)),
-            "image_topic": traverse.image_topic, "position_frame": traverse.position_frame}
+            "image_topic": traverse.image_topic, "position_frame": traverse.position_frame,
+            "sources": traverse.sources}
     try:
         model = PlaceRecognizer.from_options(opts).fit_descriptors(
             traverse.descriptors, conf, traverse.times, traverse.distances, traverse.positions,
             traverse.position_kind, info, mapper).model
     except SegmentationError as exc:
         raise McaplaceError(reference, str(exc)) from None
-    with atomic_output(output, opts.overwrite, inputs=[reference]) as tmp:
+    with atomic_output(output, opts.overwrite, inputs=[reference, opts.descriptors]) as tmp:
         write_model(tmp, model)
     for row in model.svm_summary():
         logger.info("scale %d: %s, %d support vectors", row["segments"],

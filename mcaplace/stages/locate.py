@@ -1,0 +1,70 @@
+"""`mcaplace locate`: where a few images were taken, by a model: the recognised place (reference frame,
+its time and position) and the confidence of each image, or of each frame of a short sequence (a folder).
+
+Images are matched one query per file; a folder's images, in natural name order, form one sequence (the
+sequence search then has their neighbours to go on). Nothing is written.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+from pathlib import Path
+
+import numpy as np
+
+from mcaplace.api import PlaceRecognizer
+from mcaplace.errors import McaplaceError
+from mcaplace.io.images import ImageDecodeError, decode_image_bytes
+from mcaplace.stages.convert import IMAGE_EXTENSIONS, natural_key
+
+
+def _images(path: Path) -> list[tuple[str, np.ndarray]]:
+    if path.is_dir():
+        names = sorted((e.name for e in os.scandir(path) if os.path.splitext(e.name)[1].lower() in IMAGE_EXTENSIONS),
+                       key=natural_key)
+        if not names:
+            raise McaplaceError(path, "no images in folder")
+        files = [path / n for n in names]
+    elif path.is_file():
+        files = [path]
+    else:
+        raise McaplaceError(path, "no such file or folder")
+    out = []
+    for f in files:
+        try:
+            out.append((str(f), decode_image_bytes(f.read_bytes())))
+        except (OSError, ImageDecodeError) as exc:
+            raise McaplaceError(f, f"unreadable image ({exc})") from None
+    return out
+
+
+def main(model_path: str | os.PathLike, inputs: list[str | os.PathLike]) -> list[dict]:
+    recognizer = PlaceRecognizer.load(model_path)
+    model = recognizer.model
+    if model.conf.get("descriptor") == "given":
+        raise McaplaceError(model_path, f"was trained on {model.conf['given']['name']} descriptors made elsewhere: "
+                                        "it cannot describe images (use match with --descriptors)")
+    rows = []
+    for source in map(Path, inputs):
+        frames = _images(source)
+        places = recognizer.match([image for _, image in frames])
+        for k, (name, _) in enumerate(frames):
+            place = int(places.frame[k])
+            row = {"image": name, "place_frame": place, "confidence": round(float(places.confidence[k]), 6),
+                   "time_ns": int(places.time_ns[k])}
+            row["time"] = (dt.datetime.fromtimestamp(row["time_ns"] / 1e9, dt.timezone.utc).isoformat(timespec="milliseconds")
+                           if place >= 0 else "")
+            if places.position is not None and place >= 0:
+                keys = ("latitude", "longitude") if model.reference.get("position_kind") == "gps" else ("x", "y", "z")
+                row.update({key: round(float(v), 7) for key, v in zip(keys, places.position[k])})
+            rows.append(row)
+    return rows
+
+
+def format_table(rows: list[dict]) -> str:
+    keys = ["image", "place_frame", "time", "latitude", "longitude", "x", "y", "z", "confidence"]
+    keys = [k for k in keys if any(k in r for r in rows)]
+    table = [keys] + [[str(r.get(k, "")) for k in keys] for r in rows]
+    widths = [max(len(row[i]) for row in table) for i in range(len(keys))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths)) for row in table)

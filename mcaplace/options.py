@@ -249,7 +249,22 @@ FROM_CONFIG = "; default: the --config's"
 
 
 @dataclass
-class TrainOptions(Options):
+class RecordingInput(Options):
+    """How a stage reads its recording (train's reference, match's query): topics, clock, descriptors, cache."""
+
+    topic: str | None = _topic()
+    gps_topic: str | None = _gps_topic()
+    odometry_topic: str | None = _odometry_topic()
+    time: str | None = _clock()
+    descriptors: Path | None = _descriptors()
+    descriptor_column: str | None = _descriptor_column()
+    cache: bool = _cache()
+    cache_dir: Path | None = _cache_dir()
+    overwrite: bool = _overwrite()
+
+
+@dataclass
+class TrainOptions(RecordingInput):
     config: str = opt("default", "recogniser: default (the best one measured, see the README) or paper (the "
                                  "paper's method as published)", choices=tuple(RECOGNISERS))
     features: str = opt("pca", "descriptor configuration", choices=tuple(FEATURES))
@@ -283,15 +298,6 @@ class TrainOptions(Options):
                     manifest=False)
     threads: int = opt(0, "threads per SVM's grid search (its gammas; 0 = the cores left to each process); results "
                           "do not depend on it", INT, minimum=0, maximum=256, manifest=False)
-    topic: str | None = _topic()
-    gps_topic: str | None = _gps_topic()
-    odometry_topic: str | None = _odometry_topic()
-    time: str | None = _clock()
-    descriptors: Path | None = _descriptors()
-    descriptor_column: str | None = _descriptor_column()
-    cache: bool = _cache()
-    cache_dir: Path | None = _cache_dir()
-    overwrite: bool = _overwrite()
 
     def validate(self) -> None:
         ladder = self.finest is not None or self.ratio is not None
@@ -304,18 +310,9 @@ class TrainOptions(Options):
 
 
 @dataclass
-class MatchOptions(Options):
+class MatchOptions(RecordingInput):
     reference: Path | None = opt(None, "the reference recording, for the side-by-side match image (checked "
                                        "against the model's content hash)", PATH, manifest=False)
-    topic: str | None = _topic()
-    gps_topic: str | None = _gps_topic()
-    odometry_topic: str | None = _odometry_topic()
-    time: str | None = _clock()
-    descriptors: Path | None = _descriptors()
-    descriptor_column: str | None = _descriptor_column()
-    cache: bool = _cache()
-    cache_dir: Path | None = _cache_dir()
-    overwrite: bool = _overwrite()
 
 
 GROUND_TRUTH_HELP = ("index (frame i of the query is frame i of the reference), position (GPS or poses of both "

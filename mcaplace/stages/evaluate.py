@@ -255,10 +255,9 @@ def _frame_level(z, opts: EvaluateOptions, source: Path, table, length: int) -> 
         cols[f"{c}_error_frames"] = truth.error(cand[:, 0])
     if "query_positions" in z and "reference_positions" in z:
         kind = "gps" if z["query_positions"].shape[1] == 2 else "pose"
-        from mcaplace.evaluate.ground_truth import point_metres
         ok = place >= 0
         err = np.full(n, np.nan)
-        err[ok] = point_metres(z["query_positions"][ok], z["reference_positions"][place[ok]], kind)
+        err[ok] = ground_truth.point_metres(z["query_positions"][ok], z["reference_positions"][place[ok]], kind)
         cols[f"{main}_error_metres"] = err
     truth_line = np.array([np.mean(truth.frames[truth.indptr[i]:truth.indptr[i + 1]]) if has[i] else np.nan
                            for i in range(n)])

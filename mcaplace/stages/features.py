@@ -1,7 +1,9 @@
-"""Per-frame descriptors of a recording, computed in chunks and cached beside it.
+"""Per-frame descriptors of a recording, computed in chunks and cached beside it; or read from a table of
+descriptors made elsewhere (`table_descriptors`).
 
 Cache: `<recording>.<descriptor key>.features.arrow` (Arrow IPC, one record batch per chunk) beside the
-recording, or under $MCAPLACE_CACHE (default ~/.cache/mcaplace) where that folder is not writable. The
+recording, or in the user cache folder (`resources.cache_root`) where that folder is not writable, or in
+`cache_dir` when one is given (batch keeps its caches in its output folder). The
 descriptor key hashes the preprocessing and descriptor configuration; the file records the recording's
 content hash and is recomputed when either changes. Training several scale ladders on one recording
 describes it once. Raw-pixel descriptors are stored as their uint8 pixels (exactly, a quarter the size).

@@ -57,15 +57,6 @@ def query_bounds(model: PlaceModel, n: int, times: np.ndarray, distances: np.nda
     return [segment_bounds(c, n, by, times, distances, drop_empty=True) for c in counts]
 
 
-def places_in_segments(answers: np.ndarray, query_bounds: np.ndarray, ref_bounds: np.ndarray) -> np.ndarray:
-    """(n,) the reference frame of each query frame when its segment's answer is a reference segment: the
-    frame at the same relative offset inside the answer (-1 where the answer is -1). `answers` is per
-    query segment."""
-    n = int(query_bounds[-1])
-    seg = segment_of_frames(query_bounds, n)
-    return frames_in_segments(answers[seg], seg, query_bounds, ref_bounds)
-
-
 def frames_in_segments(a: np.ndarray, seg: np.ndarray, query_bounds: np.ndarray, ref_bounds: np.ndarray) -> np.ndarray:
     """Per query frame (answer segment `a`, own segment `seg`): the answer's frame at the same relative offset."""
     n = len(a)

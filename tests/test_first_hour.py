@@ -21,7 +21,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from conftest import SAMPLE, assert_bad_input
-from mcaplace.cli import main as cli_main
 from mcaplace.io import RecordingWriter, open_recording
 
 PY = sys.executable

@@ -130,7 +130,6 @@ def _verified(model, bounds, segs, sums, Q, firing) -> MatchResult:
     hypotheses = verify(P, [a.bounds for a in model.arrays], bounds)
     fine_q, fine_r = bounds[-1], model.arrays[-1].bounds
     frame_q = segs[-1]
-    n = len(frame_q)
     answers = np.array([-1 if h.answer is None else h.answer for h in hypotheses], np.int64)
     place = _in_segment(model, answers[frame_q], frame_q, fine_q, fine_r, Q)
     depth = max([len(h.supported) for h in hypotheses] + [1])

@@ -10,14 +10,16 @@ import time
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from conftest import SAMPLE
 from mcaplace.cli import main as cli_main
 
-FUZZ = settings(max_examples=25, deadline=10_000, suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                                                       HealthCheck.too_slow])
+# Random damage on a developer's machine finds new cases; CI replays a fixed draw, so that a landing
+# does not depend on luck (a case found is pinned below with @example).
+FUZZ = settings(max_examples=25, deadline=10_000, derandomize=bool(os.environ.get("CI")),
+                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
 
 def run(capsys, *args):
@@ -90,6 +92,7 @@ def mutate(data: bytes, how) -> bytes:
 
 @FUZZ
 @given(how=_mutations())
+@example(how=("flip", [(0.7788021831890117, 4)]))  # an odometer message's JSON broken: was an internal error
 def test_damaged_recordings(tmp_path, capsys, small_recording, how):
     fresh(tmp_path)
     src = tmp_path / "in.mcap"

@@ -6,6 +6,7 @@ to the damage, with a warning saying how much was read; damage inside an indexed
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import heapq
 import json
@@ -306,6 +307,17 @@ class Recording:
         times = [m.log_time for _, _, m in self.iter_messages()]
         return (min(times), max(times)) if times else None
 
+    @contextlib.contextmanager
+    def decoding(self, topic: str, message: Message):
+        """A message that cannot be decoded (damaged bytes, a field missing) is an error naming it."""
+        try:
+            yield
+        except McaplaceError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - whatever a decoder raises on damaged bytes
+            raise McaplaceError(self.path, f"{topic} message at log time {message.log_time} cannot be decoded "
+                                           f"({type(exc).__name__}: {exc})") from None
+
     # -- positions and distance travelled ------------------------------------------------------------
     @functools.cached_property
     def _track(self) -> tuple[np.ndarray, np.ndarray, str, str, str] | None:
@@ -320,7 +332,8 @@ class Recording:
                 for schema, ch, m in self.iter_messages([channel.topic]):
                     if ch.id not in decoders and ch.message_encoding == "cdr":
                         decoders[ch.id] = ros2.decoder_for(ch.message_encoding, schema)
-                    found = _position(schema, ch, m, decoders.get(ch.id))
+                    with self.decoding(ch.topic, m):
+                        found = _position(schema, ch, m, decoders.get(ch.id))
                     if found is not None:
                         t.append(self._time_of(schema, ch, m, stamps))
                         xy.append(found[0])
@@ -355,8 +368,9 @@ class Recording:
         if ODOMETER_TOPIC in self.topics() and not (self.gps_topic or self.pose_topic):
             t, d = [], []
             for _, _, m in self.iter_messages([ODOMETER_TOPIC]):
+                with self.decoding(ODOMETER_TOPIC, m):
+                    d.append(float(json.loads(m.data)["distance_m"]))
                 t.append(m.log_time)
-                d.append(float(json.loads(m.data)["distance_m"]))
             return interpolate_distance(np.asarray(t, np.int64), np.asarray(d), frame_times), "odometer"
         track = self._track
         if track is None:

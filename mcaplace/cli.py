@@ -193,7 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("query", type=Path, help="query: an MCAP recording, image folder or video")
     p.add_argument("-o", "--output", type=Path, required=True, help="the output folder to write")
     O.add_arguments(p, O.ConvertOptions, "conversion of inputs that are not MCAP", only=RUN_CONVERT)
-    O.add_arguments(p, O.TrainOptions, "training", skip=("overwrite", "descriptors", "descriptor_column"))
+    O.add_arguments(p, O.TrainOptions, "training (and the query's reading: topics, clock, descriptors)")
     O.add_arguments(p, O.EvaluateOptions, "evaluation")
     _common(p)
 

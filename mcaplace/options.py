@@ -209,12 +209,34 @@ def _cache_dir():
 def _descriptors():
     return opt(None, "descriptors made elsewhere (NetVLAD, CosPlace, DINOv2, ...) in place of the features' own: a "
                      "Parquet or Arrow table, one row per frame keyed by frame_index or time_ns, one list column "
-                     "(PCA and scaling are --features')", PATH, manifest=False)
+                     "(PCA and scaling are --features'); {stem} in the path is the recording's name, which gives "
+                     "run and batch one table per recording (tables/{stem}.parquet)", PATH)
+
+
+def _descriptor_topic():
+    return opt(None, "descriptors made elsewhere, from a channel of the recording: one message per frame (JSON, ROS 2 "
+                     "or protobuf) with an array of numbers, matched to its frame by its header stamp or log time",
+               metavar="TOPIC")
 
 
 def _descriptor_column():
-    return opt(None, "the descriptor column of --descriptors (default: its only list column)", manifest=False,
-               metavar="NAME")
+    return opt(None, "the descriptor column of --descriptors, or field of --descriptor-topic (default: the only "
+                     "list of numbers)", metavar="NAME")
+
+
+STEM = "{stem}"
+
+
+def stem_of(source: str | os.PathLike) -> str:
+    """A recording's name as {stem} in descriptor paths: its file name without the extension (a folder's:
+    its name)."""
+    source = Path(source)
+    return source.name if source.is_dir() or not source.suffix else source.stem
+
+
+def table_for(pattern: str | os.PathLike | None, source: str | os.PathLike) -> Path | None:
+    """The descriptor table `pattern` names for the recording `source` ({stem} replaced by its name)."""
+    return None if pattern is None else Path(str(pattern).replace(STEM, stem_of(source)))
 
 
 def _overwrite():
@@ -257,10 +279,25 @@ class RecordingInput(Options):
     odometry_topic: str | None = _odometry_topic()
     time: str | None = _clock()
     descriptors: Path | None = _descriptors()
+    descriptor_topic: str | None = _descriptor_topic()
     descriptor_column: str | None = _descriptor_column()
     cache: bool = _cache()
     cache_dir: Path | None = _cache_dir()
     overwrite: bool = _overwrite()
+
+    def validate(self) -> None:
+        if self.descriptors is not None and self.descriptor_topic is not None:
+            raise OptionError("descriptor_topic", "give the descriptors from a table (--descriptors) or from a channel "
+                                                  "(--descriptor-topic), not both")
+
+    @property
+    def given_descriptors(self) -> bool:
+        """True when descriptors made elsewhere take the place of the features' own."""
+        return self.descriptors is not None or self.descriptor_topic is not None
+
+    def descriptors_for(self, source: str | os.PathLike) -> Path | None:
+        """The descriptor table of the recording `source` ({stem} in the path replaced by its name)."""
+        return table_for(self.descriptors, source)
 
 
 @dataclass
@@ -300,6 +337,7 @@ class TrainOptions(RecordingInput):
                           "do not depend on it", INT, minimum=0, maximum=256, manifest=False)
 
     def validate(self) -> None:
+        super().validate()
         ladder = self.finest is not None or self.ratio is not None
         if ladder and self.scales is not None:
             raise OptionError("scales", "give either --scales or a ladder (--finest with --ratio), not both")
@@ -437,9 +475,10 @@ def manifest_value(f: dataclasses.Field, value, base: Path):
 
 
 def build(cls, values: dict, **extra):
-    """`cls` from manifest values (those it declares), plus `extra`."""
+    """`cls` from values (those it declares, e.g. of a manifest or of another stage's options), with `extra`
+    taking their place."""
     names = {f.name for f in declared(cls)}
-    return cls(**{k: v for k, v in values.items() if k in names}, **extra)
+    return cls(**{**{k: v for k, v in values.items() if k in names}, **extra})
 
 
 # -- README ----------------------------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
@@ -174,3 +175,52 @@ def test_paths_stay_inside_the_output_folder(tmp_path):
         inside(out, link / "x.mcap")
     with pytest.raises(McaplaceError, match="outside the output folder"):
         inside(out, out / ".." / "x.mcap")
+
+
+BAG_MANIFEST = """
+[defaults]
+time = "header"
+odometry_topic = "/odom_b"
+tolerance = 2
+
+[[route]]
+name = "bags"
+reference = "bags/summer"
+queries = ["bags/winter*"]
+
+[[route]]
+name = "own-descriptors"
+reference = "bags/summer"
+queries = ["bags/winter"]
+features = "gist"
+descriptors = "tables/{stem}.parquet"
+"""
+
+
+def test_ros2_bag_folders_and_descriptor_tables(tmp_path, run_cli):
+    from mcaplace.io import open_recording
+    from mcaplace.io.modelfile import read_model
+    from test_robotics import _gist_table, write_bag
+
+    for season in ("summer", "winter"):
+        write_bag(tmp_path / "bags" / season, n=40, splits=2, season=season)
+        (tmp_path / "tables").mkdir(exist_ok=True)
+        _gist_table(tmp_path / "bags" / season, tmp_path / "tables" / f"{season}.parquet")
+    (tmp_path / "m.toml").write_text(BAG_MANIFEST)
+    out = tmp_path / "out"
+    r = run_cli("batch", tmp_path / "m.toml", "-o", out, "--workers", "1", "-q")
+    assert r.code == 0, r.err
+    rows = {row["route"]: row for row in pq.read_table(out / "summary.parquet").to_pylist()}
+    assert rows["bags"]["status"] == "ok" and rows["own-descriptors"]["status"] == "ok", rows
+    assert rows["bags"]["recall_at_1"] > 0.5 and rows["own-descriptors"]["recall_at_1"] > 0.5
+    model = read_model(next((out / "bags").glob("model-*.mcap")))
+    assert model.reference["sources"]["odometry_topic"] == "/odom_b" and model.reference["sources"]["time"] == "header"
+    assert np.isclose(model.reference_distances[-1], 2.0 * 39, atol=0.5)  # /odom_b moves 2 m a frame
+    given = read_model(next((out / "own-descriptors").glob("model-*.mcap")))
+    assert given.conf["given"]["name"] == "gist" and given.conf["given"]["dim"] == 512
+    with open_recording(next((out / "bags" / "matches").glob("*.mcap"))) as rec:
+        times = rec.message_times("/mcaplace/match")
+    assert times[0] == 9_900_000_000  # the query's header stamps, not its log times
+    # A manifest whose table cannot tell the recordings apart is refused.
+    (tmp_path / "m2.toml").write_text(BAG_MANIFEST.replace("{stem}", "summer"))
+    assert_bad_input(run_cli("batch", tmp_path / "m2.toml", "-o", out), "m2.toml", "{stem}")

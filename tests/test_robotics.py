@@ -54,19 +54,20 @@ def _gray(image: np.ndarray) -> np.ndarray:
     return (image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)).astype(int)
 
 
-def _frames(n: int) -> list[np.ndarray]:
-    pngs = sorted((SAMPLE / "summer").glob("*.png"))[:n]
+def _frames(n: int, season: str = "summer") -> list[np.ndarray]:
+    pngs = sorted((SAMPLE / season).glob("*.png"))[:n]
     return [cv2.resize(cv2.cvtColor(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE), cv2.COLOR_GRAY2BGR), (64, 32))
             for p in pngs]
 
 
-def write_bag(folder: Path, n: int = 40, splits: int = 2, encoding: str = "bayer_rggb8") -> list[np.ndarray]:
+def write_bag(folder: Path, n: int = 40, splits: int = 2, encoding: str = "bayer_rggb8",
+              season: str = "summer") -> list[np.ndarray]:
     """A ROS 2 bag folder as `ros2 bag record -s mcap` writes it: metadata.yaml and split files, images,
     two pose topics (/odom_a along x, /odom_b twice as fast) and header stamps 0.1 s before the log times."""
     from mcap_ros2.writer import Writer
 
-    folder.mkdir()
-    images = _frames(n)
+    folder.mkdir(parents=True)
+    images = _frames(n, season)
     names = [f"bag_{k}.mcap" for k in range(splits)]
     per = -(-n // splits)
     for k, name in enumerate(names):
@@ -200,6 +201,178 @@ def test_descriptors_from_a_table_give_the_same_model(tmp_path, run_cli, sample_
     _gist_table(sample_winter, short, dim_cut=100)
     assert_bad_input(run_cli("match", table_model, sample_winter, "-o", tmp_path / "y.mcap", "--descriptors", short),
                      "dimension 100", "512")
+
+
+def _gist(recording: Path):
+    from mcaplace.features import get_conf
+    from mcaplace.stages.features import load_traverse
+
+    return load_traverse(recording, get_conf("gist"), cache=False)
+
+
+def _with_channel(src: Path, dst: Path, topic: str, encoding: str, schema: tuple[str, str, bytes],
+                  messages: list[tuple[int, bytes]]) -> None:
+    """A copy of recording `src` with one more channel (schema: name, encoding, data)."""
+    from mcap.writer import Writer
+
+    from mcaplace.io.reader import Recording
+
+    with Recording(src) as rec, open(dst, "wb") as f:
+        w = Writer(f)
+        w.start(*reversed(rec.header()))
+        ids: dict = {}
+        items = list(rec.iter_messages())
+        for sch, ch, _ in items:
+            if ch.id not in ids:
+                sid = w.register_schema(sch.name, sch.encoding, sch.data) if sch else 0
+                ids[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid, dict(ch.metadata))
+        sid = w.register_schema(*schema)
+        extra = w.register_channel(topic, encoding, sid)
+        merged = [(m.log_time, ids[ch.id], m.data) for _, ch, m in items] + [(t, extra, d) for t, d in messages]
+        for log_time, cid, data in sorted(merged, key=lambda x: x[0]):
+            w.add_message(cid, log_time, data, log_time)
+        for name, meta in rec.metadata().items():
+            w.add_metadata(name, meta)
+        w.finish()
+
+
+def _same_model(a: Path, b: Path) -> None:
+    from mcaplace.io.modelfile import read_model
+
+    x, y = read_model(a), read_model(b)
+    for p, q in zip(x.arrays, y.arrays):
+        assert np.array_equal(p.support_frames, q.support_frames) and np.allclose(p.dual, q.dual)
+    assert np.allclose(x.reference_features, y.reference_features, atol=1e-5)
+
+
+def test_descriptors_from_a_json_channel_give_the_same_model(tmp_path, run_cli, sample_summer):
+    t = _gist(sample_summer)
+    # A script that described each frame and wrote the result 7 ms after it, with the frame's time inside.
+    messages = [(int(log) + 7_000_000, json.dumps({"timestamp": {"sec": int(log) // 10**9, "nsec": int(log) % 10**9},
+                                                   "gist": d.tolist(), "norm": [float(np.linalg.norm(d))]}).encode())
+                for log, d in zip(t.log_times, t.descriptors)]
+    rec = tmp_path / "summer.mcap"
+    _with_channel(sample_summer, rec, "/vpr/gist", "json", ("vpr.Gist", "jsonschema", b"{}"), messages)
+    own, given = tmp_path / "own.mcap", tmp_path / "given.mcap"
+    assert run_cli("train", sample_summer, "-o", own, "--features", "gist", "-q").code == 0
+    assert_bad_input(run_cli("train", rec, "-o", given, "--features", "gist", "--descriptor-topic", "/vpr/gist"),
+                     "/vpr/gist", "2 (gist, norm)", "--descriptor-column")
+    r = run_cli("train", rec, "-o", given, "--features", "gist", "--descriptor-topic", "/vpr/gist",
+                "--descriptor-column", "gist")
+    assert r.code == 0, r.err
+    assert "matched to the frames by stamp" in r.err
+    _same_model(own, given)
+    from mcaplace.io.modelfile import read_model
+
+    assert read_model(given).conf["given"] == {**read_model(given).conf["given"], "name": "/vpr/gist:gist", "dim": 512}
+    assert_bad_input(run_cli("train", rec, "-o", tmp_path / "x.mcap", "--descriptor-topic", "/vpr/gist",
+                             "--descriptors", tmp_path / "t.parquet"), "--descriptor-topic", "not both")
+    # Without their own time (a Float32MultiArray has none), each is the one message after its frame.
+    bare = [(log, json.dumps({"gist": json.loads(d)["gist"]}).encode()) for log, d in messages]
+    _with_channel(sample_summer, tmp_path / "bare.mcap", "/vpr/gist", "json", ("vpr.Gist", "jsonschema", b"{}"), bare)
+    r = run_cli("train", tmp_path / "bare.mcap", "-o", tmp_path / "bare-model.mcap", "--features", "gist",
+                "--descriptor-topic", "/vpr/gist")
+    assert r.code == 0 and "by the next message" in r.err, r.err
+    _same_model(own, tmp_path / "bare-model.mcap")
+    # A channel that misses frames is refused, naming how many.
+    _with_channel(sample_summer, tmp_path / "short.mcap", "/vpr/gist", "json", ("vpr.Gist", "jsonschema", b"{}"),
+                  messages[:250])
+    assert_bad_input(run_cli("train", tmp_path / "short.mcap", "-o", tmp_path / "x.mcap", "--descriptor-topic",
+                             "/vpr/gist", "--descriptor-column", "gist"), "50 of 300 frames", "/vpr/gist")
+
+
+DESC_DEF = HEADER + "float32[] values\n" + DEFS
+
+
+def test_descriptors_from_a_ros2_channel_published_late(tmp_path, run_cli):
+    """A node that copies the image's header and publishes 0.8 s later (after the next frame, in a split of
+    its own): the stamp says which frame."""
+    from mcap_ros2.writer import Writer
+
+    bag = tmp_path / "bag"
+    write_bag(bag, n=30, splits=1)
+    with open_recording(bag) as rec:
+        stamps = rec.choose("header").message_times("/camera/raw")
+    rng = np.random.default_rng(0)
+    desc = rng.normal(size=(30, 16)).astype(np.float32)
+    with open(bag / "bag_0.mcap", "rb") as f:
+        original = f.read()
+    extra = tmp_path / "desc.mcap"
+    with open(extra, "wb") as f:
+        w = Writer(f)
+        s = w.register_msgdef("vpr_msgs/msg/Descriptor", DESC_DEF)
+        for stamp, d in zip(stamps, desc):
+            header = {"stamp": {"sec": int(stamp) // 10**9, "nanosec": int(stamp) % 10**9}, "frame_id": "cam"}
+            w.write_message("/vpr/desc", s, {"header": header, "values": d.tolist()},
+                            log_time=int(stamp) + 800_000_000, publish_time=int(stamp) + 800_000_000)
+        w.finish()
+    (bag / "desc_0.mcap").write_bytes(extra.read_bytes())  # a second split holding the descriptors
+    (bag / "metadata.yaml").write_text((bag / "metadata.yaml").read_text().replace(
+        "    - bag_0.mcap\n", "    - bag_0.mcap\n    - desc_0.mcap\n"))
+    assert (bag / "bag_0.mcap").read_bytes() == original
+    model = tmp_path / "m.mcap"
+    r = run_cli("train", bag, "-o", model, "--descriptor-topic", "/vpr/desc")
+    assert r.code == 0, r.err
+    assert "by stamp" in r.err
+    from mcaplace.io.modelfile import read_model
+
+    m = read_model(model)
+    assert m.conf["given"]["name"] == "/vpr/desc:values" and m.conf["given"]["dim"] == 16
+    out = tmp_path / "o.mcap"
+    r = run_cli("match", model, bag, "-o", out, "--descriptor-topic", "/vpr/desc", "-q")
+    assert r.code == 0, r.err
+    with open_recording(out) as rec:
+        places = [json.loads(msg.data)["place_frame"] for _, _, msg in rec.iter_messages(["/mcaplace/match"])]
+    assert np.mean(np.abs(np.array(places) - np.arange(30)) <= 1) >= 0.9  # self-match on its own descriptors
+    assert_bad_input(run_cli("match", model, bag, "-o", tmp_path / "p.mcap"), "--descriptor-topic")
+
+
+def test_descriptors_from_a_protobuf_channel(tmp_path, run_cli, sample_summer):
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory, timestamp_pb2
+
+    fd = descriptor_pb2.FileDescriptorProto(name="vpr.proto", package="vpr", syntax="proto3",
+                                            dependency=["google/protobuf/timestamp.proto"])
+    msg = fd.message_type.add(name="Descriptor")
+    msg.field.add(name="timestamp", number=1, type=descriptor_pb2.FieldDescriptorProto.TYPE_MESSAGE,
+                  type_name=".google.protobuf.Timestamp", label=descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL)
+    msg.field.add(name="values", number=2, type=descriptor_pb2.FieldDescriptorProto.TYPE_FLOAT,
+                  label=descriptor_pb2.FieldDescriptorProto.LABEL_REPEATED)
+    files = descriptor_pb2.FileDescriptorSet()
+    files.file.add().CopyFrom(fd)  # the dependency listed after its user: read in any order
+    timestamp_pb2.DESCRIPTOR.CopyToProto(files.file.add())
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(files.file[1])
+    pool.Add(files.file[0])
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName("vpr.Descriptor"))
+    t = _gist(sample_summer)
+    messages = []
+    for log, d in zip(t.log_times, t.descriptors):
+        m = cls(values=d.tolist())
+        m.timestamp.seconds, m.timestamp.nanos = int(log) // 10**9, int(log) % 10**9
+        messages.append((int(log), m.SerializeToString()))
+    rec = tmp_path / "summer.mcap"
+    _with_channel(sample_summer, rec, "/vpr/gist", "protobuf",
+                  ("vpr.Descriptor", "protobuf", files.SerializeToString()), messages)
+    own, given = tmp_path / "own.mcap", tmp_path / "given.mcap"
+    assert run_cli("train", sample_summer, "-o", own, "--features", "gist", "-q").code == 0
+    r = run_cli("train", rec, "-o", given, "--features", "gist", "--descriptor-topic", "/vpr/gist", "-q")
+    assert r.code == 0, r.err
+    _same_model(own, given)
+
+
+def test_run_with_a_descriptor_table_per_recording(tmp_path, run_cli, sample_summer, sample_winter):
+    for rec, name in ((sample_summer, "summer"), (sample_winter, "winter")):
+        _gist_table(rec, tmp_path / f"{name}.parquet")
+    out = tmp_path / "out"
+    args = ("run", SAMPLE / "summer", SAMPLE / "winter", "-o", out, "--fps", "1", "--tolerance", "2",
+            "--features", "gist", "--no-baselines")
+    assert_bad_input(run_cli(*args, "--descriptors", tmp_path / "summer.parquet"), "{stem}")
+    r = run_cli(*args, "--descriptors", tmp_path / "{stem}.parquet", "-q")
+    assert r.code == 0, r.err
+    metrics = json.loads((out / "report" / "metrics.json").read_text())["methods"]["mcaplace"]
+    assert metrics["recall_at_1"] > 0.6
+    assert_bad_input(run_cli(*args, "--descriptors", tmp_path / "{stem}.x.parquet", "-o", tmp_path / "o2"),
+                     "summer.x.parquet", "no such descriptor table")
 
 
 # -- the Python API and locate ------------------------------------------------------------------------------

@@ -109,6 +109,10 @@ def load_manifest(path: str | os.PathLike) -> list[Route]:
         if not isinstance(queries, list) or not queries or not all(isinstance(q, str) for q in queries):
             raise McaplaceError(path, f"line {_line_of(text, 'queries', start)}: queries must be a list of paths or globs")
         options = {**defaults, **_check_options(path, text, {k: v for k, v in raw.items() if k not in ROUTE_KEYS}, start)}
+        if "descriptors" in options and O.STEM not in str(options["descriptors"]):
+            raise McaplaceError(path, f"line {_line_of(text, 'descriptors', 0)}: descriptors: a route has several "
+                                      f"recordings: put {O.STEM} in the path (e.g. \"tables/{O.STEM}.parquet\"), "
+                                      "which becomes each recording's name")
         resolved: list[Path | str] = []
         for pattern in queries:
             full = str(path.parent / pattern) if not os.path.isabs(pattern) else pattern
@@ -212,11 +216,20 @@ def task_convert(started, source: str, out: str, options: dict) -> dict:
 
     source, out = Path(source), Path(out)
     if convert.source_kind(source) == "mcap" and not options.get("every", 1) > 1:
-        return _ok(source, started, skipped=True)
+        return _ok(source, started, skipped=True, converted=False)
     if _finished(out):
-        return _ok(out, started, skipped=True)
+        return _ok(out, started, skipped=True, converted=True)
     convert.main(source, out, O.build(O.ConvertOptions, options, name=source.stem, overwrite=True))
-    return _ok(out, started)
+    return _ok(out, started, converted=True)
+
+
+def _reading(cls, options: dict, recording: dict, **extra):
+    """Options of a stage that reads `recording` (a convert task's result). A converted recording already
+    is its camera topic, clock and track as the options chose them: only a recording read as it came
+    (an MCAP file or bag folder) needs --topic."""
+    if recording.get("converted"):
+        options = {k: v for k, v in options.items() if k != "topic"}
+    return O.build(cls, options, overwrite=True, **extra)
 
 
 @_guard
@@ -227,7 +240,7 @@ def task_train(started, reference: dict, out: str, options: dict, distribute: bo
     if _finished(out):
         return _ok(out, started, skipped=True)
     mapper = _dask_mapper() if distribute else None
-    train.main(reference["path"], out, O.build(O.TrainOptions, options, overwrite=True, cache_dir=_cache_of(out)),
+    train.main(reference["path"], out, _reading(O.TrainOptions, options, reference, cache_dir=_cache_of(out)),
                mapper=mapper)
     return _ok(out, started)
 
@@ -251,14 +264,14 @@ def _dask_mapper():
 
 
 @_guard
-def task_match(started, model: dict, query: dict, reference: dict, out: str) -> dict:
+def task_match(started, model: dict, query: dict, reference: dict, out: str, options: dict) -> dict:
     from mcaplace.stages import match
 
     out = Path(out)
     if _finished(out):
         return _ok(out, started, skipped=True)
-    match.main(model["path"], query["path"], out, O.MatchOptions(reference=Path(reference["path"]), overwrite=True,
-                                                                cache_dir=_cache_of(out)))
+    match.main(model["path"], query["path"], out, _reading(O.MatchOptions, options, query, cache_dir=_cache_of(out),
+                                                           reference=Path(reference["path"])))
     return _ok(out, started)
 
 
@@ -297,10 +310,13 @@ def plan(routes: list[Route], out_dir: Path) -> list[dict]:
         tasks.append({"id": ref_id, "fn": "convert", "args": [str(route.reference),
                       str(inside(out_dir, base / "recordings" / f"{_safe_stem(route.reference)}-{ref_key}.mcap")), conv]})
         topts = _pick(route.options, O.TrainOptions)
-        model_key = key_of(ref_key, topts, __version__)
+        # Descriptor tables are named for the recordings as listed ({stem}), not for their converted copies.
+        pattern = route.options.get("descriptors")
+        table = O.table_for(pattern, route.reference)
+        model_key = key_of(ref_key, topts, table and fp(table), __version__)
         model_id = f"train-{route.name}-{model_key}"
         tasks.append({"id": model_id, "fn": "train", "deps": [ref_id], "args": [
-            str(inside(out_dir, base / f"model-{model_key}.mcap")), route.options]})
+            str(inside(out_dir, base / f"model-{model_key}.mcap")), {**route.options, "descriptors": table}]})
         eopts = _pick(route.options, O.EvaluateOptions)
         if "ground_truth" in eopts and eopts["ground_truth"] not in ("index", "position"):
             eopts["ground_truth_hash"] = fp(eopts["ground_truth"])
@@ -311,10 +327,12 @@ def plan(routes: list[Route], out_dir: Path) -> list[dict]:
             tasks.append({"id": q_id, "fn": "convert", "args": [
                 str(query), str(inside(out_dir, base / "recordings" / f"{stem}-{q_key}.mcap")), conv],
                 "query": str(query), "route": route.name})
-            m_key = key_of(model_key, q_key, __version__)
+            q_table = O.table_for(pattern, query)
+            mopts = _pick(route.options, O.MatchOptions)
+            m_key = key_of(model_key, q_key, mopts, q_table and fp(q_table), __version__)
             m_id = f"match-{route.name}-{stem}-{m_key}"
             tasks.append({"id": m_id, "fn": "match", "deps": [model_id, q_id, ref_id], "args": [
-                str(inside(out_dir, base / "matches" / f"{stem}-{m_key}.mcap"))]})
+                str(inside(out_dir, base / "matches" / f"{stem}-{m_key}.mcap")), {**route.options, "descriptors": q_table}]})
             e_key = key_of(m_key, eopts, __version__)
             tasks.append({"id": f"evaluate-{route.name}-{stem}-{e_key}", "fn": "evaluate", "deps": [m_id],
                           "args": [str(inside(out_dir, base / "reports" / f"{stem}-{e_key}")), route.options],

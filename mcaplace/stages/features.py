@@ -1,5 +1,5 @@
-"""Per-frame descriptors of a recording, computed in chunks and cached beside it; or read from a table of
-descriptors made elsewhere (`table_descriptors`).
+"""Per-frame descriptors of a recording, computed in chunks and cached beside it; or descriptors made
+elsewhere, read from a table (`table_descriptors`) or from a channel of the recording (`channel_descriptors`).
 
 Cache: `<recording>.<descriptor key>.features.arrow` (Arrow IPC, one record batch per chunk) beside the
 recording, or in the user cache folder (`resources.cache_root`) where that folder is not writable, or in
@@ -26,6 +26,7 @@ import pyarrow as pa
 from mcaplace.errors import McaplaceError
 from mcaplace.features import describe, descriptor_key
 from mcaplace.io import atomic_output, open_recording
+from mcaplace.io.descriptors import read_descriptor_channel
 from mcaplace.io.digest import content_hash
 from mcaplace.progress import progress
 from mcaplace.resources import cache_root
@@ -263,3 +264,50 @@ def table_descriptors(info: TraverseInfo, path: Path, column: str | None = None)
         raise McaplaceError(path, f"{len(missing)} of {len(wanted)} frames of {info.path.name} have no row "
                                   f"(by {key}; the first: frame {missing[0]})")
     return np.ascontiguousarray(desc[[order[int(k)] for k in wanted]]), column
+
+
+def channel_descriptors(info: TraverseInfo, topic: str, field: str | None = None) -> tuple[np.ndarray, str]:
+    """Descriptors made elsewhere, from a channel of the recording (`mcaplace.io.descriptors`), one message
+    per frame. A message belongs to its frame by the first rule that gives every frame one message:
+    its own stamp equals the frame's (header stamp or log time: a node that copies the image's header);
+    its log time equals the frame's (a script that writes them beside the images); or it is the one
+    message logged between the frame and the next (a node that describes each frame as it comes).
+    Returns ((N, D) float32 in frame order, the descriptors' name `topic:field`)."""
+    with open_recording(info.path) as rec:
+        found = read_descriptor_channel(rec, topic, field)
+        stamps = None
+        if found.stamps is not None and info.sources and info.sources.get("time") != "header":
+            try:
+                stamps = rec.choose("header").message_times(info.image_topic)
+            except McaplaceError:
+                stamps = None  # images without header stamps: only their log times can be matched
+    log = info.log_times
+    rules = []
+    if found.stamps is not None:
+        by_stamp = {int(s): j for j, s in enumerate(found.stamps)}
+        for keys in (stamps, info.times, log):
+            if keys is not None:
+                rules.append(("stamp", np.array([by_stamp.get(int(k), -1) for k in keys], np.int64)))
+    by_log = {int(t): j for j, t in enumerate(found.log_times)}
+    rules.append(("log time", np.array([by_log.get(int(t), -1) for t in log], np.int64)))
+    following = np.append(log[1:], np.iinfo(np.int64).max)
+    lo, hi = np.searchsorted(found.log_times, log, "left"), np.searchsorted(found.log_times, following, "left")
+    rules.append(("the next message", np.where(hi - lo == 1, lo, -1)))
+    for rule, index in rules:
+        if np.all(index >= 0):
+            logger.info("%s: descriptors from %s (%s), matched to the frames by %s", info.path.name, topic,
+                        found.field, rule)
+            return np.ascontiguousarray(found.values[index]), f"{topic}:{found.field}"
+    rule, index = max(rules, key=lambda r: int(np.sum(r[1] >= 0)))
+    missing = np.flatnonzero(index < 0)
+    raise McaplaceError(info.path, f"{len(missing)} of {len(log)} frames have no descriptor message on {topic} "
+                                   f"({len(found.values)} messages; matched at best by {rule}; the first frame "
+                                   f"without: {missing[0]})")
+
+
+def given_descriptors(info: TraverseInfo, opts, source: str | os.PathLike | None = None) -> tuple[np.ndarray, str]:
+    """The descriptors made elsewhere that `opts` (a RecordingInput) names for the recording `source`: from
+    its table (`--descriptors`, {stem} replaced by the source's name) or its channel (`--descriptor-topic`)."""
+    if opts.descriptor_topic is not None:
+        return channel_descriptors(info, opts.descriptor_topic, opts.descriptor_column)
+    return table_descriptors(info, opts.descriptors_for(source or info.path), opts.descriptor_column)

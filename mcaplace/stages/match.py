@@ -37,7 +37,7 @@ from mcaplace.recognition.model import PlaceModel
 from mcaplace.options import MatchOptions
 from mcaplace.progress import progress
 from mcaplace.recognition.segmentation import SegmentationError, segment_of_frames
-from mcaplace.stages.features import descriptor_chunks, open_traverse, table_descriptors
+from mcaplace.stages.features import descriptor_chunks, given_descriptors, open_traverse
 
 logger = logging.getLogger("mcaplace")
 
@@ -192,19 +192,20 @@ def score_arrays(model: PlaceModel, traverse, result: MatchResult) -> dict[str, 
     return arrays
 
 
-def _given_descriptors(model: PlaceModel, traverse, opts: MatchOptions, model_path: Path) -> np.ndarray:
+def _given_descriptors(model: PlaceModel, traverse, opts: MatchOptions, model_path: Path, query: Path) -> np.ndarray:
     """The query's descriptors made elsewhere, refused unless they are of the model's kind."""
     given = model.conf.get("given")
     if given is None:
-        raise McaplaceError(model_path, f"computes its own {model.conf['name']} descriptors: --descriptors does "
-                                        "not apply")
-    if opts.descriptors is None:
+        raise McaplaceError(model_path, f"computes its own {model.conf['name']} descriptors: --descriptors and "
+                                        "--descriptor-topic do not apply")
+    if not opts.given_descriptors:
         raise McaplaceError(model_path, f"was trained on {given['name']} descriptors made elsewhere ({given['dim']}-D): "
-                                        "give the query's with --descriptors")
-    descriptors, column = table_descriptors(traverse, opts.descriptors, opts.descriptor_column)
-    if column != given["name"] or descriptors.shape[1] != given["dim"]:
-        raise McaplaceError(opts.descriptors, f"{column!r} descriptors of dimension {descriptors.shape[1]} do not "
-                                              f"match the model's {given['name']!r} of dimension {given['dim']}")
+                                        "give the query's with --descriptors or --descriptor-topic")
+    descriptors, name = given_descriptors(traverse, opts, query)
+    if name != given["name"] or descriptors.shape[1] != given["dim"]:
+        raise McaplaceError(opts.descriptors_for(query) or query,
+                            f"{name!r} descriptors of dimension {descriptors.shape[1]} do not match the model's "
+                            f"{given['name']!r} of dimension {given['dim']}")
     return descriptors
 
 
@@ -218,13 +219,13 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
          opts: MatchOptions | None = None) -> dict:
     opts = opts or MatchOptions()
     model_path, query, output = Path(model_path), Path(query), Path(output)
-    inputs = (model_path, query, opts.reference, opts.descriptors)
+    inputs = (model_path, query, opts.reference, opts.descriptors_for(query))
     check_output(output, opts.overwrite, inputs)
     model = read_model(model_path)
     traverse = open_traverse(query, opts.topic, opts.time, opts.gps_topic, opts.odometry_topic)
     given = model.conf.get("given")
-    if given is not None or opts.descriptors is not None:
-        chunks = _given_descriptors(model, traverse, opts, model_path)
+    if given is not None or opts.given_descriptors:
+        chunks = _given_descriptors(model, traverse, opts, model_path, query)
     else:
         # Descriptors stream chunk by chunk (from the cache or computed): bounded memory on long queries.
         chunks = descriptor_chunks(traverse, model.conf, cache=opts.cache, cache_dir=opts.cache_dir)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from mcaplace.errors import McaplaceError
 from mcaplace.io import atomic_output
-from mcaplace.options import ConvertOptions, EvaluateOptions, MatchOptions, TrainOptions
+from mcaplace.options import STEM, ConvertOptions, EvaluateOptions, MatchOptions, OptionError, TrainOptions, build
 from mcaplace.resources import layout_path, sample_dir
 from mcaplace.stages import convert, evaluate, match, train
 from mcaplace.stages.evaluate import format_table
@@ -51,16 +51,23 @@ def main(reference: str | os.PathLike, query: str | os.PathLike, out_dir: str | 
     for p in (reference, query):
         if not p.exists():
             raise McaplaceError(p, "no such file or folder")
-    inputs = (reference, query, opts.convert.gps, opts.convert.odometry, opts.evaluate.truth_file)
+    if opts.train.descriptors is not None and STEM not in str(opts.train.descriptors):
+        raise OptionError("descriptors", f"run reads two recordings: put {STEM} in the path (e.g. "
+                                         f"tables/{STEM}.parquet), which becomes each recording's name")
+    # The query is read as the reference is: the same topics, clock and descriptors (tables by their {stem}).
+    tables = {"reference": opts.train.descriptors_for(reference), "query": opts.train.descriptors_for(query)}
+    train_opts = opts.train.replace(descriptors=tables["reference"], overwrite=True)
+    match_opts = build(MatchOptions, vars(opts.train), descriptors=tables["query"], overwrite=True)
+    inputs = (reference, query, opts.convert.gps, opts.convert.odometry, opts.evaluate.truth_file, *tables.values())
     started = time.perf_counter()
     # The stages write into a hidden folder beside the output, renamed into place when all succeeded.
     with atomic_output(out_dir, opts.overwrite, directory=True, inputs=inputs) as work:
         ref = _as_recording(reference, work / "reference.mcap", reference.stem, opts.convert)
         qry = _as_recording(query, work / "query.mcap", query.stem, opts.convert)
         model = work / "model.mcap"
-        train.main(ref, model, opts.train.replace(overwrite=True))
+        train.main(ref, model, train_opts)
         matches = work / "matches.mcap"
-        match.main(model, qry, matches, MatchOptions(reference=ref, overwrite=True))
+        match.main(model, qry, matches, match_opts.replace(reference=ref))
         report = evaluate.main(matches, work / "report", opts.evaluate.replace(overwrite=True))
         shutil.copyfile(layout_path(), work / "mcaplace-layout.json")
     files = {"model": out_dir / "model.mcap", "matches": out_dir / "matches.mcap", "report": out_dir / "report",

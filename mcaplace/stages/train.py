@@ -20,7 +20,7 @@ from mcaplace.io.modelfile import write_model
 from mcaplace.options import TrainOptions
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.segmentation import SegmentationError
-from mcaplace.stages.features import Traverse, load_traverse, open_traverse, table_descriptors
+from mcaplace.stages.features import Traverse, given_descriptors, load_traverse, open_traverse
 
 logger = logging.getLogger("mcaplace")
 
@@ -33,11 +33,12 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
         conf = get_conf(opts.features, pca_components=opts.pca_components)
     except KeyError as exc:
         raise McaplaceError(None, str(exc.args[0])) from None
-    check_output(output, opts.overwrite, [reference, opts.descriptors])
-    if opts.descriptors is not None:  # made elsewhere: they take the place of the features' descriptor
+    table = opts.descriptors_for(reference)
+    check_output(output, opts.overwrite, [reference, table])
+    if opts.given_descriptors:  # made elsewhere: they take the place of the features' descriptor
         traverse = open_traverse(reference, opts.topic, opts.time, opts.gps_topic, opts.odometry_topic)
-        descriptors, column = table_descriptors(traverse, opts.descriptors, opts.descriptor_column)
-        conf = descriptor_conf(conf, descriptors, column)
+        descriptors, name = given_descriptors(traverse, opts, reference)
+        conf = descriptor_conf(conf, descriptors, name)
         traverse = Traverse(**vars(traverse), descriptors=descriptors)
     else:
         traverse = load_traverse(reference, conf, opts.topic, cache=opts.cache, cache_dir=opts.cache_dir,
@@ -51,7 +52,7 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
             traverse.position_kind, info, mapper).model
     except SegmentationError as exc:
         raise McaplaceError(reference, str(exc)) from None
-    with atomic_output(output, opts.overwrite, inputs=[reference, opts.descriptors]) as tmp:
+    with atomic_output(output, opts.overwrite, inputs=[reference, table]) as tmp:
         write_model(tmp, model)
     for row in model.svm_summary():
         logger.info("scale %d: %s, %d support vectors", row["segments"],

@@ -6,7 +6,8 @@
 Targets (from the issues): folder conversion >= 0.5x reading+decoding the files; video conversion
 >= 0.8x OpenCV decode + JPEG encode; convert peak memory at 1,000 and 10,000 frames within 20 MB;
 GIST >= 300 frames/s and >= 5x a straightforward implementation; SVM grid search >= 20x a plain
-GridSearchCV loop with the same (C, gamma) for >= 95 % of SVMs; scoring <= 1 ms per query frame.
+GridSearchCV loop with the same (C, gamma) for >= 95 % of SVMs; scoring <= 1 ms per query frame;
+opening a bag by header stamps (--time header) within 1.3x of opening it by log times.
 """
 
 from __future__ import annotations
@@ -119,6 +120,31 @@ def bench_convert(tmp: Path, quick: bool) -> None:
     diff = mem[sizes[1]] - mem[sizes[0]]
     report(f"convert peak memory {sizes[0]} vs {sizes[1]} frames", f"{mem[sizes[0]]:.0f} vs {mem[sizes[1]]:.0f} MB (+{diff:.0f} MB)",
            check(diff <= 20))
+
+
+def bench_clock(tmp: Path, quick: bool) -> None:
+    """Frame times by header stamp cost about what log times cost: both are one pass over the camera topic."""
+    from mcap_ros2.writer import Writer
+
+    from mcaplace.stages.features import open_traverse
+    from test_robotics import IMAGE_DEF
+
+    bag, n = tmp / "raw.mcap", 200 if quick else 600
+    image = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8).tobytes()
+    with open(bag, "wb") as f:
+        w = Writer(f)
+        schema = w.register_msgdef("sensor_msgs/msg/Image", IMAGE_DEF)
+        for i in range(n):
+            stamp = 10**10 + i * 10**8
+            w.write_message("/camera", schema, {"header": {"stamp": {"sec": stamp // 10**9, "nanosec": stamp % 10**9},
+                                                           "frame_id": "cam"}, "height": 480, "width": 640,
+                                                "encoding": "rgb8", "is_bigendian": 0, "step": 1920, "data": image},
+                            log_time=stamp + 5_000_000, publish_time=stamp)
+        w.finish()
+    log = timed(lambda: open_traverse(bag, clock="log"), 3)
+    header = timed(lambda: open_traverse(bag, clock="header"), 3)
+    report(f"open a {n}-frame VGA ROS 2 bag: --time header vs log", f"{header:.2f} vs {log:.2f} s = {header / log:.2f}x",
+           check(header / log <= 1.3))
 
 
 def bench_features(quick: bool) -> None:
@@ -535,6 +561,7 @@ def main() -> int:
         tmp = Path(d)
         if args.only in (None, "convert"):
             bench_convert(tmp, args.quick)
+            bench_clock(tmp, args.quick)
         if args.only in (None, "features"):
             bench_features(args.quick)
         if args.only in (None, "svm"):

@@ -245,11 +245,19 @@ class Recording:
         return stamp
 
     def message_times(self, topic: str) -> np.ndarray:
+        """The times of a topic's messages on the chosen clock, in log-time order."""
+        return self.frame_times(topic)[1]
+
+    def frame_times(self, topic: str) -> tuple[np.ndarray, np.ndarray]:
+        """(log times, times on the chosen clock) of a topic's messages, read in one pass (a camera topic's
+        messages are most of a recording's bytes)."""
         decoders: dict = {}
-        times = np.fromiter((self._time_of(s, c, m, decoders) for s, c, m in self.iter_messages([topic])), dtype=np.int64)
+        pairs = [(m.log_time, self._time_of(s, c, m, decoders)) for s, c, m in self.iter_messages([topic])]
+        log, times = (np.array(column, dtype=np.int64) for column in zip(*pairs)) if pairs else \
+            (np.zeros(0, np.int64), np.zeros(0, np.int64))
         if self.clock == "header" and np.any(np.diff(times) <= 0):
             raise McaplaceError(self.path, f"{topic}: header stamps do not increase in log-time order")
-        return times
+        return log, times
 
     def iter_frames(self, topic: str | None = None, skip_bad: bool = False) -> Iterator[Frame]:
         """Decoded frames of the image topic in log-time order; a bad frame fails, or is skipped and

@@ -64,14 +64,13 @@ def open_traverse(path: str | os.PathLike, topic: str | None = None, clock: str 
     path = Path(path)
     with open_recording(path) as rec:
         topic = rec.image_topic(topic)
-        log_times = rec.message_times(topic)
         converted = rec.metadata().get("mcaplace.recording", {})  # the topics chosen at conversion, if any
         gps_topic = gps_topic or converted.get("gps_topic") or None
         odometry_topic = odometry_topic or converted.get("odometry_topic") or None
         clock = clock or converted.get("time") or "log"
         rec.choose(clock, gps_topic, odometry_topic)
-        name = rec.metadata().get("mcaplace.recording", {}).get("name") or path.stem
-        times = rec.message_times(topic) if clock != "log" else log_times
+        name = converted.get("name") or path.stem
+        log_times, times = rec.frame_times(topic)
         if len(times) == 0:
             raise McaplaceError(path, f"no frames on {topic}")
         found, where = rec.distances(times), rec.positions(times)

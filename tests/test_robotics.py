@@ -256,7 +256,9 @@ def test_descriptors_from_a_json_channel_give_the_same_model(tmp_path, run_cli, 
     own, given = tmp_path / "own.mcap", tmp_path / "given.mcap"
     assert run_cli("train", sample_summer, "-o", own, "--features", "gist", "-q").code == 0
     assert_bad_input(run_cli("train", rec, "-o", given, "--features", "gist", "--descriptor-topic", "/vpr/gist"),
-                     "/vpr/gist", "2 (gist, norm)", "--descriptor-column")
+                     "/vpr/gist", "2 arrays of numbers (gist, norm)", "--descriptor-column")
+    assert_bad_input(run_cli("train", rec, "-o", given, "--descriptor-topic", "/camera/image/compressed"),
+                     "no array of numbers", "not a descriptor channel")
     r = run_cli("train", rec, "-o", given, "--features", "gist", "--descriptor-topic", "/vpr/gist",
                 "--descriptor-column", "gist")
     assert r.code == 0, r.err

@@ -41,9 +41,12 @@ def read_descriptor_channel(rec, topic: str, field: str | None = None) -> Descri
         with rec.decoding(topic, message):
             fields, stamp = _fields(schema, channel, message.data, decoders)
         if chosen is None:
-            if len(fields) != 1:
-                raise McaplaceError(rec.path, f"{where}: needs one array of numbers, has {len(fields)} "
-                                              f"({', '.join(fields) or 'none'}); name it with --descriptor-column")
+            if not fields:
+                raise McaplaceError(rec.path, f"{where}: holds no array of numbers ({schema.name if schema else 'no schema'}"
+                                              f", {channel.message_encoding}): not a descriptor channel")
+            if len(fields) > 1:
+                raise McaplaceError(rec.path, f"{where}: has {len(fields)} arrays of numbers ({', '.join(fields)}); "
+                                              "name the descriptor with --descriptor-column")
             chosen = next(iter(fields))
         if chosen not in fields:
             raise McaplaceError(rec.path, f"{where}: no array of numbers {chosen!r} "

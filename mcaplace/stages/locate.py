@@ -44,7 +44,7 @@ def main(model_path: str | os.PathLike, inputs: list[str | os.PathLike]) -> list
     model = recognizer.model
     if model.conf.get("descriptor") == "given":
         raise McaplaceError(model_path, f"was trained on {model.conf['given']['name']} descriptors made elsewhere: "
-                                        "it cannot describe images (use match with --descriptors)")
+                                        "it cannot describe images (use match with --descriptors or --descriptor-topic)")
     rows = []
     for source in map(Path, inputs):
         frames = _images(source)

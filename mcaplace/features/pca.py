@@ -28,13 +28,15 @@ class PCA:
         self.n_components, self.seed, self.n_iter = n_components, seed, n_iter
 
     def fit(self, X: np.ndarray) -> "PCA":
-        X = np.asarray(X, dtype=np.float64)
-        n, d = X.shape
+        # One float64 copy, centred in place (not a copy and a centred copy and their squares: at 10,000
+        # raw frames each is 0.25 GB).
+        Xc = np.array(X, dtype=np.float64)
+        n, d = Xc.shape
         if n < 2:
             raise ValueError(f"PCA needs at least 2 frames, got {n}")
-        self.mean_ = X.mean(axis=0)
-        Xc = X - self.mean_
-        total = float((Xc**2).sum() / (n - 1))
+        self.mean_ = Xc.mean(axis=0)
+        Xc -= self.mean_
+        total = float(np.einsum("ij,ij->", Xc, Xc) / (n - 1))
         limit = min(n - 1, d)
         if isinstance(self.n_components, (int, np.integer)):
             k = min(int(self.n_components), limit)

@@ -198,9 +198,18 @@ def load_traverse(path: str | os.PathLike, conf: dict, topic: str | None = None,
                   gps_topic: str | None = None, odometry_topic: str | None = None) -> Traverse:
     """A recording with all its descriptors in memory (what training needs)."""
     info = open_traverse(path, topic, clock, gps_topic, odometry_topic)
-    chunks = list(descriptor_chunks(info, conf, cache, skip_bad, cache_dir))
-    times = np.concatenate([t for t, _ in chunks])  # log times: the cache's key of each frame
-    desc = np.concatenate([d for _, d in chunks])
+    # Filled chunk by chunk: the chunks and their concatenation are never in memory together.
+    times, desc, filled = np.empty(len(info.times), np.int64), None, 0  # times: log times, the cache's key
+    for t, d in descriptor_chunks(info, conf, cache, skip_bad, cache_dir):
+        if desc is None:
+            desc = np.empty((len(info.times), d.shape[1]), np.float32)
+        if filled + len(d) > len(desc):
+            raise McaplaceError(info.path, f"more frames than the {len(desc)} its index lists (damaged)")
+        times[filled:filled + len(t)], desc[filled:filled + len(d)] = t, d
+        filled += len(d)
+    if desc is None:
+        raise McaplaceError(info.path, f"no frame of {info.image_topic} could be read")
+    times, desc = times[:filled], desc[:filled]
     if not np.array_equal(times, info.log_times):
         keep = np.isin(info.log_times, times)  # frames skipped as unreadable
         info.times, info.log_times = info.times[keep], info.log_times[keep]

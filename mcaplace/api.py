@@ -31,7 +31,7 @@ from mcaplace.determinism import blas_one_thread
 from mcaplace.errors import McaplaceError
 from mcaplace.features import FeatureModel, describe, get_conf
 from mcaplace.options import TrainOptions, cores
-from mcaplace.parallel import process_map
+from mcaplace.parallel import keep_freed_memory, process_map
 from mcaplace.progress import work_bar
 from mcaplace.recognition import smo
 from mcaplace.recognition.matching import MatchResult, match_traverse
@@ -119,6 +119,7 @@ def _init_worker(X: np.ndarray) -> None:
     _WORKER_X = X
     _WORKER_BLAS = blas_one_thread()  # for the worker's life: one limit, not one per SVM
     _WORKER_BLAS.__enter__()
+    keep_freed_memory()
 
 
 def fit_svm(X: np.ndarray, task):

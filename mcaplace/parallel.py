@@ -7,6 +7,8 @@ signals the whole process group, is handled by this process alone for the same r
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import multiprocessing
 import signal
 from typing import Callable, Iterable, Iterator
@@ -17,6 +19,21 @@ def _worker_start(initializer, initargs) -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the parent's handler, inherited by fork
     if initializer is not None:
         initializer(*initargs)
+
+
+def keep_freed_memory() -> None:
+    """Let this process reuse the large blocks it frees instead of handing them back to the system (glibc
+    serves blocks above 32 MB with mmap and unmaps them when freed, so every new kernel matrix of a grid
+    search was fresh pages, faulted in one by one: a fifth of a training worker's time went to the kernel).
+    For worker processes, whose memory goes back with them; elsewhere than glibc, nothing happens."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return
+    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+    mallopt(M_MMAP_THRESHOLD, 1 << 30)  # glibc's largest: blocks up to 1 GiB come from the heap
+    mallopt(M_TRIM_THRESHOLD, 1 << 30)
 
 
 def process_map(fn: Callable, items: Iterable, jobs: int, initializer: Callable | None = None,

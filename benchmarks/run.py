@@ -26,6 +26,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "tools"))
 SAMPLE = ROOT / "tests" / "data" / "nordland"
 NORDLAND = ROOT.parent / "shared" / "data" / "nordland_seqslam_trimmed"
 PY = sys.executable
@@ -352,6 +353,7 @@ def _nordland_recordings(tmp: Path) -> dict[str, Path]:
     """summer, winter and a sideways-shifted winter (12 % of the width cropped from the left, resized back:
     the viewpoint change the recognition issue asks for) as recordings with GPS."""
     from mcaplace.stages import convert
+    from shift_view import shift_folder
 
     gps = NORDLAND / "gps" / "route_approx.csv"
     recs = {}
@@ -361,12 +363,7 @@ def _nordland_recordings(tmp: Path) -> dict[str, Path]:
             convert.main(NORDLAND / name, recs[name], convert.ConvertOptions(fps=1, gps=gps, name=name))
     shifted = tmp / "shifted"
     if not shifted.is_dir():
-        shifted.mkdir()
-        for p in sorted((NORDLAND / "winter").glob("*.png")):
-            im = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-            cut = int(round(0.12 * im.shape[1]))
-            cv2.imwrite(str(shifted / p.name), cv2.resize(im[:, cut:], (im.shape[1], im.shape[0]),
-                                                          interpolation=cv2.INTER_AREA))
+        shift_folder(NORDLAND / "winter", shifted)
     recs["shifted"] = tmp / "shifted.mcap"
     if not recs["shifted"].exists():
         convert.main(shifted, recs["shifted"], convert.ConvertOptions(fps=1, gps=gps, name="shifted"))

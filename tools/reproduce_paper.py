@@ -106,16 +106,11 @@ def main() -> int:
 def default_rows(args, work: Path, recs: dict, fopts, timings: dict) -> list:
     """The default recogniser, frame level: winter, and winter shifted sideways (12 % of the width cropped
     from the left and resized back: a viewpoint change)."""
-    import cv2
+    from shift_view import shift_folder  # beside this script
 
     shifted = work / "shifted"
     if not shifted.is_dir():
-        shifted.mkdir()
-        for p in sorted((args.data / "winter").glob("*.png")):
-            im = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-            cut = int(round(0.12 * im.shape[1]))
-            cv2.imwrite(str(shifted / p.name), cv2.resize(im[:, cut:], (im.shape[1], im.shape[0]),
-                                                          interpolation=cv2.INTER_AREA))
+        shift_folder(args.data / "winter", shifted)
     recs = {**recs, "shifted": work / "shifted.mcap"}
     if not recs["shifted"].exists():
         convert.main(shifted, recs["shifted"], convert.ConvertOptions(fps=1, gps=args.data / "gps" / "route_approx.csv",

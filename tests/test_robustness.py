@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -242,3 +243,38 @@ def test_solver_works_where_numba_cannot_cache(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split()[0] == "False"
+
+
+_JSON = st.recursive(st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats() | st.text(max_size=5),
+                     lambda inner: st.lists(inner, max_size=6) | st.dictionaries(st.text(max_size=6), inner, max_size=4),
+                     max_leaves=12)
+
+
+@FUZZ
+@given(payloads=st.lists(st.one_of(st.binary(max_size=40), _JSON.map(lambda v: json.dumps(v).encode()),
+                                   st.lists(st.floats(), max_size=4).map(lambda v: json.dumps({"d": v}).encode())),
+                         min_size=1, max_size=6),
+       every=st.booleans(), column=st.sampled_from([None, "d", "nope"]))
+@example(payloads=[b'{"d": [1.0, 2.0, 3.0]}'], every=False, column=None)  # one message too many: still trains
+def test_damaged_descriptor_channels(tmp_path, capsys, small_recording, payloads, every, column):
+    """Whatever a descriptor channel holds, train says what is wrong (exit 2) or trains (exit 0)."""
+    from test_robotics import _with_channel
+
+    from mcaplace.io.reader import Recording
+
+    fresh(tmp_path)
+    src = tmp_path / "in.mcap"
+    src.write_bytes(small_recording.data)
+    with Recording(src) as rec:
+        times = rec.message_times(rec.image_topic())
+    # Good descriptors for most frames (every other one when `every`), the fuzzed payloads in between.
+    good = [(int(t), json.dumps({"d": [float(i % 7), 1.0, float(i)]}).encode())
+            for i, t in enumerate(times) if not every or i % 2 == 0]
+    bad = [(int(times[i % len(times)]) + 1 + i, p) for i, p in enumerate(payloads)]
+    rec_path = tmp_path / "d.mcap"
+    _with_channel(src, rec_path, "/vpr", "json", ("d", "jsonschema", b"{}"), good + bad)
+    args = ["train", rec_path, "-o", tmp_path / "m.mcap", "--descriptor-topic", "/vpr", "--overwrite", "--scales", "4",
+            "--grid", "coarse", "--negatives", "2"]
+    if column:
+        args += ["--descriptor-column", column]
+    assert (run(capsys, *args) == 0) == (tmp_path / "m.mcap").exists()

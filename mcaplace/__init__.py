@@ -4,7 +4,7 @@
 that the command line starts without numba and scikit-learn.
 """
 
-__version__ = "0.3.0"
+__version__ = "0.4.0"
 
 
 def __getattr__(name: str):

@@ -283,29 +283,45 @@ def channel_descriptors(info: TraverseInfo, topic: str, field: str | None = None
     Returns ((N, D) float32 in frame order, the descriptors' name `topic:field`)."""
     with open_recording(info.path) as rec:
         found = read_descriptor_channel(rec, topic, field)
-        stamps = None
-        if found.stamps is not None and info.sources and info.sources.get("time") != "header":
-            try:
-                stamps = rec.choose("header").message_times(info.image_topic)
-            except McaplaceError:
-                stamps = None  # images without header stamps: only their log times can be matched
     log = info.log_times
+
+    def image_stamps():  # a pass over the camera topic: read only when the frames' own times did not do
+        if info.sources and info.sources.get("time") == "header":
+            return None  # the frames' times are their stamps already
+        try:
+            with open_recording(info.path) as rec:
+                return rec.choose("header").message_times(info.image_topic)
+        except McaplaceError:
+            return None  # images without header stamps: only their log times can be matched
+
+    stamped = found.stamps is not None
+    at_stamp = {int(s): j for j, s in enumerate(found.stamps)} if stamped else {}
+
+    def by_stamp(keys):
+        return None if keys is None else np.array([at_stamp.get(int(k), -1) for k in keys], np.int64)
+
+    def by_log():
+        where = {int(t): j for j, t in enumerate(found.log_times)}
+        return np.array([where.get(int(t), -1) for t in log], np.int64)
+
+    def next_message():
+        following = np.append(log[1:], np.iinfo(np.int64).max)
+        lo, hi = np.searchsorted(found.log_times, log, "left"), np.searchsorted(found.log_times, following, "left")
+        return np.where(hi - lo == 1, lo, -1)
+
+    candidates = [("stamp", lambda: by_stamp(info.times)), ("stamp", lambda: by_stamp(log)),
+                  ("stamp", lambda: by_stamp(image_stamps()))] if stamped else []
+    candidates += [("log time", by_log), ("the next message", next_message)]
     rules = []
-    if found.stamps is not None:
-        by_stamp = {int(s): j for j, s in enumerate(found.stamps)}
-        for keys in (stamps, info.times, log):
-            if keys is not None:
-                rules.append(("stamp", np.array([by_stamp.get(int(k), -1) for k in keys], np.int64)))
-    by_log = {int(t): j for j, t in enumerate(found.log_times)}
-    rules.append(("log time", np.array([by_log.get(int(t), -1) for t in log], np.int64)))
-    following = np.append(log[1:], np.iinfo(np.int64).max)
-    lo, hi = np.searchsorted(found.log_times, log, "left"), np.searchsorted(found.log_times, following, "left")
-    rules.append(("the next message", np.where(hi - lo == 1, lo, -1)))
-    for rule, index in rules:
+    for rule, make in candidates:
+        index = make()
+        if index is None:
+            continue
         if np.all(index >= 0):
             logger.info("%s: descriptors from %s (%s), matched to the frames by %s", info.path.name, topic,
                         found.field, rule)
             return np.ascontiguousarray(found.values[index]), f"{topic}:{found.field}"
+        rules.append((rule, index))
     rule, index = max(rules, key=lambda r: int(np.sum(r[1] >= 0)))
     missing = np.flatnonzero(index < 0)
     raise McaplaceError(info.path, f"{len(missing)} of {len(log)} frames have no descriptor message on {topic} "

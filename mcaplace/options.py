@@ -234,6 +234,14 @@ def stem_of(source: str | os.PathLike) -> str:
     return source.name if source.is_dir() or not source.suffix else source.stem
 
 
+def shared_table_problem(pattern: str | os.PathLike | None, what: str) -> str | None:
+    """Why a descriptor table path cannot serve the several recordings `what` reads (None: it can)."""
+    if pattern is None or STEM in str(pattern):
+        return None
+    return (f"{what} reads several recordings: put {STEM} in the path (e.g. tables/{STEM}.parquet), which "
+            "becomes each recording's name")
+
+
 def table_for(pattern: str | os.PathLike | None, source: str | os.PathLike) -> Path | None:
     """The descriptor table `pattern` names for the recording `source` ({stem} replaced by its name)."""
     return None if pattern is None else Path(str(pattern).replace(STEM, stem_of(source)))

@@ -166,11 +166,15 @@ def test_an_unknown_encoding_is_named(tmp_path, run_cli):
 
 
 # -- descriptors made elsewhere -----------------------------------------------------------------------------
-def _gist_table(recording: Path, path: Path, key: str = "frame_index", dim_cut: int | None = None) -> None:
+def _gist(recording: Path):
     from mcaplace.features import get_conf
     from mcaplace.stages.features import load_traverse
 
-    t = load_traverse(recording, get_conf("gist"), cache=False)
+    return load_traverse(recording, get_conf("gist"), cache=False)
+
+
+def _gist_table(recording: Path, path: Path, key: str = "frame_index", dim_cut: int | None = None) -> None:
+    t = _gist(recording)
     d = t.descriptors if dim_cut is None else t.descriptors[:, :dim_cut]
     keys = np.arange(len(d)) if key == "frame_index" else t.times
     pq.write_table(pa.table({key: keys, "gist": pa.FixedSizeListArray.from_arrays(pa.array(d.ravel()), d.shape[1])}),
@@ -201,13 +205,6 @@ def test_descriptors_from_a_table_give_the_same_model(tmp_path, run_cli, sample_
     _gist_table(sample_winter, short, dim_cut=100)
     assert_bad_input(run_cli("match", table_model, sample_winter, "-o", tmp_path / "y.mcap", "--descriptors", short),
                      "dimension 100", "512")
-
-
-def _gist(recording: Path):
-    from mcaplace.features import get_conf
-    from mcaplace.stages.features import load_traverse
-
-    return load_traverse(recording, get_conf("gist"), cache=False)
 
 
 def _with_channel(src: Path, dst: Path, topic: str, encoding: str, schema: tuple[str, str, bytes],

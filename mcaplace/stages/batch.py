@@ -109,10 +109,9 @@ def load_manifest(path: str | os.PathLike) -> list[Route]:
         if not isinstance(queries, list) or not queries or not all(isinstance(q, str) for q in queries):
             raise McaplaceError(path, f"line {_line_of(text, 'queries', start)}: queries must be a list of paths or globs")
         options = {**defaults, **_check_options(path, text, {k: v for k, v in raw.items() if k not in ROUTE_KEYS}, start)}
-        if "descriptors" in options and O.STEM not in str(options["descriptors"]):
-            raise McaplaceError(path, f"line {_line_of(text, 'descriptors', 0)}: descriptors: a route has several "
-                                      f"recordings: put {O.STEM} in the path (e.g. \"tables/{O.STEM}.parquet\"), "
-                                      "which becomes each recording's name")
+        problem = O.shared_table_problem(options.get("descriptors"), "a route")
+        if problem:
+            raise McaplaceError(path, f"line {_line_of(text, 'descriptors', 0)}: descriptors: {problem}")
         resolved: list[Path | str] = []
         for pattern in queries:
             full = str(path.parent / pattern) if not os.path.isabs(pattern) else pattern

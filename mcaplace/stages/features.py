@@ -309,8 +309,9 @@ def channel_descriptors(info: TraverseInfo, topic: str, field: str | None = None
         lo, hi = np.searchsorted(found.log_times, log, "left"), np.searchsorted(found.log_times, following, "left")
         return np.where(hi - lo == 1, lo, -1)
 
-    candidates = [("stamp", lambda: by_stamp(info.times)), ("stamp", lambda: by_stamp(log)),
-                  ("stamp", lambda: by_stamp(image_stamps()))] if stamped else []
+    own = [info.times] if np.array_equal(info.times, log) else [info.times, log]  # one key set on the log clock
+    candidates = [("stamp", lambda keys=keys: by_stamp(keys)) for keys in own] if stamped else []
+    candidates += [("stamp", lambda: by_stamp(image_stamps()))] if stamped else []
     candidates += [("log time", by_log), ("the next message", next_message)]
     rules = []
     for rule, make in candidates:

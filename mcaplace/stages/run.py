@@ -12,7 +12,8 @@ from pathlib import Path
 
 from mcaplace.errors import McaplaceError
 from mcaplace.io import atomic_output
-from mcaplace.options import STEM, ConvertOptions, EvaluateOptions, MatchOptions, OptionError, TrainOptions, build
+from mcaplace.options import (ConvertOptions, EvaluateOptions, MatchOptions, OptionError, TrainOptions, build,
+                              shared_table_problem)
 from mcaplace.resources import layout_path, sample_dir
 from mcaplace.stages import convert, evaluate, match, train
 from mcaplace.stages.evaluate import format_table
@@ -51,9 +52,9 @@ def main(reference: str | os.PathLike, query: str | os.PathLike, out_dir: str | 
     for p in (reference, query):
         if not p.exists():
             raise McaplaceError(p, "no such file or folder")
-    if opts.train.descriptors is not None and STEM not in str(opts.train.descriptors):
-        raise OptionError("descriptors", f"run reads two recordings: put {STEM} in the path (e.g. "
-                                         f"tables/{STEM}.parquet), which becomes each recording's name")
+    problem = shared_table_problem(opts.train.descriptors, "run")
+    if problem:
+        raise OptionError("descriptors", problem)
     # The query is read as the reference is: the same topics, clock and descriptors (tables by their {stem}).
     tables = {"reference": opts.train.descriptors_for(reference), "query": opts.train.descriptors_for(query)}
     train_opts = opts.train.replace(descriptors=tables["reference"], overwrite=True)

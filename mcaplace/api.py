@@ -71,6 +71,10 @@ def settings(opts: TrainOptions) -> dict:
         out["C"], out["gamma"] = svm.get("C", 1.0), svm.get("gamma", 2.0 ** -5)
     if "sequence" in conf:
         out["sequence"] = {**conf["sequence"], **({"length": opts.sequence_length} if opts.sequence_length else {})}
+    if "filter" in conf:
+        out["filter"] = dict(conf["filter"])
+    if opts.decision is not None:
+        out["decide"] = {"filter": "filter", "lines": "sequence"}[opts.decision]
     if opts.scales is None and opts.finest is None and opts.segment_sizes is None:
         out.update(conf["scales"])  # counts or sizes
     elif opts.segment_sizes is not None:

@@ -26,16 +26,31 @@ RECOGNISERS: dict[str, dict] = {
     # grid search: cross-validation on 1:N classes picks constant classifiers), negatives from 29 places at
     # least 10 frames away; each SVM's decisions standardised across the query (an SVM that fires for every
     # winter frame says nothing), summed over the scales weighted by 1/size, added at a quarter weight to the
-    # contrast-enhanced feature distances, and a straight-line sequence search of 20 frames over the result.
-    # Every query frame gets a place; its confidence is the margin to the best place 10 frames away or more.
+    # contrast-enhanced feature distances; the place filter over the result (or, with --decision lines, the
+    # straight-line sequence search of 20 frames). Every query frame gets a place or "not on this route".
     "default": {
         "scales": {"sizes": [1]},
         "svm": {"grid": "fixed", "C": 1.0, "gamma": 2.0 ** -5, "negatives": 29, "exclusion": 10,
                 "firing": "logistic"},
         "query_cut": "size",
-        "decide": "sequence",
+        "decide": "filter",
         "sequence": {"length": 20, "velocities": [0.8, 0.9, 1.0, 1.1, 1.25], "contrast_window": 10,
                      "svm_weight": 0.25, "margin_window": 10, "candidates": 10},
+        # The place filter (mcaplace.recognition.place_filter) over the same fused evidence: measured on full
+        # Nordland summer -> winter at its own pace, 1.5x, 0.67x and a mixed profile with stops (README).
+        "filter": {
+            "motion": "auto",          # distance where both traverses have one, else frames (the images' own change)
+            "sharpness": 0.25,         # observation exp(0.25 x evidence): a frame's evidence is weak alone
+            "elsewhere": 1.0,          # "not on this route" is likelier than a place whose evidence is below 1 sd
+            "speed_change": 0.005,     # per frame, to a neighbouring speed: speeds persist, as vehicles' do
+            "speed_jump": 0.002,       # per frame, to any speed
+            "position_noise": 0.1,     # per frame, to each neighbouring reference frame
+            "relocalise": 1e-4,        # per frame, the place is lost and may be anywhere
+            "leave": 1e-3,             # per frame, the query leaves the route
+            "join": 0.05,              # per frame, from elsewhere, the query joins the route anywhere
+            "window": 2,               # the confidence is the probability of the place within +-2 frames
+            "on_route": 0.5,           # at the first frame
+        },
         "in_segment": "offset",
     },
     # The paper (Chen et al., ICRA 2014; method.md steps 1-7): 15, 40 and 85 segments per traverse, C and

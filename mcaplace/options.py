@@ -336,6 +336,10 @@ class TrainOptions(RecordingInput):
                                  "(coarse), or fixed (C = 1, gamma = 2^-5; the default)", choices=("paper", "coarse", "fixed"))
     firing: str | None = opt(None, "paper: the firing score from the mean decision value, logistic (default) or each "
                                    "SVM's Platt sigmoid", choices=("logistic", "platt"))
+    decision: str | None = opt(None, "default recogniser: how the evidence becomes a place: filter (the place filter, "
+                                     "at any speed, with stops, online or smoothed, \"not on this route\") or lines (the "
+                                     "straight-line sequence search of 0.4, for traverses at one pace)" + FROM_CONFIG,
+                               choices=("filter", "lines"))
     sequence_length: int | None = opt(None, "default recogniser: frames in the sequence search (default 20; longer "
                                             "is surer, but places need that many frames)", INT, minimum=1, maximum=1000)
     seed: int = opt(0, "seed of the negative segments' draw and of the PCA", INT, minimum=0)
@@ -351,12 +355,26 @@ class TrainOptions(RecordingInput):
             raise OptionError("scales", "give either --scales or a ladder (--finest with --ratio), not both")
         if ladder and (self.finest is None or self.ratio is None):
             raise OptionError("finest" if self.finest is None else "ratio", "a scale ladder needs both --finest and --ratio")
+        if self.decision is not None and "filter" not in RECOGNISERS[self.config]:
+            raise OptionError("decision", f"applies to the default recogniser, not to --config {self.config}")
         if self.segment_sizes is not None and (self.scales is not None or ladder):
             raise OptionError("segment_sizes", "give one of --segment-sizes, --scales or a ladder (--finest, --ratio)")
 
 
 @dataclass
-class MatchOptions(RecordingInput):
+class Recognising(Options):
+    """How the place filter answers (the default recogniser; `match` and `run`)."""
+
+    online: bool = opt(False, "place filter: each frame's answer from that frame and the ones before it (as a robot "
+                              "driving gets it; off: smoothed over the whole query)", BOOL)
+    motion: str | None = opt(None, "place filter: what moves the place from one query frame to the next: distance "
+                                   "(odometry or GPS on both traverses), time (the time elapsed), frames (the images' "
+                                   "own change) or auto (distance where both traverses have it, else frames); "
+                                   "default: the model's (auto)", choices=("auto", "distance", "time", "frames"))
+
+
+@dataclass
+class MatchOptions(RecordingInput, Recognising):
     reference: Path | None = opt(None, "the reference recording, for the side-by-side match image (checked "
                                        "against the model's content hash)", PATH, manifest=False)
 
@@ -456,7 +474,7 @@ def from_args(cls, args, **extra):
 
 
 # -- manifests --------------------------------------------------------------------------------------------------
-def manifest_fields(classes=(ConvertOptions, TrainOptions, EvaluateOptions)) -> dict[str, dataclasses.Field]:
+def manifest_fields(classes=(ConvertOptions, TrainOptions, Recognising, EvaluateOptions)) -> dict[str, dataclasses.Field]:
     """The options a batch manifest may set, by key (a key shared by stages, such as `topic`, means the same)."""
     out = {}
     for cls in classes:

@@ -5,9 +5,9 @@ Two ways, by the model's recogniser configuration (`params["decide"]`):
   scores every query segment (firing scores, place recognition distributions), and multi-scale
   verification gives each finest query segment an answer or "no coherent match"; a query frame's place is
   the frame of the answer segment at the same relative offset (`in_segment`);
-- `sequence` (the default): every SVM scores every query frame, and the evidence of all scales and of the
-  feature distances goes through the sequence search (mcaplace.recognition.recogniser); the query is cut
-  by the reference's segment size, for the messages.
+- `filter` (the default) and `sequence`: every SVM scores every query frame, and the evidence of all
+  scales and of the feature distances goes through the place filter, or the straight-line sequence search
+  (mcaplace.recognition.recogniser); the query is cut by the reference's segment size, for the messages.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mcaplace.recognition.model import PlaceModel
-from mcaplace.recognition.recogniser import Recognition, recognise
+from mcaplace.recognition.recogniser import Recognition, Traverses, filter_places, recognise
 from mcaplace.recognition.segmentation import extent, segment_bounds, segment_of_frames
 from mcaplace.recognition.svm_array import firing_scores, recognition_distribution, squared_distances
 from mcaplace.recognition.verification import Hypothesis, verify
@@ -38,6 +38,9 @@ class MatchResult:
     P: list[np.ndarray] = field(default_factory=list)      # verify: per scale (S_ref, S_query) distributions
     F: list[np.ndarray] = field(default_factory=list)      # verify: per scale firing scores
     hypotheses: list[Hypothesis] = field(default_factory=list)  # verify: per finest query segment
+    not_on_route: np.ndarray | None = None  # filter: (n,) probability that the frame's place is not on the route
+    motion: str = ""                        # filter: distance, time or frames
+    online: bool = False                    # filter: each answer from that frame and the ones before it
 
     @property
     def coherent(self) -> np.ndarray:
@@ -94,12 +97,14 @@ def _overlaps(arrays, s: int, segment: np.ndarray, answer: np.ndarray) -> np.nda
 
 
 def match_traverse(model: PlaceModel, descriptors, times: np.ndarray, distances: np.ndarray | None,
-                   chunk: int = 4096, firing: str | None = None) -> MatchResult:
+                   chunk: int = 4096, firing: str | None = None, online: bool = False,
+                   motion: str | None = None) -> MatchResult:
     """Match the query (its (N, D) descriptors, or an iterable of their chunks in frame order, as
     `stages.features.descriptor_chunks` gives them) with the model, as its configuration says.
 
     Decision values are reduced chunk by chunk, so memory does not grow with the query's length beyond its
-    scaled features (and, with `sequence`, a block of frames times the reference)."""
+    scaled features (and, with `sequence` or `filter`, a block of frames times the reference). `online`
+    and `motion` are the place filter's (the default recogniser's)."""
     n = len(times)
     bounds = query_bounds(model, n, times, distances)
     segs = [segment_of_frames(qb, n) for qb in bounds]
@@ -119,7 +124,14 @@ def match_traverse(model: PlaceModel, descriptors, times: np.ndarray, distances:
     Q = np.concatenate(features) if features else np.empty((0, model.features.n_features), np.float32)
     if verifying:
         return _verified(model, bounds, segs, sums, Q, firing)
-    return _sequenced(model, bounds, segs, recognise(model.arrays, model.reference_features, Q, model.params), Q)
+    if model.params.get("decide") == "filter":
+        traverses = Traverses(times, distances, model.reference_times, model.reference_distances)
+        rec = filter_places(model.arrays, model.reference_features, Q, model.params, traverses, online, motion)
+    else:
+        rec = recognise(model.arrays, model.reference_features, Q, model.params)
+    result = _sequenced(model, bounds, segs, rec, Q)
+    result.not_on_route, result.motion, result.online = rec.elsewhere, rec.motion, online and rec.elsewhere is not None
+    return result
 
 
 def _verified(model, bounds, segs, sums, Q, firing) -> MatchResult:
@@ -157,7 +169,7 @@ def _in_segment(model, a, frame_q, fine_q, fine_r, Q) -> np.ndarray:
 def _sequenced(model, bounds, segs, rec: Recognition, Q) -> MatchResult:
     fine_r = model.arrays[-1].bounds
     n_ref = len(model.reference_times)
-    answer = segment_of_frames(fine_r, n_ref)[rec.place]
+    answer = np.where(rec.place >= 0, segment_of_frames(fine_r, n_ref)[np.maximum(rec.place, 0)], -1)
     agreement = sum(_overlaps(model.arrays, s, rec.scale_segments[s][:, 0], answer).astype(np.int64)
                     for s in range(len(model.arrays)))
     scale_candidates = [[list(zip(map(int, seg_row), map(float, score_row)))

@@ -9,9 +9,12 @@ For query frame t and reference frame r:
    where, a coarse one only roughly where), each scale's column standardised first;
 3. plus the contrast-enhanced feature distance (SeqSLAM's local contrast) with its column standardised,
    the SVM evidence at `svm_weight` of it;
-4. the straight-line sequence search of `length` frames over the sum (mcaplace.recognition.sequence);
-5. the place is the best reference frame, the confidence its margin to the best place farther than
-   `margin_window` frames.
+4. `decide` "filter" (the default): the place filter over the sum (mcaplace.recognition.place_filter),
+   driven by the distance travelled or the frames' own change, online or smoothed; the place is the
+   likeliest reference frame or "not on this route" (-1), the confidence the probability of the place;
+   `decide` "sequence" (`--decision lines`): the straight-line sequence search of `length` frames
+   (mcaplace.recognition.sequence); the place is the best reference frame, the confidence its margin to
+   the best place farther than `margin_window` frames.
 
 The query is processed in blocks of frames (with the context the lines need), so that memory is bounded by
 a block times the reference, whatever the query's length.
@@ -24,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mcaplace.determinism import one_blas_thread
+from mcaplace.recognition import place_filter
 from mcaplace.recognition.segmentation import segment_of_frames
 from mcaplace.recognition.sequence import local_contrast, search, standardise_columns
 from mcaplace.recognition.svm_array import SVMArray, squared_distances
@@ -39,9 +43,10 @@ class Recognition:
     confidence: np.ndarray             # (n,) margin of the place's sequence score over the next distinct place
     score: np.ndarray                  # (n,) the place's sequence score
     candidates: np.ndarray             # (n, k) int64 the best distinct places, best first
-    candidate_scores: np.ndarray       # (n, k)
     scale_segments: list[np.ndarray] = field(default_factory=list)  # per scale (n, 5): best segments of frame t alone
     scale_scores: list[np.ndarray] = field(default_factory=list)    # per scale (n, 5): their standardised decisions
+    elsewhere: np.ndarray | None = None  # (n,) the filter's probability of "not on this route"
+    motion: str = ""                     # the filter's motion: distance, time or frames
 
 
 class _Decisions:
@@ -61,51 +66,105 @@ class _Decisions:
         return [np.asarray(W.T.dot(K.T).T) + a.intercept[None, :] for W, a in zip(self.weights, self.arrays)]
 
 
+class FusedEvidence:
+    """The fused evidence of query frames (steps 1-3 above): `evidence(lo, hi)` gives the (n_ref, hi - lo)
+    evidence columns of query frames lo..hi-1, higher = more alike, each column of about unit spread. The
+    SVMs' statistics over the whole query are gathered once, when it is made (pass 1); each call also
+    records every scale's best segments of those frames alone, for the match messages."""
+
+    def __init__(self, arrays: list[SVMArray], reference: np.ndarray, Q: np.ndarray, params: dict,
+                 block: int | None = None):
+        seq = params["sequence"]
+        self.n, self.n_ref = len(Q), len(reference)
+        self.block = block or int(np.clip(BLOCK_CELLS // max(self.n_ref, 1), 32, 512))
+        self.decide = _Decisions(arrays, reference)
+        self.X = np.asarray(reference, np.float64)
+        self.Q = np.asarray(Q, np.float64)
+        self.frame_seg = [segment_of_frames(a.bounds, self.n_ref) for a in arrays]
+        self.weights = np.array([a.n_segments for a in arrays], np.float64) / arrays[-1].n_segments  # 1 / size
+        self.contrast_window, self.svm_weight = int(seq["contrast_window"]), np.float32(seq["svm_weight"])
+        # Pass 1: each SVM's mean and spread of decisions over the whole query; a query of a few frames (as
+        # `mcaplace locate` gives) says too little of them, and the reference's own decisions stand in.
+        sample = self.Q if self.n >= MIN_QUERY else self.X
+        total = [np.zeros(a.n_segments) for a in arrays]
+        square = [np.zeros(a.n_segments) for a in arrays]
+        for start in range(0, len(sample), self.block):
+            Qb = sample[start:start + self.block]
+            for s, d in enumerate(self.decide(Qb, squared_distances(Qb, self.X))):
+                total[s] += d.sum(axis=0)
+                square[s] += (d * d).sum(axis=0)
+        self.mean = [t / len(sample) for t in total]
+        spread = [np.sqrt(np.maximum(q / len(sample) - m * m, 0.0)) for q, m in zip(square, self.mean)]
+        self.spread = [np.where(s > 1e-12, s, 1.0) for s in spread]
+        self.scale_segments = [np.empty((self.n, PER_SCALE), np.int64) for _ in arrays]
+        self.scale_scores = [np.empty((self.n, PER_SCALE)) for _ in arrays]
+
+    def __call__(self, lo: int, hi: int) -> np.ndarray:
+        Qb = self.Q[lo:hi]
+        d2 = squared_distances(Qb, self.X)
+        distance = standardise_columns(local_contrast(-np.sqrt(d2).T, self.contrast_window))
+        svm = np.zeros((self.n_ref, hi - lo), np.float64)
+        for s, d in enumerate(self.decide(Qb, d2)):
+            z = (d - self.mean[s]) / self.spread[s]                     # (frames, S_s): each SVM across the query
+            svm += self.weights[s] * standardise_columns(z[:, self.frame_seg[s]].T)
+            top = np.argsort(-z, axis=1, kind="stable")[:, :PER_SCALE]
+            self.scale_segments[s][lo:hi], self.scale_scores[s][lo:hi] = top, np.take_along_axis(z, top, axis=1)
+        return distance + self.svm_weight * standardise_columns(svm)
+
+
 @one_blas_thread
 def recognise(arrays: list[SVMArray], reference: np.ndarray, Q: np.ndarray, params: dict,
               block: int | None = None) -> Recognition:
     """Places for every query frame (Q: the query's scaled features, reference: the reference's)."""
     seq = params["sequence"]
-    L, velocities = int(seq["length"]), tuple(seq["velocities"])
-    n, n_ref = len(Q), len(reference)
-    block = block or int(np.clip(BLOCK_CELLS // max(n_ref, 1), 32, 512))
-    decide = _Decisions(arrays, reference)
-    X = np.asarray(reference, np.float64)
-    Q = np.asarray(Q, np.float64)
-    frame_seg = [segment_of_frames(a.bounds, n_ref) for a in arrays]
-    weights = np.array([a.n_segments for a in arrays], np.float64) / arrays[-1].n_segments  # 1 / relative size
-
-    # Pass 1: each SVM's mean and spread of decisions over the whole query; a query of a few frames (as
-    # `mcaplace locate` gives) says too little of them, and the reference's own decisions stand in.
-    sample = Q if n >= MIN_QUERY else X
-    total = [np.zeros(a.n_segments) for a in arrays]
-    square = [np.zeros(a.n_segments) for a in arrays]
-    for start in range(0, len(sample), block):
-        Qb = sample[start:start + block]
-        for s, d in enumerate(decide(Qb, squared_distances(Qb, X))):
-            total[s] += d.sum(axis=0)
-            square[s] += (d * d).sum(axis=0)
-    mean = [t / len(sample) for t in total]
-    spread = [np.sqrt(np.maximum(q / len(sample) - m * m, 0.0)) for q, m in zip(square, mean)]
-    spread = [np.where(s > 1e-12, s, 1.0) for s in spread]
-
-    # Pass 2: the fused evidence of each block of frames (with the context the lines need), searched.
+    evidence = FusedEvidence(arrays, reference, Q, params, block)
     k = int(seq.get("candidates", 10))
-    scale_segments = [np.empty((n, PER_SCALE), np.int64) for _ in arrays]
-    scale_scores = [np.empty((n, PER_SCALE)) for _ in arrays]
+    places, values, confidence = search(evidence, evidence.n, int(seq["length"]), tuple(seq["velocities"]), k,
+                                        int(seq["margin_window"]), evidence.block, evidence.n_ref)
+    return Recognition(places[:, 0].copy(), confidence, values[:, 0].copy(), places,
+                       scale_segments=evidence.scale_segments, scale_scores=evidence.scale_scores)
 
-    def evidence(lo: int, hi: int) -> np.ndarray:
-        Qb = Q[lo:hi]
-        d2 = squared_distances(Qb, X)
-        distance = standardise_columns(local_contrast(-np.sqrt(d2).T, int(seq["contrast_window"])))
-        svm = np.zeros((n_ref, hi - lo), np.float64)
-        for s, d in enumerate(decide(Qb, d2)):
-            z = (d - mean[s]) / spread[s]                     # (frames, S_s): each SVM across the query
-            svm += weights[s] * standardise_columns(z[:, frame_seg[s]].T)
-            top = np.argsort(-z, axis=1, kind="stable")[:, :PER_SCALE]
-            scale_segments[s][lo:hi], scale_scores[s][lo:hi] = top, np.take_along_axis(z, top, axis=1)
-        return distance + np.float32(seq["svm_weight"]) * standardise_columns(svm)
 
-    places, values, confidence = search(evidence, n, L, velocities, k, int(seq["margin_window"]), block, n_ref)
-    return Recognition(places[:, 0].copy(), confidence, values[:, 0].copy(), places, values, scale_segments,
-                       scale_scores)
+@dataclass
+class Traverses:
+    """What the filter's motion reads of both traverses: times (ns) and distances (m, or None)."""
+
+    query_times: np.ndarray
+    query_distances: np.ndarray | None
+    reference_times: np.ndarray
+    reference_distances: np.ndarray | None
+
+
+def choose_motion(wanted: str, traverses: Traverses) -> str:
+    """`auto`: distance where both traverses have one (stops and speed changes then cost nothing), else
+    frames (the images' own change tells a stop from a move, whatever the frame rate)."""
+    both = traverses.query_distances is not None and traverses.reference_distances is not None
+    if wanted == "auto":
+        return "distance" if both else "frames"
+    if wanted == "distance" and not both:
+        raise ValueError("--motion distance needs odometry or GPS on both traverses")
+    return wanted
+
+
+@one_blas_thread
+def filter_places(arrays: list[SVMArray], reference: np.ndarray, Q: np.ndarray, params: dict,
+                  traverses: Traverses, online: bool = False, motion: str | None = None,
+                  block: int | None = None) -> Recognition:
+    """Places for every query frame by the place filter: smoothed over the whole query, or `online` (each
+    answer from that frame and the ones before it)."""
+    conf = params["filter"]
+    kind = choose_motion(motion or conf["motion"], traverses)
+    evidence = FusedEvidence(arrays, reference, Q, params, block)
+    ref_progress, scale = place_filter.visual_progress(reference)
+    # Online, the query's own scale of change is not known yet: the reference's stands in.
+    progress, _ = place_filter.visual_progress(Q, scale if online else None)
+    move = place_filter.motion(kind, place_filter.SPEEDS[kind], traverses.query_times, traverses.reference_times,
+                               traverses.query_distances, traverses.reference_distances, progress, ref_progress)
+    k = int(params["sequence"].get("candidates", 10))
+    pf = place_filter.PlaceFilter(evidence.n_ref, move, place_filter.FilterSettings.from_params(conf), k,
+                                  int(params["sequence"]["margin_window"]))
+    # A frame that did not change (a stop, a repeated frame) says nothing new: its evidence counts for what changed.
+    out = pf.run(evidence, evidence.n, online, novelty=progress)
+    places = np.where(out.place[:, None] >= 0, out.places, -1)
+    return Recognition(out.place, out.confidence, out.posterior[:, 0].copy(), places, evidence.scale_segments,
+                       evidence.scale_scores, out.elsewhere, kind)

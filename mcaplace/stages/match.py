@@ -48,6 +48,7 @@ LOCATION_TOPIC = "/mcaplace/match/location"
 POSE_TOPIC = "/mcaplace/match/pose"
 SCORES_TOPIC = "/mcaplace/scores"
 LOG_TOPIC = "/mcaplace/log"
+NOT_ON_ROUTE = "not on this route"
 PANEL_HEIGHT = 192  # the side-by-side image is scaled up so that small frames are visible
 
 # Outcome colours, the same in every file mcaplace writes (the README has the legend).
@@ -67,6 +68,7 @@ def match_message(model: PlaceModel, result: MatchResult, i: int, query_segments
            "coherent": int(place >= 0), "place_frame": place,
            "place_time_ns": int(model.reference_times[place]) if place >= 0 else 0,
            "confidence": round(float(result.confidence[i]), 9), "score": round(float(result.score[i]), 9),
+           **({"not_on_route": round(float(result.not_on_route[i]), 9)} if result.not_on_route is not None else {}),
            "scales_in_agreement": int(result.agreement[i]), "answer_first_frame": -1, "answer_last_frame": -1,
            "answer_start_time_ns": 0, "answer_end_time_ns": 0,
            "scales": [{"segments": a.n_segments, "query_segment": int(qs[i]), "k": len(cands[i]),
@@ -116,12 +118,12 @@ def _labelled(image: np.ndarray, label: str, colour: tuple[int, int, int]) -> np
 
 
 def side_by_side(query: np.ndarray, reference: np.ndarray | None, q_label: str, r_label: str,
-                 border: tuple[float, float, float]) -> np.ndarray:
+                 border: tuple[float, float, float], empty: str = "no coherent match") -> np.ndarray:
     """The query frame (left) beside the recognised reference frame (right), framed in the outcome colour."""
     left = _labelled(_panel_image(query), q_label, (255, 255, 255))
     if reference is None:
         right = np.zeros_like(left)
-        cv2.putText(right, "no coherent match", (8, PANEL_HEIGHT // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+        cv2.putText(right, empty, (8, PANEL_HEIGHT // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
                     (0, 150, 255), 2, cv2.LINE_AA)
     else:
         right = _labelled(cv2.resize(reference, (left.shape[1], PANEL_HEIGHT), interpolation=cv2.INTER_NEAREST),
@@ -230,7 +232,8 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
         # Descriptors stream chunk by chunk (from the cache or computed): bounded memory on long queries.
         chunks = descriptor_chunks(traverse, model.conf, cache=opts.cache, cache_dir=opts.cache_dir)
     try:
-        result = match_traverse(model, chunks, traverse.times, traverse.distances)
+        result = match_traverse(model, chunks, traverse.times, traverse.distances, online=opts.online,
+                                motion=opts.motion)
     except SegmentationError as exc:
         raise McaplaceError(query, f"cannot segment the query as the model's reference: {exc}") from None
     except ValueError as exc:
@@ -244,7 +247,8 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
     summary = {"query": str(public(query)), "model": str(public(model_path)), "frames": len(traverse.times),
                "answered": answered, "no_coherent_match": len(traverse.times) - answered,
                "finest_segments": len(result.query_bounds[-1]) - 1, "scales": model.scales,
-               "config": model.params.get("config", "paper")}
+               "config": model.params.get("config", "paper"),
+               **({"motion": result.motion, "online": result.online} if result.motion else {})}
     query_segments = [segment_of_frames(qb, len(traverse.times)) for qb in result.query_bounds]
     kind = model.reference.get("position_kind") if model.reference_positions is not None else None
     with atomic_output(output, opts.overwrite, inputs=inputs) as tmp, open_recording(query) as rec, \
@@ -279,9 +283,9 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
             out.write(MATCH_TOPIC, t, msg)
             place, answer = msg["place_frame"], msg["answer"]
             colour = ANSWER_COLOUR if place >= 0 else NO_MATCH_COLOUR
-            lines = ([f"place: reference frame {place} (segment {answer})", f"confidence {msg['confidence']:.3f}"]
-                     if place >= 0 else ["no coherent match",
-                                         f"scales in agreement {msg['scales_in_agreement']}/{len(model.scales)}"])
+            lines = ([f"place: reference frame {place}", f"confidence {msg['confidence']:.3f}"] if place >= 0
+                     else [NOT_ON_ROUTE, f"probability {msg['not_on_route']:.3f}"] if "not_on_route" in msg
+                     else ["no coherent match", f"scales in agreement {msg['scales_in_agreement']}/{len(model.scales)}"])
             out.write(ANNOTATIONS_TOPIC, t, outcome_annotations(t, size, lines, colour))
             if place >= 0 and kind == "gps":
                 out.write(LOCATION_TOPIC, t, fg.location_fix(t, msg["place_latitude"], msg["place_longitude"],
@@ -292,17 +296,17 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
                                                           model.reference.get("position_frame") or "odom"))
             if frames is not None:
                 frame = next(frames)
-                r_label = (f"reference frame {place} (segment {answer}, frames {fine_r[answer]}-"
-                           f"{fine_r[answer + 1] - 1})" if place >= 0 else "")
-                img = side_by_side(frame.image, refs.get(place) if place >= 0 else None,
-                                   f"query frame {i} (segment {q})", r_label, colour)
+                r_label = f"reference frame {place}, confidence {msg['confidence']:.2f}" if place >= 0 else ""
+                img = side_by_side(frame.image, refs.get(place) if place >= 0 else None, f"query frame {i}", r_label,
+                                   colour, lines[0])
                 out.write(IMAGE_TOPIC, t, fg.compressed_image(t, encode_image(img, "jpeg", 85), "jpeg", "match"))
         t_end = int(traverse.times[-1])
         out.write(LOG_TOPIC, int(traverse.times[0]), fg.log(int(traverse.times[0]),
                   f"mcaplace {__version__} match: model {model_path.name} (scales {model.scales}, {model.conf['name']}), "
                   f"query {query.name}, {len(traverse.times)} frames"))
+        none = NOT_ON_ROUTE if result.not_on_route is not None else "no coherent match"
         out.write(LOG_TOPIC, t_end, fg.log(t_end, f"{answered} of {len(traverse.times)} query frames have a place; "
-                                                  f"{summary['no_coherent_match']} no coherent match"))
+                                                  f"{summary['no_coherent_match']} {none}"))
         arrays = score_arrays(model, traverse, result)
         out.attach("scores.npz", "application/x-npz", npz_bytes(arrays))
         out.add_metadata("mcaplace.match", {**{k: str(v) for k, v in summary.items()},
@@ -312,6 +316,7 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
                                             "query_hash": traverse.content_hash, "tool_version": __version__,
                                             "position_kind": traverse.position_kind or "",
                                             **{f"query_{k}": v for k, v in (traverse.sources or {}).items()}})
-    logger.info("%s: %d of %d query frames have a place (%s recogniser)", public(output), answered,
-                len(traverse.times), summary["config"])
+    how = f", place filter by {result.motion}, {'online' if result.online else 'smoothed'}" if result.motion else ""
+    logger.info("%s: %d of %d query frames have a place (%s recogniser%s)", public(output), answered,
+                len(traverse.times), summary["config"], how)
     return summary

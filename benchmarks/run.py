@@ -439,6 +439,102 @@ def bench_accuracy(tmp: Path, quick: bool) -> None:
     _in_segment(paper, recs["winter"])
 
 
+SPEED_VARIANTS = {"as recorded": ("factor", 1.0), "1.5x": ("factor", 1.5), "0.67x": ("factor", 2 / 3),
+                  "mixed 0-2x, stops": ("profile", 0)}
+
+
+def _variant_figures(model: Path, rec: Path, truth: Path, tmp: Path, online: bool, name: str) -> dict:
+    from mcaplace.options import EvaluateOptions, MatchOptions
+    from mcaplace.stages import evaluate, match
+
+    out = tmp / f"{name}-{'online' if online else 'batch'}.mcap"
+    t = time.perf_counter()
+    match.main(model, rec, out, MatchOptions(online=online, overwrite=True))
+    seconds = time.perf_counter() - t
+    figures = evaluate.main(out, tmp / f"{out.stem}-report", EvaluateOptions(ground_truth=str(truth), tolerance=2,
+                                                                             overwrite=True))["methods"]
+    return {**figures, "match_seconds": seconds}
+
+
+def bench_speeds(tmp: Path, quick: bool) -> None:
+    """The place filter at other speeds, with stops, online and smoothed, with and without GPS, on full
+    Nordland summer -> winter (+-2 frames, truth from tools/speed_variant.py), beside the line search and
+    the SeqSLAM-style baseline; an off-route query; targets from the recognition-at-any-speed issue."""
+    if not NORDLAND.is_dir():
+        report("speeds", "skipped: ../shared Nordland data not present")
+        return
+    from mcaplace.options import TrainOptions
+    from mcaplace.stages import convert, train
+    from speed_variant import constant, profile, write_variant
+
+    recs = _nordland_recordings(tmp)
+    gps = NORDLAND / "gps" / "route_approx.csv"
+    model, lines = tmp / "default.mcap", tmp / "lines.mcap"
+    if not model.exists():
+        train.main(recs["summer"], model, TrainOptions(jobs=0, overwrite=True))
+    train.main(recs["summer"], lines, TrainOptions(jobs=0, decision="lines", overwrite=True))
+    n = len(list((NORDLAND / "winter").glob("*.png")))
+    variants = dict(list(SPEED_VARIANTS.items())[:2]) if quick else SPEED_VARIANTS
+    for label, (how, arg) in variants.items():
+        name = label.split()[0]
+        folder = tmp / f"winter-{name}"
+        if not folder.is_dir():
+            picked = constant(n, arg) if how == "factor" else profile(n, arg)
+            write_variant(NORDLAND / "winter", folder, picked, {"gps": gps})
+        rec = {"frames": tmp / f"winter-{name}.mcap", "gps": tmp / f"winter-{name}-gps.mcap"}
+        if not rec["frames"].exists():
+            convert.main(folder, rec["frames"], convert.ConvertOptions(fps=1, name=f"winter-{name}"))
+            convert.main(folder, rec["gps"], convert.ConvertOptions(fps=1, gps=folder / "gps.csv", name=f"winter-{name}"))
+        truth = folder / "truth.csv"
+        old = _variant_figures(lines, rec["frames"], truth, tmp, False, f"lines-{name}")
+        report(f"winter {label}: line search (--decision lines)", _fmt(old["mcaplace"]))
+        report("  SeqSLAM-style baseline", _fmt(old["seqslam"]))
+        for sensor in ("frames", "gps"):
+            for online in (False, True):
+                m = _variant_figures(model, rec[sensor], truth, tmp, online, f"filter-{name}-{sensor}")
+                f = m["mcaplace"]
+                if online:
+                    target = (f["recall_at_1"] >= 0.95 and f["recall_at_100p"] >= 0.80) if how == "factor" and arg == 1.0 \
+                        else (f["recall_at_1"] >= 0.90 if sensor == "gps" else None)
+                else:
+                    want = 0.97 if sensor == "gps" or arg == 1.0 else 0.95 if how == "factor" else 0.85
+                    target = f["recall_at_1"] >= want and (f["recall_at_100p"] >= 0.90 if sensor == "gps" or arg == 1.0 else True)
+                per_frame = 1000 * m["match_seconds"] / max(1, len(np.loadtxt(truth, delimiter=",", skiprows=1)))
+                report(f"  place filter, {'online' if online else 'smoothed'}, by {'distance (GPS)' if sensor == 'gps' else 'frames'}",
+                       _fmt(f) + f", not on route {f['no_match_fraction']:.3f}",
+                       ("" if target is None else check(target)) + f" (match {per_frame:.1f} ms/frame, all in)")
+    _off_route(tmp, recs)
+
+
+def _off_route(tmp: Path, recs: dict) -> None:
+    """The second half of winter against a model of the first half of summer: a route the model never saw."""
+    from mcaplace.options import MatchOptions, TrainOptions
+    from mcaplace.stages import convert, match, train
+    from mcaplace.io import open_recording
+    from speed_variant import write_variant
+
+    n = len(list((NORDLAND / "winter").glob("*.png")))
+    half = n // 2
+    first, second = tmp / "summer-first-half", tmp / "winter-second-half"
+    if not first.is_dir():
+        write_variant(NORDLAND / "summer", first, np.arange(half))
+        write_variant(NORDLAND / "winter", second, np.arange(half, n))
+    model = tmp / "first-half.mcap"
+    if not model.exists():
+        convert.main(first, tmp / "first.mcap", convert.ConvertOptions(fps=1, overwrite=True))
+        convert.main(second, tmp / "second.mcap", convert.ConvertOptions(fps=1, overwrite=True))
+        train.main(tmp / "first.mcap", model, TrainOptions(jobs=0, overwrite=True))
+    import json
+    for online in (False, True):
+        out = tmp / f"off-route-{online}.mcap"
+        match.main(model, tmp / "second.mcap", out, MatchOptions(online=online, overwrite=True))
+        with open_recording(out) as rec:
+            places = [json.loads(m.data)["place_frame"] for _, _, m in rec.iter_messages(["/mcaplace/match"])]
+        share = float(np.mean(np.asarray(places) < 0))
+        report(f"off-route: winter 2nd half vs a model of summer's 1st half, {'online' if online else 'smoothed'}",
+               f"{share:.3f} of frames not on this route", check(share >= 0.95) + " (>= 0.95)")
+
+
 def _in_segment(model_path: Path, query: Path) -> None:
     """Which frame of an answer segment is the place: the same relative offset, or the nearest in features."""
     from mcaplace.evaluate import frames
@@ -548,7 +644,7 @@ def bench_pipeline(tmp: Path, quick: bool) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="smaller sizes; bundled sample only")
-    ap.add_argument("--only", choices=("convert", "features", "svm", "agreement", "batch", "long", "accuracy",
+    ap.add_argument("--only", choices=("convert", "features", "svm", "agreement", "batch", "long", "accuracy", "speeds",
                                        "pipeline"), help="run one group")
     args = ap.parse_args()
     from mcaplace.progress import set_quiet
@@ -571,6 +667,8 @@ def main() -> int:
             bench_long(tmp, args.quick)
         if args.only in (None, "accuracy"):
             bench_accuracy(tmp, args.quick)
+        if args.only in (None, "speeds"):
+            bench_speeds(tmp, args.quick)
         if args.only in (None, "pipeline"):
             bench_pipeline(tmp, args.quick)
     return 0

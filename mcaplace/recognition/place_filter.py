@@ -39,6 +39,7 @@ MOTIONS = ("frames", "time", "distance")
 # (up to an odometer's scale error); by frames or time the query may go at half to twice the reference's pace.
 SPEEDS = {"distance": (0.8, 0.9, 1.0, 1.1, 1.25), "time": (0.5, 0.75, 1.0, 1.25, 1.5, 2.0),
           "frames": (0.5, 0.75, 1.0, 1.25, 1.5, 2.0)}
+LEVEL_FRAMES = 3576  # the reference length the elsewhere level was measured at (Nordland)
 STILL = 0.25  # a frame that changes less than this share of a moving frame's change (75th percentile) is still
 
 
@@ -329,6 +330,9 @@ class PlaceFilter:
         self.n_ref, self.motion, self.s = n_reference, move, settings
         self.k, self.distinct = k, distinct
         self.p = settings.vector()
+        # The level of "elsewhere" is set for a reference of LEVEL_FRAMES frames; a column's best chance
+        # evidence grows as sqrt(2 ln n) with the reference's frames n, and the level with it.
+        self.elsewhere = settings.elsewhere * math.sqrt(math.log(max(n_reference, 2)) / math.log(LEVEL_FRAMES))
         self.prior_v = _speed_prior(move.speeds) if move.speed_prior is None else np.asarray(move.speed_prior, float) / np.sum(move.speed_prior)
         self.ref_d = (np.asarray(move.reference_distances, np.float64) if move.reference_distances is not None
                       else np.empty(0))
@@ -359,7 +363,7 @@ class PlaceFilter:
             a, ae = _predict(a, ae, ti, tw, self.prior_v, self.p)
         else:
             a = a.copy()
-        ae = _observe(a, ae, np.asarray(column, np.float64), self._sharpness(t), self.s.elsewhere)
+        ae = _observe(a, ae, np.asarray(column, np.float64), self._sharpness(t), self.elsewhere)
         return a, ae
 
     def answer(self, a, ae) -> tuple[np.ndarray, np.ndarray, float]:
@@ -422,7 +426,7 @@ class PlaceFilter:
                 g /= total
                 places[t], posterior[t], elsewhere[t] = self.answer(g, ge / total)
                 if t > 0:
-                    like, like_e = _likelihood(cols[:, j].astype(np.float64), self._sharpness(t), self.s.elsewhere)
+                    like, like_e = _likelihood(cols[:, j].astype(np.float64), self._sharpness(t), self.elsewhere)
                     ti, tw = self._step(t)
                     b, be = _retrodict(b * like[None, :], be * like_e, ti, tw, self.prior_v, self.p)
                     scale = max(b.max(), be, 1e-300)

@@ -105,7 +105,7 @@ def _cmd_run(args) -> int:
 
     result = run.main(args.reference, args.query, args.output, run.RunOptions(
         convert=O.from_args(O.ConvertOptions, args), train=O.from_args(O.TrainOptions, args),
-        evaluate=O.from_args(O.EvaluateOptions, args), overwrite=args.overwrite))
+        recognising=O.from_args(O.Recognising, args), evaluate=O.from_args(O.EvaluateOptions, args), overwrite=args.overwrite))
     print(run.summary_text(result))
     return 0
 
@@ -194,6 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, required=True, help="the output folder to write")
     O.add_arguments(p, O.ConvertOptions, "conversion of inputs that are not MCAP", only=RUN_CONVERT)
     O.add_arguments(p, O.TrainOptions, "training (and the query's reading: topics, clock, descriptors)")
+    O.add_arguments(p, O.Recognising, "recognition")
     O.add_arguments(p, O.EvaluateOptions, "evaluation")
     _common(p)
 

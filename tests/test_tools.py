@@ -33,3 +33,30 @@ def test_shift_view_crops_one_side_and_keeps_the_size(tmp_path):
     again = subprocess.run([sys.executable, str(TOOLS / "shift_view.py"), str(source), str(out)],
                            capture_output=True, text=True, timeout=60)
     assert again.returncode == 2 and "shifted" in again.stderr and "Traceback" not in again.stderr
+
+
+def test_speed_variant_writes_frames_truth_and_positions(tmp_path):
+    source = tmp_path / "winter"
+    source.mkdir()
+    for p in sorted((SAMPLE / "winter").glob("*.png"))[:12]:
+        (source / p.name).write_bytes(p.read_bytes())
+    gps = tmp_path / "gps.csv"
+    gps.write_text("frame_index,latitude,longitude\n" + "".join(f"{i},{60 + i / 1000},{10 + i / 1000}\n" for i in range(12)))
+    out = tmp_path / "fast"
+    r = subprocess.run([sys.executable, str(TOOLS / "speed_variant.py"), str(source), str(out), "--factor", "1.5",
+                        "--gps", str(gps)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    truth = np.loadtxt(out / "truth.csv", delimiter=",", skiprows=1, dtype=int)
+    assert truth[:, 1].tolist() == [0, 1, 3, 4, 6, 7, 9, 10] and truth[:, 0].tolist() == list(range(8))
+    frames = sorted(out.glob("*.png"))
+    originals = sorted(source.glob("*.png"))
+    assert [f.read_bytes() for f in frames] == [originals[j].read_bytes() for j in truth[:, 1]]
+    rows = np.loadtxt(out / "gps.csv", delimiter=",", skiprows=1)
+    assert rows[:, 0].tolist() == list(range(8)) and np.allclose(rows[:, 1], 60 + truth[:, 1] / 1000)
+    sys.path.insert(0, str(TOOLS))
+    from speed_variant import profile
+    a, b = profile(300, seed=3), profile(300, seed=3)
+    assert np.array_equal(a, b) and (np.diff(a) >= 0).all() and (np.diff(a) == 0).sum() > 20  # stops
+    bad = subprocess.run([sys.executable, str(TOOLS / "speed_variant.py"), str(source), str(out), "--factor", "2"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr

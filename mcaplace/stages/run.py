@@ -12,7 +12,7 @@ from pathlib import Path
 
 from mcaplace.errors import McaplaceError
 from mcaplace.io import atomic_output
-from mcaplace.options import (ConvertOptions, EvaluateOptions, MatchOptions, OptionError, TrainOptions, build,
+from mcaplace.options import (ConvertOptions, EvaluateOptions, MatchOptions, OptionError, Recognising, TrainOptions, build,
                               shared_table_problem)
 from mcaplace.resources import layout_path, sample_dir
 from mcaplace.stages import convert, evaluate, match, train
@@ -34,6 +34,7 @@ mcaplace run {sample}/summer {sample}/winter -o paper --config paper --scales 10
 class RunOptions:
     convert: ConvertOptions = field(default_factory=ConvertOptions)
     train: TrainOptions = field(default_factory=TrainOptions)
+    recognising: Recognising = field(default_factory=Recognising)
     evaluate: EvaluateOptions = field(default_factory=EvaluateOptions)
     overwrite: bool = False
 
@@ -58,7 +59,8 @@ def main(reference: str | os.PathLike, query: str | os.PathLike, out_dir: str | 
     # The query is read as the reference is: the same topics, clock and descriptors (tables by their {stem}).
     tables = {"reference": opts.train.descriptors_for(reference), "query": opts.train.descriptors_for(query)}
     train_opts = opts.train.replace(descriptors=tables["reference"], overwrite=True)
-    match_opts = build(MatchOptions, vars(opts.train), descriptors=tables["query"], overwrite=True)
+    match_opts = build(MatchOptions, {**vars(opts.train), **vars(opts.recognising)}, descriptors=tables["query"],
+                       overwrite=True)
     inputs = (reference, query, opts.convert.gps, opts.convert.odometry, opts.evaluate.truth_file, *tables.values())
     started = time.perf_counter()
     # The stages write into a hidden folder beside the output, renamed into place when all succeeded.

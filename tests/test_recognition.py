@@ -326,7 +326,7 @@ def test_the_configuration_is_recorded_and_followed(sample_default, trained):
     from mcaplace.confs import RECOGNISERS
 
     model = read_model(sample_default[0])
-    assert model.params["config"] == "default" and model.params["decide"] == "sequence"
+    assert model.params["config"] == "default" and model.params["decide"] == "filter"
     assert model.params["sequence"] == RECOGNISERS["default"]["sequence"]
     assert model.params["grid"] == "fixed" and set(np.concatenate([a.gamma for a in model.arrays])) == {2.0 ** -5}
     assert [a.n_segments for a in model.arrays] == [300]  # one exemplar SVM per frame

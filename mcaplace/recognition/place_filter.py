@@ -295,26 +295,26 @@ class FilterResult:
 
 @njit(**JIT)
 def _summarise(marginal, k, window, distinct):
-    """The k best distinct places of a posterior marginal (n_ref,) and each one's mass within +-window."""
+    """The k best distinct places of a posterior marginal (n_ref,), each the likeliest frame left once the
+    better ones and their `distinct` neighbours are taken, with its mass within +-window frames."""
     n_ref = marginal.shape[0]
     c = np.zeros(n_ref + 1)
     for r in range(n_ref):
         c[r + 1] = c[r] + marginal[r]
-    mass = np.empty(n_ref)
-    for r in range(n_ref):
-        mass[r] = c[min(n_ref, r + window + 1)] - c[max(0, r - window)]
+    work = marginal.copy()
     places = np.full(k, -1, np.int64)
     values = np.zeros(k)
     for rank in range(k):
         b, top = -1, -1.0
         for r in range(n_ref):
-            if mass[r] > top:
-                b, top = r, mass[r]
-        if b < 0 or top < 0:
+            if work[r] > top:
+                b, top = r, work[r]
+        if b < 0:
             break
-        places[rank], values[rank] = b, top
+        places[rank] = b
+        values[rank] = c[min(n_ref, b + window + 1)] - c[max(0, b - window)]
         for r in range(max(0, b - distinct), min(n_ref, b + distinct + 1)):
-            mass[r] = -np.inf
+            work[r] = -np.inf
     return places, values
 
 

@@ -443,7 +443,26 @@ SPEED_VARIANTS = {"as recorded": ("factor", 1.0), "1.5x": ("factor", 1.5), "0.67
                   "mixed 0-2x, stops": ("profile", 0)}
 
 
-def _variant_figures(model: Path, rec: Path, truth: Path, tmp: Path, online: bool, name: str) -> dict:
+def _same_place(truth: Path, out: Path, metres: float = 50.0) -> Path:
+    """The truth with every reference frame at the same place as the true one added: within `metres` of it
+    along the route (GPS), as at a station where the train stood for many frames (about 430 of Nordland's)."""
+    import csv
+
+    d = np.genfromtxt(NORDLAND / "gps" / "route_approx.csv", delimiter=",", names=True)["distance_m"]
+    rows = np.loadtxt(truth, delimiter=",", skiprows=1, dtype=np.int64).reshape(-1, 2)
+    with open(out, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["query", "reference"])
+        for q, r in rows:
+            near = np.flatnonzero(np.abs(d - d[r]) <= metres) if np.isfinite(d[r]) else np.array([], np.int64)
+            for j in sorted(set(near.tolist()) | {int(r)}):
+                w.writerow([int(q), j])
+    return out
+
+
+def _variant_figures(model: Path, rec: Path, truths: dict, tmp: Path, online: bool, name: str,
+                     baselines: bool = False) -> dict:
+    """Match `rec` and evaluate it against each truth CSV (+-2 frames): {truth name: methods' figures}."""
     from mcaplace.options import EvaluateOptions, MatchOptions
     from mcaplace.stages import evaluate, match
 
@@ -451,15 +470,30 @@ def _variant_figures(model: Path, rec: Path, truth: Path, tmp: Path, online: boo
     t = time.perf_counter()
     match.main(model, rec, out, MatchOptions(online=online, overwrite=True))
     seconds = time.perf_counter() - t
-    figures = evaluate.main(out, tmp / f"{out.stem}-report", EvaluateOptions(ground_truth=str(truth), tolerance=2,
-                                                                             overwrite=True))["methods"]
+    figures = {label: evaluate.main(out, tmp / f"{out.stem}-{label}-report",
+                                    EvaluateOptions(ground_truth=str(truth), tolerance=2, baselines=baselines,
+                                                    overwrite=True))["methods"]
+               for label, truth in truths.items()}
     return {**figures, "match_seconds": seconds}
+
+
+def _speed_target(f: dict, how: str, arg: float, sensor: str, online: bool) -> bool | None:
+    """The recognition-at-any-speed issue's targets, R@1 and R@100P at +-2 frames."""
+    r1, r100 = f["recall_at_1"], f["recall_at_100p"]
+    if online:
+        if how == "factor" and arg == 1.0:
+            return r1 >= 0.95 and r100 >= 0.80
+        return r1 >= 0.90 if sensor == "gps" else None
+    if sensor == "gps" or arg == 1.0:
+        return r1 >= 0.97 and r100 >= 0.90
+    return r1 >= (0.95 if how == "factor" else 0.85)
 
 
 def bench_speeds(tmp: Path, quick: bool) -> None:
     """The place filter at other speeds, with stops, online and smoothed, with and without GPS, on full
-    Nordland summer -> winter (+-2 frames, truth from tools/speed_variant.py), beside the line search and
-    the SeqSLAM-style baseline; an off-route query; targets from the recognition-at-any-speed issue."""
+    Nordland summer -> winter (+-2 frames, truth from tools/speed_variant.py, by index and by place),
+    beside the line search and the SeqSLAM-style baseline; the shifted winter; self-match; an off-route
+    query; the cost of online recognition; targets from the recognition-at-any-speed issue."""
     if not NORDLAND.is_dir():
         report("speeds", "skipped: ../shared Nordland data not present")
         return
@@ -473,6 +507,7 @@ def bench_speeds(tmp: Path, quick: bool) -> None:
     if not model.exists():
         train.main(recs["summer"], model, TrainOptions(jobs=0, overwrite=True))
     train.main(recs["summer"], lines, TrainOptions(jobs=0, decision="lines", overwrite=True))
+    print("  (each figure: +-2 frames of the true frame / +-2 frames or within 50 m of it along the route)", flush=True)
     n = len(list((NORDLAND / "winter").glob("*.png")))
     variants = dict(list(SPEED_VARIANTS.items())[:2]) if quick else SPEED_VARIANTS
     for label, (how, arg) in variants.items():
@@ -485,25 +520,73 @@ def bench_speeds(tmp: Path, quick: bool) -> None:
         if not rec["frames"].exists():
             convert.main(folder, rec["frames"], convert.ConvertOptions(fps=1, name=f"winter-{name}"))
             convert.main(folder, rec["gps"], convert.ConvertOptions(fps=1, gps=folder / "gps.csv", name=f"winter-{name}"))
-        truth = folder / "truth.csv"
-        old = _variant_figures(lines, rec["frames"], truth, tmp, False, f"lines-{name}")
-        report(f"winter {label}: line search (--decision lines)", _fmt(old["mcaplace"]))
-        report("  SeqSLAM-style baseline", _fmt(old["seqslam"]))
+        truths = {"index": folder / "truth.csv", "place": _same_place(folder / "truth.csv", folder / "truth-place.csv")}
+        old = _variant_figures(lines, rec["frames"], truths, tmp, False, f"lines-{name}", baselines=True)
+        report(f"winter {label}: line search (--decision lines)", _pair(old, "mcaplace"))
+        report("  SeqSLAM-style baseline", _pair(old, "seqslam"))
         for sensor in ("frames", "gps"):
             for online in (False, True):
-                m = _variant_figures(model, rec[sensor], truth, tmp, online, f"filter-{name}-{sensor}")
-                f = m["mcaplace"]
-                if online:
-                    target = (f["recall_at_1"] >= 0.95 and f["recall_at_100p"] >= 0.80) if how == "factor" and arg == 1.0 \
-                        else (f["recall_at_1"] >= 0.90 if sensor == "gps" else None)
-                else:
-                    want = 0.97 if sensor == "gps" or arg == 1.0 else 0.95 if how == "factor" else 0.85
-                    target = f["recall_at_1"] >= want and (f["recall_at_100p"] >= 0.90 if sensor == "gps" or arg == 1.0 else True)
-                per_frame = 1000 * m["match_seconds"] / max(1, len(np.loadtxt(truth, delimiter=",", skiprows=1)))
+                m = _variant_figures(model, rec[sensor], truths, tmp, online, f"filter-{name}-{sensor}")
+                target = _speed_target(m["index"]["mcaplace"], how, arg, sensor, online)
+                by_place = _speed_target(m["place"]["mcaplace"], how, arg, sensor, online)
+                per_frame = 1000 * m["match_seconds"] / max(1, len(np.loadtxt(truths["index"], delimiter=",", skiprows=1)))
+                verdict = "" if target is None else (
+                    f"{check(target)} / {check(by_place)}".replace("meets target", "meets").replace("BELOW TARGET", "BELOW"))
                 report(f"  place filter, {'online' if online else 'smoothed'}, by {'distance (GPS)' if sensor == 'gps' else 'frames'}",
-                       _fmt(f) + f", not on route {f['no_match_fraction']:.3f}",
-                       ("" if target is None else check(target)) + f" (match {per_frame:.1f} ms/frame, all in)")
+                       _pair(m, "mcaplace") + f", not on route {m['index']['mcaplace']['no_match_fraction']:.3f}",
+                       verdict + f" (match {per_frame:.1f} ms/frame, all in)")
+    _shifted_and_self(tmp, model)
+    _online_cost(recs, model)
     _off_route(tmp, recs)
+
+
+def _pair(figures: dict, method: str) -> str:
+    a, b = figures["index"][method], figures["place"][method]
+    return f"R@1 {a['recall_at_1']:.3f}/{b['recall_at_1']:.3f}, R@100P {a['recall_at_100p']:.3f}/{b['recall_at_100p']:.3f}"
+
+
+def _shifted_and_self(tmp: Path, model: Path) -> None:
+    """The viewpoint-shifted winter and the reference itself, through the filter, by frames (no GPS)."""
+    from mcaplace.stages import convert
+
+    folders = {"shifted": tmp / "shifted", "summer": NORDLAND / "summer"}
+    for name, target, want in (("shifted", "shifted winter (viewpoint), smoothed, by frames", 0.85),
+                               ("summer", "self-match (summer against its own model), smoothed, by frames", 0.99)):
+        plain = tmp / f"{name}-frames.mcap"
+        if not plain.exists():
+            convert.main(folders[name], plain, convert.ConvertOptions(fps=1, name=name, overwrite=True))
+        truth = tmp / f"{name}-truth.csv"
+        count = len(list((NORDLAND / "winter").glob("*.png")))
+        np.savetxt(truth, np.c_[np.arange(count), np.arange(count)], fmt="%d", delimiter=",", header="query,reference",
+                   comments="")
+        m = _variant_figures(model, plain, {"index": truth, "place": _same_place(truth, tmp / f"{name}-truth-place.csv")},
+                             tmp, False, f"filter-{name}")
+        f = m["index"]["mcaplace"]
+        report(target, _pair(m, "mcaplace"), check(f["recall_at_1"] >= want) + f" (R@1 >= {want})")
+
+
+def _online_cost(recs: dict, model_path: Path) -> None:
+    """Online recognition per query frame against the 3,576-frame reference, features excluded: the SVMs'
+    evidence and the filter's forward step."""
+    from mcaplace.io.modelfile import read_model
+    from mcaplace.recognition.recogniser import Traverses, filter_places
+    from mcaplace.stages.features import load_traverse
+
+    model = read_model(model_path)
+    q = load_traverse(recs["winter"], model.conf)
+    Q = model.features.transform(q.descriptors)
+    n, n_ref = len(Q), len(model.reference_features)
+
+    def online(m: int):
+        traverses = Traverses(np.arange(m) * 10**9, None, np.arange(n_ref) * 10**9, None)
+        filter_places(model.arrays, model.reference_features, Q[:m], model.params, traverses, online=True)
+
+    online(64)  # compiled
+    t = time.perf_counter()
+    online(n)
+    per_frame = 1000 * (time.perf_counter() - t) / n
+    report(f"online recognition, per query frame ({n_ref} reference frames)", f"{per_frame:.2f} ms",
+           check(per_frame <= 5.0) + " (<= 5 ms, features excluded)")
 
 
 def _off_route(tmp: Path, recs: dict) -> None:

@@ -30,7 +30,7 @@ from mcaplace.confs import RECOGNISERS
 from mcaplace.determinism import blas_one_thread
 from mcaplace.errors import McaplaceError
 from mcaplace.features import FeatureModel, describe, get_conf
-from mcaplace.options import TrainOptions, cores
+from mcaplace.options import Recognising, TrainOptions, cores
 from mcaplace.parallel import keep_freed_memory, process_map
 from mcaplace.progress import work_bar
 from mcaplace.recognition import smo
@@ -44,14 +44,20 @@ logger = logging.getLogger("mcaplace")
 
 @dataclass
 class Places:
-    """One recognised place per query frame (-1 where the paper's verification found no coherent match)."""
+    """One recognised place per query frame (-1: "not on this route" by the place filter, or no coherent
+    match by the paper's verification)."""
 
     frame: np.ndarray              # (n,) int64 reference frame
-    confidence: np.ndarray         # (n,) how sure (higher is surer)
+    confidence: np.ndarray         # (n,) how sure (the filter: the probability of the place within +-2 frames)
     time_ns: np.ndarray            # (n,) int64 the reference frame's time (0 where none)
     position: np.ndarray | None    # (n, 2) lat/lon or (n, 3) x/y/z where the reference has positions (NaN: none)
     candidates: np.ndarray         # (n, k) int64 the best distinct places, best first (-1 padded)
     result: MatchResult = field(repr=False)  # everything else: segments, per-scale candidates, the paper's P
+
+    @property
+    def not_on_route(self) -> np.ndarray | None:
+        """(n,) the probability that each frame's place is not on the route (the place filter), else None."""
+        return self.result.not_on_route
 
     def __len__(self) -> int:
         return len(self.frame)
@@ -265,8 +271,12 @@ class PlaceRecognizer:
         return self
 
     # -- recognising ----------------------------------------------------------------------------------------
-    def match(self, images=None, *, descriptors=None, times=None, distances=None) -> Places:
-        """The place of every query frame: its images, or descriptors made as the reference's were."""
+    def match(self, images=None, *, descriptors=None, times=None, distances=None, online: bool = False,
+              motion: str | None = None) -> Places:
+        """The place of every query frame: its images, or descriptors made as the reference's were, with
+        their times (ns) and distance travelled (m) where known. The place filter's `online` (each answer
+        from that frame and the ones before it) and `motion` (auto, distance, time, frames) are those of
+        `mcaplace match`."""
         model = self._fitted()
         if (images is None) == (descriptors is None):
             raise ValueError("give the query's images or its descriptors (one of them)")
@@ -278,8 +288,10 @@ class PlaceRecognizer:
                              "query's descriptors, not images")
         else:
             descriptors = describe(list(images), model.conf)
+        Recognising(online=online, motion=motion)  # checked as the command line checks them
         result = match_traverse(model, descriptors, _times(times, len(descriptors)),
-                                None if distances is None else np.asarray(distances, np.float64))
+                                None if distances is None else np.asarray(distances, np.float64),
+                                online=online, motion=motion)
         return self.places(result)
 
     def places(self, result: MatchResult) -> Places:

@@ -44,12 +44,13 @@ RECOGNISERS: dict[str, dict] = {
             "elsewhere": 1.0,          # "not on this route" is likelier than a place whose evidence is below 1 sd
             "speed_change": 0.005,     # per frame, to a neighbouring speed: speeds persist, as vehicles' do
             "speed_jump": 0.002,       # per frame, to any speed
-            "position_noise": 0.1,     # per frame, to each neighbouring reference frame
+            "position_noise": 0.05,    # per frame moved, to each neighbouring cell (steps are exact; frames never align)
+            "skip": 0.5,               # where the reference stood still and the query moved: past those frames
             "relocalise": 1e-4,        # per frame, the place is lost and may be anywhere
             "leave": 1e-3,             # per frame, the query leaves the route
             "join": 0.05,              # per frame, from elsewhere, the query joins the route anywhere
             "window": 2,               # the confidence is the probability of the place within +-2 frames
-            "on_route": 0.5,           # at the first frame
+            "on_route": 0.9,           # at the first frame: a query is taken to be on the route until its evidence says not
         },
         "in_segment": "offset",
     },

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import jsonschema
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
 from conftest import SAMPLE, SHARED
@@ -100,17 +101,27 @@ def test_outcomes_are_borders_sized_to_the_image(demo_run):
         with open_recording(path) as rec:
             return [ImageAnnotations.FromString(m.data) for _, _, m in rec.iter_messages([topic])]
 
+    def colour(a):
+        c = a.points[0].outline_color
+        return round(c.r, 2), round(c.g, 2), round(c.b, 2)
+
     match = first(demo_run / "matches.mcap", "/mcaplace/match/annotations")
     evaluation = first(demo_run / "report" / "report.mcap", "/mcaplace/evaluation/annotations")
     assert len(match) == len(evaluation) == 300
-    colours = set()
     for a in match + evaluation:
         (loop,) = a.points
         assert loop.type == loop.LINE_LOOP and len(loop.points) == 4
         assert max(p.x for p in loop.points) < 64 and max(p.y for p in loop.points) < 32  # inside 64x32 frames
-        colours.add((round(loop.outline_color.r, 2), round(loop.outline_color.g, 2), round(loop.outline_color.b, 2)))
         assert all(t.font_size <= 32 / 8 for t in a.texts)  # a tenth of the image height, not 10 px
-    assert len(colours) >= 3  # answer / no coherent match, and correct / wrong at least
+    # Each evaluation border has its frame's outcome's colour: one colour per outcome, as many as occur.
+    table = pq.read_table(demo_run / "report" / "per_query.parquet").to_pydict()
+    outcome = ["no_match" if p < 0 else "tp" if ok else "fp"
+               for p, ok in zip(table["mcaplace_place"], table["mcaplace_correct"])]
+    by_outcome: dict[str, set] = {}
+    for o, a in zip(outcome, evaluation):
+        by_outcome.setdefault(o, set()).add(colour(a))
+    assert all(len(c) == 1 for c in by_outcome.values())
+    assert len(set.union(*by_outcome.values())) == len(by_outcome)
 
 
 @pytest.mark.slow

@@ -1,27 +1,34 @@
-"""The place filter: a hidden Markov model over the reference's frames, driven by how far the query moved
+"""The place filter: a hidden Markov model over the reference's places, driven by how far the query moved
 from one frame to the next, observing the fused evidence. numpy and numba only.
 
-State: a reference frame r and a relative speed v (reference frames, seconds or metres travelled per query
-frame, second or metre), plus one state "elsewhere" (the query is at a place the reference never saw).
-From one query frame to the next:
+The route is laid out on a uniform grid of the reference's own progress (`route_grid`): a cell per frame
+that moved (by frames or time: frames where the reference stood still share the cell of the frame before
+them), or per median frame spacing (by distance). On that grid a query at a steady speed moves by the same
+number of cells everywhere, so a step is a shift of the whole state, rounded so that the rounding errors
+never add up (a track at speed v is at round(v x progress), never more than half a cell off), instead of a
+fractional split that would blur the place a little more at every frame.
+
+State: a cell c and a relative speed v (cells per unit of the query's progress), plus one state "elsewhere"
+(the query is at a place the reference never saw). From one query frame to the next:
 - the speed stays, or moves to a neighbouring speed (`speed_change`), or, rarely, to any (`speed_jump`);
-- the place moves by v times the query's own progress: one frame (`frames`), the time elapsed over the
-  reference's frame interval (`time`), or the distance travelled mapped onto the reference's distances
-  (`distance`, where stops and speed changes cost nothing), then spreads to its neighbours
-  (`position_noise`: the two traverses' frames never line up exactly);
+- the place moves by v times the query's progress: one per frame that moved (`frames`: a frame that did not
+  change is a stop and holds the place), the time elapsed over the reference's frame interval (`time`, also
+  held where the frame did not change), or the distance travelled over the reference's frame spacing
+  (`distance`); then it spreads to its neighbours (`position_noise`, in proportion to the progress: the two
+  traverses' frames never line up exactly, and a stop adds no uncertainty);
 - the filter may lose the place (`relocalise`: anywhere, uniformly), leave the route (`leave`) or, from
   elsewhere, join it anywhere (`join`).
-The observation of place r is exp(`sharpness` x evidence[r]) and that of elsewhere exp(`sharpness` x
-`elsewhere`): evidence columns are standardised over the reference, so `elsewhere` is the evidence, in
-standard deviations, below which a place is less likely than "not on this route" on any route.
+The observation of a cell is exp(`sharpness` x evidence) of its best frame, and that of elsewhere
+exp(`sharpness` x `elsewhere`): evidence columns are standardised over the reference, so `elsewhere` is the
+evidence, in standard deviations, below which a place is less likely than "not on this route" on any route.
 
 Two modes of one model: `online` (the forward pass: each answer uses that frame and the ones before it)
 and batch (forward-backward smoothing: each answer uses the whole query). The batch pass keeps the forward
 state at checkpoints only and recomputes it between them, so memory is about sqrt(n) states.
 
-Each frame's answer: the reference frame with the largest posterior, its confidence the posterior
-probability that the query is within `window` frames of it (so in [0, 1], and never more than the
-probability of being on the route), and "elsewhere" (place -1) where that state is the likeliest.
+Each frame's answer: the best frame of the cell with the largest posterior, its confidence the posterior
+probability that the query is within `window` cells of it (so in [0, 1], and never more than the
+probability of being on the route), and "elsewhere" (place -1) where that state is likelier than the route.
 """
 
 from __future__ import annotations
@@ -36,197 +43,244 @@ from mcaplace.recognition.smo import JIT
 
 MOTIONS = ("frames", "time", "distance")
 # Relative speeds the state may take, per motion: with distances both traverses measure the same metres
-# (up to an odometer's scale error); by frames or time the query may go at half to twice the reference's pace.
-SPEEDS = {"distance": (0.8, 0.9, 1.0, 1.1, 1.25), "time": (0.5, 0.75, 1.0, 1.25, 1.5, 2.0),
-          "frames": (0.5, 0.75, 1.0, 1.25, 1.5, 2.0)}
+# (up to an odometer's scale error); by frames or time the query may go at a third to twice the reference's
+# pace (slower still, and stops, show as frames that did not change).
+SPEEDS = {"distance": (0.8, 0.9, 1.0, 1.1, 1.25), "time": (0.33, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0),
+          "frames": (0.33, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0)}
 LEVEL_FRAMES = 3576  # the reference length the elsewhere level was measured at (Nordland)
-STILL = 0.25  # a frame that changes less than this share of a moving frame's change (75th percentile) is still
+# A frame that changed less than this share of a moving frame's change (the 75th percentile) did not move.
+# Changes are bimodal: standing frames change by under 5 % of it, moving ones by over 30 % (Nordland).
+STILL = 0.125
+# By distance, a cell is a quarter of the reference's median frame spacing: frames closer than that (a stop,
+# slow driving) share one, and a query's place moves in steps much finer than a frame.
+CELLS_PER_FRAME = 4
+MAX_CELLS = 8  # a route grid has at most this many cells per reference frame (a distance jump, a clock gap)
 
 
 def visual_progress(features: np.ndarray, scale: float | None = None) -> tuple[np.ndarray, float]:
-    """How much each frame moved on from the one before, from the frames themselves: in [0, 1], 0 where the
-    image did not change (a stop, a repeated frame), 1 where it changed as a moving frame does; and the scale
-    used (the 75th percentile of the changes, robust to stops covering up to three quarters of a traverse)."""
+    """Whether each frame moved on from the one before, from the frames themselves: 1.0 where it changed as a
+    moving frame does, 0.0 where it did not (a stop, a repeated frame); and the scale used (the 75th
+    percentile of the changes, robust to stops covering up to three quarters of a traverse)."""
     F = np.asarray(features, np.float64)
     change = np.linalg.norm(np.diff(F, axis=0), axis=1) if len(F) > 1 else np.zeros(0)
     if scale is None:
         scale = float(np.percentile(change, 75)) if len(change) else 1.0
-    moved = np.clip(change / max(STILL * scale, 1e-12), 0.0, 1.0)
+    moved = (change >= STILL * max(scale, 1e-12)).astype(np.float64)
     return np.concatenate([[1.0], moved]), scale
 
 
 @dataclass(frozen=True)
 class Motion:
-    """How the place moves from one query frame to the next: `kind` and, per query step, its progress
-    (`steps`, (n,) with steps[0] unused): frames 1, time in reference frame intervals, distance in metres."""
+    """How the place moves: `kind`; the reference's cell of each frame (`cells`, (n_ref,), non-decreasing
+    from 0) and which cells are frames where the reference stood still (`reference_still`, (n_cells,)); the
+    query's cumulative progress in cells at speed 1 (`progress`, (n,), from 0, held where it stood still)
+    and which of its frames did not change from the one before (`still`, (n,))."""
 
     kind: str
-    steps: np.ndarray
+    cells: np.ndarray
+    reference_still: np.ndarray
+    progress: np.ndarray
+    still: np.ndarray
     speeds: np.ndarray
-    reference_distances: np.ndarray | None = None
-    speed_prior: np.ndarray | None = None
+    dwell: np.ndarray
 
-    def _replace_kind(self, kind: str) -> "Motion":
-        return Motion(kind, self.steps, self.speeds, self.reference_distances, self.speed_prior)
+    @property
+    def n_cells(self) -> int:
+        return int(self.cells[-1]) + 1
+
+
+def _grid(increments: np.ndarray, n_ref: int) -> np.ndarray:
+    """Cells of the reference's frames from the progress between frames (in cells), capped at MAX_CELLS."""
+    total = float(np.sum(increments))
+    if total > MAX_CELLS * n_ref:
+        increments = increments * (MAX_CELLS * n_ref / total)
+    return np.rint(np.concatenate([[0.0], np.cumsum(increments)])).astype(np.int64)
+
+
+def _filled(distances) -> np.ndarray:
+    """Distances with their gaps (no fix: NaN) filled from the nearest fixes."""
+    d = np.asarray(distances, np.float64)
+    ok = np.isfinite(d)
+    if ok.all() or not ok.any():
+        return np.nan_to_num(d, nan=0.0, posinf=0.0, neginf=0.0)
+    return np.interp(np.arange(len(d)), np.flatnonzero(ok), d[ok])
 
 
 def motion(kind: str, speeds, query_times: np.ndarray, reference_times: np.ndarray,
            query_distances: np.ndarray | None = None, reference_distances: np.ndarray | None = None,
            query_progress: np.ndarray | None = None, reference_progress: np.ndarray | None = None) -> Motion:
-    """The motion of a query of `kind` (frames, time or distance). By frames, the place moves by the frames
-    that moved (visual_progress of both traverses: a stop of the query holds the place, and frames where
-    the reference stood still are passed through), or by one frame a step without them."""
-    n = len(query_times)
+    """The motion of a query of `kind` (frames, time or distance) along the reference's grid: a cell per
+    reference frame (frames), per frame interval (time) or per median frame spacing (distance). By frames or
+    time, `query_progress` and `reference_progress` (visual_progress: 1 moved, 0 did not) say where each
+    traverse stood still; by distance the distances say it."""
+    n, n_ref = len(query_times), len(reference_times)
     speeds = np.asarray(speeds, np.float64)
-    if kind == "frames" and query_progress is not None and reference_progress is not None:
-        return motion("distance", speeds, query_times, reference_times, np.cumsum(query_progress),
-                      np.cumsum(reference_progress))._replace_kind("frames")
+    by_images = kind != "distance"
+    q_moved = np.ones(n) if query_progress is None or not by_images else np.asarray(query_progress, np.float64)
     if kind == "frames":
-        steps = np.ones(n)
+        cells, steps = np.arange(n_ref, dtype=np.int64), np.ones(max(n - 1, 0))
     elif kind == "time":
-        interval = float(np.median(np.diff(reference_times))) if len(reference_times) > 1 else 1e9
-        steps = np.concatenate([[0.0], np.diff(np.asarray(query_times, np.float64)) / max(interval, 1.0)])
+        rt, qt = np.asarray(reference_times, np.float64), np.asarray(query_times, np.float64)
+        interval = max(float(np.median(np.diff(rt))) if n_ref > 1 else 1e9, 1.0)
+        cells = _grid(np.maximum(np.diff(rt), 0.0) / interval, n_ref)
+        steps = np.maximum(np.diff(qt), 0.0) / interval
     elif kind == "distance":
         if query_distances is None or reference_distances is None:
             raise ValueError("distance motion needs the distances of both traverses")
-        d = np.asarray(query_distances, np.float64)
         # Distance travelled, not position: a step never goes backwards, whatever the sensor's noise.
-        steps = np.concatenate([[0.0], np.maximum(np.diff(d), 0.0)])
-        return Motion(kind, steps, speeds, np.maximum.accumulate(np.asarray(reference_distances, np.float64)))
+        rd = np.diff(np.maximum.accumulate(_filled(reference_distances)))
+        spacing = (float(np.median(rd[rd > 0])) if (rd > 0).any() else 1.0) / CELLS_PER_FRAME
+        cells = _grid(rd / spacing, n_ref)
+        steps = np.maximum(np.diff(_filled(query_distances)), 0.0) / spacing
     else:
         raise ValueError(f"unknown motion {kind!r}; one of {', '.join(MOTIONS)}")
-    return Motion(kind, steps, speeds)
+    n_cells = int(cells[-1]) + 1
+    ref_still = np.zeros(n_cells, bool)
+    if by_images and reference_progress is not None:
+        ref_still[cells] = np.asarray(reference_progress) < 0.5
+    steps = np.nan_to_num(steps, nan=0.0, posinf=0.0) * q_moved[1:]
+    dwell = np.zeros(n, np.int64)
+    for t in range(1, n):
+        dwell[t] = 0 if steps[t - 1] >= 0.5 else dwell[t - 1] + 1
+    return Motion(kind, cells, ref_still, np.concatenate([[0.0], np.cumsum(steps)]), q_moved < 0.5, speeds, dwell)
 
 
 @njit(**JIT)
-def _targets(ti, tw, speeds, step, ref_d):
-    """Where each (speed, place) goes in one step: index ti and the weight tw of ti + 1 (a linear split).
-    Without reference distances the place moves by speed x step frames. With them it moves by speed x step
-    metres along the reference; where the reference stood still (frames at one distance: a station, a
-    tunnel without GPS) it moves through those frames at speed frames per query frame, never past them."""
-    n_v, n_ref = ti.shape
+def _targets(shifts, still, ahead_still, moving_index, moving, skip, ti, tj, tw):
+    """Where each (speed, cell) goes in one step: cell ti, or with weight tw cell tj. Moving, the place
+    shifts by the speed's cells (ti) or, where the reference stood still within them, past those frames too
+    (tj: the reference stopped where the query did not; or its frames barely changed while it moved, so
+    `skip` leaves it to the evidence). Still, the place holds, or passes a frame where the reference also
+    stood still (both stopped at one place)."""
+    n_v, n_c = ti.shape
+    last = n_c - 1
+    n_moving = moving.shape[0]
     for v in range(n_v):
-        j = 0
-        for r in range(n_ref):
-            if ref_d.shape[0] == 0:
-                target = r + speeds[v] * step
-            else:
-                goal = ref_d[r] + speeds[v] * step
-                if j < r:
-                    j = r
-                while j < n_ref - 1 and ref_d[j + 1] <= goal:
-                    j += 1
-                if ref_d[j] == goal:  # on a stretch where the reference stood still: frames [first, j]
-                    first = j
-                    while first > r and ref_d[first - 1] == goal:
-                        first -= 1
-                    target = min(float(j), max(float(first), r + speeds[v]))
-                elif j < n_ref - 1:
-                    target = j + (goal - ref_d[j]) / (ref_d[j + 1] - ref_d[j])
-                else:
-                    target = float(n_ref - 1)
-            base = int(math.floor(target))
-            if base >= n_ref - 1:
-                ti[v, r], tw[v, r] = n_ref - 1, 0.0
-            else:
-                ti[v, r], tw[v, r] = base, target - base
+        s = shifts[v]
+        for c in range(n_c):
+            if still:
+                ti[v, c] = c + 1 if c < last and ahead_still[c] else c
+                tj[v, c] = ti[v, c]
+                tw[v, c] = 0.0
+                continue
+            ti[v, c] = min(c + s, last)
+            tj[v, c] = ti[v, c]
+            tw[v, c] = 0.0
+            if s >= 1 and n_moving > 0:
+                past = moving[min(moving_index[c] + s, n_moving - 1)]
+                if past > ti[v, c]:
+                    tj[v, c] = past
+                    tw[v, c] = skip
 
 
 @njit(**JIT)
-def _predict(a, ae, ti, tw, prior_v, p):
-    """One step forward: the predicted state (n_v, n_ref) and elsewhere, from the posterior a, ae.
+def _predict(a, ae, ti, tj, tw, noise, p, prior_v):
+    """One step forward: the predicted state (n_v, n_cells) and elsewhere, from the posterior a, ae; each
+    (speed, place) moved to its targets (_targets), then spread by `noise` to each neighbour.
     p = (speed_change, speed_jump, position_noise, relocalise, leave, join)."""
-    n_v, n_ref = a.shape
-    change, jump, noise, reloc, leave, join = p[0], p[1], p[2], p[3], p[4], p[5]
+    n_v, n_c = a.shape
+    change, jump, reloc, leave, join = p[0], p[1], p[3], p[4], p[5]
     total = 0.0
+    per_place = np.zeros(n_c)
     for v in range(n_v):
-        for r in range(n_ref):
-            total += a[v, r]
-    # the speed
-    mixed = np.empty_like(a)
+        for c in range(n_c):
+            total += a[v, c]
+            per_place[c] += a[v, c]
+    moved = np.zeros_like(a)
     for v in range(n_v):
         up = change if v + 1 < n_v else 0.0
         down = change if v > 0 else 0.0
-        for r in range(n_ref):
-            stay = 1.0 - jump - up - down
-            mixed[v, r] = stay * a[v, r]
-    for v in range(n_v):
-        for r in range(n_ref):
-            if v + 1 < n_v:
-                mixed[v + 1, r] += change * a[v, r]
+        for c in range(n_c):
+            m = (1.0 - jump - up - down) * a[v, c] + jump * prior_v[v] * per_place[c]
             if v > 0:
-                mixed[v - 1, r] += change * a[v, r]
-    per_place = np.zeros(n_ref)
-    for v in range(n_v):
-        for r in range(n_ref):
-            per_place[r] += a[v, r]
-    for v in range(n_v):
-        for r in range(n_ref):
-            mixed[v, r] += jump * prior_v[v] * per_place[r]
-    # the place: pushed by the speed, then spread to the neighbours
-    moved = np.zeros_like(a)
-    for v in range(n_v):
-        for r in range(n_ref):
-            m = mixed[v, r]
-            i = ti[v, r]
-            w = tw[v, r]
-            moved[v, i] += (1.0 - w) * m
+                m += change * a[v - 1, c]
+            if v + 1 < n_v:
+                m += change * a[v + 1, c]
+            w = tw[v, c]
+            moved[v, ti[v, c]] += (1.0 - w) * m
             if w > 0.0:
-                moved[v, i + 1] += w * m
+                moved[v, tj[v, c]] += w * m
     out = np.empty_like(a)
     keep = 1.0 - leave - reloc
-    anywhere = (reloc * total + join * ae) / n_ref
+    anywhere = (reloc * total + join * ae) / n_c
     for v in range(n_v):
-        for r in range(n_ref):
-            left = moved[v, r - 1] if r > 0 else moved[v, r]
-            right = moved[v, r + 1] if r + 1 < n_ref else moved[v, r]
-            spread = (1.0 - 2.0 * noise) * moved[v, r] + noise * (left + right)
-            out[v, r] = keep * spread + anywhere * prior_v[v]
+        for c in range(n_c):
+            left = moved[v, c - 1] if c > 0 else moved[v, c]
+            right = moved[v, c + 1] if c + 1 < n_c else moved[v, c]
+            out[v, c] = keep * ((1.0 - 2.0 * noise) * moved[v, c] + noise * (left + right)) + anywhere * prior_v[v]
     return out, leave * total + (1.0 - join) * ae
 
 
 @njit(**JIT)
-def _retrodict(b, be, ti, tw, prior_v, p):
+def _retrodict(b, be, ti, tj, tw, noise, p, prior_v):
     """One step backward (the adjoint of _predict): from b = observation x backward message at t, the
     backward message at t - 1."""
-    n_v, n_ref = b.shape
-    change, jump, noise, reloc, leave, join = p[0], p[1], p[2], p[3], p[4], p[5]
+    n_v, n_c = b.shape
+    change, jump, reloc, leave, join = p[0], p[1], p[3], p[4], p[5]
     keep = 1.0 - leave - reloc
-    spread = np.empty_like(b)
-    for v in range(n_v):
-        for r in range(n_ref):
-            left = b[v, r - 1] if r > 0 else b[v, r]
-            right = b[v, r + 1] if r + 1 < n_ref else b[v, r]
-            spread[v, r] = (1.0 - 2.0 * noise) * b[v, r] + noise * (left + right)
-    pulled = np.empty_like(b)
-    for v in range(n_v):
-        for r in range(n_ref):
-            i = ti[v, r]
-            w = tw[v, r]
-            val = (1.0 - w) * spread[v, i]
-            if w > 0.0:
-                val += w * spread[v, i + 1]
-            pulled[v, r] = val
     anywhere = 0.0
     for v in range(n_v):
-        for r in range(n_ref):
-            anywhere += prior_v[v] * b[v, r]
-    anywhere /= n_ref
+        for c in range(n_c):
+            anywhere += prior_v[v] * b[v, c]
+    anywhere /= n_c
+    spread = np.empty_like(b)
+    for v in range(n_v):
+        for c in range(n_c):
+            left = b[v, c - 1] if c > 0 else b[v, c]
+            right = b[v, c + 1] if c + 1 < n_c else b[v, c]
+            spread[v, c] = keep * ((1.0 - 2.0 * noise) * b[v, c] + noise * (left + right))
+    g = np.empty_like(b)
+    for v in range(n_v):
+        for c in range(n_c):
+            w = tw[v, c]
+            g[v, c] = (1.0 - w) * spread[v, ti[v, c]] + (w * spread[v, tj[v, c]] if w > 0.0 else 0.0)
     out = np.empty_like(b)
-    for r in range(n_ref):
-        mean_v = 0.0
+    for c in range(n_c):
+        mean_g = 0.0
         for v in range(n_v):
-            mean_v += prior_v[v] * pulled[v, r]
+            mean_g += prior_v[v] * g[v, c]
         for v in range(n_v):
             up = change if v + 1 < n_v else 0.0
             down = change if v > 0 else 0.0
-            val = (1.0 - jump - up - down) * pulled[v, r] + jump * mean_v
+            val = (1.0 - jump - up - down) * g[v, c] + jump * mean_g
             if v + 1 < n_v:
-                val += change * pulled[v + 1, r]
+                val += change * g[v + 1, c]
             if v > 0:
-                val += change * pulled[v - 1, r]
-            out[v, r] = keep * val + reloc * anywhere + leave * be
+                val += change * g[v - 1, c]
+            out[v, c] = val + reloc * anywhere + leave * be
     return out, (1.0 - join) * be + join * anywhere
+
+
+@njit(**JIT)
+def _cell_evidence(column, lo, hi, sharpness):
+    """Each cell's evidence. A cell of several frames (the reference stood still, or moved less than the
+    grid's spacing) is one of them, each alike: its observation is the mean of theirs (their best alone
+    would favour long cells, by chance)."""
+    n_c = lo.shape[0]
+    ev = np.empty(n_c)
+    for c in range(n_c):
+        if hi[c] - lo[c] == 1:
+            ev[c] = column[lo[c]]
+            continue
+        top = column[lo[c]]
+        for r in range(lo[c] + 1, hi[c]):
+            top = max(top, column[r])
+        total = 0.0
+        for r in range(lo[c], hi[c]):
+            total += math.exp(sharpness * (column[r] - top))
+        ev[c] = top + math.log(total / (hi[c] - lo[c])) / sharpness
+    return ev
+
+
+@njit(**JIT)
+def _frame_marginal(cell_mass, lo, hi, dwell):
+    """The posterior over reference frames from that over cells. A cell of several frames is a place where
+    the reference stood still (or crept): a query that stopped there too has been there `dwell` frames, and
+    passes through the reference's frames one a frame (any of them is the same place)."""
+    out = np.zeros(hi[-1])
+    for c in range(lo.shape[0]):
+        out[min(lo[c] + dwell, hi[c] - 1)] += cell_mass[c]
+    return out
 
 
 @njit(**JIT)
@@ -269,6 +323,7 @@ class FilterSettings:
     speed_change: float
     speed_jump: float
     position_noise: float
+    skip: float
     relocalise: float
     leave: float
     join: float
@@ -295,8 +350,9 @@ class FilterResult:
 
 @njit(**JIT)
 def _summarise(marginal, k, window, distinct):
-    """The k best distinct places of a posterior marginal (n_ref,), each the likeliest frame left once the
-    better ones and their `distinct` neighbours are taken, with its mass within +-window frames."""
+    """The k best distinct places of a posterior marginal over frames (n_ref,), each the likeliest frame
+    left once the better ones and their `distinct` neighbours are taken, with its mass within +-window
+    frames."""
     n_ref = marginal.shape[0]
     c = np.zeros(n_ref + 1)
     for r in range(n_ref):
@@ -318,57 +374,83 @@ def _summarise(marginal, k, window, distinct):
     return places, values
 
 
-def _speed_prior(speeds: np.ndarray) -> np.ndarray:
-    return np.full(len(speeds), 1.0 / len(speeds))
-
-
 class PlaceFilter:
     """The filter over one query: `run(evidence, n)` with `evidence(lo, hi)` the (n_ref, hi - lo) fused
     evidence columns (mcaplace.recognition.recogniser.FusedEvidence)."""
 
     def __init__(self, n_reference: int, move: Motion, settings: FilterSettings, k: int = 10, distinct: int = 10):
+        if len(move.cells) != n_reference:
+            raise ValueError(f"the motion's grid has {len(move.cells)} frames, the reference {n_reference}")
         self.n_ref, self.motion, self.s = n_reference, move, settings
         self.k, self.distinct = k, distinct
         self.p = settings.vector()
         # The level of "elsewhere" is set for a reference of LEVEL_FRAMES frames; a column's best chance
         # evidence grows as sqrt(2 ln n) with the reference's frames n, and the level with it.
         self.elsewhere = settings.elsewhere * math.sqrt(math.log(max(n_reference, 2)) / math.log(LEVEL_FRAMES))
-        self.prior_v = _speed_prior(move.speeds) if move.speed_prior is None else np.asarray(move.speed_prior, float) / np.sum(move.speed_prior)
-        self.ref_d = (np.asarray(move.reference_distances, np.float64) if move.reference_distances is not None
-                      else np.empty(0))
-        n_v = len(move.speeds)
-        self._ti = np.empty((n_v, n_reference), np.int64)
-        self._tw = np.empty((n_v, n_reference), np.float64)
-        self._last_step = None
+        self.prior_v = np.full(len(move.speeds), 1.0 / len(move.speeds))
+        self.n_cells = move.n_cells
+        cells = np.asarray(move.cells, np.int64)
+        want = np.arange(self.n_cells)
+        lo = np.searchsorted(cells, want, "left")
+        hi = np.searchsorted(cells, want, "right")
+        # A cell no frame fell in (the reference jumped a distance or a time) sees its nearest frame.
+        empty = lo == hi
+        after = np.minimum(lo, n_reference - 1)
+        before = np.maximum(lo - 1, 0)
+        nearest = np.where(np.abs(cells[before] - want) <= np.abs(cells[after] - want), before, after)
+        self._lo = np.where(empty, nearest, lo).astype(np.int64)
+        self._hi = np.where(empty, nearest + 1, hi).astype(np.int64)
+        # Where the reference stood still: the cells ahead of each cell, and the moving cells in order.
+        rs = np.asarray(move.reference_still, bool)
+        self._ahead_still = np.r_[rs[1:], False]
+        self._moving = np.flatnonzero(~rs).astype(np.int64)
+        self._moving_index = (np.cumsum(~rs) - 1).astype(np.int64)
+        shape = (len(move.speeds), self.n_cells)
+        self._ti, self._tj, self._tw = np.empty(shape, np.int64), np.empty(shape, np.int64), np.empty(shape)
+        self._last = None
+        self.novelty = None
 
     def _step(self, t: int):
-        step = float(self.motion.steps[t])
-        if step != self._last_step:  # frames: every step alike, computed once
-            _targets(self._ti, self._tw, self.motion.speeds, step, self.ref_d)
-            self._last_step = step
-        return self._ti, self._tw
+        """The step from query frame t - 1 to t: its targets (_targets), position noise and transition
+        probabilities (none where the query did not move). Each speed's shift is rounded so that a steady
+        speed never drifts."""
+        v, prog = self.motion.speeds, self.motion.progress
+        shifts = (np.rint(v * prog[t]) - np.rint(v * prog[t - 1])).astype(np.int64)
+        still = bool(self.motion.still[t])
+        key = (shifts.tobytes(), still)
+        if key != self._last:  # most steps are alike: computed once
+            _targets(shifts, still, self._ahead_still, self._moving_index, self._moving, self.s.skip,
+                     self._ti, self._tj, self._tw)
+            self._last = key
+        # A query that did not move stays as it was: its speed, on the route or off it.
+        moved = min(1.0, float(prog[t] - prog[t - 1]))
+        return self._ti, self._tj, self._tw, self.s.position_noise * moved, self.p * moved
 
     def start(self) -> tuple[np.ndarray, float]:
-        n_v = len(self.motion.speeds)
-        a = np.outer(self.prior_v, np.full(self.n_ref, self.s.on_route / self.n_ref))
-        return a.reshape(n_v, self.n_ref), 1.0 - self.s.on_route
+        a = np.outer(self.prior_v, np.full(self.n_cells, self.s.on_route / self.n_cells))
+        return a, 1.0 - self.s.on_route
 
     def _sharpness(self, t: int) -> float:
         return self.s.sharpness * (1.0 if self.novelty is None else float(self.novelty[t]))
 
-    def forward(self, a, ae, t: int, column: np.ndarray):
+    def observe(self, column: np.ndarray) -> np.ndarray:
+        """A query frame's evidence on the grid (column: its evidence for every reference frame)."""
+        return _cell_evidence(column, self._lo, self._hi, max(self.s.sharpness, 1e-6))
+
+    def forward(self, a, ae, t: int, cell_evidence: np.ndarray):
         """The filtered state after query frame t (a, ae: the state after frame t - 1, or start())."""
         if t > 0:
-            ti, tw = self._step(t)
-            a, ae = _predict(a, ae, ti, tw, self.prior_v, self.p)
+            a, ae = _predict(a, ae, *self._step(t), self.prior_v)
         else:
             a = a.copy()
-        ae = _observe(a, ae, np.asarray(column, np.float64), self._sharpness(t), self.elsewhere)
+        ae = _observe(a, ae, cell_evidence, self._sharpness(t), self.elsewhere)
         return a, ae
 
-    def answer(self, a, ae) -> tuple[np.ndarray, np.ndarray, float]:
-        marginal = a.sum(axis=0)
-        places, values = _summarise(marginal, self.k, self.s.window, self.distinct)
+    def answer(self, a, ae, t: int) -> tuple[np.ndarray, np.ndarray, float]:
+        """The k best distinct places after query frame t (reference frames, -1 padded), their posterior
+        mass within the window, and the probability of elsewhere."""
+        frames = _frame_marginal(a.sum(axis=0), self._lo, self._hi, int(self.motion.dwell[t]))
+        places, values = _summarise(frames, self.k, self.s.window, self.distinct)
         return places, values, float(ae)
 
     def run(self, evidence, n: int, online: bool, block: int = 256, novelty: np.ndarray | None = None) -> FilterResult:
@@ -381,11 +463,12 @@ class PlaceFilter:
             for lo in range(0, n, block):
                 cols = np.asarray(evidence(lo, min(n, lo + block)), np.float64)
                 for j in range(cols.shape[1]):
-                    a, ae = self.forward(a, ae, lo + j, cols[:, j])
-                    places[lo + j], posterior[lo + j], elsewhere[lo + j] = self.answer(a, ae)
+                    a, ae = self.forward(a, ae, lo + j, self.observe(cols[:, j]))
+                    places[lo + j], posterior[lo + j], elsewhere[lo + j] = self.answer(a, ae, lo + j)
         else:
             self._smooth(evidence, n, block, posterior, places, elsewhere)
-        place = np.where(posterior[:, 0] >= elsewhere, places[:, 0], -1)
+        # "Not on this route" where that is likelier than being anywhere on it.
+        place = np.where(elsewhere < 0.5, places[:, 0], -1)
         confidence = np.where(place >= 0, posterior[:, 0], 0.0)
         return FilterResult(posterior, places, elsewhere, place, confidence)
 
@@ -405,30 +488,29 @@ class PlaceFilter:
             checkpoints[lo] = (a, ae)
             cols = columns(lo)
             for j in range(cols.shape[1]):
-                a, ae = self.forward(a, ae, lo + j, cols[:, j])
+                a, ae = self.forward(a, ae, lo + j, self.observe(cols[:, j].astype(np.float64)))
             if len(cache) * cols.nbytes > EVIDENCE_BYTES:
                 cache.pop(lo)  # recomputed on the way back
-        n_v = len(self.motion.speeds)
-        b, be = np.ones((n_v, self.n_ref)), 1.0
+        b, be = np.ones((len(self.motion.speeds), self.n_cells)), 1.0
         for lo in reversed(starts):
             cols = columns(lo)
             a, ae = checkpoints.pop(lo)
             states = []
             for j in range(cols.shape[1]):
-                a, ae = self.forward(a, ae, lo + j, cols[:, j])
-                states.append((a, ae))
+                ev = self.observe(cols[:, j].astype(np.float64))
+                a, ae = self.forward(a, ae, lo + j, ev)
+                states.append((a, ae, ev))
             for j in range(cols.shape[1] - 1, -1, -1):
                 t = lo + j
-                fa, fae = states[j]
+                fa, fae, ev = states[j]
                 g = fa * b
                 ge = fae * be
                 total = g.sum() + ge
                 g /= total
-                places[t], posterior[t], elsewhere[t] = self.answer(g, ge / total)
+                places[t], posterior[t], elsewhere[t] = self.answer(g, ge / total, t)
                 if t > 0:
-                    like, like_e = _likelihood(cols[:, j].astype(np.float64), self._sharpness(t), self.elsewhere)
-                    ti, tw = self._step(t)
-                    b, be = _retrodict(b * like[None, :], be * like_e, ti, tw, self.prior_v, self.p)
+                    like, like_e = _likelihood(ev, self._sharpness(t), self.elsewhere)
+                    b, be = _retrodict(b * like[None, :], be * like_e, *self._step(t), self.prior_v)
                     scale = max(b.max(), be, 1e-300)
                     b /= scale
                     be /= scale

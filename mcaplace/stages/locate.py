@@ -2,7 +2,9 @@
 its time and position) and the confidence of each image, or of each frame of a short sequence (a folder).
 
 Images are matched one query per file; a folder's images, in natural name order, form one sequence (the
-sequence search then has their neighbours to go on). Nothing is written.
+place filter then has the ones before each to go on), recognised online, as a robot driving would: each
+image's place from that image and the ones before it. An image of a place the route never saw gets "not on
+this route". Nothing is written.
 """
 
 from __future__ import annotations
@@ -48,11 +50,13 @@ def main(model_path: str | os.PathLike, inputs: list[str | os.PathLike]) -> list
     rows = []
     for source in map(Path, inputs):
         frames = _images(source)
-        places = recognizer.match([image for _, image in frames])
+        places = recognizer.match([image for _, image in frames], online=True)
         for k, (name, _) in enumerate(frames):
             place = int(places.frame[k])
             row = {"image": name, "place_frame": place, "confidence": round(float(places.confidence[k]), 6),
                    "time_ns": int(places.time_ns[k])}
+            if places.not_on_route is not None:
+                row["not_on_route"] = round(float(places.not_on_route[k]), 6)
             row["time"] = (dt.datetime.fromtimestamp(row["time_ns"] / 1e9, dt.timezone.utc).isoformat(timespec="milliseconds")
                            if place >= 0 else "")
             if places.position is not None and place >= 0:
@@ -63,8 +67,14 @@ def main(model_path: str | os.PathLike, inputs: list[str | os.PathLike]) -> list
 
 
 def format_table(rows: list[dict]) -> str:
-    keys = ["image", "place_frame", "time", "latitude", "longitude", "x", "y", "z", "confidence"]
+    keys = ["image", "place_frame", "time", "latitude", "longitude", "x", "y", "z", "confidence", "not_on_route"]
     keys = [k for k in keys if any(k in r for r in rows)]
-    table = [keys] + [[str(r.get(k, "")) for k in keys] for r in rows]
+
+    def cell(row: dict, key: str) -> str:
+        if key == "place_frame" and row[key] < 0:
+            return "not on this route" if "not_on_route" in row else "no coherent match"
+        return str(row.get(key, ""))
+
+    table = [keys] + [[cell(r, k) for k in keys] for r in rows]
     widths = [max(len(row[i]) for row in table) for i in range(len(keys))]
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths)) for row in table)

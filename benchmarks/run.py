@@ -7,7 +7,10 @@ Targets (from the issues): folder conversion >= 0.5x reading+decoding the files;
 >= 0.8x OpenCV decode + JPEG encode; convert peak memory at 1,000 and 10,000 frames within 20 MB;
 GIST >= 300 frames/s and >= 5x a straightforward implementation; SVM grid search >= 20x a plain
 GridSearchCV loop with the same (C, gamma) for >= 95 % of SVMs; scoring <= 1 ms per query frame;
-opening a bag by header stamps (--time header) within 1.3x of opening it by log times.
+opening a bag by header stamps (--time header) within 1.3x of opening it by log times; the place filter
+(`--only speeds`): R@1 and R@100P at other speeds, with stops, online and smoothed, by frames and by GPS,
+the shifted winter, self-match, an odometer's scale error, an off-route query and the online cost per
+frame, each beside the line search and the SeqSLAM-style baseline where they apply.
 """
 
 from __future__ import annotations
@@ -535,6 +538,7 @@ def bench_speeds(tmp: Path, quick: bool) -> None:
                 report(f"  place filter, {'online' if online else 'smoothed'}, by {'distance (GPS)' if sensor == 'gps' else 'frames'}",
                        _pair(m, "mcaplace") + f", not on route {m['index']['mcaplace']['no_match_fraction']:.3f}",
                        verdict + f" (match {per_frame:.1f} ms/frame, all in)")
+    _odometer_error(tmp, model)
     _shifted_and_self(tmp, model)
     _online_cost(recs, model)
     _off_route(tmp, recs)
@@ -543,6 +547,29 @@ def bench_speeds(tmp: Path, quick: bool) -> None:
 def _pair(figures: dict, method: str) -> str:
     a, b = figures["index"][method], figures["place"][method]
     return f"R@1 {a['recall_at_1']:.3f}/{b['recall_at_1']:.3f}, R@100P {a['recall_at_100p']:.3f}/{b['recall_at_100p']:.3f}"
+
+
+def _odometer_error(tmp: Path, model: Path) -> None:
+    """Winter as recorded with an odometer that reads 7 % long, then 7 % short, against the summer model
+    with GPS: the filter's speeds (0.8-1.25) must absorb an odometer's scale error."""
+    from mcaplace.stages import convert
+
+    folder = tmp / "winter-as"
+    d = np.genfromtxt(NORDLAND / "gps" / "route_approx.csv", delimiter=",", names=True)["distance_m"]
+    ok = np.isfinite(d)
+    d = np.interp(np.arange(len(d)), np.flatnonzero(ok), d[ok])
+    truths = {"index": folder / "truth.csv", "place": folder / "truth-place.csv"}
+    for scale in (1.07, 0.93):
+        odometry = tmp / f"odometry-{scale}.csv"
+        np.savetxt(odometry, np.c_[np.arange(len(d)), scale * d, np.zeros(len(d))], fmt=["%d", "%.3f", "%.1f"],
+                   delimiter=",", header="frame_index,x,y", comments="")
+        rec = tmp / f"winter-odometer-{scale}.mcap"
+        convert.main(folder, rec, convert.ConvertOptions(fps=1, odometry=odometry, name="winter", overwrite=True))
+        for online in (False, True):
+            m = _variant_figures(model, rec, truths, tmp, online, f"filter-odometer-{scale}")
+            f = m["place"]["mcaplace"]
+            report(f"  odometer reading {scale:.2f}x, {'online' if online else 'smoothed'}, by distance", _pair(m, "mcaplace"),
+                   check(f["recall_at_1"] >= (0.90 if online else 0.95)) + f" (by place, R@1 >= {0.90 if online else 0.95})")
 
 
 def _shifted_and_self(tmp: Path, model: Path) -> None:

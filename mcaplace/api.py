@@ -37,7 +37,7 @@ from mcaplace.recognition import smo
 from mcaplace.recognition.matching import MatchResult, match_traverse
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.segmentation import SegmentationError, counts_for_sizes, ladder, segment_bounds
-from mcaplace.recognition.svm_array import GRIDS, SVMArray, train_segment_svm, training_set
+from mcaplace.recognition.svm_array import GRIDS, SVMArray, train_segment_svm
 
 logger = logging.getLogger("mcaplace")
 
@@ -164,9 +164,6 @@ def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts:
         for si, i, svm in mapper(fit_svm, X, tasks):
             results[si, i] = svm
     else:
-        # The bar counts training frames, not SVMs: a coarse scale's SVM is many times a fine one's work.
-        sizes = [len(training_set(b, i, negatives, params["seed"], S, kw["exclude_neighbours"], kw["exclusion"])[0])
-                 for _, S, b, i, _ in tasks]
         if jobs == 1:
             _WORKER_X = X
             fits = _in_process(tasks)
@@ -174,10 +171,12 @@ def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts:
             # Many small fits (exemplar SVMs): hand them out in chunks, so that the pool's traffic stays small.
             fits = process_map(_fit_one, tasks, jobs, initializer=_init_worker, initargs=(X,),
                                chunksize=max(1, min(64, len(tasks) // (8 * jobs))))
-        with work_bar("train SVMs", sum(sizes), "frame") as bar:
-            for (si, i, svm), size in zip(fits, sizes):
+        if not smo.compiled():
+            logger.info("compiling the SVM solver for this machine (once; about 20 s, then cached)")
+        with work_bar("train SVMs", len(tasks), "SVM") as bar:
+            for si, i, svm in fits:
                 results[si, i] = svm
-                bar.update(size)
+                bar.update(1)
     return [SVMArray.stack(b, [results[si, i] for i in range(S)]) for si, (S, b) in enumerate(zip(scales, bounds))]
 
 
@@ -262,8 +261,10 @@ class PlaceRecognizer:
         X = features.transform(descriptors)
         info = {"name": "reference", "content_hash": "", "frames": n, "path": "", "image_topic": "",
                 "position_kind": position_kind, "position_frame": "", **(reference or {})}
-        logger.info("%s: %d frames, %d features (%s), %s recogniser, scales %s by %s", info["name"], n, X.shape[1],
-                    conf["name"], opts.config, ",".join(map(str, scales)), params["segment_by"])
+        per = [f"{n / S:.3g}" for S in scales]
+        logger.info("%s: %d frames, %d features (%s), %s recogniser: %s segments (cut by %s) of %s %s", info["name"], n,
+                    X.shape[1], conf["name"], opts.config, ", ".join(map(str, scales)), params["segment_by"],
+                    ", ".join(per), "frame each: one SVM per reference frame" if per == ["1"] else "frames each")
         arrays = fit_arrays(X, scales, bounds, opts, params, mapper)
         params.update(scales=scales, features=conf["name"], solver=smo.NAME)
         self.model_ = PlaceModel(conf, params, info, features, arrays, times, distances, X,

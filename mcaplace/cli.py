@@ -51,8 +51,29 @@ def _common(p: argparse.ArgumentParser, writes: bool = True) -> None:
 
 def _command(sub, name: str, help: str, example: str, func, writes: bool = True) -> argparse.ArgumentParser:
     p = sub.add_parser(name, help=help, description=help, epilog=f"example:\n  {example}")
-    p.set_defaults(func=func, writes=writes)
+    p.set_defaults(func=func, writes=writes, command=name)
     return p
+
+
+# What each command reads, and whether it writes one file: checked before the stage (and numba, scikit-learn)
+# is imported, so that a wrong path is reported at once.
+INPUTS = {"convert": ("source",), "info": ("file",), "train": ("reference",), "match": ("model", "query"),
+          "evaluate": ("matches",), "run": ("reference", "query"), "locate": ("model", "images")}
+WRITES_FILE = ("convert", "train", "match")
+
+
+def _check_paths(args) -> None:
+    inputs = []
+    for name in INPUTS.get(args.command, ()):
+        value = getattr(args, name)
+        inputs += value if isinstance(value, list) else [value]
+    for path in inputs:
+        if not path.exists():
+            raise McaplaceError(path, "no such file or folder")
+    if args.command in WRITES_FILE:
+        from mcaplace.io.atomic import check_output  # the stage's own check, early
+
+        check_output(args.output, args.overwrite, inputs)
 
 
 # -- commands ------------------------------------------------------------------------------------------------
@@ -236,6 +257,7 @@ def main(argv: list[str] | None = None) -> int:
     if threading_is_main():
         signal.signal(signal.SIGTERM, _terminate)  # cleaned up like an interrupt, then exit 143
     try:
+        _check_paths(args)
         return args.func(args)
     except McaplaceError as exc:
         print(f"mcaplace: error: {exc}", file=sys.stderr)
@@ -247,6 +269,10 @@ def main(argv: list[str] | None = None) -> int:
         return 128 + int(signum)
     except BrokenPipeError:
         return 0
+    except ModuleNotFoundError as exc:  # a broken install, not a bug of ours: say what to do
+        print(f"mcaplace: error: the Python package {exc.name!r} is missing: reinstall mcaplace "
+              f"(pip install --force-reinstall mcaplace, or pip install {exc.name})", file=sys.stderr)
+        return 2
     except Exception as exc:  # noqa: BLE001 - a bug: one line, details with MCAPLACE_DEBUG=1
         if os.environ.get("MCAPLACE_DEBUG"):
             traceback.print_exc()

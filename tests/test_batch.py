@@ -69,6 +69,7 @@ def _check(out: Path, r):
     assert "1 of 3 queries failed" in r.err and r.code == 2
 
 
+@pytest.mark.slow  # end to end, over 5 s: run by .ci/run (python -m pytest -m slow)
 def test_local_cluster_with_a_broken_query_then_rerun(workspace, run_cli):
     out = workspace / "out"
     busy = socket.socket()  # another cluster's dashboard port: no warning may reach the user
@@ -105,6 +106,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow  # end to end, over 5 s: run by .ci/run (python -m pytest -m slow)
 def test_separate_scheduler_and_workers(workspace, run_cli):
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"

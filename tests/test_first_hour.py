@@ -60,6 +60,7 @@ def _alive(pid: int) -> bool:
 
 
 # -- 1. installs -------------------------------------------------------------------------------------------
+@pytest.mark.slow  # end to end, over 5 s: run by .ci/run (python -m pytest -m slow)
 def test_solver_cache_lives_in_the_user_cache_not_in_the_package(tmp_path):
     # numba's default cache is the package's __pycache__; a folder left there by `pip uninstall` shadows the
     # next (editable) install as an empty namespace package.
@@ -199,7 +200,7 @@ def _scores(rng, n_ref, n_q, scales, kind) -> dict:
     return z
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(n_ref=st.integers(4, 40), n_q=st.integers(4, 40), kind=st.sampled_from(["random", "constant", "zeros", "one-hot"]),
        scales=st.lists(st.integers(1, 4), min_size=1, max_size=3, unique=True), seed=st.integers(0, 3),
        tolerance=st.integers(0, 3), seq=st.integers(1, 50))

@@ -380,8 +380,8 @@ def test_the_readme_python_example_runs(tmp_path, monkeypatch):
     code = re.search(r"<!-- api-example -->\n```python\n(.*?)```", text, re.S).group(1)
     assert len(code.strip().splitlines()) <= 12
     monkeypatch.chdir(tmp_path)
-    namespace = {"SAMPLE": SAMPLE}
-    exec(compile(code, "README example", "exec"), namespace)
+    namespace: dict = {}
+    exec(compile(code, "README example", "exec"), namespace)  # as printed: nothing given to it
     places = namespace["places"]
     assert len(places) == 300 and np.mean(np.abs(places.frame - np.arange(300)) <= 2) > 0.9
     assert (tmp_path / "model.mcap").is_file()
@@ -401,3 +401,28 @@ def test_locate_prints_places(tmp_path, run_cli, sample_default):
     table = run_cli("locate", model, clip / "0120.png").out
     assert "place_frame" in table.splitlines()[0] and "0120.png" in table
     assert_bad_input(run_cli("locate", model, tmp_path / "nothing.png"), "nothing.png")
+
+
+def _another_place(n: int) -> list[np.ndarray]:
+    """Frames of a place no Nordland route shows: a smooth random texture passing sideways, as from a car."""
+    rng = np.random.default_rng(0)
+    wall = cv2.GaussianBlur(rng.random((64, 4 * n + 64)).astype(np.float32), (0, 0), 3)
+    wall = (255 * (wall - wall.min()) / np.ptp(wall)).astype(np.uint8)
+    return [cv2.cvtColor(cv2.resize(wall[:, 4 * k:4 * k + 64], (64, 32)), cv2.COLOR_GRAY2BGR) for k in range(n)]
+
+
+def test_images_of_another_place_are_not_on_the_route(sample_default):
+    """Issue #19: a query of a place the reference never saw gets "not on this route" (place -1, with the
+    probability of that), online after a few frames and smoothed throughout, while the route's own
+    frames keep their places."""
+    from mcaplace.api import PlaceRecognizer
+
+    recognizer = PlaceRecognizer.load(sample_default[0])
+    other = _another_place(120)
+    winter = _frames(300, "winter")
+    smoothed, online = recognizer.match(other), recognizer.match(other, online=True)
+    assert (smoothed.frame < 0).mean() >= 0.95 and (online.frame[30:] < 0).mean() >= 0.95
+    assert ((online.not_on_route >= 0) & (online.not_on_route <= 1)).all() and (online.confidence[online.frame < 0] == 0).all()
+    for on in (False, True):
+        places = recognizer.match(winter, online=on)
+        assert (places.frame < 0).mean() < 0.02 and np.mean(np.abs(places.frame - np.arange(300)) <= 2) > 0.9

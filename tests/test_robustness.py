@@ -234,6 +234,7 @@ def test_ctrl_c_stops_cleanly(tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".o.mcap")]
 
 
+@pytest.mark.slow  # end to end, over 5 s: run by .ci/run (python -m pytest -m slow)
 def test_solver_works_where_numba_cannot_cache(tmp_path):
     # A read-only install without a writable home: numba finds no cache folder. Training must still run.
     env = {**os.environ, "NUMBA_CACHE_LOCATOR_CLASSES": "IPythonCacheLocator"}  # a locator that never applies
@@ -278,3 +279,30 @@ def test_damaged_descriptor_channels(tmp_path, capsys, small_recording, payloads
     if column:
         args += ["--descriptor-column", column]
     assert (run(capsys, *args) == 0) == (tmp_path / "m.mcap").exists()
+
+
+@pytest.mark.parametrize("argv", [["train", "nope.mcap", "-o", "m.mcap"], ["match", "nope.mcap", "q.mcap", "-o", "x.mcap"],
+                                  ["run", "nope", "also-nope", "-o", "out"], ["evaluate", "nope.mcap", "-o", "r"],
+                                  ["locate", "nope.mcap", "a.png"]])
+def test_a_missing_input_is_reported_before_the_heavy_imports(tmp_path, argv):
+    """Issue #20: an error on a missing file comes at once, not after numba and scikit-learn have loaded."""
+    code = ("import sys; from mcaplace.cli import main; rc = main(sys.argv[1:]); "
+            "print(rc, any(m in sys.modules for m in ('numba', 'sklearn', 'mcaplace.stages')))")
+    r = subprocess.run([sys.executable, "-c", code, *argv], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert r.stdout.split() == ["2", "False"], r.stdout + r.stderr
+    assert "nope" in r.stderr and "no such file or folder" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_two_runs_into_one_folder(tmp_path):
+    """Issue #20: two `run`s started together into one output folder: one lands, the other exits 2 with
+    "output exists", and nothing half-written is left beside them."""
+    ref, qry = SAMPLE / "summer", SAMPLE / "winter"
+    cmd = [sys.executable, "-m", "mcaplace", "run", str(ref), str(qry), "-o", str(tmp_path / "out"), "-q",
+           "--max-frames", "60", "--jobs", "1"]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    results = [(p.wait(timeout=240), p.stderr.read()) for p in procs]
+    codes = sorted(code for code, _ in results)
+    assert codes == [0, 2], results
+    assert "output exists" in next(err for code, err in results if code == 2)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no temporary folder left
+    assert (tmp_path / "out" / "matches.mcap").is_file()

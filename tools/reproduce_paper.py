@@ -36,6 +36,21 @@ from mcaplace.stages.match import score_arrays  # noqa: E402
 COMBINATIONS = [(15, 85), (40, 85), (15, 40, 85), (30, 120), (40, 120), (15, 40, 120)]
 
 
+KEPT = "## At any speed"  # written from benchmarks/run.py --only speeds, not by this script
+
+
+def _keep_section(text: str, old: Path) -> str:
+    """The new results with the old file's KEPT section (to the next heading) put back before the curves."""
+    if not old.exists() or KEPT not in old.read_text():
+        return text
+    before = old.read_text()
+    start = before.index(KEPT)
+    end = before.find("\n## ", start + len(KEPT))
+    section = before[start:] if end < 0 else before[start:end + 1]
+    at = text.find("## PR curves")
+    return text + "\n" + section if at < 0 else text[:at] + section + text[at:]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "nordland_seqslam_trimmed")
@@ -246,7 +261,7 @@ def write_results(args, rows, timings, pictures, total) -> None:
               "array, and the sequence constraint rejects isolated look-alikes.",
               "- Options that stay within the method (`--firing platt`, `--negatives all`) did not change this "
               "picture on the bundled sample; they are there to try on other data.", ""]
-    (out / "results.md").write_text("\n".join(lines))
+    (out / "results.md").write_text(_keep_section("\n".join(lines), out / "results.md"))
     (out / "results" / "results.json").write_text(json.dumps(
         [{"features": f, "scales": list(c), "report": r} for f, c, r in rows], indent=1, sort_keys=True))
 

@@ -7,6 +7,7 @@ renamed, so that logs and the metadata recorded in files never show a temporary 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import shutil
 import tempfile
@@ -69,6 +70,30 @@ def _umask() -> int:
     return mask
 
 
+def _land_new(tmp: Path, path: Path, directory: bool) -> None:
+    """Rename tmp to path, which was free when the work began; if another process has written it meanwhile
+    (two runs into one folder), refuse as for any existing output and leave that one as it is."""
+    try:
+        if directory:
+            os.rename(tmp, path)  # fails on a non-empty folder
+        else:
+            os.link(tmp, path)  # fails on any existing file, unlike a rename
+            tmp.unlink()
+    except FileExistsError:
+        raise McaplaceError(public(path), "output exists (written meanwhile by another process; pass --overwrite "
+                                          "to replace it)") from None
+    except OSError as exc:
+        if not directory and exc.errno in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP):
+            if path.exists():  # a file system without hard links: check, then rename (a narrow race)
+                raise McaplaceError(public(path), "output exists (written meanwhile by another process)") from None
+            os.replace(tmp, path)
+            return
+        if exc.errno not in (errno.ENOTEMPTY, errno.EEXIST):
+            raise
+        raise McaplaceError(public(path), "output exists (written meanwhile by another process; pass --overwrite "
+                                          "to replace it)") from None
+
+
 @contextlib.contextmanager
 def atomic_output(path: str | os.PathLike, overwrite: bool = False, directory: bool = False,
                   inputs: Iterable[str | os.PathLike | None] = ()) -> Iterator[Path]:
@@ -97,8 +122,10 @@ def atomic_output(path: str | os.PathLike, overwrite: bool = False, directory: b
             os.replace(path, old / "x")
             os.replace(tmp, path)
             shutil.rmtree(old, ignore_errors=True)
-        else:
+        elif overwrite:
             os.replace(tmp, path)
+        else:
+            _land_new(tmp, path, directory)
     except BaseException:
         if tmp.is_dir():
             shutil.rmtree(tmp, ignore_errors=True)

@@ -59,8 +59,10 @@ class PlaceModel:
         return self.params.get("decide", "verify") == "verify"
 
     def svm_summary(self) -> list[dict]:
-        """Per scale: SVMs, trivial ones (SVMArray.trivial), mean CV accuracy (-1: fixed C and gamma), support vectors."""
-        return [{"segments": a.n_segments, "svms": a.n_segments,
+        """Per scale: SVMs, frames per segment, trivial ones (SVMArray.trivial), mean CV accuracy (-1: fixed C
+        and gamma, no cross-validation), support vectors."""
+        n = len(self.reference_times)
+        return [{"segments": a.n_segments, "svms": a.n_segments, "frames_per_segment": round(n / a.n_segments, 1),
                  "trivial": None if np.isnan(a.fire_rate).any() else int(a.trivial(self.by_sign).sum()),
                  "mean_cv_accuracy": round(float(a.cv_accuracy.mean()), 4), "support_vectors": int(len(a.dual))}
                 for a in self.arrays]

@@ -1,34 +1,38 @@
 """The place filter: a hidden Markov model over the reference's places, driven by how far the query moved
 from one frame to the next, observing the fused evidence. numpy and numba only.
 
-The route is laid out on a uniform grid of the reference's own progress (`route_grid`): a cell per frame
-that moved (by frames or time: frames where the reference stood still share the cell of the frame before
-them), or per median frame spacing (by distance). On that grid a query at a steady speed moves by the same
-number of cells everywhere, so a step is a shift of the whole state, rounded so that the rounding errors
-never add up (a track at speed v is at round(v x progress), never more than half a cell off), instead of a
-fractional split that would blur the place a little more at every frame.
+The route is laid out on a uniform grid of the reference's own progress (`motion`): a cell per reference
+frame (by frames), per frame interval (by time) or per quarter of the median frame spacing (by distance;
+frames closer than that share a cell). On that grid a query at a steady speed moves by the same number of
+cells everywhere, so a step shifts each speed's places by a whole number of cells, rounded so that the
+rounding errors never add up (a track at speed v is at round(v x progress), never half a cell off). A
+fractional split instead would blur the place a little more at every frame.
 
 State: a cell c and a relative speed v (cells per unit of the query's progress), plus one state "elsewhere"
 (the query is at a place the reference never saw). From one query frame to the next:
 - the speed stays, or moves to a neighbouring speed (`speed_change`), or, rarely, to any (`speed_jump`);
-- the place moves by v times the query's progress: one per frame that moved (`frames`: a frame that did not
-  change is a stop and holds the place), the time elapsed over the reference's frame interval (`time`, also
-  held where the frame did not change), or the distance travelled over the reference's frame spacing
-  (`distance`); then it spreads to its neighbours (`position_noise`, in proportion to the progress: the two
-  traverses' frames never line up exactly, and a stop adds no uncertainty);
+- the place moves by v times the query's progress: one cell per frame (`frames`), the time elapsed over
+  the reference's frame interval (`time`), or the distance travelled over the cell (`distance`). By frames
+  and time the images say where either traverse stood still (`visual_progress`): a query frame that did
+  not change holds the place, or passes a frame where the reference stood still too; a moving query may
+  skip the reference's still frames (`skip`: it stopped where the query did not, or its frames barely
+  changed while it moved, and the evidence decides). Then the place spreads to its neighbours
+  (`position_noise`: the two traverses' frames never line up exactly);
 - the filter may lose the place (`relocalise`: anywhere, uniformly), leave the route (`leave`) or, from
   elsewhere, join it anywhere (`join`).
-The observation of a cell is exp(`sharpness` x evidence) of its best frame, and that of elsewhere
-exp(`sharpness` x `elsewhere`): evidence columns are standardised over the reference, so `elsewhere` is the
-evidence, in standard deviations, below which a place is less likely than "not on this route" on any route.
+All of these are per frame moved: a query that did not move stays as it was, on the route or off it.
+The observation of a cell is exp(`sharpness` x evidence) (of its frames' mean, for a cell of several), and
+that of elsewhere exp(`sharpness` x `elsewhere`): evidence columns are standardised over the reference, so
+`elsewhere` is the evidence, in standard deviations, below which a place is less likely than "not on this
+route" on any route.
 
 Two modes of one model: `online` (the forward pass: each answer uses that frame and the ones before it)
 and batch (forward-backward smoothing: each answer uses the whole query). The batch pass keeps the forward
 state at checkpoints only and recomputes it between them, so memory is about sqrt(n) states.
 
-Each frame's answer: the best frame of the cell with the largest posterior, its confidence the posterior
-probability that the query is within `window` cells of it (so in [0, 1], and never more than the
-probability of being on the route), and "elsewhere" (place -1) where that state is likelier than the route.
+Each frame's answer: the reference frame with the largest posterior, its confidence the posterior
+probability that the query is within `window` frames of it (so in [0, 1], and never more than the
+probability of being on the route), and "elsewhere" (place -1) where that is likelier than the route.
 """
 
 from __future__ import annotations
@@ -174,40 +178,69 @@ def _targets(shifts, still, ahead_still, moving_index, moving, skip, ti, tj, tw)
 
 
 @njit(**JIT)
+def _spread(m, noise, scale, out):
+    """out = scale x m spread along each row by `noise` to each neighbour (reflecting at the ends;
+    symmetric, so it is its own adjoint)."""
+    n_v, n_c = m.shape
+    centre = 1.0 - 2.0 * noise
+    for v in range(n_v):
+        row, dst = m[v], out[v]
+        if n_c == 1:
+            dst[0] = scale * row[0]
+            continue
+        dst[0] = scale * ((centre + noise) * row[0] + noise * row[1])
+        for c in range(1, n_c - 1):
+            dst[c] = scale * (centre * row[c] + noise * (row[c - 1] + row[c + 1]))
+        dst[n_c - 1] = scale * ((centre + noise) * row[n_c - 1] + noise * row[n_c - 2])
+
+
+@njit(**JIT)
+def _mix_speeds(a, change, jump, prior_v, out):
+    """out = the speeds' transition applied to a (n_v, n_cells): each speed keeps, moves to a neighbour
+    (`change` each way) or jumps to any (`jump`, by the prior). Symmetric in the neighbours, so with
+    prior-weighted jumps its adjoint is _mix_speeds_adjoint."""
+    n_v, n_c = a.shape
+    for v in range(n_v):
+        up = change if v + 1 < n_v else 0.0
+        down = change if v > 0 else 0.0
+        stay = 1.0 - jump - up - down
+        below, above = max(v - 1, 0), min(v + 1, n_v - 1)
+        from_below = change if v > 0 else 0.0      # speed v - 1 moving up to v
+        from_above = change if v + 1 < n_v else 0.0  # speed v + 1 moving down to v
+        for c in range(n_c):
+            out[v, c] = stay * a[v, c] + from_below * a[below, c] + from_above * a[above, c]
+    per_place = a[0].copy()
+    for v in range(1, n_v):
+        per_place += a[v]
+    for v in range(n_v):
+        out[v] += (jump * prior_v[v]) * per_place
+
+
+@njit(**JIT)
 def _predict(a, ae, ti, tj, tw, noise, p, prior_v):
     """One step forward: the predicted state (n_v, n_cells) and elsewhere, from the posterior a, ae; each
     (speed, place) moved to its targets (_targets), then spread by `noise` to each neighbour.
     p = (speed_change, speed_jump, position_noise, relocalise, leave, join)."""
     n_v, n_c = a.shape
     change, jump, reloc, leave, join = p[0], p[1], p[3], p[4], p[5]
-    total = 0.0
-    per_place = np.zeros(n_c)
-    for v in range(n_v):
-        for c in range(n_c):
-            total += a[v, c]
-            per_place[c] += a[v, c]
+    total = a.sum()
+    mixed = np.empty_like(a)
+    _mix_speeds(a, change, jump, prior_v, mixed)
     moved = np.zeros_like(a)
     for v in range(n_v):
-        up = change if v + 1 < n_v else 0.0
-        down = change if v > 0 else 0.0
         for c in range(n_c):
-            m = (1.0 - jump - up - down) * a[v, c] + jump * prior_v[v] * per_place[c]
-            if v > 0:
-                m += change * a[v - 1, c]
-            if v + 1 < n_v:
-                m += change * a[v + 1, c]
+            m = mixed[v, c]
             w = tw[v, c]
-            moved[v, ti[v, c]] += (1.0 - w) * m
             if w > 0.0:
+                moved[v, ti[v, c]] += (1.0 - w) * m
                 moved[v, tj[v, c]] += w * m
-    out = np.empty_like(a)
-    keep = 1.0 - leave - reloc
+            else:
+                moved[v, ti[v, c]] += m
+    out = mixed  # reused
+    _spread(moved, noise, 1.0 - leave - reloc, out)
     anywhere = (reloc * total + join * ae) / n_c
     for v in range(n_v):
-        for c in range(n_c):
-            left = moved[v, c - 1] if c > 0 else moved[v, c]
-            right = moved[v, c + 1] if c + 1 < n_c else moved[v, c]
-            out[v, c] = keep * ((1.0 - 2.0 * noise) * moved[v, c] + noise * (left + right)) + anywhere * prior_v[v]
+        out[v] += anywhere * prior_v[v]
     return out, leave * total + (1.0 - join) * ae
 
 
@@ -217,37 +250,35 @@ def _retrodict(b, be, ti, tj, tw, noise, p, prior_v):
     backward message at t - 1."""
     n_v, n_c = b.shape
     change, jump, reloc, leave, join = p[0], p[1], p[3], p[4], p[5]
-    keep = 1.0 - leave - reloc
     anywhere = 0.0
     for v in range(n_v):
-        for c in range(n_c):
-            anywhere += prior_v[v] * b[v, c]
+        anywhere += prior_v[v] * b[v].sum()
     anywhere /= n_c
     spread = np.empty_like(b)
-    for v in range(n_v):
-        for c in range(n_c):
-            left = b[v, c - 1] if c > 0 else b[v, c]
-            right = b[v, c + 1] if c + 1 < n_c else b[v, c]
-            spread[v, c] = keep * ((1.0 - 2.0 * noise) * b[v, c] + noise * (left + right))
+    _spread(b, noise, 1.0 - leave - reloc, spread)
     g = np.empty_like(b)
     for v in range(n_v):
         for c in range(n_c):
             w = tw[v, c]
-            g[v, c] = (1.0 - w) * spread[v, ti[v, c]] + (w * spread[v, tj[v, c]] if w > 0.0 else 0.0)
-    out = np.empty_like(b)
-    for c in range(n_c):
-        mean_g = 0.0
-        for v in range(n_v):
-            mean_g += prior_v[v] * g[v, c]
-        for v in range(n_v):
-            up = change if v + 1 < n_v else 0.0
-            down = change if v > 0 else 0.0
-            val = (1.0 - jump - up - down) * g[v, c] + jump * mean_g
-            if v + 1 < n_v:
-                val += change * g[v + 1, c]
-            if v > 0:
-                val += change * g[v - 1, c]
-            out[v, c] = val + reloc * anywhere + leave * be
+            if w > 0.0:
+                g[v, c] = (1.0 - w) * spread[v, ti[v, c]] + w * spread[v, tj[v, c]]
+            else:
+                g[v, c] = spread[v, ti[v, c]]
+    # The speeds' adjoint: neighbours alike, and a jump from v lands on u by the prior.
+    out = spread  # reused
+    for v in range(n_v):
+        up = change if v + 1 < n_v else 0.0
+        down = change if v > 0 else 0.0
+        stay = 1.0 - jump - up - down
+        below, above = max(v - 1, 0), min(v + 1, n_v - 1)
+        for c in range(n_c):
+            out[v, c] = stay * g[v, c] + down * g[below, c] + up * g[above, c]
+    mean_g = prior_v[0] * g[0]
+    for v in range(1, n_v):
+        mean_g += prior_v[v] * g[v]
+    base = reloc * anywhere + leave * be
+    for v in range(n_v):
+        out[v] += jump * mean_g + base
     return out, (1.0 - join) * be + join * anywhere
 
 

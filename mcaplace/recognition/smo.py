@@ -355,6 +355,14 @@ def c_sweep(K, y, train, test, Cs, eps):
     return accuracy
 
 
+def compiled() -> bool:
+    """Whether the solver's machine code is cached already (else the first fit compiles it, for seconds)."""
+    try:
+        return bool(JIT["cache"]) and os.path.exists(solve._cache._cache_file._index_path)
+    except AttributeError:  # another numba's internals: assume so, and say nothing
+        return True
+
+
 def fit(K: np.ndarray, y: np.ndarray, C: float, eps: float = 1e-3):
     """C-SVC on a precomputed kernel K with labels y in {+1, -1}, from zero as libsvm starts.
 

@@ -348,6 +348,7 @@ def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateO
     check_output(out_dir, opts.overwrite, inputs, directory=True)
     z, meta = load_scores(matches)
     ev = evaluate_arrays(z, opts, matches, meta)
+    _warn_below_baseline(ev.report, matches)
     title = f"{matches.stem}: {meta.get('features')} features, scales {ev.scales}, {ev.unit} level"
     pictures = {"pr_curves": plots.pr_curves(ev.curves, title),
                 "ground_truth": plots.ground_truth_plot(ev.along_route, ev.unit,
@@ -362,6 +363,18 @@ def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateO
             (tmp / f"{name}.png").write_bytes(png)
         _report_mcap(tmp / "report.mcap", matches, pictures, ev)
     return ev.report
+
+
+def _warn_below_baseline(report: dict, matches: Path) -> None:
+    """A recogniser whose settings make it worse than its own baseline on the same features says so."""
+    methods = report.get("methods", {})
+    ours, base = methods.get("mcaplace"), methods.get("seqslam")
+    if not ours or not base or ours["recall_at_1"] >= base["recall_at_1"]:
+        return
+    logger.warning("%s: the recogniser (R@1 %.3f) is below the SeqSLAM-style baseline on the same features (R@1 "
+                   "%.3f): the settings it was trained with do not suit this data; the default recogniser "
+                   "(no --scales, --segment-sizes or --config) is the measured best", public(matches),
+                   ours["recall_at_1"], base["recall_at_1"])
 
 
 def _tables(folder: Path, z, ev: Evaluation) -> None:

@@ -68,8 +68,10 @@ def format_text(info: dict) -> str:
         lines.append("SVM arrays:")
         for row in info["svms"]:
             trivial = "unknown (model format 1)" if row["trivial"] is None else f"{row['trivial']} trivial"
-            lines.append(f"  scale {row['segments']:>4}: {row['svms']} SVMs, {trivial} (saying nothing of "
-                         f"their segment), mean CV accuracy {row['mean_cv_accuracy']:.3f}, {row['support_vectors']} support vectors")
+            cv = ("fixed C and gamma (no cross-validation)" if row["mean_cv_accuracy"] < 0
+                  else f"mean CV accuracy {row['mean_cv_accuracy']:.3f}")
+            lines.append(f"  scale {row['segments']:>4}: {row['svms']} SVMs of {row.get('frames_per_segment', '?')} frames, "
+                         f"{trivial} (saying nothing of their segment), {cv}, {row['support_vectors']} support vectors")
     lines.append(f"metadata:   {len(info['metadata'])}")
     for name, data in info["metadata"].items():
         lines.append(f"  {name}: {json.dumps(data, sort_keys=True)}")

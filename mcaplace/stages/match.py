@@ -63,12 +63,14 @@ def match_message(model: PlaceModel, result: MatchResult, i: int, query_segments
     """The mcaplace.PlaceMatch message of query frame i (version 2: -1 where there is no value);
     `query_segments[s]` is the query segment of every frame at scale s."""
     fine = model.arrays[-1]
+    verifying = model.params.get("decide", "verify") == "verify"
     place, answer = int(result.place_frame[i]), int(result.answer[i])
     msg = {"frame_index": i, "query_segment": int(result.frame_segment[i]), "answer": answer,
            "coherent": int(place >= 0), "place_frame": place,
            "place_time_ns": int(model.reference_times[place]) if place >= 0 else 0,
            "confidence": round(float(result.confidence[i]), 9), "score": round(float(result.score[i]), 9),
            **({"not_on_route": round(float(result.not_on_route[i]), 9)} if result.not_on_route is not None else {}),
+           **({"place_candidates": [int(c) for c in result.candidates[i]]} if not verifying else {}),
            "scales_in_agreement": int(result.agreement[i]), "answer_first_frame": -1, "answer_last_frame": -1,
            "answer_start_time_ns": 0, "answer_end_time_ns": 0,
            "scales": [{"segments": a.n_segments, "query_segment": int(qs[i]), "k": len(cands[i]),

@@ -54,13 +54,16 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
         raise McaplaceError(reference, str(exc)) from None
     with atomic_output(output, opts.overwrite, inputs=[reference, table]) as tmp:
         write_model(tmp, model)
-    for row in model.svm_summary():
-        logger.info("scale %d: %s, %d support vectors", row["segments"],
-                    "fixed C and gamma" if row["mean_cv_accuracy"] < 0 else f"mean CV accuracy {row['mean_cv_accuracy']:.3f}",
-                    row["support_vectors"])
+    rows = model.svm_summary()
+    for row in rows:
+        logger.info("scale %d (segments of %g frames): %s, %d support vectors", row["segments"],
+                    row["frames_per_segment"], "fixed C and gamma, no cross-validation" if row["mean_cv_accuracy"] < 0
+                    else f"mean CV accuracy {row['mean_cv_accuracy']:.3f}", row["support_vectors"])
         if row["trivial"]:
             what = ("never fire for their own segment's frames (cross-validation chose a constant \"not this "
                     "place\")" if model.by_sign else "do not rank their own segment's frames above their negatives")
-            logger.warning("scale %d: %d of %d SVMs are trivial: they %s; those places can only be recognised "
-                           "through other scales", row["segments"], row["trivial"], row["svms"], what)
+            rest = ("through other scales and the feature distances" if len(rows) > 1
+                    else "by the feature distances alone") if not model.by_sign else "through other scales"
+            logger.warning("scale %d: %d of %d SVMs are trivial: they %s; those places can only be recognised %s",
+                           row["segments"], row["trivial"], row["svms"], what, rest)
     return model

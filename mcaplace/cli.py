@@ -117,7 +117,8 @@ def _cmd_evaluate(args) -> int:
 
     report = evaluate.main(args.matches, args.output, O.from_args(O.EvaluateOptions, args))
     print(evaluate.format_table(report))
-    print(f"wrote {args.output}/ (metrics.json, per_query/pr_curves/scores.parquet, *.png, report.mcap)")
+    print(evaluate.ground_truth_line(report))
+    print(f"wrote {args.output}/ ({', '.join(sorted(p.name for p in args.output.iterdir()))})")
     return 0
 
 
@@ -202,14 +203,14 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
 
     p = _command(sub, "evaluate", "matches -> report folder (precision-recall, baselines, plots, report.mcap)",
-                 "mcaplace evaluate matches.mcap -o report --ground-truth index --tolerance 2", _cmd_evaluate)
+                 "mcaplace evaluate matches.mcap -o report --ground-truth index", _cmd_evaluate)
     p.add_argument("matches", type=Path, help="a matches file written by `mcaplace match`")
     p.add_argument("-o", "--output", type=Path, required=True, help="the report folder to write")
     O.add_arguments(p, O.EvaluateOptions, "evaluation")
     _common(p)
 
     p = _command(sub, "run", "convert (if needed), train, match and evaluate in one go",
-                 "mcaplace run summer/ winter/ -o out --fps 1 --gps route.csv --tolerance 2", _cmd_run)
+                 "mcaplace run summer/ winter/ -o out --fps 1 --gps route.csv", _cmd_run)
     p.add_argument("reference", type=Path, help="reference: an MCAP recording, image folder or video")
     p.add_argument("query", type=Path, help="query: an MCAP recording, image folder or video")
     p.add_argument("-o", "--output", type=Path, required=True, help="the output folder to write")

@@ -91,6 +91,13 @@ def test_local_cluster_with_a_broken_query_then_rerun(workspace, run_cli):
     r = run_cli("batch", workspace / "m.toml", "-o", out, "--workers", "2", "-q")
     _check(out, r)
     assert _outputs(out) == before  # nothing recomputed
+    # ... and the table says so: done before, no time, the failure's message under the table, not in it.
+    table = pq.read_table(out / "summary.parquet").to_pylist()
+    assert [row["done_before"] for row in table].count(True) == 2 and all(
+        row["seconds"] is None for row in table if row["done_before"])
+    lines = r.out.splitlines()
+    assert "2 of 3 queries done before, skipped" in r.out and any(line.startswith("(1) summer-winter / broken.mcap:") for line in lines)
+    assert max(len(line) for line in lines if "broken.mcap:" not in line) < 140
     # A changed option redoes what depends on it, and only that.
     (workspace / "m.toml").write_text(MANIFEST.replace("tolerance = 2", "tolerance = 1"))
     run_cli("batch", workspace / "m.toml", "-o", out, "--workers", "2", "-q")
@@ -150,6 +157,7 @@ def test_manifest_errors_name_the_line(tmp_path, run_cli):
         ('[[route]]\nname = "../escape"\nreference = "x"\nqueries = ["y"]\n', "line 2", "route name"),
         ('[[route]]\nname = "a"\nqueries = ["y"]\n', "line 1", "no 'reference'"),
         ("[[route]\nname = 1\n", "m.toml", "not valid TOML"),
+        ('[[route]]\nname = "a"\nreference = "m.toml"\nqueries = ["nothing-*.mcap"]\n', "line 4", "matches no file"),
     ]
     for text, *words in cases:
         m.write_text(text)

@@ -117,7 +117,10 @@ def load_manifest(path: str | os.PathLike) -> list[Route]:
             full = str(path.parent / pattern) if not os.path.isabs(pattern) else pattern
             if glob.has_magic(full):
                 hits = sorted(Path(p).resolve() for p in glob.glob(full))
-                resolved.extend(hits if hits else [pattern])
+                if not hits:  # said now, not after the route's model is trained
+                    raise McaplaceError(path, f"line {_line_of(text, 'queries', start)}: queries: {pattern!r} matches "
+                                              f"no file ({full})")
+                resolved.extend(hits)
             else:
                 resolved.append(Path(full).resolve())
         reference = (path.parent / raw["reference"]).resolve()
@@ -450,7 +453,7 @@ def main(manifest: str | os.PathLike, out_dir: str | os.PathLike, opts: O.BatchO
 SUMMARY_COLUMNS = (("route", "string"), ("query", "string"), ("status", "string"), ("error", "string"),
                    ("level", "string"), ("method", "string"), ("recall_at_1", "float64"), ("recall_at_100p", "float64"),
                    ("auc", "float64"), ("seqslam_recall_at_1", "float64"), ("seqslam_auc", "float64"),
-                   ("seconds", "float64"), ("report", "string"))
+                   ("seconds", "float64"), ("done_before", "bool_"), ("report", "string"))
 
 
 def _headline(metrics: dict) -> tuple[str, dict, dict | None]:
@@ -468,11 +471,13 @@ def _summary_rows(tasks: list[dict], results: dict) -> list[dict]:
         r = results[t["id"]]
         row = {name: None for name, _ in SUMMARY_COLUMNS}
         row.update(route=t["route"], query=t["query"], status=r["status"], error=r.get("error", ""),
-                   report=r.get("path", ""))
+                   report=r.get("path", ""), done_before=bool(r.get("skipped")))
         # Seconds of the query's own chain (convert, match, evaluate), excluding the shared training.
         match_task = next(x for x in tasks if x["id"] == t["deps"][0])
         chain = [t["id"], match_task["id"], match_task["deps"][1]]  # evaluate, match, the query's convert
-        row["seconds"] = round(sum(results[c].get("seconds", 0.0) for c in chain if c in results), 2)
+        # A query finished by an earlier run took no time now: its seconds are unknown (None), not the check's.
+        row["seconds"] = None if row["done_before"] else round(sum(results[c].get("seconds", 0.0) for c in chain
+                                                                    if c in results), 2)
         if r["status"] == "ok":
             method, m, base = _headline(r["metrics"])
             row.update(level=m.get("level", "segment"), method=method, recall_at_1=m["recall_at_1"],
@@ -495,14 +500,24 @@ def _write_summary(out_dir: Path, rows: list[dict]) -> None:
 
 
 def format_summary(rows: list[dict]) -> str:
+    """The printed table, one row per query, and below it each failure's message (so that the table stays
+    readable at hundreds of routes) and how many queries an earlier run had finished."""
     # The figures are the threshold sweep over the confidence, at the evaluation's level (in its column).
     head = ("route", "query", "status", "level", "method", "R@1", "R@100P", "AUC", "SeqSLAM R@1", "SeqSLAM AUC", "s")
-    body = []
+    body, notes = [], []
     for r in rows:
         f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
-        body.append((r["route"], Path(r["query"]).name, r["status"] + (f": {r['error']}" if r["error"] else ""),
-                     r["level"] or "-", r["method"] or "-", f(r["recall_at_1"]), f(r["recall_at_100p"]), f(r["auc"]),
-                     f(r["seqslam_recall_at_1"]), f(r["seqslam_auc"]),
-                     f"{r['seconds']:.1f}" if r["seconds"] is not None else "-"))
+        if r["status"] == "failed":
+            notes.append(f"({len(notes) + 1}) {r['route']} / {Path(r['query']).name}: {r['error']}")
+            status = f"failed ({len(notes)})"
+        else:
+            status = "done before" if r.get("done_before") else r["status"]
+        body.append((r["route"], Path(r["query"]).name, status, r["level"] or "-", r["method"] or "-",
+                     f(r["recall_at_1"]), f(r["recall_at_100p"]), f(r["auc"]), f(r["seqslam_recall_at_1"]),
+                     f(r["seqslam_auc"]), f"{r['seconds']:.1f}" if r["seconds"] is not None else "-"))
     widths = [max(len(str(x[i])) for x in [head, *body]) for i in range(len(head))]
-    return "\n".join("  ".join(str(c).ljust(w) for c, w in zip(row, widths)) for row in [head, *body])
+    lines = ["  ".join(str(c).ljust(w) for c, w in zip(row, widths)).rstrip() for row in [head, *body]]
+    before = sum(1 for r in rows if r.get("done_before"))
+    if before:
+        lines.append(f"{before} of {len(rows)} queries done before, skipped (--overwrite recomputes them)")
+    return "\n".join(lines + notes)

@@ -438,6 +438,17 @@ def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Eval
                                                                            ring=1, first_line=2))
 
 
+def ground_truth_line(report: dict) -> str:
+    """What the figures were judged against, in one line (printed by `run` and `evaluate`)."""
+    gt = report["ground_truth"]
+    tolerance = (f"{gt['tolerance_metres']:g} m" if gt.get("tolerance_metres") is not None
+                 else f"{gt['tolerance_frames']} frames")
+    metres = f", about {gt['finest_segment_metres']:.0f} m" if gt.get("finest_segment_metres") else ""
+    return (f"ground truth: {gt['source']}, tolerance {tolerance}, {gt['level']} level ({gt['queries_with_truth']} "
+            f"of {gt['queries']} query {gt['level']}s with a true place; finest segments of "
+            f"{gt['finest_segment_frames']:.1f} frames{metres}); {report['recogniser']} recogniser")
+
+
 def format_table(report: dict) -> str:
     rows = [("method", "R@100P", "AUC", "R@1", "R@5", "R@10", "bestF1", "no-match")]
     for name, m in report["methods"].items():

@@ -49,7 +49,7 @@ POSE_TOPIC = "/mcaplace/match/pose"
 SCORES_TOPIC = "/mcaplace/scores"
 LOG_TOPIC = "/mcaplace/log"
 NOT_ON_ROUTE = "not on this route"
-PANEL_HEIGHT = 192  # the side-by-side image is scaled up so that small frames are visible
+PANEL_HEIGHT = 96  # the side-by-side image is scaled up so that small frames and their labels are legible
 
 # Outcome colours, the same in every file mcaplace writes (the README has the legend).
 ANSWER_COLOUR = (0.15, 0.55, 1.0)     # blue: an answer (matches.mcap)
@@ -115,7 +115,7 @@ def _panel_image(image: np.ndarray) -> np.ndarray:
 def _labelled(image: np.ndarray, label: str, colour: tuple[int, int, int]) -> np.ndarray:
     image = image.copy()
     cv2.rectangle(image, (0, 0), (image.shape[1], 22), (0, 0, 0), -1)
-    cv2.putText(image, label, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv2.LINE_AA)
+    cv2.putText(image, label, (4, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_AA)
     return image
 
 
@@ -125,7 +125,7 @@ def side_by_side(query: np.ndarray, reference: np.ndarray | None, q_label: str, 
     left = _labelled(_panel_image(query), q_label, (255, 255, 255))
     if reference is None:
         right = np.zeros_like(left)
-        cv2.putText(right, empty, (8, PANEL_HEIGHT // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+        cv2.putText(right, empty, (8, PANEL_HEIGHT // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                     (0, 150, 255), 2, cv2.LINE_AA)
     else:
         right = _labelled(cv2.resize(reference, (left.shape[1], PANEL_HEIGHT), interpolation=cv2.INTER_NEAREST),
@@ -298,7 +298,7 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
                                                           model.reference.get("position_frame") or "odom"))
             if frames is not None:
                 frame = next(frames)
-                r_label = f"reference frame {place}, confidence {msg['confidence']:.2f}" if place >= 0 else ""
+                r_label = f"reference {place} ({msg['confidence']:.2f} sure)" if place >= 0 else ""
                 img = side_by_side(frame.image, refs.get(place) if place >= 0 else None, f"query frame {i}", r_label,
                                    colour, lines[0])
                 out.write(IMAGE_TOPIC, t, fg.compressed_image(t, encode_image(img, "jpeg", 85), "jpeg", "match"))

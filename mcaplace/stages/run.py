@@ -16,7 +16,7 @@ from mcaplace.options import (ConvertOptions, EvaluateOptions, MatchOptions, Opt
                               shared_table_problem)
 from mcaplace.resources import layout_path, sample_dir
 from mcaplace.stages import convert, evaluate, match, train
-from mcaplace.stages.evaluate import format_table
+from mcaplace.stages.evaluate import format_table, ground_truth_line
 
 logger = logging.getLogger("mcaplace")
 
@@ -26,7 +26,7 @@ Layout > Import from file: {out}/mcaplace-layout.json. You will see the winter q
 outcome (inner border: green correct, red wrong), the query beside the summer frame it was recognised as,
 the map with the query's track and the recognised places, the recognised frame against the query frame and
 the confidence over time, the answers along the route, and the log. The paper's method on the same sample:
-mcaplace run {sample}/summer {sample}/winter -o paper --config paper --scales 10,20,40 --fps 1 --tolerance 2
+mcaplace run {sample}/summer {sample}/winter -o paper --config paper --scales 10,20,40 --fps 1
 """
 
 
@@ -88,21 +88,14 @@ def demo(out_dir: str | os.PathLike = "mcaplace-demo", overwrite: bool = False, 
     opts = RunOptions(
         convert=ConvertOptions(fps=1.0, gps=sample / "gps.csv"),
         train=TrainOptions(jobs=jobs),
-        evaluate=EvaluateOptions(ground_truth="index", tolerance=2),
+        evaluate=EvaluateOptions(ground_truth="index"),
         overwrite=overwrite)
     logger.info("demo: Nordland sample (NRK, CC BY 3.0), summer as reference, winter as query, default recogniser")
     return main(sample / "summer", sample / "winter", out_dir, opts)
 
 
 def summary_text(result: dict) -> str:
-    gt = result["report"]["ground_truth"]
-    tolerance = (f"{gt['tolerance_metres']:g} m" if gt.get("tolerance_metres") is not None
-                 else f"{gt['tolerance_frames']} frames")
-    metres = f", about {gt['finest_segment_metres']:.0f} m" if gt.get("finest_segment_metres") else ""
-    lines = [format_table(result["report"]), "",
-             f"ground truth: {gt['source']}, tolerance {tolerance}, {gt['level']} level ({gt['queries_with_truth']} "
-             f"of {gt['queries']} query {gt['level']}s with a true place; finest segments of "
-             f"{gt['finest_segment_frames']:.1f} frames{metres}); {result['report']['recogniser']} recogniser",
+    lines = [format_table(result["report"]), "", ground_truth_line(result["report"]),
              f"finished in {result['seconds']} s; wrote:"]
     lines += [f"  {name:<10} {path}" for name, path in result["files"].items()]
     return "\n".join(lines)

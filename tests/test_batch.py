@@ -234,3 +234,12 @@ def test_ros2_bag_folders_and_descriptor_tables(tmp_path, run_cli):
     # A manifest whose table cannot tell the recordings apart is refused.
     (tmp_path / "m2.toml").write_text(BAG_MANIFEST.replace("{stem}", "summer"))
     assert_bad_input(run_cli("batch", tmp_path / "m2.toml", "-o", out), "m2.toml", "{stem}")
+
+
+def test_advice_names_the_manifest_key():
+    """Issue #20: in a batch, "pass --skip-bad" is a manifest key, not a flag the user never typed."""
+    from mcaplace.stages.batch import _failed
+
+    error = _failed("winter/0100.png: unreadable image (bad); pass --skip-bad to skip such files", 0.0)["error"]
+    assert "set skip_bad = true in the manifest" in error and "--skip-bad" not in error
+    assert "pass --overwrite" in _failed("x.mcap: output exists (pass --overwrite to replace it)", 0.0)["error"]

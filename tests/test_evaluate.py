@@ -184,3 +184,24 @@ def test_run_from_image_folders_and_bad_ground_truth(tmp_path, run_cli):
     assert_bad_input(run_cli("evaluate", out / "model.mcap", "-o", tmp_path / "rep"), "model.mcap",
                      "not an mcaplace matches file")
     assert not (tmp_path / "rep").exists()
+
+
+def test_skipped_frames_keep_their_index(tmp_path, run_cli):
+    """Issue #20: a bad image skipped with --skip-bad must not shift every later frame against the index
+    truth: frames keep their index in the source through conversion, training, matching and evaluation."""
+    import json
+    import shutil
+
+    for season in ("summer", "winter"):
+        shutil.copytree(SAMPLE / season, tmp_path / season)
+    (tmp_path / "winter" / "0100.png").write_bytes(b"not a png")  # one unreadable query frame
+    (tmp_path / "summer" / "0040.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")  # and one reference frame
+    out = tmp_path / "out"
+    r = run_cli("run", tmp_path / "summer", tmp_path / "winter", "-o", out, "--fps", "1", "--skip-bad",
+                "--tolerance", "0", "-q")
+    assert r.code == 0, r.err
+    m = json.loads((out / "report" / "metrics.json").read_text())["methods"]["mcaplace"]
+    # Renumbered, every frame after a skipped one would be judged a frame off (R@1 about 0.5).
+    assert m["recall_at_1"] > 0.85, m
+    table = pq.read_table(out / "report" / "per_query.parquet").to_pydict()
+    assert len(table["frame_index"]) == 299

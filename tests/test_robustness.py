@@ -94,6 +94,7 @@ def mutate(data: bytes, how) -> bytes:
 @FUZZ
 @given(how=_mutations())
 @example(how=("flip", [(0.7788021831890117, 4)]))  # an odometer message's JSON broken: was an internal error
+@example(how=("flip", [(0.038526762945588995, 0)]))  # a CompressedImage's protobuf broken: was an internal error
 def test_damaged_recordings(tmp_path, capsys, small_recording, how):
     fresh(tmp_path)
     src = tmp_path / "in.mcap"

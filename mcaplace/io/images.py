@@ -7,6 +7,7 @@ import json
 
 import cv2
 import numpy as np
+from google.protobuf.message import DecodeError
 
 # OpenCV's own warnings about broken files would break the one-line error rule; we report them ourselves.
 cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
@@ -125,10 +126,12 @@ def decode_image_message(schema_name: str, message_encoding: str, data: bytes, r
             return image, None, None
         if message_encoding != "protobuf":
             raise ImageDecodeError(f"unsupported message encoding {message_encoding!r} for {schema_name}")
+        try:
+            msg = (CompressedImage if schema_name == "foxglove.CompressedImage" else RawImage).FromString(data)
+        except DecodeError as exc:  # a damaged message is bad input, like a damaged image
+            raise ImageDecodeError(f"damaged {schema_name} message ({exc})") from None
         if schema_name == "foxglove.CompressedImage":
-            msg = CompressedImage.FromString(data)
             return decode_image_bytes(msg.data), msg.data, _format_name(msg.format, msg.data)
-        msg = RawImage.FromString(data)
         return decode_raw(msg.width, msg.height, msg.encoding, msg.step, msg.data), None, None
     if ros2_decode is None:
         raise ImageDecodeError(f"no decoder for {schema_name} in {message_encoding}")

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Iterator
 
 import numpy as np
+from google.protobuf.message import DecodeError
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
@@ -430,7 +431,7 @@ def _header_stamp(schema, channel, message, decoders: dict) -> int | None:
                 decoders[channel.id] = Ros2DecoderFactory().decoder_for("cdr", schema)
             stamp = decoders[channel.id](message.data).header.stamp
             return stamp.sec * 1_000_000_000 + stamp.nanosec
-    except (AttributeError, ValueError, TypeError, KeyError, McapError):
+    except (AttributeError, ValueError, TypeError, KeyError, McapError, DecodeError):
         return None
     return None
 

@@ -178,6 +178,11 @@ def _ok(path, started, skipped=False, **extra):
 
 
 def _failed(error: str, started: float) -> dict:
+    # A stage's advice names its command-line flag; in a batch the same option is a manifest key.
+    for flag in re.findall(r"pass (--[a-z][a-z-]*)", error):
+        key = flag[2:].replace("-", "_")
+        if key in O.manifest_fields():
+            error = error.replace(f"pass {flag}", f"set {key} = true in the manifest (the route or [defaults])")
     return {"status": "failed", "error": error, "seconds": round(time.perf_counter() - started, 2)}
 
 

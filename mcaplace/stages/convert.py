@@ -20,7 +20,7 @@ import numpy as np
 
 from mcaplace import __version__
 from mcaplace.errors import McaplaceError
-from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
+from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public, source_frames
 from mcaplace.io import foxglove as fg
 from mcaplace.io.content_time import exif_time, video_time
 from mcaplace.io.images import ImageDecodeError, decode_image_bytes, encode_image, sniff_format
@@ -313,7 +313,7 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
                 out.json_channel(ODOMETER_TOPIC, "mcaplace.Odometer")
             # Odometry is more precise over short distances than GPS: it wins when both are given.
             odometer = tracks[0] if tracks else None
-            count, first_t, last_t, first_d = 0, None, None, None
+            count, first_t, last_t, first_d, kept = 0, None, None, None, []
             for frame in progress(frames, desc=f"convert {source.name}"):
                 t = clock.time_of(frame)
                 out.write(IMAGE_TOPIC, t, fg.compressed_image(t, frame.data, frame.format))
@@ -326,6 +326,7 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
                                                   "source": odometer.kind})
                 first_t = t if first_t is None else first_t
                 last_t = t
+                kept.append(frame.index)
                 count += 1
                 if opts.max_frames is not None and count >= opts.max_frames:
                     break
@@ -345,6 +346,8 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
                 "image_topic": IMAGE_TOPIC,
                 "source_image_topic": image_topic or "", "distance_source": odometer.kind if odometer else "",
                 "skipped_frames": stats["skipped"], "every": opts.every, "tool": "mcaplace", "tool_version": __version__,
+                # Each frame keeps its index in the source, skipped frames and --every counted (ground truth).
+                "source_frames": source_frames.encode(kept),
                 "time": opts.time or "log", "gps_topic": opts.gps_topic or "", "odometry_topic": opts.odometry_topic or "",
             }
             out.add_metadata("mcaplace.recording", summary)

@@ -109,10 +109,36 @@ def truth_table(opts: EvaluateOptions, n_query: int, n_ref: int) -> dict[int, li
     return mapping
 
 
+def _source_indices(z: dict) -> tuple[np.ndarray, np.ndarray] | None:
+    """Each frame's index in its source, for both traverses; None where they are 0..n-1 (nothing skipped)."""
+    n_q, n_ref = len(z["query_times"]), len(z["reference_times"])
+    q = np.asarray(z["query_source_index"]) if "query_source_index" in z else np.arange(n_q)
+    r = np.asarray(z["reference_source_index"]) if "reference_source_index" in z else np.arange(n_ref)
+    if np.array_equal(q, np.arange(n_q)) and np.array_equal(r, np.arange(n_ref)):
+        return None
+    return q, r
+
+
+def _in_positions(mapping: dict[int, list[int]], q_src: np.ndarray, r_src: np.ndarray) -> dict[int, list[int]]:
+    """A truth table over source frames (query source frame -> reference source frames) as one over the
+    traverses' own frames; a reference source frame that was skipped counts as its nearest kept one."""
+    out = {}
+    for qp, qs in enumerate(q_src.tolist()):
+        refs = mapping.get(qs)
+        if not refs:
+            continue
+        want = np.asarray(refs, np.int64)
+        pos = np.clip(np.searchsorted(r_src, want), 1, max(len(r_src) - 1, 1))
+        nearer = np.where(np.abs(r_src[pos - 1] - want) <= np.abs(r_src[np.minimum(pos, len(r_src) - 1)] - want),
+                          pos - 1, np.minimum(pos, len(r_src) - 1))
+        out[qp] = sorted(set(nearer.tolist()))
+    return out
+
+
 def truth_matrix(opts: EvaluateOptions, z: dict, qb: np.ndarray, rb: np.ndarray, n_ref: int, source: Path,
                  table: dict[int, list[int]] | None = None) -> np.ndarray:
     gt = opts.ground_truth
-    if gt == "index":
+    if gt == "index" and table is None:
         return ground_truth.by_index(qb, rb, n_ref, opts.tolerance, opts.segment_tolerance)
     if gt == "position":
         if "query_positions" not in z:
@@ -178,7 +204,7 @@ def _frame_methods(z, opts: EvaluateOptions, length: int) -> dict[str, tuple[np.
 
 def frame_truth(opts: EvaluateOptions, z, table, source: Path) -> frames.FrameTruth:
     n_q, n_ref = len(z["query_times"]), len(z["reference_times"])
-    if opts.ground_truth == "index":
+    if opts.ground_truth == "index" and table is None:
         return frames.truth_by_index(n_q, n_ref, opts.tolerance)
     if opts.ground_truth == "position":
         if "query_positions" not in z:
@@ -200,6 +226,11 @@ def evaluate_arrays(z: dict[str, np.ndarray], opts: EvaluateOptions, source: Pat
     meta = meta or {}
     n_query, n_ref = len(z["query_times"]), len(z["reference_times"])
     table = truth_table(opts, n_query, n_ref)
+    sources = _source_indices(z)
+    if sources is not None and opts.ground_truth != "position":
+        # Frames were skipped (unreadable, or --every): index and CSV truth speak of the sources' frames.
+        q_src, r_src = sources
+        table = _in_positions({int(f): [int(f)] for f in q_src} if table is None else table, q_src, r_src)
     length = _sequence_length(opts, z)
     if opts.baselines and length > n_query:
         logger.warning("--seq-length %d is longer than the query (%d frames): the SeqSLAM-style baseline's "

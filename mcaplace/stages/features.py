@@ -25,7 +25,7 @@ import pyarrow as pa
 
 from mcaplace.errors import McaplaceError
 from mcaplace.features import describe, descriptor_key
-from mcaplace.io import atomic_output, open_recording
+from mcaplace.io import atomic_output, open_recording, source_frames
 from mcaplace.io.descriptors import read_descriptor_channel
 from mcaplace.io.digest import content_hash
 from mcaplace.progress import progress
@@ -50,6 +50,7 @@ class TraverseInfo:
     position_frame: str = ""         # frame id of the poses ("" for GPS or none)
     log_times: np.ndarray | None = None  # (N,) when each frame was recorded (times follow --time)
     sources: dict | None = None      # the clock and the GPS / odometry topics chosen
+    source_index: np.ndarray | None = None  # (N,) each frame's index in the recording's source (0..N-1: none)
 
 
 @dataclass
@@ -79,7 +80,7 @@ def open_traverse(path: str | os.PathLike, topic: str | None = None, clock: str 
                    "distance_source": found[1] if found else ""}
     return TraverseInfo(path, name, content_hash(path), times, None if found is None else found[0],
                         None if where is None else where[0], None if where is None else where[1], topic, frame_id,
-                        log_times, sources)
+                        log_times, sources, source_frames.decode(converted.get("source_frames"), len(times)))
 
 
 def _cache_paths(path: Path, key: str, digest: str, cache_dir: Path | None = None) -> list[Path]:
@@ -215,6 +216,7 @@ def load_traverse(path: str | os.PathLike, conf: dict, topic: str | None = None,
         info.times, info.log_times = info.times[keep], info.log_times[keep]
         info.distances = None if info.distances is None else info.distances[keep]
         info.positions = None if info.positions is None else info.positions[keep]
+        info.source_index = info.source_index[keep]
     return Traverse(**vars(info), descriptors=desc)
 
 

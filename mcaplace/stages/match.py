@@ -25,7 +25,7 @@ import numpy as np
 
 from mcaplace import __version__
 from mcaplace.errors import McaplaceError
-from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
+from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public, source_frames
 from mcaplace.io import foxglove as fg
 from mcaplace.io.arrays import npz_bytes
 from mcaplace.io.digest import content_hash
@@ -182,6 +182,11 @@ def score_arrays(model: PlaceModel, traverse, result: MatchResult) -> dict[str, 
     arrays["recogniser"] = np.array([model.params.get("config", "paper")])
     arrays["sequence_length"] = np.array([int(model.params.get("sequence", {}).get("length", 0))])
     arrays["query_times"] = traverse.times
+    # Each frame's index in its source (frames skipped as unreadable counted): what index truth pairs.
+    arrays["query_source_index"] = (np.arange(len(traverse.times)) if traverse.source_index is None
+                                    else np.asarray(traverse.source_index, np.int64))
+    arrays["reference_source_index"] = source_frames.decode(model.reference.get("source_frames"),
+                                                            len(model.reference_times))
     # Frame features of both traverses, so that evaluation can run the baselines on the same features.
     arrays["query_features"] = result.features
     arrays["reference_features"] = model.reference_features

@@ -15,7 +15,7 @@ from pathlib import Path
 from mcaplace.api import PlaceRecognizer, descriptor_conf
 from mcaplace.errors import McaplaceError
 from mcaplace.features import get_conf
-from mcaplace.io import atomic_output, check_output, public
+from mcaplace.io import atomic_output, check_output, public, source_frames
 from mcaplace.io.modelfile import write_model
 from mcaplace.options import TrainOptions
 from mcaplace.recognition.model import PlaceModel
@@ -45,7 +45,7 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
                                  clock=opts.time, gps_topic=opts.gps_topic, odometry_topic=opts.odometry_topic)
     info = {"name": traverse.name, "content_hash": traverse.content_hash, "path": str(public(reference)),
             "image_topic": traverse.image_topic, "position_frame": traverse.position_frame,
-            "sources": traverse.sources}
+            "sources": traverse.sources, "source_frames": source_frames.encode(traverse.source_index)}
     try:
         model = PlaceRecognizer.from_options(opts).fit_descriptors(
             traverse.descriptors, conf, traverse.times, traverse.distances, traverse.positions,

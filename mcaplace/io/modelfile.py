@@ -24,6 +24,8 @@ def segment_records(model: PlaceModel) -> list[tuple[int, dict]]:
     times, dist = model.reference_times, model.reference_distances
     records = []
     for s, a in enumerate(model.arrays):
+        known = not np.isnan(a.fire_rate).any()
+        trivial = a.trivial(model.by_sign) if known else None
         for i in range(a.n_segments):
             first, last = int(a.bounds[i]), int(a.bounds[i + 1]) - 1
             record = {
@@ -36,6 +38,8 @@ def segment_records(model: PlaceModel) -> list[tuple[int, dict]]:
             for name in ("separation", "fire_rate"):
                 if np.isfinite(getattr(a, name)[i]):
                     record[name] = round(float(getattr(a, name)[i]), 6)
+            if trivial is not None:  # by the test this model's recogniser applies (fire_rate or separation)
+                record["trivial"] = int(trivial[i])
             records.append((int(times[first]), record))
     records.sort(key=lambda r: (r[0], r[1]["scale"], r[1]["segment"]))
     return records

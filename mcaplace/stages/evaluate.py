@@ -34,8 +34,8 @@ from mcaplace.io.arrays import read_npz
 from mcaplace.io.schemas import CompressedImage, ImageAnnotations
 from mcaplace.options import EvaluateOptions
 from mcaplace.recognition.segmentation import segment_of_frames
-from mcaplace.stages.match import (CORRECT_COLOUR, MATCH_TOPIC, NO_MATCH_COLOUR, NO_TRUTH_COLOUR, WRONG_COLOUR,
-                                   outcome_annotations)
+from mcaplace.stages.match import (CORRECT_COLOUR, MATCH_TOPIC, NO_MATCH_COLOUR, NO_TRUTH_COLOUR, NOT_ON_ROUTE,
+                                   WRONG_COLOUR, outcome_annotations)
 from mcaplace.recognition.matching import frames_in_segments
 from mcaplace.recognition.verification import single_scale, top_k
 
@@ -249,7 +249,8 @@ def evaluate_arrays(z: dict[str, np.ndarray], opts: EvaluateOptions, source: Pat
     if opts.ground_truth == "position":
         gt["tolerance_metres"] = opts.metres
     ev.report.update(matches=str(public(source)), features=meta.get("features"), segment_by=meta.get("segment_by"),
-                     recogniser=str(z["recogniser"][0]) if "recogniser" in z else "paper", tool_version=__version__)
+                     recogniser=str(z["recogniser"][0]) if "recogniser" in z else "paper",
+                     decision=str(z["decision"][0]) if "decision" in z else None, tool_version=__version__)
     if gt["queries_with_truth"] < 0.5 * gt["queries"]:
         logger.warning("%s: the ground truth (%s) covers %d of %d query %ss; the figures describe only those",
                        public(source), opts.ground_truth, gt["queries_with_truth"], gt["queries"], ev.unit)
@@ -464,7 +465,8 @@ def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Eval
             if np.isfinite(ev.error[i]):
                 msg[f"error_{unit}"] = int(ev.error[i])
             out.write(EVALUATION_TOPIC, t, msg)
-            lines = [OUTCOME_TEXT[outcome]] + ([f"error {int(ev.error[i]):+d} {unit}"] if np.isfinite(ev.error[i]) else [])
+            text = NOT_ON_ROUTE if outcome == "no_match" and ev.report.get("decision") == "filter" else OUTCOME_TEXT[outcome]
+            lines = [text] + ([f"error {int(ev.error[i]):+d} {unit}"] if np.isfinite(ev.error[i]) else [])
             out.write(EVALUATION_ANNOTATIONS_TOPIC, t, outcome_annotations(t, size, lines, OUTCOME_COLOURS[outcome],
                                                                            ring=1, first_line=2))
 

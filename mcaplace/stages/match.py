@@ -180,6 +180,7 @@ def score_arrays(model: PlaceModel, traverse, result: MatchResult) -> dict[str, 
     arrays["place_frame"], arrays["place_confidence"] = result.place_frame, result.confidence
     arrays["place_candidates"] = result.candidates
     arrays["recogniser"] = np.array([model.params.get("config", "paper")])
+    arrays["decision"] = np.array([model.params.get("decide", "verify")])  # filter, sequence or verify
     arrays["sequence_length"] = np.array([int(model.params.get("sequence", {}).get("length", 0))])
     arrays["query_times"] = traverse.times
     # Each frame's index in its source (frames skipped as unreadable counted): what index truth pairs.

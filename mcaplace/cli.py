@@ -8,6 +8,7 @@ SIGTERM) with 130 / 143 after the stage has removed its temporary files and ende
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import logging
 import os
@@ -19,7 +20,7 @@ from pathlib import Path
 
 from mcaplace import __version__
 from mcaplace import options as O
-from mcaplace.errors import McaplaceError, Terminated
+from mcaplace.errors import McaplaceError, Terminated, one_line
 from mcaplace.progress import set_quiet
 
 logger = logging.getLogger("mcaplace")
@@ -70,6 +71,8 @@ def _check_paths(args) -> None:
     for path in inputs:
         if not path.exists():
             raise McaplaceError(path, "no such file or folder")
+        if not (path.is_file() or path.is_dir()):  # a pipe nobody writes to would hang the read
+            raise McaplaceError(path, "is neither a regular file nor a folder (a device, a pipe?)")
     if args.command in WRITES_FILE:
         from mcaplace.io.atomic import check_output  # the stage's own check, early
 
@@ -78,9 +81,10 @@ def _check_paths(args) -> None:
 
 # -- commands ------------------------------------------------------------------------------------------------
 def _cmd_convert(args) -> int:
+    opts = O.from_args(O.ConvertOptions, args)  # checked before the stage (and its imports) loads
     from mcaplace.stages import convert
 
-    summary = convert.main(args.source, args.output, O.from_args(O.ConvertOptions, args))
+    summary = convert.main(args.source, args.output, opts)
     print(f"{args.output}: {summary['frame_count']} frames"
           + (f", distance from {summary['distance_source']}" if summary["distance_source"] else ""))
     return 0
@@ -95,27 +99,30 @@ def _cmd_info(args) -> int:
 
 
 def _cmd_train(args) -> int:
+    opts = O.from_args(O.TrainOptions, args)
     from mcaplace.stages import train
 
-    model = train.main(args.reference, args.output, O.from_args(O.TrainOptions, args))
+    model = train.main(args.reference, args.output, opts)
     print(f"{args.output}: {sum(model.scales)} SVMs at scales {','.join(map(str, model.scales))} "
           f"({model.conf['name']}, by {model.params['segment_by']})")
     return 0
 
 
 def _cmd_match(args) -> int:
+    opts = O.from_args(O.MatchOptions, args)
     from mcaplace.stages import match
 
-    summary = match.main(args.model, args.query, args.output, O.from_args(O.MatchOptions, args))
+    summary = match.main(args.model, args.query, args.output, opts)
     print(f"{args.output}: {summary['answered']} of {summary['frames']} query frames have a place"
           + (f" ({summary['no_coherent_match']} no coherent match)" if summary["no_coherent_match"] else ""))
     return 0
 
 
 def _cmd_evaluate(args) -> int:
+    opts = O.from_args(O.EvaluateOptions, args)
     from mcaplace.stages import evaluate
 
-    report = evaluate.main(args.matches, args.output, O.from_args(O.EvaluateOptions, args))
+    report = evaluate.main(args.matches, args.output, opts)
     print(evaluate.format_table(report))
     print(evaluate.ground_truth_line(report))
     print(f"wrote {args.output}/ ({', '.join(sorted(p.name for p in args.output.iterdir()))})")
@@ -123,11 +130,11 @@ def _cmd_evaluate(args) -> int:
 
 
 def _cmd_run(args) -> int:
+    parts = dict(convert=O.from_args(O.ConvertOptions, args), train=O.from_args(O.TrainOptions, args),
+                 recognising=O.from_args(O.Recognising, args), evaluate=O.from_args(O.EvaluateOptions, args))
     from mcaplace.stages import run
 
-    result = run.main(args.reference, args.query, args.output, run.RunOptions(
-        convert=O.from_args(O.ConvertOptions, args), train=O.from_args(O.TrainOptions, args),
-        recognising=O.from_args(O.Recognising, args), evaluate=O.from_args(O.EvaluateOptions, args), overwrite=args.overwrite))
+    result = run.main(args.reference, args.query, args.output, run.RunOptions(**parts, overwrite=args.overwrite))
     print(run.summary_text(result))
     return 0
 
@@ -151,9 +158,10 @@ def _cmd_demo(args) -> int:
 
 
 def _cmd_batch(args) -> int:
+    opts = O.from_args(O.BatchOptions, args)
     from mcaplace.stages import batch
 
-    rows = batch.main(args.manifest, args.output, O.from_args(O.BatchOptions, args))
+    rows = batch.main(args.manifest, args.output, opts)
     print(batch.format_summary(rows))
     print(f"wrote {args.output}/summary.parquet")
     failed = [r for r in rows if r["status"] != "ok"]
@@ -247,6 +255,19 @@ def _terminate(signum, frame):
     raise Terminated(signum)
 
 
+# errno values that are the file system refusing (not a bug): exit 2 with its own words and the path.
+REFUSALS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, errno.EDQUOT, errno.EFBIG, errno.ENAMETOOLONG,
+            errno.ENOTDIR, errno.EISDIR, errno.ELOOP, errno.EMFILE, errno.ENFILE}
+
+
+def _internal(exc: BaseException) -> int:
+    if os.environ.get("MCAPLACE_DEBUG"):
+        traceback.print_exc()
+    print(f"mcaplace: internal error: {type(exc).__name__}: {one_line(str(exc))} (set MCAPLACE_DEBUG=1 for details)",
+          file=sys.stderr)
+    return 1
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
@@ -274,12 +295,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mcaplace: error: the Python package {exc.name!r} is missing: reinstall mcaplace "
               f"(pip install --force-reinstall mcaplace, or pip install {exc.name})", file=sys.stderr)
         return 2
-    except Exception as exc:  # noqa: BLE001 - a bug: one line, details with MCAPLACE_DEBUG=1
-        if os.environ.get("MCAPLACE_DEBUG"):
-            traceback.print_exc()
-        print(f"mcaplace: internal error: {type(exc).__name__}: {exc} (set MCAPLACE_DEBUG=1 for details)",
+    except OSError as exc:
+        if exc.errno not in REFUSALS:
+            return _internal(exc)
+        # The file system said no (full, read-only, not allowed): the user's to fix, like bad input.
+        where = exc.filename or exc.filename2
+        print(f"mcaplace: error: {one_line(where) + ': ' if where else ''}{exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except RecursionError:
+        print("mcaplace: error: an input is nested too deeply to read (JSON or TOML thousands of levels deep)",
               file=sys.stderr)
-        return 1
+        return 2
+    except Exception as exc:  # noqa: BLE001 - a bug: one line, details with MCAPLACE_DEBUG=1
+        return _internal(exc)
     finally:
         if threading_is_main():
             signal.signal(signal.SIGTERM, previous)

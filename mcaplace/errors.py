@@ -11,7 +11,12 @@ class McaplaceError(Exception):
     def __init__(self, path: str | os.PathLike | None, problem: str):
         self.path = None if path is None else os.fspath(path)
         self.problem = problem
-        super().__init__(f"{self.path}: {problem}" if self.path else problem)
+        super().__init__(one_line(f"{self.path}: {problem}" if self.path else problem))
+
+
+def one_line(text: str) -> str:
+    """Control characters (a newline in a file name) shown escaped, so that an error stays one line."""
+    return "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in str(text))
 
 
 class Terminated(KeyboardInterrupt):

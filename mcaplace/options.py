@@ -342,9 +342,10 @@ class TrainOptions(RecordingInput):
                                choices=("filter", "lines"))
     sequence_length: int | None = opt(None, "default recogniser: frames in the sequence search (default 20; longer "
                                             "is surer, but places need that many frames)", INT, minimum=1, maximum=1000)
-    seed: int = opt(0, "seed of the negative segments' draw and of the PCA", INT, minimum=0)
+    # numpy's seeds are 32-bit; more processes than this are more than any machine runs usefully.
+    seed: int = opt(0, "seed of the negative segments' draw and of the PCA", INT, minimum=0, maximum=2**32 - 1)
     jobs: int = opt(0, "processes for SVM training (0 = all cores); results do not depend on it", INT, minimum=0,
-                    manifest=False)
+                    maximum=128, manifest=False)
     threads: int = opt(0, "threads per SVM's grid search (its gammas; 0 = the cores left to each process); results "
                           "do not depend on it", INT, minimum=0, maximum=256, manifest=False)
 
@@ -420,9 +421,9 @@ class BatchOptions(Options):
                                       "(default: a local cluster)", metavar="ADDRESS", manifest=False,
                                 check=_scheduler_check)
     workers: int | None = opt(None, "worker processes of the local cluster (default: all cores)", INT, minimum=1,
-                              maximum=1024, manifest=False)
+                              maximum=128, manifest=False)
     worker_timeout: float = opt(60.0, "seconds to wait for a worker (to appear, or while none is left) before "
-                                      "failing", FLOAT, above=0, manifest=False)
+                                      "failing", FLOAT, above=0, maximum=86400, manifest=False)
     overwrite: bool = opt(False, "recompute everything, ignoring finished outputs", BOOL, manifest=False)
     quiet: bool = opt(False, "no progress", BOOL, manifest=False, cli="")
 

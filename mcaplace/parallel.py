@@ -9,9 +9,13 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
+import itertools
 import multiprocessing
 import signal
 from typing import Callable, Iterable, Iterator
+
+from mcaplace.errors import McaplaceError
 
 
 def _worker_start(initializer, initargs) -> None:
@@ -47,10 +51,45 @@ def process_map(fn: Callable, items: Iterable, jobs: int, initializer: Callable 
 
 def _results(pool, fn, items, chunksize) -> Iterator:
     try:
-        yield from pool.imap(fn, items, chunksize)
+        # Chunks by hand: the pool's own chunked imap is a plain generator, without a timeout.
+        results = pool.imap(functools.partial(_each, fn), _chunks(items, chunksize))
+        # A worker killed from outside (SIGKILL: the OOM killer) takes its task with it and the pool would
+        # wait for it for ever: while results are slow to come, look for workers that died by a signal.
+        seen = list(pool._pool)
+        while True:
+            try:
+                yield from results.next(timeout=WATCH_SECONDS)
+            except StopIteration:
+                break
+            except multiprocessing.TimeoutError:
+                seen += [p for p in pool._pool if p not in seen]
+                dead = [p for p in seen if p.exitcode is not None and p.exitcode < 0]
+                if dead:
+                    raise McaplaceError(None, f"a worker process was killed ({_signal_name(-dead[0].exitcode)}; out "
+                                              "of memory?); nothing was written") from None
         pool.close()
     except BaseException:
         pool.terminate()
         raise
     finally:
         pool.join()
+
+
+WATCH_SECONDS = 1.0  # how often a waiting pool checks for killed workers
+
+
+def _each(fn: Callable, chunk: list) -> list:
+    return [fn(item) for item in chunk]
+
+
+def _chunks(items: Iterable, size: int) -> Iterator[list]:
+    items = iter(items)
+    while chunk := list(itertools.islice(items, max(1, size))):
+        yield chunk
+
+
+def _signal_name(number: int) -> str:
+    try:
+        return signal.Signals(number).name
+    except ValueError:
+        return f"signal {number}"

@@ -45,13 +45,20 @@ def check_output(path: str | os.PathLike, overwrite: bool, inputs: Iterable[str 
                  directory: bool = False) -> Path:
     """Refuse early (before any work) an output that exists (without `overwrite`), whose folder does not,
     that is one of the `inputs` (the same file, a hard link or a symlink to it), that would replace a folder
-    holding an input, or (for one-file outputs) that is a folder."""
+    holding an input or lie inside an input folder, that is a device or a pipe, or (for one-file outputs)
+    that is a folder."""
     path = Path(path)
     shown = public(path)
     for source in (Path(i) for i in inputs if i is not None):
         if path.exists() and (_same(path, source) or (path.is_dir() and _inside(source, path))):
             what = "is" if _same(path, source) else "holds"
             raise McaplaceError(shown, f"the output {what} the input {public(source)}: choose another output")
+        if source.is_dir() and _inside(path, source):
+            # Written into a folder being read (an image folder, a bag): the next read would meet it.
+            raise McaplaceError(shown, f"the output is inside the input folder {public(source)}: choose another output")
+    if path.exists() and not (path.is_file() or path.is_dir()):
+        raise McaplaceError(shown, "exists and is neither a regular file nor a folder (a device, a pipe?): "
+                                   "choose another output")
     if not directory and path.is_dir():
         raise McaplaceError(shown, "is a folder: name the output file (e.g. out.mcap)")
     if directory and path.exists() and not path.is_dir():

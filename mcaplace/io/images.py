@@ -42,13 +42,41 @@ class ImageDecodeError(ValueError):
     """The bytes of one image could not be decoded."""
 
 
+# More pixels than any camera frame has (a 120-megapixel sensor is 1.2e8): a header claiming more is refused
+# before decoding, so that a crafted 100000 x 100000 PNG cannot exhaust memory.
+MAX_PIXELS = 1 << 27
+
+
+def declared_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a PNG's or JPEG's header, without decoding; None for other formats."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
+        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if data[:2] == b"\xff\xd8":
+        i = 2
+        while i + 9 <= len(data) and data[i] == 0xFF:
+            marker, length = data[i + 1], int.from_bytes(data[i + 2:i + 4], "big")
+            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):  # a start of frame
+                return int.from_bytes(data[i + 7:i + 9], "big"), int.from_bytes(data[i + 5:i + 7], "big")
+            i += 2 + length
+    return None
+
+
 def decode_image_bytes(data: bytes) -> np.ndarray:
     """Decode JPEG/PNG/... bytes to a uint8 (H, W) or (H, W, 3) BGR array; grey content stays 2-D."""
     if not data:
         raise ImageDecodeError("empty image data")
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    size = declared_size(data)
+    if size is not None and size[0] * size[1] > MAX_PIXELS:
+        raise ImageDecodeError(f"the image claims {size[0]} x {size[1]} pixels, more than the {MAX_PIXELS} "
+                               "a camera frame may have")
+    try:
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:  # OpenCV's own limits and damaged headers
+        raise ImageDecodeError(f"not a decodable image ({str(exc).strip().splitlines()[-1]})") from None
     if image is None or image.size == 0:
         raise ImageDecodeError("not a decodable image")
+    if image.shape[0] * image.shape[1] > MAX_PIXELS:  # other formats: refused after decoding, at least
+        raise ImageDecodeError(f"the image has {image.shape[1]} x {image.shape[0]} pixels, more than {MAX_PIXELS}")
     return normalise_image(image)
 
 

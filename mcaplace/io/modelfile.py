@@ -70,6 +70,10 @@ def _library_versions() -> dict[str, str]:
     return {name: version(name) for name in ("numpy", "scikit-learn", "numba")}
 
 
+def _no_constant(name: str):
+    raise ModelFormatError(f"model description holds {name}, which is not a number JSON allows")
+
+
 def read_model(path: str | os.PathLike) -> PlaceModel:
     """Load and check a model file; a refusal names the file and the problem."""
     path = Path(path)
@@ -81,7 +85,7 @@ def read_model(path: str | os.PathLike) -> PlaceModel:
         raw = attachments["model.json"].data
         if len(raw) > MAX_DESCRIPTION_BYTES:
             raise ModelFormatError("model description is implausibly large")
-        description = json.loads(raw)
+        description = json.loads(raw, parse_constant=_no_constant)  # no NaN or Infinity: not JSON
         declared = description.get("arrays") if isinstance(description, dict) else None
         if not isinstance(declared, dict):
             raise ModelFormatError("model description lists no arrays")
@@ -90,4 +94,6 @@ def read_model(path: str | os.PathLike) -> PlaceModel:
         return PlaceModel.from_payload(description, arrays)
     except (ModelFormatError, ValueError, TypeError, KeyError) as exc:
         raise McaplaceError(path, f"refused model: {exc}") from None
+    except RecursionError:
+        raise McaplaceError(path, "refused model: its description is nested too deeply") from None
 

@@ -17,6 +17,7 @@ from mcaplace.recognition.svm_array import SVMArray
 
 FORMAT = "mcaplace.model"
 FORMAT_VERSION = 2
+MAX_SIDE = 4096  # a preprocessed frame's side (the paper's is 64 x 48)
 READABLE_VERSIONS = (1, 2)  # 1: mcaplace 0.1-0.2 (no separation, fire_rate)
 MAX_ARRAY_BYTES = 2 << 30  # a model array larger than 2 GiB is refused as implausible
 
@@ -129,6 +130,15 @@ def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
         _fail(f"model description is incomplete ({exc})")
     if len(scales) == 0 or len(n_sv) != len(scales) or min(scales) < 1 or k < 1 or dim < 1 or n_ref < 1:
         _fail("model description has impossible counts")
+    # The sizes a query is described at, checked against each other before anything is allocated.
+    try:
+        width, height = (int(v) for v in conf["preprocess"]["size"])
+    except (KeyError, TypeError, ValueError):
+        _fail("model description has no preprocessing size")
+    if not (1 <= width <= MAX_SIDE and 1 <= height <= MAX_SIDE):
+        _fail(f"model preprocesses frames to {width} x {height}, beyond {MAX_SIDE} pixels a side")
+    if conf.get("descriptor") == "raw" and dim != width * height:
+        _fail(f"model's raw descriptors have {dim} values, not the {width} x {height} of its preprocessing")
     expected = {"pca_mean": ("float64", [dim]), "pca_components": ("float64", [k, dim]),
                 "pca_explained_variance": ("float64", [k]), "pca_total_variance": ("float64", [1]),
                 "scale_center": ("float64", [k]), "scale_width": ("float64", [k]),

@@ -179,19 +179,46 @@ def descriptor_chunks(info: TraverseInfo, conf: dict, cache: bool = True, skip_b
         yield from cached
         return
     target = _cache_target(candidates) if cache else None
-    # An abandoned or failed pass leaves no cache: the temporary file is removed with the context.
-    with (atomic_output(target, overwrite=True) if target else contextlib.nullcontext()) as tmp, \
-            open_recording(info.path) as rec:
-        store = _CacheFile(tmp, info.content_hash, key, conf) if tmp else None
-        frames = progress(rec.iter_frames(info.image_topic, skip_bad=skip_bad), desc=f"features {info.path.name}",
-                          total=len(info.times))
-        for batch in _batches(frames, CHUNK):
-            chunk = (np.asarray([f.log_time for f in batch], np.int64), describe([f.image for f in batch], conf))
+    # An abandoned or failed pass leaves no cache: the temporary file is removed with the context. A cache
+    # that cannot be written (a full disk) is given up with a warning: the descriptors are still made.
+    try:
+        with (atomic_output(target, overwrite=True) if target else contextlib.nullcontext()) as tmp, \
+                open_recording(info.path) as rec:
+            store = _CacheFile(tmp, info.content_hash, key, conf) if tmp else None
+            frames = progress(rec.iter_frames(info.image_topic, skip_bad=skip_bad),
+                              desc=f"features {info.path.name}", total=len(info.times))
+            for batch in _batches(frames, CHUNK):
+                chunk = (np.asarray([f.log_time for f in batch], np.int64), describe([f.image for f in batch], conf))
+                store = _cached(store, chunk, target)
+                yield chunk
+            if store is None and target is not None:
+                raise _NoCache
             if store:
-                store.write(*chunk)
-            yield chunk
-        if store:
-            store.close()
+                try:
+                    store.close()
+                except OSError as exc:
+                    logger.warning("%s: cannot write the feature cache (%s); going on without it", target, exc)
+                    raise _NoCache from None
+    except _NoCache:
+        pass
+
+
+class _NoCache(Exception):
+    """The feature cache was given up (its temporary file is removed on the way out)."""
+
+
+def _cached(store: "_CacheFile | None", chunk, target: Path | None) -> "_CacheFile | None":
+    """Write a chunk to the cache; on a file system error warn once and go on without the cache."""
+    if store is None:
+        return None
+    try:
+        store.write(*chunk)
+        return store
+    except OSError as exc:
+        logger.warning("%s: cannot write the feature cache (%s); going on without it", target, exc)
+        with contextlib.suppress(OSError):
+            store.sink.close()
+        return None
 
 
 def load_traverse(path: str | os.PathLike, conf: dict, topic: str | None = None, cache: bool = True,

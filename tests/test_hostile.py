@@ -1,0 +1,230 @@
+"""A hostile world (issue #21): scripted cases, each with the exit status and the words its one-line error
+must have. Every case runs the real command line in a subprocess (time-limited), and nothing it was given
+may change. Cases that need a privilege this machine lacks (mounting a full or read-only file system) skip.
+
+The counts are in the README ("Bad input, crashes and untrusted files"): `python -m pytest tests/test_hostile.py
+-m 'slow or not slow' -q`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import SAMPLE
+
+TIMEOUT = 120
+
+
+def mcaplace(*args, cwd=None, timeout=TIMEOUT) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mcaplace", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=timeout)
+
+
+def refused(r: subprocess.CompletedProcess, *words: str) -> None:
+    """Exit 2, one error line on stderr (beside the log's info lines), no traceback, the words in it."""
+    err = r.stderr.strip()
+    assert r.returncode == 2, (r.returncode, err)
+    errors = [line for line in err.splitlines() if line.startswith("mcaplace: error:")]
+    assert len(errors) == 1 and "Traceback" not in err and "internal error" not in err, err
+    err = errors[0]
+    for w in words:
+        assert w in err, (w, err)
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory) -> Path:
+    """40 real Nordland frames."""
+    d = tmp_path_factory.mktemp("frames") / "summer"
+    d.mkdir()
+    for p in sorted((SAMPLE / "summer").glob("*.png"))[:40]:
+        shutil.copyfile(p, d / p.name)
+    return d
+
+
+@pytest.fixture(scope="module")
+def recording(folder, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("rec") / "s.mcap"
+    assert mcaplace("convert", folder, "-o", out, "--fps", "1", "-q").returncode == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def model(recording, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("model") / "m.mcap"
+    assert mcaplace("train", recording, "-o", out, "-q").returncode == 0
+    return out
+
+
+def _crafted_model(model: Path, dst: Path, change) -> Path:
+    """The model with its description changed by `change(description) -> text`."""
+    from mcaplace.io import open_recording
+    from mcaplace.io.writer import RecordingWriter
+
+    with open_recording(model) as rec:
+        att = {a.name: a.data for a in rec.attachments()}
+    with RecordingWriter(dst) as w:
+        w.attach("model.json", "application/json", change(json.loads(att["model.json"])).encode())
+        w.attach("arrays.npz", "application/x-npz", att["arrays.npz"])
+    return dst
+
+
+# -- 5. outputs inside inputs, 6. special files -----------------------------------------------------------------
+def test_an_output_inside_the_folder_being_read(folder, tmp_path):
+    before = sorted(p.name for p in folder.iterdir())
+    refused(mcaplace("convert", folder, "-o", folder / "out.mcap"), "inside the input folder")
+    refused(mcaplace("run", folder, folder, "-o", folder / "out"), "inside the input folder")
+    assert sorted(p.name for p in folder.iterdir()) == before
+
+
+def test_a_device_is_never_an_output(folder):
+    refused(mcaplace("convert", folder, "-o", "/dev/null", "--overwrite"), "neither a regular file nor a folder")
+    assert Path("/dev/null").is_char_device()
+
+
+def test_a_pipe_nobody_writes_to_does_not_hang(tmp_path):
+    pipe = tmp_path / "pipe.mcap"
+    os.mkfifo(pipe)
+    for command in (["info", pipe], ["train", pipe, "-o", tmp_path / "m.mcap"]):
+        refused(mcaplace(*command, timeout=30), "pipe.mcap", "neither a regular file nor a folder")
+
+
+# -- 10. options beyond what the machine or the library takes ------------------------------------------------
+@pytest.mark.parametrize("args, words", [
+    (["train", "{rec}", "-o", "{tmp}/m.mcap", "--seed", "4294967296"], "--seed: must be at most 4294967295"),
+    (["train", "{rec}", "-o", "{tmp}/m.mcap", "--jobs", "10000"], "--jobs: must be at most 128"),
+    (["batch", "{tmp}/m.toml", "-o", "{tmp}/b", "--workers", "1024"], "--workers: must be at most 128"),
+    (["batch", "{tmp}/m.toml", "-o", "{tmp}/b", "--worker-timeout", "1e308"], "--worker-timeout: must be at most"),
+])
+def test_options_out_of_range(recording, tmp_path, args, words):
+    (tmp_path / "m.toml").write_text(f'[[route]]\nname = "a"\nreference = "{recording}"\nqueries = ["{recording}"]\n')
+    refused(mcaplace(*[a.format(rec=recording, tmp=tmp_path) for a in args]), words)
+    assert not (tmp_path / "b").exists() and not (tmp_path / "m.mcap").exists()
+
+
+# -- 2. bombs and crafted sizes --------------------------------------------------------------------------------
+def test_an_image_claiming_ten_billion_pixels(folder, tmp_path):
+    bomb = tmp_path / "frames"
+    shutil.copytree(folder, bomb)
+    data = bytearray((bomb / "0010.png").read_bytes())
+    data[16:24] = (100000).to_bytes(4, "big") * 2  # the IHDR's width and height
+    (bomb / "0010.png").write_bytes(bytes(data))
+    refused(mcaplace("convert", bomb, "-o", tmp_path / "x.mcap"), "0010.png", "100000 x 100000")
+    r = mcaplace("convert", bomb, "-o", tmp_path / "x.mcap", "--skip-bad", "-q")
+    assert r.returncode == 0 and "skipped 1" in r.stderr
+
+
+@pytest.mark.parametrize("name, change, words", [
+    ("infinity", lambda d: json.dumps(d).replace('"C": 1.0', '"C": Infinity', 1), "Infinity"),
+    ("huge-preprocessing", lambda d: json.dumps({**d, "conf": {**d["conf"], "preprocess": {
+        **d["conf"]["preprocess"], "size": [100000, 100000]}}}), "100000 x 100000"),
+    ("size-against-dimension", lambda d: json.dumps({**d, "conf": {**d["conf"], "preprocess": {
+        **d["conf"]["preprocess"], "size": [32, 16]}}}), "not the 32 x 16"),
+    ("nested", lambda d: "[" * 100000 + "]" * 100000, "refused model"),
+])
+def test_crafted_model_descriptions(model, recording, tmp_path, name, change, words):
+    bad = _crafted_model(model, tmp_path / f"{name}.mcap", change)
+    refused(mcaplace("match", bad, recording, "-o", tmp_path / "x.mcap"), f"{name}.mcap", words)
+    assert not (tmp_path / "x.mcap").exists()
+
+
+# -- 9. messages ------------------------------------------------------------------------------------------------
+def test_a_newline_in_a_file_name_stays_one_line(tmp_path):
+    odd = tmp_path / "two\nlines.mcap"
+    odd.write_bytes(b"not an mcap file")
+    refused(mcaplace("info", odd), "two\\nlines.mcap")
+
+
+# -- 7. a training worker killed while the main process lives ---------------------------------------------------
+def test_a_killed_training_worker_is_noticed(recording, tmp_path):
+    out = tmp_path / "m.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "mcaplace", "train", str(recording), "-o", str(out), "--config",
+                             "paper", "--scales", "4,8", "--jobs", "2", "-q"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        workers = []
+        for _ in range(100):  # wait for the pool
+            children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+            workers = children.read_text().split() if children.exists() else []
+            if workers or proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        if not workers:
+            pytest.skip("training ended before its workers could be seen")
+        os.kill(int(workers[0]), signal.SIGKILL)  # as the OOM killer does
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    if proc.returncode == 0:
+        pytest.skip("the killed worker had finished its work")
+    assert proc.returncode == 2 and "worker process was killed" in err and "SIGKILL" in err, err
+    assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+# -- 1. the file system says no ---------------------------------------------------------------------------------
+def _mount(target: Path, options: str) -> bool:
+    target.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(target)], capture_output=True)
+    return r.returncode == 0
+
+
+@pytest.fixture
+def full_disk(tmp_path):
+    disk = tmp_path / "disk"
+    if os.geteuid() != 0 or shutil.which("mount") is None or not _mount(disk, "size=48k"):
+        pytest.skip("cannot mount a small file system here")
+    yield disk
+    subprocess.run(["umount", str(disk)], capture_output=True)
+
+
+@pytest.fixture
+def read_only(tmp_path):
+    disk = tmp_path / "ro"
+    if os.geteuid() != 0 or shutil.which("mount") is None or not _mount(disk, "size=1m,ro"):
+        pytest.skip("cannot mount a read-only file system here")
+    yield disk
+    subprocess.run(["umount", str(disk)], capture_output=True)
+
+
+@pytest.mark.slow  # four commands on a full disk, over 5 s: run by .ci/run
+def test_a_full_disk(folder, recording, model, full_disk):
+    (full_disk / "m.mcap").write_bytes(b"an older output")
+    for args in (["convert", folder, "-o", full_disk / "c.mcap"], ["train", recording, "-o", full_disk / "m.mcap",
+                                                                  "--overwrite", "--no-cache"],
+                 ["match", model, recording, "-o", full_disk / "x.mcap"], ["run", folder, folder, "-o", full_disk / "r"]):
+        refused(mcaplace(*args, "-q"), "No space left on device")
+    assert (full_disk / "m.mcap").read_bytes() == b"an older output"  # the previous output, intact
+    assert sorted(p.name for p in full_disk.iterdir()) == ["m.mcap"]  # nothing half-written
+
+
+def test_a_read_only_folder(folder, recording, read_only):
+    for args in (["convert", folder, "-o", read_only / "c.mcap"], ["train", recording, "-o", read_only / "m.mcap"],
+                 ["run", folder, folder, "-o", read_only / "r"]):
+        refused(mcaplace(*args, "-q"), "Read-only file system")
+
+
+def test_the_cache_gives_up_with_a_warning(recording, tmp_path, monkeypatch, caplog):
+    """A feature cache that cannot be written (a full disk beside the recording): training goes on and says so."""
+    from mcaplace.features import get_conf
+    from mcaplace.stages import features
+
+    rec = tmp_path / "s.mcap"
+    shutil.copyfile(recording, rec)
+
+    def no_space(self, times, desc):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(features._CacheFile, "write", no_space)
+    traverse = features.load_traverse(rec, get_conf("pca"))
+    assert traverse.descriptors.shape[0] == 40
+    assert "cannot write the feature cache" in caplog.text and "No space left on device" in caplog.text
+    assert not list(tmp_path.glob("*.features.arrow")) and not list(tmp_path.glob(".*"))

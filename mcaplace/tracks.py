@@ -27,17 +27,31 @@ def parse_time_ns(text: str, ns: bool = False) -> int:
     """A time as nanoseconds since the UNIX epoch: integer ns, float seconds, or ISO 8601."""
     text = text.strip()
     if ns:
-        return int(text)
+        return _in_time_range(int(text))
     try:
-        return int(round(float(text) * 1e9))
+        seconds = float(text)
     except ValueError:
-        pass
+        seconds = None
+    if seconds is not None:
+        if not math.isfinite(seconds):
+            raise ValueError(f"time {text!r} is not a finite number")
+        return _in_time_range(int(round(seconds * 1e9)))
     stamp = dt.datetime.fromisoformat(text.replace("Z", "+00:00"))
     if stamp.tzinfo is None:
         stamp = stamp.replace(tzinfo=dt.timezone.utc)
     epoch = dt.datetime(1970, 1, 1, tzinfo=dt.timezone.utc)
     delta = stamp - epoch
-    return (delta.days * 86_400 + delta.seconds) * 1_000_000_000 + delta.microseconds * 1000
+    return _in_time_range((delta.days * 86_400 + delta.seconds) * 1_000_000_000 + delta.microseconds * 1000)
+
+
+MAX_TIME_NS = 2**63 - 1  # MCAP times are unsigned 64-bit; mcaplace's arrays are signed
+MAX_FRAME_INDEX = 2**62  # more frames than any recording has (and int64 arithmetic stays exact)
+
+
+def _in_time_range(ns: int) -> int:
+    if not 0 <= ns <= MAX_TIME_NS:
+        raise ValueError(f"time {ns} ns is outside 1970 to 2262 (0 to 2^63 - 1 ns)")
+    return ns
 
 
 def parse_start_time(text: str) -> int:
@@ -74,14 +88,15 @@ def _find(header: list[str], names: tuple[str, ...]) -> int | None:
 
 def read_table(path: str | Path, value_columns: dict[str, tuple[str, ...]], required: tuple[str, ...],
                key_kinds: tuple[str, ...] = ("frame", "time"), skip_empty: tuple[str, ...] = (),
-               time_values: tuple[str, ...] = ()) -> Table:
+               time_values: tuple[str, ...] = (), ranges: dict[str, tuple[float, float]] | None = None) -> Table:
     """Read a CSV with a header into a Table.
 
     `value_columns` maps our name to accepted header names; `required` lists the names that must be there.
     Rows where any of `skip_empty` is blank are dropped (e.g. GPS rows without a fix). Columns named in
-    `time_values` hold times, parsed to integer ns.
+    `time_values` hold times, parsed to integer ns; other values must be finite and within `ranges`.
     """
     path = Path(path)
+    ranges = ranges or {}
     if not path.is_file():
         raise McaplaceError(path, "no such file")
     try:
@@ -117,8 +132,8 @@ def read_table(path: str | Path, value_columns: dict[str, tuple[str, ...]], requ
             raw_key = row[key_col].strip()
             if kind == "frame":
                 key = int(raw_key)
-                if key < 0:
-                    raise ValueError("negative frame index")
+                if not 0 <= key < MAX_FRAME_INDEX:
+                    raise ValueError("negative frame index" if key < 0 else f"frame index beyond 2^62")
             elif kind == "time":
                 key = parse_time_ns(raw_key, ns=time_in_ns)
             else:
@@ -130,7 +145,13 @@ def read_table(path: str | Path, value_columns: dict[str, tuple[str, ...]], requ
                         raise ValueError("empty time")
                     values[name].append(parse_time_ns(cell, ns=header[col].strip().lower().endswith("_ns")))
                 else:
-                    values[name].append(float(cell) if cell else math.nan)
+                    value = float(cell) if cell else math.nan
+                    low, high = ranges.get(name, (-math.inf, math.inf))
+                    if cell and not (math.isfinite(value) and low <= value <= high):
+                        where = header[col].strip()
+                        raise ValueError(f"{where} {cell} is not a finite number"
+                                         + (f" within {low:g} to {high:g}" if math.isfinite(low) else ""))
+                    values[name].append(value)
         except (ValueError, IndexError) as exc:
             raise McaplaceError(path, f"line {line}: cannot parse {row!r}: {exc}") from None
         for name in cols:
@@ -197,13 +218,19 @@ ODOM_COLUMNS = {"x": ("x", "pos_x", "position_x"), "y": ("y", "pos_y", "position
                 "yaw": ("yaw", "theta", "heading"), "qx": ("qx",), "qy": ("qy",), "qz": ("qz",), "qw": ("qw",)}
 
 
+GPS_RANGES = {"latitude": (-90.0, 90.0), "longitude": (-180.0, 180.0), "altitude": (-1e5, 1e6)}
+# Positions within a million kilometres: beyond, sums of steps overflow long before a route ends.
+ODOM_RANGES = {k: (-1e9, 1e9) for k in ("x", "y", "z")} | {k: (-1e3, 1e3) for k in ("yaw", "qx", "qy", "qz", "qw")}
+
+
 def read_gps(path) -> Table:
     # Rows without a fix (blank latitude or longitude) are skipped: Nordland's route file has them.
-    return read_table(path, GPS_COLUMNS, ("latitude", "longitude"), skip_empty=("latitude", "longitude"))
+    return read_table(path, GPS_COLUMNS, ("latitude", "longitude"), skip_empty=("latitude", "longitude"),
+                      ranges=GPS_RANGES)
 
 
 def read_odometry(path) -> Table:
-    table = read_table(path, ODOM_COLUMNS, ("x", "y"))
+    table = read_table(path, ODOM_COLUMNS, ("x", "y"), ranges=ODOM_RANGES)
     quat = [c for c in ("qx", "qy", "qz", "qw") if c in table.columns]
     if quat and len(quat) != 4:
         raise McaplaceError(path, "a quaternion needs all of qx, qy, qz, qw")

@@ -207,6 +207,7 @@ descriptors = "tables/{stem}.parquet"
 """
 
 
+@pytest.mark.slow  # end to end, over 5 s: run by .ci/run (python -m pytest -m slow)
 def test_ros2_bag_folders_and_descriptor_tables(tmp_path, run_cli):
     from mcaplace.io import open_recording
     from mcaplace.io.modelfile import read_model

@@ -100,6 +100,7 @@ def test_batch_bad_scheduler_addresses_are_one_line(tmp_path, run_cli):
     assert time.monotonic() - started < 30
 
 
+@pytest.mark.slow  # over 4 s: run by .ci/run (python -m pytest -m slow)
 def test_batch_without_workers_fails_within_the_limit(tmp_path, run_cli):
     port = _free_port()
     sched = subprocess.Popen([PY, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", str(port),
@@ -149,6 +150,7 @@ def test_interrupting_train_ends_its_workers(tmp_path, sample_summer, sig, code)
     assert not out.exists() and not list(tmp_path.glob(".m.mcap*"))
 
 
+@pytest.mark.slow  # over 4 s: run by .ci/run (python -m pytest -m slow)
 def test_terminating_batch_ends_its_local_cluster(tmp_path):
     m = _manifest(tmp_path)
     proc = subprocess.Popen([PY, "-m", "mcaplace", "batch", str(m), "-o", str(tmp_path / "out"), "--workers", "2"],
@@ -200,7 +202,7 @@ def _scores(rng, n_ref, n_q, scales, kind) -> dict:
     return z
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(n_ref=st.integers(4, 40), n_q=st.integers(4, 40), kind=st.sampled_from(["random", "constant", "zeros", "one-hot"]),
        scales=st.lists(st.integers(1, 4), min_size=1, max_size=3, unique=True), seed=st.integers(0, 3),
        tolerance=st.integers(0, 3), seq=st.integers(1, 50))

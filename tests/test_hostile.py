@@ -145,10 +145,11 @@ def test_a_newline_in_a_file_name_stays_one_line(tmp_path):
 
 
 # -- 7. a training worker killed while the main process lives ---------------------------------------------------
-def test_a_killed_training_worker_is_noticed(recording, tmp_path):
+def test_a_killed_training_worker_is_noticed(sample_summer, tmp_path):
     out = tmp_path / "m.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "mcaplace", "train", str(recording), "-o", str(out), "--config",
-                             "paper", "--scales", "4,8", "--jobs", "2", "-q"], stdout=subprocess.PIPE,
+    # The paper's grid search on 300 frames: seconds of work, time enough to kill a worker midway.
+    proc = subprocess.Popen([sys.executable, "-m", "mcaplace", "train", str(sample_summer), "-o", str(out), "--config",
+                             "paper", "--jobs", "2", "--no-cache", "-q"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
         workers = []
@@ -160,7 +161,9 @@ def test_a_killed_training_worker_is_noticed(recording, tmp_path):
             time.sleep(0.05)
         if not workers:
             pytest.skip("training ended before its workers could be seen")
-        os.kill(int(workers[0]), signal.SIGKILL)  # as the OOM killer does
+        time.sleep(0.5)  # into the grid search: every worker busy with an SVM
+        for pid in workers:
+            os.kill(int(pid), signal.SIGKILL)  # as the OOM killer does
         _, err = proc.communicate(timeout=60)
     finally:
         proc.kill()
@@ -206,6 +209,7 @@ def test_a_full_disk(folder, recording, model, full_disk):
     assert sorted(p.name for p in full_disk.iterdir()) == ["m.mcap"]  # nothing half-written
 
 
+@pytest.mark.slow  # over 4 s: run by .ci/run (python -m pytest -m slow)
 def test_a_read_only_folder(folder, recording, read_only):
     for args in (["convert", folder, "-o", read_only / "c.mcap"], ["train", recording, "-o", read_only / "m.mcap"],
                  ["run", folder, folder, "-o", read_only / "r"]):
@@ -228,3 +232,53 @@ def test_the_cache_gives_up_with_a_warning(recording, tmp_path, monkeypatch, cap
     assert traverse.descriptors.shape[0] == 40
     assert "cannot write the feature cache" in caplog.text and "No space left on device" in caplog.text
     assert not list(tmp_path.glob("*.features.arrow")) and not list(tmp_path.glob(".*"))
+
+
+# -- 0. silent data loss --------------------------------------------------------------------------------------
+def test_a_chunk_that_cannot_be_decoded_is_not_silently_skipped(recording, tmp_path):
+    """An indexed recording whose first chunk names an unknown compression: the library skips the chunk;
+    mcaplace counts against the index and refuses, instead of working on what is left."""
+    data = bytearray(recording.read_bytes())
+    at = data.find(b"zstd")  # the first chunk's compression
+    assert at > 0
+    data[at:at + 4] = b"zzzz"
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    for args in (["convert", bad, "-o", tmp_path / "c.mcap"], ["train", bad, "-o", tmp_path / "m.mcap", "--no-cache"]):
+        refused(mcaplace(*args, "-q"), "bad.mcap", "messages its index lists could be read")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.mcap"]
+
+
+# -- 3., 4. values beyond what they can be ----------------------------------------------------------------------
+@pytest.mark.parametrize("column, value, words", [
+    ("latitude", "95.0", "latitude 95.0 is not a finite number within -90 to 90"),
+    ("longitude", "200", "longitude 200 is not a finite number within -180 to 180"),
+    ("latitude", "1e308", "within -90 to 90"),
+    ("latitude", "inf", "not a finite number"),
+    ("frame_index", "1000000000000000000000000000000", "frame index beyond 2^62"),
+])
+def test_gps_values_that_cannot_be(folder, tmp_path, column, value, words):
+    rows = (SAMPLE / "gps.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    first = rows[1].split(",")
+    first[header.index(column)] = value
+    gps = tmp_path / "gps.csv"
+    gps.write_text("\n".join([rows[0], ",".join(first), *rows[2:]]) + "\n")
+    refused(mcaplace("convert", folder, "-o", tmp_path / "x.mcap", "--fps", "1", "--gps", gps), "gps.csv", "line 2", words)
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_times_beyond_2262(folder, tmp_path):
+    times = tmp_path / "t.csv"
+    times.write_text("file,time_ns\n" + "".join(f"{p.name},{2**64 + i}\n" for i, p in enumerate(sorted(folder.iterdir()))))
+    refused(mcaplace("convert", folder, "-o", tmp_path / "x.mcap", "--timestamps", times), "t.csv", "outside 1970 to 2262")
+
+
+def test_a_ground_truth_index_of_ten_to_the_thirty(tmp_path):
+    from mcaplace.errors import McaplaceError
+    from mcaplace.stages.evaluate import read_truth_table
+
+    truth = tmp_path / "truth.csv"
+    truth.write_text("query,reference\n0,1000000000000000000000000000000\n")
+    with pytest.raises(McaplaceError, match="beyond 2"):
+        read_truth_table(truth)

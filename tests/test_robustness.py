@@ -191,6 +191,7 @@ def _kill_midway(cmd: list[str], dest: Path, sig=signal.SIGKILL, after: float = 
     return proc.returncode, err
 
 
+@pytest.mark.slow  # three kills and reruns, over 15 s: run by .ci/run (python -m pytest -m slow)
 @pytest.mark.parametrize("stage", ["convert", "train", "match"])
 def test_sigkill_loses_nothing(tmp_path, stage, sample_summer, sample_winter):
     old = b"an older output that must survive"

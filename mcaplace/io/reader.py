@@ -203,6 +203,14 @@ class Recording:
                 raise
             except Exception as exc:  # noqa: BLE001
                 raise McaplaceError(self.path, f"corrupt data after {count} messages ({type(exc).__name__}: {exc})") from None
+            # A chunk that cannot be read (an unknown compression) is skipped by the library without a word:
+            # the index's own counts tell.
+            if self._counts is not None:
+                expected = sum(n for cid, n in self._counts.items() if cid in self._channels and
+                               (wanted is None or self._channels[cid].topic in wanted))
+                if count < expected:
+                    raise McaplaceError(self.path, f"damaged: {count} of the {expected} messages its index lists "
+                                                   "could be read (a chunk cannot be decoded)")
             return
         heap: list = []
         order = 0

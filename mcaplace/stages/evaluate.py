@@ -27,6 +27,7 @@ import pyarrow.parquet as pq
 from mcaplace import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.evaluate import baselines, frames, ground_truth, plots
+from mcaplace.tracks import MAX_FRAME_INDEX
 from mcaplace.evaluate.metrics import Curve, figures
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
 from mcaplace.io import foxglove as fg
@@ -87,6 +88,8 @@ def read_truth_table(path: Path) -> dict[int, list[int]]:
             raise McaplaceError(path, f"line {line}: query and reference must be frame indices, got {row!r}") from None
         if q < 0 or r < 0:
             raise McaplaceError(path, f"line {line}: frame indices are 0 or more, got {row!r}")
+        if max(q, r) >= MAX_FRAME_INDEX:
+            raise McaplaceError(path, f"line {line}: a frame index beyond 2^62, got {row!r}")
         mapping.setdefault(q, []).append(r)
     if not mapping:
         raise McaplaceError(path, "no ground-truth rows below the header")

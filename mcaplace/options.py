@@ -258,8 +258,9 @@ class ConvertOptions(Options):
     gps_topic: str | None = _gps_topic()
     odometry_topic: str | None = _odometry_topic()
     time: str | None = _clock()
+    # A frame a day to a million a second: beyond, frame times either overflow or coincide.
     fps: float | None = opt(None, "frame rate of inputs without times (image folders default to 1)", FLOAT,
-                            above=0, metavar="F")
+                            minimum=1e-5, maximum=1e6, metavar="F")
     start_time: str | None = opt(None, "time of frame 0 with --fps: ISO 8601 or integer ns (default 0)",
                                  metavar="T", manifest=False)
     timestamps: Path | None = opt(None, "CSV: `file` or `frame_index`, and `time` (s) or `time_ns`", PATH,

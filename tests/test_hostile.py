@@ -282,3 +282,23 @@ def test_a_ground_truth_index_of_ten_to_the_thirty(tmp_path):
     truth.write_text("query,reference\n0,1000000000000000000000000000000\n")
     with pytest.raises(McaplaceError, match="beyond 2"):
         read_truth_table(truth)
+
+
+def test_every_frame_at_one_log_time(recording, folder, tmp_path):
+    """A recording (written by another tool) whose frames all share one log time."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    same = tmp_path / "same.mcap"
+    with open(recording, "rb") as f, open(same, "wb") as g:
+        w, ids = Writer(g), {}
+        w.start()
+        for schema, channel, message in make_reader(f).iter_messages():
+            if channel.id not in ids:
+                ids[channel.id] = w.register_channel(channel.topic, channel.message_encoding,
+                                                     w.register_schema(schema.name, schema.encoding, schema.data))
+            w.add_message(ids[channel.id], log_time=5, data=message.data, publish_time=5)
+        w.finish()
+    refused(mcaplace("convert", same, "-o", tmp_path / "c.mcap"), "same.mcap", "times go backwards", "--fps")
+    refused(mcaplace("train", same, "-o", tmp_path / "m.mcap"), "same.mcap", "frame times must increase")
+    refused(mcaplace("convert", folder, "-o", tmp_path / "c.mcap", "--fps", "1e-300"), "--fps: must be at least")

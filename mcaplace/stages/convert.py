@@ -166,8 +166,9 @@ def content_start(source: Path, kind: str) -> tuple[int, str] | None:
 class FrameClock:
     """Assigns a log time to each source frame: from a timestamps CSV, from --fps, or from the source."""
 
-    def __init__(self, kind: str, opts: ConvertOptions, content_start: tuple[int, str] | None = None):
-        self.kind, self.last = kind, None
+    def __init__(self, kind: str, opts: ConvertOptions, content_start: tuple[int, str] | None = None,
+                 path: Path | None = None):
+        self.kind, self.last, self.path = kind, None, path  # path: the source, named in errors
         self.times: dict | None = None
         self.fps = opts.fps
         # Frame 0's time: --start-time, else the content's own (EXIF, the video's creation time), else 0.
@@ -208,9 +209,18 @@ class FrameClock:
             t = self.start + (frame.time or 0)
         else:
             t = frame.time
+        if not 0 <= t < 2**63:
+            raise McaplaceError(self.table.path if self.times is not None else self.path,
+                                f"frame {frame.index} at {t} ns lies outside 1970 to 2262"
+                                + (" (--fps or --start-time too large?)" if self.fps is not None else ""))
         if self.last is not None and t <= self.last:
-            where = self.table.path if self.times is not None else None
-            raise McaplaceError(where, f"times go backwards: frame {frame.index} at {t} ns is not after the previous frame at {self.last} ns")
+            where = self.table.path if self.times is not None else self.path
+            hint = {"mcap": " (every frame at one log time? try --time header, or --fps)",
+                    "video": "", "folder": ""}.get(self.kind, "") if self.times is None else ""
+            if self.fps is not None and t == self.last:
+                hint = f" (--fps {self.fps:g} is too large to tell the frames apart)"
+            raise McaplaceError(where, f"times go backwards: frame {frame.index} at {t} ns is not after the "
+                                       f"previous frame at {self.last} ns{hint}")
         self.last = t
         return t
 
@@ -289,7 +299,7 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
         raise McaplaceError(source, "--time, --gps-topic and --odometry-topic apply to MCAP inputs")
     inputs = (source, opts.timestamps, opts.gps, opts.odometry)
     check_output(output, opts.overwrite, inputs)
-    clock = FrameClock(kind, opts, None if opts.start_time or opts.timestamps else content_start(source, kind))
+    clock = FrameClock(kind, opts, None if opts.start_time or opts.timestamps else content_start(source, kind), source)
     tracks = [Track(k, p) for k, p in (("odometry", opts.odometry), ("gps", opts.gps)) if p is not None]
     stats = {"skipped": 0}
     recording = open_recording(source) if kind == "mcap" else None

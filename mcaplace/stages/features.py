@@ -74,6 +74,10 @@ def open_traverse(path: str | os.PathLike, topic: str | None = None, clock: str 
         log_times, times = rec.frame_times(topic)
         if len(times) == 0:
             raise McaplaceError(path, f"no frames on {topic}")
+        if np.any(np.diff(times) <= 0):
+            at = int(np.flatnonzero(np.diff(times) <= 0)[0]) + 1
+            raise McaplaceError(path, f"{topic}: frame {at} is not after frame {at - 1} ({times[at]} ns): frame times "
+                                      "must increase (every frame at one time? `mcaplace convert` it with --fps)")
         found, where = rec.distances(times), rec.positions(times)
         frame_id = rec.position_frame
         sources = {"time": clock, "gps_topic": gps_topic or "", "odometry_topic": odometry_topic or "",

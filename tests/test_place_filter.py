@@ -125,7 +125,7 @@ def test_distance_grid_with_gaps_and_stops():
                   np.arange(10) * 13.0, ref_d)
     assert move.cells[0] == 0 and np.all(np.diff(move.cells) >= 0)
     assert len(set(move.cells[199:230])) == 1  # the stop is one cell
-    assert move.cells[230] - move.cells[229] > 4 * 50  # the jump leaves cells no frame fell in
+    assert 4 < move.cells[230] - move.cells[229] <= 64  # the jump leaves cells no frame fell in (at most 64)
     truth = np.concatenate([np.arange(0, 199, 1.3).astype(int), np.full(20, 199), np.arange(230, 500, 1.3).astype(int)])
     E = _evidence(truth, n_ref, 2.5, seed=7)
     out = _run(E, "distance", n_ref, ref_d[truth], ref_d)
@@ -133,3 +133,18 @@ def test_distance_grid_with_gaps_and_stops():
     # In the stop any of the reference's 31 frames at that distance is the same place.
     same = (out.place >= 199) & (out.place < 230) & (truth == 199)
     assert (ok | same).mean() > 0.95
+
+
+def test_a_glitch_in_the_reference_distance():
+    """A reference whose distance jumps by far more than its route (a GPS glitch): the jump counts as a few
+    frames, the grid stays small, and a query driving the route still follows it."""
+    n_ref = 300
+    ref_d = np.arange(n_ref) * 10.0
+    ref_d[150:] += 1e7  # a 10,000 km jump
+    truth = np.arange(0, 290)
+    query_d = ref_d[truth]
+    move = motion("distance", SPEEDS["distance"], np.arange(len(truth)) * 10**9, np.arange(n_ref) * 10**9,
+                  query_d, ref_d)
+    assert move.n_cells <= 4 * n_ref + 64 + 1
+    out = _run(_evidence(truth, n_ref, 2.5, seed=8), "distance", n_ref, query_d, ref_d)
+    assert (np.abs(out.place - truth) <= 2).mean() > 0.9

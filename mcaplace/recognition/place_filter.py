@@ -58,7 +58,9 @@ STILL = 0.125
 # By distance, a cell is a quarter of the reference's median frame spacing: frames closer than that (a stop,
 # slow driving) share one, and a query's place moves in steps much finer than a frame.
 CELLS_PER_FRAME = 4
-MAX_CELLS = 8  # a route grid has at most this many cells per reference frame (a distance jump, a clock gap)
+# A step of either traverse counts as at most this many cells (16 frames by distance): a GPS glitch of
+# 10,000 km or a pause of a day must not stretch the grid, nor throw the place off the route.
+MAX_STEP = 64
 
 
 def visual_progress(features: np.ndarray, scale: float | None = None) -> tuple[np.ndarray, float]:
@@ -93,12 +95,10 @@ class Motion:
         return int(self.cells[-1]) + 1
 
 
-def _grid(increments: np.ndarray, n_ref: int) -> np.ndarray:
-    """Cells of the reference's frames from the progress between frames (in cells), capped at MAX_CELLS."""
-    total = float(np.sum(increments))
-    if total > MAX_CELLS * n_ref:
-        increments = increments * (MAX_CELLS * n_ref / total)
-    return np.rint(np.concatenate([[0.0], np.cumsum(increments)])).astype(np.int64)
+def _grid(increments: np.ndarray) -> np.ndarray:
+    """Cells of the reference's frames from the progress between frames (in cells), a jump (of the distance,
+    a GPS glitch; of the clock, a pause) counting as at most MAX_STEP cells."""
+    return np.rint(np.concatenate([[0.0], np.cumsum(np.minimum(increments, MAX_STEP))])).astype(np.int64)
 
 
 def _filled(distances) -> np.ndarray:
@@ -126,7 +126,7 @@ def motion(kind: str, speeds, query_times: np.ndarray, reference_times: np.ndarr
     elif kind == "time":
         rt, qt = np.asarray(reference_times, np.float64), np.asarray(query_times, np.float64)
         interval = max(float(np.median(np.diff(rt))) if n_ref > 1 else 1e9, 1.0)
-        cells = _grid(np.maximum(np.diff(rt), 0.0) / interval, n_ref)
+        cells = _grid(np.maximum(np.diff(rt), 0.0) / interval)
         steps = np.maximum(np.diff(qt), 0.0) / interval
     elif kind == "distance":
         if query_distances is None or reference_distances is None:
@@ -134,7 +134,7 @@ def motion(kind: str, speeds, query_times: np.ndarray, reference_times: np.ndarr
         # Distance travelled, not position: a step never goes backwards, whatever the sensor's noise.
         rd = np.diff(np.maximum.accumulate(_filled(reference_distances)))
         spacing = (float(np.median(rd[rd > 0])) if (rd > 0).any() else 1.0) / CELLS_PER_FRAME
-        cells = _grid(rd / spacing, n_ref)
+        cells = _grid(rd / spacing)
         steps = np.maximum(np.diff(_filled(query_distances)), 0.0) / spacing
     else:
         raise ValueError(f"unknown motion {kind!r}; one of {', '.join(MOTIONS)}")
@@ -142,7 +142,7 @@ def motion(kind: str, speeds, query_times: np.ndarray, reference_times: np.ndarr
     ref_still = np.zeros(n_cells, bool)
     if by_images and reference_progress is not None:
         ref_still[cells] = np.asarray(reference_progress) < 0.5
-    steps = np.nan_to_num(steps, nan=0.0, posinf=0.0) * q_moved[1:]
+    steps = np.minimum(np.nan_to_num(steps, nan=0.0, posinf=0.0), MAX_STEP) * q_moved[1:]
     dwell = np.zeros(n, np.int64)
     for t in range(1, n):
         dwell[t] = 0 if steps[t - 1] >= 0.5 else dwell[t - 1] + 1

@@ -302,3 +302,14 @@ def test_every_frame_at_one_log_time(recording, folder, tmp_path):
     refused(mcaplace("convert", same, "-o", tmp_path / "c.mcap"), "same.mcap", "times go backwards", "--fps")
     refused(mcaplace("train", same, "-o", tmp_path / "m.mcap"), "same.mcap", "frame times must increase")
     refused(mcaplace("convert", folder, "-o", tmp_path / "c.mcap", "--fps", "1e-300"), "--fps: must be at least")
+
+
+def test_a_chunk_claiming_more_than_a_recording_holds(recording, monkeypatch):
+    """A decompression bomb (32 KB of zstd claiming a gigabyte): refused from the index, before decompressing.
+    The limit is lowered here so that a real recording's chunk stands in for the bomb."""
+    from mcaplace.errors import McaplaceError
+    from mcaplace.io import reader
+
+    monkeypatch.setattr(reader, "MAX_CHUNK_BYTES", 1000)
+    with pytest.raises(McaplaceError, match="uncompressed, more than the 1000"):
+        reader.Recording(recording)

@@ -60,6 +60,9 @@ class ChannelInfo:
     metadata: dict
 
 
+MAX_CHUNK_BYTES = 1 << 28  # 256 MiB uncompressed: writers use 1-8 MiB chunks (ROS 2: 1 MiB by default)
+
+
 class Recording:
     """An open MCAP file. Use as a context manager; every method may raise McaplaceError."""
 
@@ -85,6 +88,14 @@ class Recording:
         except Exception:  # noqa: BLE001 - any failure here means the end of the file is damaged
             self.summary = None
         self.indexed = self.summary is not None and len(self.summary.chunk_indexes) > 0
+        if self.indexed:
+            # A chunk is decompressed whole: one that claims more than a recording's chunks ever hold is a
+            # bomb (32 KB of zstd can claim a gigabyte), refused before it is read.
+            big = max(self.summary.chunk_indexes, key=lambda c: c.uncompressed_size)
+            if big.uncompressed_size > MAX_CHUNK_BYTES:
+                self._file.close()
+                raise McaplaceError(self.path, f"a chunk claims {big.uncompressed_size} bytes uncompressed, more than "
+                                               f"the {MAX_CHUNK_BYTES} a recording's chunk may hold")
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
         self._counts: dict[int, int] | None = None

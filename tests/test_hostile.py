@@ -313,3 +313,20 @@ def test_a_chunk_claiming_more_than_a_recording_holds(recording, monkeypatch):
     monkeypatch.setattr(reader, "MAX_CHUNK_BYTES", 1000)
     with pytest.raises(McaplaceError, match="uncompressed, more than the 1000"):
         reader.Recording(recording)
+
+
+def test_photos_taken_in_the_year_9999(tmp_path):
+    """EXIF times past any datetime (9999-12-31 23:59:59 and a fraction) are no times: the frame rate stands in."""
+    from PIL import Image
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for i in range(5):
+        image = Image.fromarray((np.random.default_rng(i).random((32, 64, 3)) * 255).astype(np.uint8))
+        exif = Image.Exif()
+        exif[0x0132] = "9999:12:31 23:59:59"
+        exif.get_ifd(0x8769)[0x9003] = "9999:12:31 23:59:59"
+        exif.get_ifd(0x8769)[0x9291] = "999"
+        image.save(photos / f"{i:03d}.jpg", exif=exif)
+    r = mcaplace("convert", photos, "-o", tmp_path / "p.mcap")
+    assert r.returncode == 0 and "assuming 1 frame/s" in r.stderr, r.stderr

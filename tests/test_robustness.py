@@ -202,7 +202,7 @@ def test_sigkill_loses_nothing(tmp_path, stage, sample_summer, sample_winter):
         after = 0.1
     elif stage == "train":
         cmd = ["train", sample_summer, "-o", dest, "--overwrite", "--config", "paper", "--scales", "10,20,40",
-               "--no-cache"]
+               "--no-cache", "--jobs", "2"]
         after = 0.0
     else:
         model = tmp_path / "model.mcap"
@@ -214,7 +214,12 @@ def test_sigkill_loses_nothing(tmp_path, stage, sample_summer, sample_winter):
         # Training writes its output only at the end: kill it while it fits the SVMs.
         proc = subprocess.Popen([sys.executable, "-m", "mcaplace", *map(str, cmd)], stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL)
-        time.sleep(2.0)
+        # Killed once its training workers exist (the SVMs are being fitted), not after a guessed delay:
+        # on a fast machine the whole training takes about two seconds.
+        children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+        deadline = time.monotonic() + 30
+        while proc.poll() is None and time.monotonic() < deadline and not (children.exists() and children.read_text().split()):
+            time.sleep(0.02)
         assert proc.poll() is None
         proc.kill()
         proc.wait()

@@ -139,7 +139,10 @@ def exif_time(data: bytes, name: str) -> tuple[int, str] | None:
         return None
     fraction = str(sub.get(0x9291, "")).strip("\x00 ")  # SubSecTimeOriginal
     if fraction.isdigit():
-        stamp += dt.timedelta(seconds=float("0." + fraction))
+        try:
+            stamp += dt.timedelta(seconds=float("0." + fraction))
+        except OverflowError:  # 9999-12-31 23:59:59 and a fraction: past any datetime
+            return None
     offset = str(sub.get(0x9011, "")).strip("\x00 ")  # OffsetTimeOriginal, e.g. "+02:00"
     note = f"EXIF DateTimeOriginal of {name}"
     try:
@@ -148,5 +151,8 @@ def exif_time(data: bytes, name: str) -> tuple[int, str] | None:
         tz = None
     if tz is None:
         note += " (no time zone in the file: taken as UTC)"
-    ns = _ns(stamp.replace(tzinfo=tz or dt.timezone.utc))
+    try:
+        ns = _ns(stamp.replace(tzinfo=tz or dt.timezone.utc))
+    except OverflowError:
+        return None
     return (ns, note) if _plausible(ns) else None

@@ -330,3 +330,15 @@ def test_photos_taken_in_the_year_9999(tmp_path):
         image.save(photos / f"{i:03d}.jpg", exif=exif)
     r = mcaplace("convert", photos, "-o", tmp_path / "p.mcap")
     assert r.returncode == 0 and "assuming 1 frame/s" in r.stderr, r.stderr
+
+
+def test_a_batch_output_inside_or_holding_its_inputs(folder, tmp_path):
+    data = tmp_path / "data"
+    shutil.copytree(folder, data / "summer")
+    manifest = tmp_path / "m.toml"
+    manifest.write_text('[[route]]\nname = "a"\nreference = "data/summer"\nqueries = ["data/summer"]\n')
+    (tmp_path / "link").symlink_to(data / "summer")
+    for out, words in ((data / "summer" / "out", "inside the input folder"), (data / "summer", "inside the input folder"),
+                       (tmp_path / "link", "inside the input folder"), (data, "holds the input")):
+        refused(mcaplace("batch", manifest, "-o", out), words)
+    assert sorted(p.name for p in (data / "summer").iterdir()) == sorted(p.name for p in folder.iterdir())

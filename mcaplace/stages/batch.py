@@ -35,7 +35,7 @@ SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 class Route:
     name: str
     reference: Path
-    queries: list[Path | str]            # a str is a pattern that matched nothing (reported as failed)
+    queries: list[Path]
     options: dict = field(default_factory=dict)
 
 
@@ -413,12 +413,26 @@ def _gather(client, futures: list, opts: O.BatchOptions) -> list:
                                     "finished outputs are kept, rerun to continue")
 
 
+def _outside_inputs(out_dir: Path, inputs: list[Path]) -> None:
+    """The output folder may neither lie in an input folder (a reference folder of images would meet the
+    batch's files next time) nor hold an input (a rerun would replace it); links are followed."""
+    out = os.path.realpath(out_dir)
+    for path in inputs:
+        real = os.path.realpath(path)
+        if os.path.isdir(real) and (out == real or out.startswith(real.rstrip(os.sep) + os.sep)):
+            raise McaplaceError(out_dir, f"the output folder is inside the input folder {path}: choose another")
+        if real.startswith(out.rstrip(os.sep) + os.sep):
+            raise McaplaceError(out_dir, f"the output folder holds the input {path}: choose another")
+
+
 def main(manifest: str | os.PathLike, out_dir: str | os.PathLike, opts: O.BatchOptions | None = None) -> list[dict]:
     opts = opts or O.BatchOptions()
     out_dir = Path(out_dir)
     routes = load_manifest(manifest)
     if out_dir.exists() and not out_dir.is_dir():
         raise McaplaceError(out_dir, "output exists and is not a folder")
+    _outside_inputs(out_dir, [Path(manifest)] + [p for r in routes for p in (r.reference, *r.queries)
+                                                 if isinstance(p, Path)])
     out_dir.mkdir(parents=True, exist_ok=True)
     tasks = plan(routes, out_dir)
     if opts.overwrite:  # recompute everything: remove the outputs this manifest names (all inside out_dir)

@@ -36,7 +36,8 @@ def _same(a: Path, b: Path) -> bool:
         return False
 
 
-def _inside(inner: Path, outer: Path) -> bool:
+def is_inside(inner: str | os.PathLike, outer: str | os.PathLike) -> bool:
+    """Whether `inner` is `outer` or lies in it, links followed."""
     inner, outer = os.path.realpath(inner), os.path.realpath(outer)
     return inner == outer or inner.startswith(outer.rstrip(os.sep) + os.sep)
 
@@ -50,10 +51,10 @@ def check_output(path: str | os.PathLike, overwrite: bool, inputs: Iterable[str 
     path = Path(path)
     shown = public(path)
     for source in (Path(i) for i in inputs if i is not None):
-        if path.exists() and (_same(path, source) or (path.is_dir() and _inside(source, path))):
+        if path.exists() and (_same(path, source) or (path.is_dir() and is_inside(source, path))):
             what = "is" if _same(path, source) else "holds"
             raise McaplaceError(shown, f"the output {what} the input {public(source)}: choose another output")
-        if source.is_dir() and _inside(path, source):
+        if source.is_dir() and is_inside(path, source):
             # Written into a folder being read (an image folder, a bag): the next read would meet it.
             raise McaplaceError(shown, f"the output is inside the input folder {public(source)}: choose another output")
     if path.exists() and not (path.is_file() or path.is_dir()):

@@ -416,12 +416,12 @@ def _gather(client, futures: list, opts: O.BatchOptions) -> list:
 def _outside_inputs(out_dir: Path, inputs: list[Path]) -> None:
     """The output folder may neither lie in an input folder (a reference folder of images would meet the
     batch's files next time) nor hold an input (a rerun would replace it); links are followed."""
-    out = os.path.realpath(out_dir)
+    from mcaplace.io.atomic import is_inside
+
     for path in inputs:
-        real = os.path.realpath(path)
-        if os.path.isdir(real) and (out == real or out.startswith(real.rstrip(os.sep) + os.sep)):
+        if path.is_dir() and is_inside(out_dir, path):
             raise McaplaceError(out_dir, f"the output folder is inside the input folder {path}: choose another")
-        if real.startswith(out.rstrip(os.sep) + os.sep):
+        if is_inside(path, out_dir):
             raise McaplaceError(out_dir, f"the output folder holds the input {path}: choose another")
 
 

@@ -174,28 +174,24 @@ def test_a_killed_training_worker_is_noticed(sample_summer, tmp_path):
 
 
 # -- 1. the file system says no ---------------------------------------------------------------------------------
-def _mount(target: Path, options: str) -> bool:
-    target.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(target)], capture_output=True)
-    return r.returncode == 0
+def _tmpfs(folder: Path, options: str, what: str):
+    """A tmpfs mounted at `folder` for the test (root only; skipped where it cannot be mounted)."""
+    folder.mkdir()
+    if os.geteuid() != 0 or shutil.which("mount") is None or subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(folder)], capture_output=True).returncode != 0:
+        pytest.skip(f"cannot mount {what} here")
+    yield folder
+    subprocess.run(["umount", str(folder)], capture_output=True)
 
 
 @pytest.fixture
 def full_disk(tmp_path):
-    disk = tmp_path / "disk"
-    if os.geteuid() != 0 or shutil.which("mount") is None or not _mount(disk, "size=48k"):
-        pytest.skip("cannot mount a small file system here")
-    yield disk
-    subprocess.run(["umount", str(disk)], capture_output=True)
+    yield from _tmpfs(tmp_path / "disk", "size=48k", "a small file system")
 
 
 @pytest.fixture
 def read_only(tmp_path):
-    disk = tmp_path / "ro"
-    if os.geteuid() != 0 or shutil.which("mount") is None or not _mount(disk, "size=1m,ro"):
-        pytest.skip("cannot mount a read-only file system here")
-    yield disk
-    subprocess.run(["umount", str(disk)], capture_output=True)
+    yield from _tmpfs(tmp_path / "ro", "size=1m,ro", "a read-only file system")
 
 
 @pytest.mark.slow  # four commands on a full disk, over 5 s: run by .ci/run

@@ -14,11 +14,17 @@ from conftest import SAMPLE
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
 
 
-def test_shift_view_crops_one_side_and_keeps_the_size(tmp_path):
+def _winter(tmp_path: Path, n: int) -> Path:
+    """The sample's first n winter frames in a folder of their own."""
     source = tmp_path / "winter"
     source.mkdir()
-    for p in sorted((SAMPLE / "winter").glob("*.png"))[:3]:
+    for p in sorted((SAMPLE / "winter").glob("*.png"))[:n]:
         (source / p.name).write_bytes(p.read_bytes())
+    return source
+
+
+def test_shift_view_crops_one_side_and_keeps_the_size(tmp_path):
+    source = _winter(tmp_path, 3)
     out = tmp_path / "shifted"
     r = subprocess.run([sys.executable, str(TOOLS / "shift_view.py"), str(source), str(out), "--fraction", "0.25"],
                        capture_output=True, text=True, timeout=60)
@@ -36,10 +42,7 @@ def test_shift_view_crops_one_side_and_keeps_the_size(tmp_path):
 
 
 def test_speed_variant_writes_frames_truth_and_positions(tmp_path):
-    source = tmp_path / "winter"
-    source.mkdir()
-    for p in sorted((SAMPLE / "winter").glob("*.png"))[:12]:
-        (source / p.name).write_bytes(p.read_bytes())
+    source = _winter(tmp_path, 12)
     gps = tmp_path / "gps.csv"
     gps.write_text("frame_index,latitude,longitude\n" + "".join(f"{i},{60 + i / 1000},{10 + i / 1000}\n" for i in range(12)))
     out = tmp_path / "fast"

@@ -37,6 +37,7 @@ from mcaplace.progress import work_bar
 from mcaplace.recognition import smo
 from mcaplace.recognition.matching import MatchResult, match_traverse
 from mcaplace.recognition.model import PlaceModel
+from mcaplace.recognition.conf import Recogniser, Scales, SVMConf, from_options, to_params
 from mcaplace.recognition.segmentation import SegmentationError, counts_for_sizes, ladder, segment_bounds
 from mcaplace.recognition.svm_array import GRIDS, SVMArray, train_segment_svm
 
@@ -64,50 +65,31 @@ class Places:
         return len(self.frame)
 
 
-def settings(opts: TrainOptions) -> dict:
-    """The training settings: the configuration's, overridden by every option that is set."""
-    conf = copy.deepcopy(RECOGNISERS[opts.config])
-    svm = conf["svm"]
-    grid = opts.grid or svm["grid"]
-    out = {"config": opts.config, "segment_by": opts.segment_by, "seed": opts.seed, "folds": opts.folds,
-           "grid": grid, "firing": opts.firing or svm["firing"], "include_neighbours": opts.include_neighbours,
-           "negatives": svm["negatives"] if opts.negatives is None else opts.negatives,
-           "exclusion": 0 if opts.include_neighbours else svm["exclusion"], "query_cut": conf["query_cut"],
-           "decide": conf["decide"], "in_segment": conf["in_segment"]}
-    if grid == "fixed":
-        out["C"], out["gamma"] = svm.get("C", 1.0), svm.get("gamma", 2.0 ** -5)
-    if "sequence" in conf:
-        out["sequence"] = {**conf["sequence"], **({"length": opts.sequence_length} if opts.sequence_length else {})}
-    if "filter" in conf:
-        out["filter"] = dict(conf["filter"])
-    if opts.decision is not None:
-        out["decide"] = {"filter": "filter", "lines": "sequence"}[opts.decision]
-    if opts.scales is None and opts.finest is None and opts.segment_sizes is None:
-        out.update(conf["scales"])  # counts or sizes
-    elif opts.segment_sizes is not None:
-        out["sizes"] = list(opts.segment_sizes)
-    return out
+def settings(opts: TrainOptions) -> Recogniser:
+    """The recogniser configuration: the named one (`--config`), with every option that is set."""
+    recogniser = from_options(RECOGNISERS[opts.config], opts)
+    if opts.scales is not None:
+        recogniser = dataclasses.replace(recogniser, scales=Scales(counts=tuple(sorted(opts.scales))))
+    return recogniser
 
 
-def resolve_scales(opts: TrainOptions, params: dict, times, distances) -> list[int]:
+def resolve_scales(opts: TrainOptions, recogniser: Recogniser, times, distances) -> list[int]:
     """Segments per traverse at each scale, coarse to fine: given, from a ladder, or from segment sizes."""
     n = len(times)
     if opts.finest is not None:
         return ladder(n, opts.finest, opts.ratio, opts.levels)
-    if opts.scales is not None:
-        return sorted(opts.scales)
-    if "sizes" in params:
+    if recogniser.scales.sizes:
         # The configuration's sizes are frames per segment on average, whatever --segment-by; a user's
         # --segment-sizes are in --segment-by's unit.
-        return counts_for_sizes(params["sizes"], n, params["segment_by"], times, distances,
+        return counts_for_sizes(list(recogniser.scales.sizes), n, opts.segment_by, times, distances,
                                 in_frames=opts.segment_sizes is None)
-    return sorted(params["counts"])
+    return sorted(recogniser.scales.counts)
 
 
-def _check_scales(scales: list[int], bounds: list[np.ndarray], params: dict) -> None:
-    negatives = None if params["negatives"] == "all" else params["negatives"]
+def _check_scales(scales: list[int], bounds: list[np.ndarray], svm: SVMConf, include_neighbours: bool) -> None:
+    negatives = None if svm.negatives == "all" else svm.negatives
     for S, b in zip(scales, bounds):
-        available = S - 3 if not params["include_neighbours"] else S - 1
+        available = S - 3 if not include_neighbours else S - 1
         if negatives is not None and S >= negatives + 1 and available < negatives:
             logger.info("scale %d: fewer than %d segments besides each segment and its neighbours; "
                         "segments near the middle get %d negatives", S, negatives, max(available, 1))
@@ -116,7 +98,7 @@ def _check_scales(scales: list[int], bounds: list[np.ndarray], params: dict) -> 
         if negatives is not None and S < negatives + 1:
             logger.warning("scale %d has fewer segments than N + 1 = %d: each SVM takes all the others as "
                            "negatives", S, negatives + 1)
-        if params["grid"] != "fixed" and int(np.diff(b).min()) < 2:  # cross-validation needs 2 of each class
+        if svm.grid != "fixed" and int(np.diff(b).min()) < 2:  # cross-validation needs 2 of each class
             raise SegmentationError(f"scale {S}: a segment of {int(np.diff(b).min())} frame(s); cross-validating "
                                     "an SVM needs at least 2 (use fewer segments, or --grid fixed)")
 
@@ -148,17 +130,17 @@ def _in_process(tasks):
         yield from map(_fit_one, tasks)
 
 
-def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts: TrainOptions, params: dict,
+def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts: TrainOptions, svm: SVMConf,
                mapper=None) -> list[SVMArray]:
     """Train every SVM of every scale. `mapper(fn, X, tasks)`, when given, runs `fn(X, task)` for each task
     elsewhere (e.g. as Dask tasks) and returns the results in order; else --jobs processes run them here."""
     global _WORKER_X
-    Cs, gammas = ([params["C"]], [params["gamma"]]) if params["grid"] == "fixed" else GRIDS[params["grid"]]
-    negatives = None if params["negatives"] == "all" else params["negatives"]
+    Cs, gammas = ([svm.C], [svm.gamma]) if svm.grid == "fixed" else GRIDS[svm.grid]
+    negatives = None if svm.negatives == "all" else svm.negatives
     jobs = cores() if opts.jobs == 0 else opts.jobs
     threads = opts.threads or max(1, cores() // jobs)
-    kw = dict(n_negatives=negatives, Cs=Cs, gammas=gammas, folds=params["folds"], seed=params["seed"],
-              exclude_neighbours=not params["include_neighbours"], threads=threads, exclusion=params["exclusion"])
+    kw = dict(n_negatives=negatives, Cs=Cs, gammas=gammas, folds=opts.folds, seed=opts.seed,
+              exclude_neighbours=not opts.include_neighbours, threads=threads, exclusion=svm.exclusion)
     tasks = [(si, S, b, i, kw) for si, (S, b) in enumerate(zip(scales, bounds)) for i in range(S)]
     results: dict[tuple[int, int], object] = {}
     if mapper is not None:
@@ -276,25 +258,32 @@ class PlaceRecognizer:
         n = len(descriptors)
         times = _times(times, n)
         distances = None if distances is None else np.asarray(distances, np.float64)
-        params = settings(opts)
-        scales = resolve_scales(opts, params, times, distances)
-        bounds = [segment_bounds(S, n, params["segment_by"], times, distances, drop_empty="sizes" in params)
-                  for S in scales]
+        recogniser = settings(opts)
+        scales = resolve_scales(opts, recogniser, times, distances)
+        by = opts.segment_by
+        by_size = bool(recogniser.scales.sizes) and opts.finest is None
+        bounds = [segment_bounds(S, n, by, times, distances, drop_empty=by_size) for S in scales]
         bounds = sorted({len(b): b for b in bounds}.values(), key=len)  # equal scales once
         scales = [len(b) - 1 for b in bounds]
-        _check_scales(scales, bounds, params)
+        if opts.finest is not None:  # a ladder is known once the reference is
+            recogniser = dataclasses.replace(recogniser, scales=Scales(counts=tuple(scales)))
+        _check_scales(scales, bounds, recogniser.svm, opts.include_neighbours)
         features = FeatureModel(conf, seed=opts.seed).fit(descriptors)
         X = features.transform(descriptors)
         info = {"name": "reference", "content_hash": "", "frames": n, "path": "", "image_topic": "",
                 "position_kind": position_kind, "position_frame": "", **(reference or {})}
         per = [f"{n / S:.3g}" for S in scales]
         logger.info("%s: %d frames, %d features (%s), %s recogniser: %s segments (cut by %s) of %s %s", info["name"], n,
-                    X.shape[1], conf["name"], opts.config, ", ".join(map(str, scales)), params["segment_by"],
+                    X.shape[1], conf["name"], opts.config, ", ".join(map(str, scales)), by,
                     ", ".join(per), "frame each: one SVM per reference frame" if per == ["1"] else "frames each")
-        arrays = fit_arrays(X, scales, bounds, opts, params, mapper)
-        params.update(scales=scales, features=conf["name"], solver=smo.NAME,
-                      options={k: list(v) if isinstance(v, tuple) else v for k, v in self.get_params().items()
-                               if k not in _NOT_RECORDED})
+        arrays = fit_arrays(X, scales, bounds, opts, recogniser.svm, mapper)
+        # The model's record: the recogniser (flat, as every version wrote it), how it was trained, and
+        # every option that decides the model.
+        params = {"config": opts.config, "segment_by": by, "seed": opts.seed, "folds": opts.folds,
+                  "include_neighbours": opts.include_neighbours, **to_params(recogniser),
+                  "scales": scales, "features": conf["name"], "solver": smo.NAME,
+                  "options": {k: list(v) if isinstance(v, tuple) else v for k, v in self.get_params().items()
+                              if k not in _NOT_RECORDED}}
         self.model_ = PlaceModel(conf, params, info, features, arrays, times, distances, X,
                                  None if positions is None else np.asarray(positions, np.float64))
         return self

@@ -357,13 +357,12 @@ class TrainOptions(RecordingInput):
         if ladder and (self.finest is None or self.ratio is None):
             raise OptionError("finest" if self.finest is None else "ratio", "a scale ladder needs both --finest and --ratio")
         # An option the chosen recogniser would not use is refused, not ignored.
-        sequence = "sequence" in RECOGNISERS[self.config]
+        fusing = RECOGNISERS[self.config].decide != "verify"
         for name in ("decision", "sequence_length"):
-            if getattr(self, name) is not None and not sequence:
+            if getattr(self, name) is not None and not fusing:
                 raise OptionError(name, f"applies to the default recogniser, not to --config {self.config} (whose "
                                         "places come from the multi-scale verification)")
-        verifying = RECOGNISERS[self.config]["decide"] == "verify"
-        if self.firing is not None and not verifying:
+        if self.firing is not None and fusing:
             raise OptionError("firing", f"applies to --config paper (firing scores of the multi-scale verification); "
                                         f"the {self.config} recogniser compares standardised SVM decisions instead")
         if self.segment_sizes is not None and (self.scales is not None or ladder):

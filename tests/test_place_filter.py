@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 
 from mcaplace.confs import RECOGNISERS
-from mcaplace.recognition.place_filter import SPEEDS, FilterSettings, PlaceFilter, motion, visual_progress
+from mcaplace.recognition.place_filter import SPEEDS, PlaceFilter, motion, visual_progress
 
-SETTINGS = FilterSettings.from_params(RECOGNISERS["default"]["filter"])
+SETTINGS = RECOGNISERS["default"].filter
 
 
 def _evidence(truth: np.ndarray, n_ref: int, strength: float, seed: int = 0) -> np.ndarray:

@@ -315,6 +315,8 @@ def test_tampered_models_are_refused(tmp_path, trained, run_cli, sample_winter):
         "nan": (desc, {**arrays, "scale_width": np.full_like(arrays["scale_width"], np.nan)}, "NaN"),
         "extra": (desc, {**arrays, "evil": np.zeros(3)}, "do not match"),
         "dtype": (desc, {**arrays, "scale1_gamma": arrays["scale1_gamma"].astype(np.float32)}, "scale1_gamma"),
+        "rule": ({**desc, "params": {**desc["params"], "decide": "vote"}}, arrays, "decide must be"),
+        "grid": ({**desc, "params": {**desc["params"], "grid": "all"}}, arrays, "svm.grid 'all'"),
     }
     for name, (d, a, words) in cases.items():
         p = write(f"{name}.mcap", d, a)
@@ -351,12 +353,36 @@ def test_a_model_stores_each_reference_feature_once_and_reads_format_2(tmp_path,
 
 
 # -- the default recogniser --------------------------------------------------------------------------------
+def test_recogniser_configurations_are_typed_checked_and_round_trip():
+    import dataclasses
+    from mcaplace.api import settings
+    from mcaplace.confs import RECOGNISERS
+    from mcaplace.options import TrainOptions
+    from mcaplace.recognition.conf import ConfError, FilterConf, Fusion, SVMConf, Verification, from_params, to_params
+
+    assert isinstance(RECOGNISERS["paper"], Verification) and isinstance(RECOGNISERS["default"], Fusion)
+    for conf in RECOGNISERS.values():
+        assert from_params(json.loads(json.dumps(to_params(conf)))) == conf
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            conf.query_cut = "count"
+    for bad, words in [(lambda: SVMConf(grid="all"), "svm.grid"), (lambda: SVMConf(negatives=0), "negatives"),
+                       (lambda: FilterConf(leave=2.0), "between 0 and 1"), (lambda: FilterConf(motion="gps"), "motion")]:
+        with pytest.raises(ConfError, match=words):
+            bad()
+    # Options override the named configuration, and only the parts that they name.
+    lines = settings(TrainOptions(cache=False, decision="lines", sequence_length=30, negatives=5))
+    assert (lines.decide, lines.sequence.length, lines.svm.negatives) == ("sequence", 30, 5)
+    assert lines.filter == RECOGNISERS["default"].filter and lines.svm.exclusion == 10
+    paper = settings(TrainOptions(cache=False, config="paper", scales=(40, 10), grid="fixed", include_neighbours=True))
+    assert paper.scales.counts == (10, 40) and paper.svm.grid == "fixed" and paper.svm.exclusion == 0
+
+
 def test_the_configuration_is_recorded_and_followed(sample_default, trained):
     from mcaplace.confs import RECOGNISERS
 
     model = read_model(sample_default[0])
     assert model.params["config"] == "default" and model.params["decide"] == "filter"
-    assert model.params["sequence"] == RECOGNISERS["default"]["sequence"]
+    assert model.recogniser == RECOGNISERS["default"]  # recorded flat, read back typed
     assert model.params["grid"] == "fixed" and set(np.concatenate([a.gamma for a in model.arrays])) == {2.0 ** -5}
     assert [a.n_segments for a in model.arrays] == [300]  # one exemplar SVM per frame
     with open_recording(sample_default[0]) as rec:

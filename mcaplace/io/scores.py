@@ -43,8 +43,9 @@ def score_arrays(model, traverse, result) -> dict[str, np.ndarray]:
     arrays["place_frame"], arrays["place_confidence"] = result.place_frame, result.confidence
     arrays["place_candidates"] = result.candidates
     arrays["recogniser"] = np.array([model.params.get("config", "paper")])
-    arrays["decision"] = np.array([model.params.get("decide", "verify")])  # filter, sequence or verify
-    arrays["sequence_length"] = np.array([int(model.params.get("sequence", {}).get("length", 0))])
+    recogniser = model.recogniser
+    arrays["decision"] = np.array([recogniser.decide])  # filter, sequence or verify
+    arrays["sequence_length"] = np.array([recogniser.sequence.length if recogniser.decide != "verify" else 0])
     arrays["query_times"] = traverse.times
     # Each frame's index in its source (frames skipped as unreadable counted): what index truth pairs.
     arrays["query_source_index"] = (np.arange(len(traverse.times)) if traverse.source_index is None

@@ -1,6 +1,6 @@
 """Matching a query traverse with a model: the place of every query frame. numpy only.
 
-Two ways, by the model's recogniser configuration (`params["decide"]`):
+Two ways, by the model's decision rule (mcaplace.recognition.conf):
 - `verify` (the paper): the query is cut into as many segments as the reference at every scale, every SVM
   scores every query segment (firing scores, place recognition distributions), and multi-scale
   verification gives each finest query segment an answer or "no coherent match"; a query frame's place is
@@ -52,7 +52,7 @@ def query_bounds(model: PlaceModel, n: int, times: np.ndarray, distances: np.nda
     assumes both traverses cover the route alike), or of the reference's segment size (`size`: a clip of a
     third of the route gets a third of the segments)."""
     by = model.params["segment_by"]
-    if model.params.get("query_cut", "count") == "count":
+    if model.recogniser.query_cut == "count":
         return [segment_bounds(S, n, by, times, distances) for S in model.scales]
     ref_extent = extent(len(model.reference_times), by, model.reference_times, model.reference_distances)
     q_extent = extent(n, by, times, distances)
@@ -108,7 +108,8 @@ def match_traverse(model: PlaceModel, descriptors, times: np.ndarray, distances:
     n = len(times)
     bounds = query_bounds(model, n, times, distances)
     segs = [segment_of_frames(qb, n) for qb in bounds]
-    verifying = model.params.get("decide", "verify") == "verify"
+    recogniser = model.recogniser
+    verifying = recogniser.decide == "verify"
     sums = [np.zeros((len(qb) - 1, a.n_segments)) for qb, a in zip(bounds, model.arrays)] if verifying else []
     features, done = [], 0
     for block in _descriptor_chunks(descriptors, chunk):
@@ -123,20 +124,19 @@ def match_traverse(model: PlaceModel, descriptors, times: np.ndarray, distances:
         raise ValueError(f"{done} descriptors for {n} frame times")
     Q = np.concatenate(features) if features else np.empty((0, model.features.n_features), np.float32)
     if verifying:
-        return _verified(model, bounds, segs, sums, Q, firing)
-    if model.params.get("decide") == "filter":
+        return _verified(model, bounds, segs, sums, Q, firing or recogniser.svm.firing)
+    if recogniser.decide == "filter":
         traverses = Traverses(times, distances, model.reference_times, model.reference_distances)
-        rec = filter_places(model.arrays, model.reference_features, Q, model.params, traverses, online, motion)
+        rec = filter_places(model.arrays, model.reference_features, Q, recogniser, traverses, online, motion)
     else:
-        rec = recognise(model.arrays, model.reference_features, Q, model.params)
+        rec = recognise(model.arrays, model.reference_features, Q, recogniser)
     result = _sequenced(model, bounds, segs, rec, Q)
     result.not_on_route, result.motion, result.online = rec.elsewhere, rec.motion, online and rec.elsewhere is not None
     return result
 
 
-def _verified(model, bounds, segs, sums, Q, firing) -> MatchResult:
-    method = firing or model.params.get("firing", "logistic")
-    F = [firing_scores(total / np.diff(qb)[:, None], array, method)
+def _verified(model, bounds, segs, sums, Q, firing: str) -> MatchResult:
+    F = [firing_scores(total / np.diff(qb)[:, None], array, firing)
          for total, qb, array in zip(sums, bounds, model.arrays)]
     P = [recognition_distribution(f) for f in F]
     hypotheses = verify(P, [a.bounds for a in model.arrays], bounds)
@@ -161,7 +161,7 @@ def _verified(model, bounds, segs, sums, Q, firing) -> MatchResult:
 
 def _in_segment(model, a, frame_q, fine_q, fine_r, Q) -> np.ndarray:
     """Which frame of each answer segment is the place: `offset` (the same relative offset) or `nearest`."""
-    if model.params.get("in_segment", "offset") == "nearest":
+    if model.recogniser.in_segment == "nearest":
         return nearest_in_segments(a, fine_r, Q, model.reference_features)
     return frames_in_segments(a, frame_q, fine_q, fine_r)
 

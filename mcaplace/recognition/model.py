@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mcaplace.features import FeatureModel
+from mcaplace.recognition.conf import ConfError, Recogniser, from_params
 from mcaplace.recognition.svm_array import SVMArray
 
 FORMAT = "mcaplace.model"
@@ -45,7 +46,7 @@ def _scale_fields(version: int) -> dict[str, str]:
 @dataclass
 class PlaceModel:
     conf: dict                       # the features configuration (mcaplace.features registry entry)
-    params: dict                     # training parameters (scales, segment_by, negatives, folds, grid, seed, ...)
+    params: dict                     # the record of training: the recogniser (conf.to_params), segment_by, seed, options
     reference: dict                  # name, content hash, frame count, path
     features: FeatureModel
     arrays: list[SVMArray]           # one per scale, coarse to fine
@@ -59,9 +60,14 @@ class PlaceModel:
         return [a.n_segments for a in self.arrays]
 
     @property
+    def recogniser(self) -> Recogniser:
+        """The recogniser configuration the model was trained with, typed (from its flat record)."""
+        return from_params(self.params)
+
+    @property
     def by_sign(self) -> bool:
         """Whether the recogniser reads an SVM's decisions by their sign (the paper's firing scores)."""
-        return self.params.get("decide", "verify") == "verify"
+        return self.recogniser.decide == "verify"
 
     def svm_summary(self) -> list[dict]:
         """Per scale: SVMs, frames per segment, trivial ones (SVMArray.trivial), mean CV accuracy (-1: fixed C
@@ -177,6 +183,10 @@ def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
             _fail(f"model array {name} is implausibly large ({a.nbytes} bytes)")
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             _fail(f"model array {name} holds NaN or infinite values")
+    try:
+        from_params(d["params"])
+    except ConfError as exc:
+        _fail(f"model {exc}")
     if np.any(arrays["scale_width"] <= 0):
         _fail("model scaling has non-positive widths")
     for s, (S, nsv) in enumerate(zip(scales, n_sv)):

@@ -43,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from mcaplace.recognition.conf import FilterConf
 from mcaplace.recognition.smo import JIT
 
 MOTIONS = ("frames", "time", "distance")
@@ -344,32 +345,6 @@ def _observe(a, ae, column, sharpness, elsewhere):
     return ae * like_e / total
 
 
-@dataclass(frozen=True)
-class FilterSettings:
-    """The filter's constants (the default recogniser's `filter` entry in mcaplace.confs, where each is
-    explained): probabilities per query frame, evidence levels in standard deviations."""
-
-    sharpness: float
-    elsewhere: float
-    speed_change: float
-    speed_jump: float
-    position_noise: float
-    skip: float
-    relocalise: float
-    leave: float
-    join: float
-    window: int
-    on_route: float
-
-    @classmethod
-    def from_params(cls, params: dict) -> "FilterSettings":
-        return cls(**{k: params[k] for k in cls.__dataclass_fields__})
-
-    def vector(self) -> np.ndarray:
-        return np.array([self.speed_change, self.speed_jump, self.position_noise, self.relocalise, self.leave,
-                         self.join], np.float64)
-
-
 @dataclass
 class FilterResult:
     posterior: np.ndarray      # (n, k) the k best distinct places' posterior mass within the window
@@ -409,12 +384,12 @@ class PlaceFilter:
     """The filter over one query: `run(evidence, n)` with `evidence(lo, hi)` the (n_ref, hi - lo) fused
     evidence columns (mcaplace.recognition.recogniser.FusedEvidence)."""
 
-    def __init__(self, n_reference: int, move: Motion, settings: FilterSettings, k: int = 10, distinct: int = 10):
+    def __init__(self, n_reference: int, move: Motion, settings: FilterConf, k: int = 10, distinct: int = 10):
         if len(move.cells) != n_reference:
             raise ValueError(f"the motion's grid has {len(move.cells)} frames, the reference {n_reference}")
         self.n_ref, self.motion, self.s = n_reference, move, settings
         self.k, self.distinct = k, distinct
-        self.p = settings.vector()
+        self.p = np.array(settings.rates(), np.float64)
         # The level of "elsewhere" is set for a reference of LEVEL_FRAMES frames; a column's best chance
         # evidence grows as sqrt(2 ln n) with the reference's frames n, and the level with it.
         self.elsewhere = settings.elsewhere * math.sqrt(math.log(max(n_reference, 2)) / math.log(LEVEL_FRAMES))

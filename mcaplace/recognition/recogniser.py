@@ -28,6 +28,7 @@ import numpy as np
 
 from mcaplace.determinism import one_blas_thread
 from mcaplace.recognition import place_filter
+from mcaplace.recognition.conf import Fusion, SequenceConf
 from mcaplace.recognition.segmentation import segment_of_frames
 from mcaplace.recognition.sequence import local_contrast, search, standardise_columns
 from mcaplace.recognition.svm_array import SVMArray, squared_distances
@@ -72,9 +73,8 @@ class FusedEvidence:
     SVMs' statistics over the whole query are gathered once, when it is made (pass 1); each call also
     records every scale's best segments of those frames alone, for the match messages."""
 
-    def __init__(self, arrays: list[SVMArray], reference: np.ndarray, Q: np.ndarray, params: dict,
+    def __init__(self, arrays: list[SVMArray], reference: np.ndarray, Q: np.ndarray, seq: SequenceConf,
                  block: int | None = None):
-        seq = params["sequence"]
         self.n, self.n_ref = len(Q), len(reference)
         self.block = block or int(np.clip(BLOCK_CELLS // max(self.n_ref, 1), 32, 512))
         self.decide = _Decisions(arrays, reference)
@@ -82,7 +82,7 @@ class FusedEvidence:
         self.Q = np.asarray(Q, np.float64)
         self.frame_seg = [segment_of_frames(a.bounds, self.n_ref) for a in arrays]
         self.weights = np.array([a.n_segments for a in arrays], np.float64) / arrays[-1].n_segments  # 1 / size
-        self.contrast_window, self.svm_weight = int(seq["contrast_window"]), np.float32(seq["svm_weight"])
+        self.contrast_window, self.svm_weight = int(seq.contrast_window), np.float32(seq.svm_weight)
         # Pass 1: each SVM's mean and spread of decisions over the whole query; a query of a few frames (as
         # `mcaplace locate` gives) says too little of them, and the reference's own decisions stand in.
         sample = self.Q if self.n >= MIN_QUERY else self.X
@@ -113,14 +113,13 @@ class FusedEvidence:
 
 
 @one_blas_thread
-def recognise(arrays: list[SVMArray], reference: np.ndarray, Q: np.ndarray, params: dict,
+def recognise(arrays: list[SVMArray], reference: np.ndarray, Q: np.ndarray, conf: Fusion,
               block: int | None = None) -> Recognition:
     """Places for every query frame (Q: the query's scaled features, reference: the reference's)."""
-    seq = params["sequence"]
-    evidence = FusedEvidence(arrays, reference, Q, params, block)
-    k = int(seq.get("candidates", 10))
-    places, values, confidence = search(evidence, evidence.n, int(seq["length"]), tuple(seq["velocities"]), k,
-                                        int(seq["margin_window"]), evidence.block, evidence.n_ref)
+    seq = conf.sequence
+    evidence = FusedEvidence(arrays, reference, Q, seq, block)
+    places, values, confidence = search(evidence, evidence.n, seq.length, tuple(seq.velocities), seq.candidates,
+                                        seq.margin_window, evidence.block, evidence.n_ref)
     return Recognition(places[:, 0].copy(), confidence, values[:, 0].copy(), places,
                        scale_segments=evidence.scale_segments, scale_scores=evidence.scale_scores)
 
@@ -147,22 +146,20 @@ def choose_motion(wanted: str, traverses: Traverses) -> str:
 
 
 @one_blas_thread
-def filter_places(arrays: list[SVMArray], reference: np.ndarray, Q: np.ndarray, params: dict,
+def filter_places(arrays: list[SVMArray], reference: np.ndarray, Q: np.ndarray, conf: Fusion,
                   traverses: Traverses, online: bool = False, motion: str | None = None,
                   block: int | None = None) -> Recognition:
     """Places for every query frame by the place filter: smoothed over the whole query, or `online` (each
     answer from that frame and the ones before it)."""
-    conf = params["filter"]
-    kind = choose_motion(motion or conf["motion"], traverses)
-    evidence = FusedEvidence(arrays, reference, Q, params, block)
+    kind = choose_motion(motion or conf.filter.motion, traverses)
+    evidence = FusedEvidence(arrays, reference, Q, conf.sequence, block)
     ref_progress, scale = place_filter.visual_progress(reference)
     # Online, the query's own scale of change is not known yet: the reference's stands in.
     progress, _ = place_filter.visual_progress(Q, scale if online else None)
     move = place_filter.motion(kind, place_filter.SPEEDS[kind], traverses.query_times, traverses.reference_times,
                                traverses.query_distances, traverses.reference_distances, progress, ref_progress)
-    k = int(params["sequence"].get("candidates", 10))
-    pf = place_filter.PlaceFilter(evidence.n_ref, move, place_filter.FilterSettings.from_params(conf), k,
-                                  int(params["sequence"]["margin_window"]))
+    pf = place_filter.PlaceFilter(evidence.n_ref, move, conf.filter, conf.sequence.candidates,
+                                  conf.sequence.margin_window)
     # A frame that did not change (a stop, a repeated frame) says nothing new: its evidence counts for what changed.
     out = pf.run(evidence, evidence.n, online, novelty=progress)
     places = np.where(out.place[:, None] >= 0, out.places, -1)

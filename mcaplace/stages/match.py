@@ -46,7 +46,7 @@ def match_message(model: PlaceModel, result: MatchResult, i: int, query_segments
     """The mcaplace.PlaceMatch message of query frame i (version 2: -1 where there is no value);
     `query_segments[s]` is the query segment of every frame at scale s."""
     fine = model.arrays[-1]
-    verifying = model.params.get("decide", "verify") == "verify"
+    verifying = model.by_sign
     place, answer = int(result.place_frame[i]), int(result.answer[i])
     msg = {"frame_index": i, "query_segment": int(result.frame_segment[i]), "answer": answer,
            "coherent": int(place >= 0), "place_frame": place,

@@ -1,8 +1,8 @@
 """`mcaplace train`: a reference recording -> a model (one RBF SVM per reference segment and scale).
 
 The recogniser configuration (`--config`, `mcaplace.confs.RECOGNISERS`) gives every training setting that
-the options leave unset; the settings actually used are recorded in the model (`params`), and `match`
-follows them. The training itself is `mcaplace.api.PlaceRecognizer`'s: this stage reads the recording
+the options leave unset (`mcaplace.recognition.conf.from_options`); the configuration used is recorded in
+the model (`params`, read back typed as `PlaceModel.recogniser`), and `match` follows it. The training itself is `mcaplace.api.PlaceRecognizer`'s: this stage reads the recording
 and writes the model file.
 """
 

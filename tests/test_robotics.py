@@ -451,3 +451,24 @@ def test_the_recognizer_keeps_its_options_as_an_estimator_does(tmp_path):
     loaded = PlaceRecognizer.load(path)
     keep = {k: v for k, v in recognizer.get_params().items() if k not in ("jobs", "threads")}
     assert {k: v for k, v in loaded.get_params().items() if k in keep} == keep
+
+
+def test_online_recognition_uses_no_later_frame_and_is_what_step_gives(sample_default):
+    """The online recogniser (match --online, live): a frame's answer is the same whether the query goes on
+    or stops there, or whatever comes after it; and matching a whole query online is stepping its frames."""
+    from mcaplace.api import PlaceRecognizer
+    from mcaplace.features import describe
+    from mcaplace.recognition.online import OnlineRecogniser
+
+    recognizer = PlaceRecognizer.load(sample_default[0])
+    winter = _frames(300, "winter")
+    whole = recognizer.match(winter, online=True)
+    cut = recognizer.match(winter[:150] + _another_place(90), online=True)
+    assert np.array_equal(whole.frame[:150], cut.frame[:150])
+    assert np.array_equal(whole.confidence[:150], cut.confidence[:150])
+    assert (cut.frame[-30:] < 0).all()  # and the other place is not on the route, once the filter has seen it
+    engine = OnlineRecogniser(recognizer.model)
+    for k, d in enumerate(describe(winter[:60], recognizer.model.conf)):
+        step = engine.step(d, k * 1_000_000_000)
+        assert (step.index, step.place, step.confidence) == (k, whole.frame[k], whole.confidence[k])
+    assert np.mean(np.abs(whole.frame - np.arange(300)) <= 2) > 0.9

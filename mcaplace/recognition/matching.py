@@ -47,6 +47,61 @@ class MatchResult:
         return self.place_frame >= 0
 
 
+    def frame(self, i: int, query_segments: list[np.ndarray]) -> "FrameMatch":
+        """Query frame i's match (`query_segments[s]`: the query segment of every frame at scale s)."""
+        return FrameMatch(i, int(self.place_frame[i]), int(self.answer[i]), int(self.frame_segment[i]),
+                          float(self.confidence[i]), float(self.score[i]), int(self.agreement[i]),
+                          None if self.hypotheses else self.candidates[i],
+                          None if self.not_on_route is None else float(self.not_on_route[i]),
+                          [cands[i] for cands in self.scale_candidates], [int(qs[i]) for qs in query_segments])
+
+
+@dataclass
+class FrameMatch:
+    """One query frame's match: what its mcaplace.PlaceMatch message says (`place_match`)."""
+
+    index: int
+    place: int                        # reference frame, -1 = none
+    answer: int                       # finest reference segment holding the place, -1 = none
+    query_segment: int                # finest query segment of the frame
+    confidence: float
+    score: float
+    agreement: int                    # scales whose best candidates overlap the answer
+    candidates: np.ndarray | None     # (k,) places ranked best first (None: the paper's verification)
+    not_on_route: float | None        # the place filter's probability of "not on this route"
+    scale_candidates: list[list[tuple[int, float]]]  # per scale: [(segment, score)] best first
+    query_segments: list[int]         # per scale: the query segment of the frame
+
+
+def place_match(model: PlaceModel, f: FrameMatch) -> dict:
+    """The mcaplace.PlaceMatch message of a frame's match (version 2: -1 where there is no value)."""
+    fine = model.arrays[-1]
+    place, answer = f.place, f.answer
+    msg = {"frame_index": f.index, "query_segment": f.query_segment, "answer": answer,
+           "coherent": int(place >= 0), "place_frame": place,
+           "place_time_ns": int(model.reference_times[place]) if place >= 0 else 0,
+           "confidence": round(f.confidence, 9), "score": round(f.score, 9),
+           **({"not_on_route": round(f.not_on_route, 9)} if f.not_on_route is not None else {}),
+           **({"place_candidates": [int(c) for c in f.candidates]} if f.candidates is not None else {}),
+           "scales_in_agreement": f.agreement, "answer_first_frame": -1, "answer_last_frame": -1,
+           "answer_start_time_ns": 0, "answer_end_time_ns": 0,
+           "scales": [{"segments": a.n_segments, "query_segment": qs, "k": len(cands), "best": cands[0][0],
+                       "candidates": [{"segment": c, "score": round(v, 9)} for c, v in cands]}
+                      for a, qs, cands in zip(model.arrays, f.query_segments, f.scale_candidates)]}
+    if answer >= 0:
+        first, last = int(fine.bounds[answer]), int(fine.bounds[answer + 1]) - 1
+        msg.update(answer_first_frame=first, answer_last_frame=last,
+                   answer_start_time_ns=int(model.reference_times[first]),
+                   answer_end_time_ns=int(model.reference_times[last]))
+    if place >= 0 and model.reference_positions is not None:
+        pos = model.reference_positions[place]
+        if model.reference.get("position_kind") == "gps":
+            msg.update(place_latitude=float(pos[0]), place_longitude=float(pos[1]))
+        else:
+            msg.update(place_x=float(pos[0]), place_y=float(pos[1]), place_z=float(pos[2]))
+    return msg
+
+
 def query_bounds(model: PlaceModel, n: int, times: np.ndarray, distances: np.ndarray | None) -> list[np.ndarray]:
     """The query's segments at every scale: as many as the reference's (`count`, the paper's cut, which
     assumes both traverses cover the route alike), or of the reference's segment size (`size`: a clip of a
@@ -104,11 +159,14 @@ def match_traverse(model: PlaceModel, descriptors, times: np.ndarray, distances:
 
     Decision values are reduced chunk by chunk, so memory does not grow with the query's length beyond its
     scaled features (and, with `sequence` or `filter`, a block of frames times the reference). `online`
-    and `motion` are the place filter's (the default recogniser's)."""
+    and `motion` are the place filter's (the default recogniser's); `online` runs every frame through
+    mcaplace.recognition.online, in order, and is refused (ValueError) for other decision rules."""
     n = len(times)
+    recogniser = model.recogniser
+    if online:
+        return _online(model, descriptors, times, distances, chunk, motion)
     bounds = query_bounds(model, n, times, distances)
     segs = [segment_of_frames(qb, n) for qb in bounds]
-    recogniser = model.recogniser
     verifying = recogniser.decide == "verify"
     sums = [np.zeros((len(qb) - 1, a.n_segments)) for qb, a in zip(bounds, model.arrays)] if verifying else []
     features, done = [], 0
@@ -127,12 +185,29 @@ def match_traverse(model: PlaceModel, descriptors, times: np.ndarray, distances:
         return _verified(model, bounds, segs, sums, Q, firing or recogniser.svm.firing)
     if recogniser.decide == "filter":
         traverses = Traverses(times, distances, model.reference_times, model.reference_distances)
-        rec = filter_places(model.arrays, model.reference_features, Q, recogniser, traverses, online, motion)
+        rec = filter_places(model.arrays, model.reference_features, Q, recogniser, traverses, motion)
     else:
         rec = recognise(model.arrays, model.reference_features, Q, recogniser)
-    result = _sequenced(model, bounds, segs, rec, Q)
-    result.not_on_route, result.motion, result.online = rec.elsewhere, rec.motion, online and rec.elsewhere is not None
+    result = sequenced(model, bounds, segs, rec, Q)
+    result.not_on_route, result.motion = rec.elsewhere, rec.motion
     return result
+
+
+def _online(model, descriptors, times, distances, chunk: int, motion: str | None) -> MatchResult:
+    """Every frame through the online recogniser, in order: what `mcaplace live` answers for the same frames."""
+    from mcaplace.recognition.online import OnlineRecogniser  # it builds on this module's results
+
+    engine = OnlineRecogniser(model, motion, distances is not None)
+    n = len(times)
+    for block in _descriptor_chunks(descriptors, chunk):
+        if len(engine) + len(block) > n:
+            raise ValueError(f"more descriptors than the {n} frame times")
+        for row in np.asarray(block):
+            i = len(engine)
+            engine.step(row, int(times[i]), None if distances is None else float(distances[i]))
+    if len(engine) != n:
+        raise ValueError(f"{len(engine)} descriptors for {n} frame times")
+    return engine.result()
 
 
 def _verified(model, bounds, segs, sums, Q, firing: str) -> MatchResult:
@@ -166,7 +241,8 @@ def _in_segment(model, a, frame_q, fine_q, fine_r, Q) -> np.ndarray:
     return frames_in_segments(a, frame_q, fine_q, fine_r)
 
 
-def _sequenced(model, bounds, segs, rec: Recognition, Q) -> MatchResult:
+def sequenced(model, bounds, segs, rec: Recognition, Q) -> MatchResult:
+    """The MatchResult of a recognition by fused evidence (the query cut into `bounds`, `segs` per scale)."""
     fine_r = model.arrays[-1].bounds
     n_ref = len(model.reference_times)
     answer = np.where(rec.place >= 0, segment_of_frames(fine_r, n_ref)[np.maximum(rec.place, 0)], -1)

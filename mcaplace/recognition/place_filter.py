@@ -111,43 +111,103 @@ def _filled(distances) -> np.ndarray:
     return np.interp(np.arange(len(d)), np.flatnonzero(ok), d[ok])
 
 
-def motion(kind: str, speeds, query_times: np.ndarray, reference_times: np.ndarray,
-           query_distances: np.ndarray | None = None, reference_distances: np.ndarray | None = None,
-           query_progress: np.ndarray | None = None, reference_progress: np.ndarray | None = None) -> Motion:
-    """The motion of a query of `kind` (frames, time or distance) along the reference's grid: a cell per
-    reference frame (frames), per frame interval (time) or per median frame spacing (distance). By frames or
-    time, `query_progress` and `reference_progress` (visual_progress: 1 moved, 0 did not) say where each
-    traverse stood still; by distance the distances say it."""
-    n, n_ref = len(query_times), len(reference_times)
-    speeds = np.asarray(speeds, np.float64)
-    by_images = kind != "distance"
-    q_moved = np.ones(n) if query_progress is None or not by_images else np.asarray(query_progress, np.float64)
+def reference_grid(kind: str, reference_times: np.ndarray, reference_distances: np.ndarray | None = None,
+                   reference_progress: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+    """The reference's grid: the cell of each of its frames, which cells are frames where it stood still
+    (by frames or time, from `reference_progress`), and the cell's length (1 frame, the frame interval in
+    ns, or a quarter of the median frame spacing in metres)."""
+    n_ref = len(reference_times)
     if kind == "frames":
-        cells, steps = np.arange(n_ref, dtype=np.int64), np.ones(max(n - 1, 0))
+        cells, unit = np.arange(n_ref, dtype=np.int64), 1.0
     elif kind == "time":
-        rt, qt = np.asarray(reference_times, np.float64), np.asarray(query_times, np.float64)
-        interval = max(float(np.median(np.diff(rt))) if n_ref > 1 else 1e9, 1.0)
-        cells = _grid(np.maximum(np.diff(rt), 0.0) / interval)
-        steps = np.maximum(np.diff(qt), 0.0) / interval
+        rt = np.asarray(reference_times, np.float64)
+        unit = max(float(np.median(np.diff(rt))) if n_ref > 1 else 1e9, 1.0)
+        cells = _grid(np.maximum(np.diff(rt), 0.0) / unit)
     elif kind == "distance":
-        if query_distances is None or reference_distances is None:
+        if reference_distances is None:
             raise ValueError("distance motion needs the distances of both traverses")
         # Distance travelled, not position: a step never goes backwards, whatever the sensor's noise.
         rd = np.diff(np.maximum.accumulate(_filled(reference_distances)))
-        spacing = (float(np.median(rd[rd > 0])) if (rd > 0).any() else 1.0) / CELLS_PER_FRAME
-        cells = _grid(rd / spacing)
-        steps = np.maximum(np.diff(_filled(query_distances)), 0.0) / spacing
+        unit = (float(np.median(rd[rd > 0])) if (rd > 0).any() else 1.0) / CELLS_PER_FRAME
+        cells = _grid(rd / unit)
     else:
         raise ValueError(f"unknown motion {kind!r}; one of {', '.join(MOTIONS)}")
-    n_cells = int(cells[-1]) + 1
-    ref_still = np.zeros(n_cells, bool)
-    if by_images and reference_progress is not None:
+    ref_still = np.zeros(int(cells[-1]) + 1, bool)
+    if kind != "distance" and reference_progress is not None:
         ref_still[cells] = np.asarray(reference_progress) < 0.5
+    return cells, ref_still, unit
+
+
+def motion(kind: str, speeds, query_times: np.ndarray, reference_times: np.ndarray,
+           query_distances: np.ndarray | None = None, reference_distances: np.ndarray | None = None,
+           query_progress: np.ndarray | None = None, reference_progress: np.ndarray | None = None) -> Motion:
+    """The motion of a whole query of `kind` (frames, time or distance) along the reference's grid
+    (reference_grid). By frames or time, `query_progress` and `reference_progress` (visual_progress: 1
+    moved, 0 did not) say where each traverse stood still; by distance the distances say it. A gap in the
+    query's distances is filled from the fixes either side (OnlineMotion, frame by frame, holds the last)."""
+    n = len(query_times)
+    cells, ref_still, unit = reference_grid(kind, reference_times, reference_distances, reference_progress)
+    q_moved = np.ones(n) if query_progress is None or kind == "distance" else np.asarray(query_progress, np.float64)
+    if kind == "frames":
+        steps = np.ones(max(n - 1, 0))
+    elif kind == "time":
+        steps = np.maximum(np.diff(np.asarray(query_times, np.float64)), 0.0) / unit
+    else:
+        if query_distances is None:
+            raise ValueError("distance motion needs the distances of both traverses")
+        steps = np.maximum(np.diff(_filled(query_distances)), 0.0) / unit
     steps = np.minimum(np.nan_to_num(steps, nan=0.0, posinf=0.0), MAX_STEP) * q_moved[1:]
     dwell = np.zeros(n, np.int64)
     for t in range(1, n):
         dwell[t] = 0 if steps[t - 1] >= 0.5 else dwell[t - 1] + 1
-    return Motion(kind, cells, ref_still, np.concatenate([[0.0], np.cumsum(steps)]), q_moved < 0.5, speeds, dwell)
+    return Motion(kind, cells, ref_still, np.concatenate([[0.0], np.cumsum(steps)]), q_moved < 0.5,
+                  np.asarray(speeds, np.float64), dwell)
+
+
+class OnlineMotion:
+    """The motion of a query that arrives frame by frame (`add`), on the same grid as `motion`'s, with the
+    same steps; a frame without a distance holds the last one (the future is not known). PlaceFilter reads
+    it as a Motion: progress, still and dwell grow by one entry per frame."""
+
+    def __init__(self, kind: str, speeds, reference_times: np.ndarray, reference_distances: np.ndarray | None = None,
+                 reference_progress: np.ndarray | None = None):
+        self.kind, self.speeds = kind, np.asarray(speeds, np.float64)
+        self.cells, self.reference_still, self.unit = reference_grid(kind, reference_times, reference_distances,
+                                                                     reference_progress)
+        self.progress: list[float] = []
+        self.still: list[bool] = []
+        self.dwell: list[int] = []
+        self._time = self._distance = None
+
+    @property
+    def n_cells(self) -> int:
+        return int(self.cells[-1]) + 1
+
+    def add(self, time_ns: int, distance: float | None, moved: float) -> int:
+        """The next query frame (its time, distance travelled or None, and visual progress); its index."""
+        distance = None if distance is None or not math.isfinite(distance) else float(distance)
+        if not self.progress:
+            step = 0.0
+        elif self.kind == "frames":
+            step = 1.0
+        elif self.kind == "time":
+            step = max(float(time_ns) - float(self._time), 0.0) / self.unit
+        else:
+            step = 0.0 if distance is None or self._distance is None else max(distance - self._distance, 0.0) / self.unit
+        if self.kind != "distance":
+            step *= moved
+        step = min(step, MAX_STEP) if math.isfinite(step) else 0.0
+        if self.progress:
+            self.dwell.append(0 if step >= 0.5 else self.dwell[-1] + 1)
+            self.progress.append(self.progress[-1] + step)
+        else:
+            self.dwell.append(0)
+            self.progress.append(0.0)
+        self.still.append(self.kind != "distance" and moved < 0.5)
+        self._time = time_ns
+        if distance is not None:
+            self._distance = distance
+        return len(self.progress) - 1
 
 
 @njit(**JIT)

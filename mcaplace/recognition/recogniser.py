@@ -77,39 +77,94 @@ class FusedEvidence:
                  block: int | None = None):
         self.n, self.n_ref = len(Q), len(reference)
         self.block = block or int(np.clip(BLOCK_CELLS // max(self.n_ref, 1), 32, 512))
+        self._parts(arrays, reference, seq)
+        self.Q = np.asarray(Q, np.float64)
+        # Pass 1: each SVM's mean and spread of decisions over the whole query; a query of a few frames (as
+        # `mcaplace locate` gives) says too little of them, and the reference's own decisions stand in.
+        self.mean, self.spread = self._statistics(self.Q if self.n >= MIN_QUERY else self.X)
+        self.scale_segments = [np.empty((self.n, PER_SCALE), np.int64) for _ in arrays]
+        self.scale_scores = [np.empty((self.n, PER_SCALE)) for _ in arrays]
+
+    def _parts(self, arrays: list[SVMArray], reference: np.ndarray, seq: SequenceConf) -> None:
         self.decide = _Decisions(arrays, reference)
         self.X = np.asarray(reference, np.float64)
-        self.Q = np.asarray(Q, np.float64)
         self.frame_seg = [segment_of_frames(a.bounds, self.n_ref) for a in arrays]
         self.weights = np.array([a.n_segments for a in arrays], np.float64) / arrays[-1].n_segments  # 1 / size
         self.contrast_window, self.svm_weight = int(seq.contrast_window), np.float32(seq.svm_weight)
-        # Pass 1: each SVM's mean and spread of decisions over the whole query; a query of a few frames (as
-        # `mcaplace locate` gives) says too little of them, and the reference's own decisions stand in.
-        sample = self.Q if self.n >= MIN_QUERY else self.X
-        total = [np.zeros(a.n_segments) for a in arrays]
-        square = [np.zeros(a.n_segments) for a in arrays]
+
+    def _sums(self, sample: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Per scale, each SVM's sum and sum of squares of decisions over the frames `sample`."""
+        total = [np.zeros(a.n_segments) for a in self.decide.arrays]
+        square = [np.zeros(a.n_segments) for a in self.decide.arrays]
         for start in range(0, len(sample), self.block):
             Qb = sample[start:start + self.block]
             for s, d in enumerate(self.decide(Qb, squared_distances(Qb, self.X))):
                 total[s] += d.sum(axis=0)
                 square[s] += (d * d).sum(axis=0)
-        self.mean = [t / len(sample) for t in total]
-        spread = [np.sqrt(np.maximum(q / len(sample) - m * m, 0.0)) for q, m in zip(square, self.mean)]
-        self.spread = [np.where(s > 1e-12, s, 1.0) for s in spread]
-        self.scale_segments = [np.empty((self.n, PER_SCALE), np.int64) for _ in arrays]
-        self.scale_scores = [np.empty((self.n, PER_SCALE)) for _ in arrays]
+        return total, square
+
+    def _statistics(self, sample: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        total, square = self._sums(sample)
+        mean = [t / len(sample) for t in total]
+        return mean, [_spread(q / len(sample) - m * m) for q, m in zip(square, mean)]
+
+    def _fuse(self, Qb: np.ndarray, decisions: list[np.ndarray], d2: np.ndarray, mean, spread):
+        """The evidence columns of the frames Qb, each SVM's decisions standardised by `mean` and `spread`
+        (per scale, per SVM; or per frame and SVM); and per scale each frame's best segments and scores."""
+        distance = standardise_columns(local_contrast(-np.sqrt(d2).T, self.contrast_window))
+        svm = np.zeros((self.n_ref, len(Qb)), np.float64)
+        tops = []
+        for s, d in enumerate(decisions):
+            z = (d - mean[s]) / spread[s]                               # (frames, S_s): each SVM across the query
+            svm += self.weights[s] * standardise_columns(z[:, self.frame_seg[s]].T)
+            top = np.argsort(-z, axis=1, kind="stable")[:, :PER_SCALE]
+            tops.append((top, np.take_along_axis(z, top, axis=1)))
+        return distance + self.svm_weight * standardise_columns(svm), tops
 
     def __call__(self, lo: int, hi: int) -> np.ndarray:
         Qb = self.Q[lo:hi]
         d2 = squared_distances(Qb, self.X)
-        distance = standardise_columns(local_contrast(-np.sqrt(d2).T, self.contrast_window))
-        svm = np.zeros((self.n_ref, hi - lo), np.float64)
-        for s, d in enumerate(self.decide(Qb, d2)):
-            z = (d - self.mean[s]) / self.spread[s]                     # (frames, S_s): each SVM across the query
-            svm += self.weights[s] * standardise_columns(z[:, self.frame_seg[s]].T)
-            top = np.argsort(-z, axis=1, kind="stable")[:, :PER_SCALE]
-            self.scale_segments[s][lo:hi], self.scale_scores[s][lo:hi] = top, np.take_along_axis(z, top, axis=1)
-        return distance + self.svm_weight * standardise_columns(svm)
+        evidence, tops = self._fuse(Qb, self.decide(Qb, d2), d2, self.mean, self.spread)
+        for s, (top, score) in enumerate(tops):
+            self.scale_segments[s][lo:hi], self.scale_scores[s][lo:hi] = top, score
+        return evidence
+
+
+def _spread(variance: np.ndarray) -> np.ndarray:
+    spread = np.sqrt(np.maximum(variance, 0.0))
+    return np.where(spread > 1e-12, spread, 1.0)
+
+
+class OnlineEvidence(FusedEvidence):
+    """The fused evidence of one query frame at a time (`frame(q)`, frames in order), each SVM standardised
+    by its decisions on the query's frames so far, that one included: an SVM that fires for every query
+    frame says nothing, online too. Nothing of a later frame is used. (Measured on the bundled sample,
+    winter against summer, R@1 at +-2 frames: 0.97 so, 0.94 with the whole query's statistics, 0.91 and
+    0.85 with the SVMs weighted in over the first 30 frames or not at all; the reference's own statistics
+    as a prior sent the first frames astray: a summer SVM's decisions on winter frames are shifted by an
+    amount of its own.)"""
+
+    def __init__(self, arrays: list[SVMArray], reference: np.ndarray, seq: SequenceConf):
+        self.n_ref = len(reference)
+        self._parts(arrays, reference, seq)
+        self.total = [np.zeros(a.n_segments) for a in arrays]
+        self.square = [np.zeros(a.n_segments) for a in arrays]
+        self.count = 0
+
+    def frame(self, q: np.ndarray) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+        """The (n_ref,) evidence column of query frame q (its scaled features), and per scale its best
+        segments and their standardised decisions."""
+        Qb = np.asarray(q, np.float64)[None, :]
+        d2 = squared_distances(Qb, self.X)
+        decisions = self.decide(Qb, d2)
+        self.count += 1
+        for s, d in enumerate(decisions):
+            self.total[s] += d[0]
+            self.square[s] += d[0] * d[0]
+        mean = [t / self.count for t in self.total]
+        spread = [_spread(q2 / self.count - m * m) for q2, m in zip(self.square, mean)]
+        evidence, tops = self._fuse(Qb, decisions, d2, mean, spread)
+        return evidence[:, 0], [(top[0], score[0]) for top, score in tops]
 
 
 @one_blas_thread
@@ -147,21 +202,19 @@ def choose_motion(wanted: str, traverses: Traverses) -> str:
 
 @one_blas_thread
 def filter_places(arrays: list[SVMArray], reference: np.ndarray, Q: np.ndarray, conf: Fusion,
-                  traverses: Traverses, online: bool = False, motion: str | None = None,
-                  block: int | None = None) -> Recognition:
-    """Places for every query frame by the place filter: smoothed over the whole query, or `online` (each
-    answer from that frame and the ones before it)."""
+                  traverses: Traverses, motion: str | None = None, block: int | None = None) -> Recognition:
+    """Places for every query frame by the place filter, smoothed over the whole query (forward-backward;
+    online, frame by frame: mcaplace.recognition.online)."""
     kind = choose_motion(motion or conf.filter.motion, traverses)
     evidence = FusedEvidence(arrays, reference, Q, conf.sequence, block)
-    ref_progress, scale = place_filter.visual_progress(reference)
-    # Online, the query's own scale of change is not known yet: the reference's stands in.
-    progress, _ = place_filter.visual_progress(Q, scale if online else None)
+    ref_progress, _ = place_filter.visual_progress(reference)
+    progress, _ = place_filter.visual_progress(Q)
     move = place_filter.motion(kind, place_filter.SPEEDS[kind], traverses.query_times, traverses.reference_times,
                                traverses.query_distances, traverses.reference_distances, progress, ref_progress)
     pf = place_filter.PlaceFilter(evidence.n_ref, move, conf.filter, conf.sequence.candidates,
                                   conf.sequence.margin_window)
     # A frame that did not change (a stop, a repeated frame) says nothing new: its evidence counts for what changed.
-    out = pf.run(evidence, evidence.n, online, novelty=progress)
+    out = pf.run(evidence, evidence.n, False, novelty=progress)
     places = np.where(out.place[:, None] >= 0, out.places, -1)
     return Recognition(out.place, out.confidence, out.posterior[:, 0].copy(), places, evidence.scale_segments,
                        evidence.scale_scores, out.elsewhere, kind)

@@ -24,6 +24,7 @@ from pathlib import Path
 from mcaplace import __version__
 from mcaplace import options as O
 from mcaplace.errors import McaplaceError
+from mcaplace.io.sources import source_kind
 
 logger = logging.getLogger("mcaplace")
 
@@ -231,7 +232,7 @@ def task_convert(started, source: str, out: str, options: dict) -> dict:
     from mcaplace.stages import convert
 
     source, out = Path(source), Path(out)
-    if convert.source_kind(source) == "mcap" and not options.get("every", 1) > 1:
+    if source_kind(source) == "mcap" and not options.get("every", 1) > 1:
         return _ok(source, started, skipped=True, converted=False)
     if _finished(out):
         return _ok(out, started, skipped=True, converted=True)

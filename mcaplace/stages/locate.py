@@ -18,7 +18,8 @@ import numpy as np
 from mcaplace.api import PlaceRecognizer
 from mcaplace.errors import McaplaceError
 from mcaplace.io.images import ImageDecodeError, decode_image_bytes
-from mcaplace.stages.convert import IMAGE_EXTENSIONS, natural_key
+from mcaplace.recognition.online import unsupported
+from mcaplace.io.sources import IMAGE_EXTENSIONS, natural_key
 
 
 def _images(path: Path) -> list[tuple[str, np.ndarray]]:
@@ -50,7 +51,7 @@ def main(model_path: str | os.PathLike, inputs: list[str | os.PathLike]) -> list
     rows = []
     for source in map(Path, inputs):
         frames = _images(source)
-        places = recognizer.match([image for _, image in frames], online=True)
+        places = recognizer.match([image for _, image in frames], online=unsupported(model) is None)
         for k, (name, _) in enumerate(frames):
             place = int(places.frame[k])
             row = {"image": name, "place_frame": place, "confidence": round(float(places.confidence[k]), 6),

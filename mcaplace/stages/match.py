@@ -35,43 +35,13 @@ from mcaplace.io.names import MATCH_META
 from mcaplace.io.scores import attach_scores, score_arrays
 from mcaplace.options import MatchOptions
 from mcaplace.progress import progress
-from mcaplace.recognition.matching import MatchResult, match_traverse
+from mcaplace.recognition.matching import match_traverse, place_match
+from mcaplace.recognition.online import unsupported
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.segmentation import SegmentationError, segment_of_frames
 from mcaplace.io.traverse import descriptor_chunks, given_descriptors, open_traverse
 
 logger = logging.getLogger("mcaplace")
-
-def match_message(model: PlaceModel, result: MatchResult, i: int, query_segments: list[np.ndarray]) -> dict:
-    """The mcaplace.PlaceMatch message of query frame i (version 2: -1 where there is no value);
-    `query_segments[s]` is the query segment of every frame at scale s."""
-    fine = model.arrays[-1]
-    verifying = model.by_sign
-    place, answer = int(result.place_frame[i]), int(result.answer[i])
-    msg = {"frame_index": i, "query_segment": int(result.frame_segment[i]), "answer": answer,
-           "coherent": int(place >= 0), "place_frame": place,
-           "place_time_ns": int(model.reference_times[place]) if place >= 0 else 0,
-           "confidence": round(float(result.confidence[i]), 9), "score": round(float(result.score[i]), 9),
-           **({"not_on_route": round(float(result.not_on_route[i]), 9)} if result.not_on_route is not None else {}),
-           **({"place_candidates": [int(c) for c in result.candidates[i]]} if not verifying else {}),
-           "scales_in_agreement": int(result.agreement[i]), "answer_first_frame": -1, "answer_last_frame": -1,
-           "answer_start_time_ns": 0, "answer_end_time_ns": 0,
-           "scales": [{"segments": a.n_segments, "query_segment": int(qs[i]), "k": len(cands[i]),
-                       "best": cands[i][0][0],
-                       "candidates": [{"segment": c, "score": round(v, 9)} for c, v in cands[i]]}
-                      for a, qs, cands in zip(model.arrays, query_segments, result.scale_candidates)]}
-    if answer >= 0:
-        first, last = int(fine.bounds[answer]), int(fine.bounds[answer + 1]) - 1
-        msg.update(answer_first_frame=first, answer_last_frame=last,
-                   answer_start_time_ns=int(model.reference_times[first]),
-                   answer_end_time_ns=int(model.reference_times[last]))
-    if place >= 0 and model.reference_positions is not None:
-        pos = model.reference_positions[place]
-        if model.reference.get("position_kind") == "gps":
-            msg.update(place_latitude=float(pos[0]), place_longitude=float(pos[1]))
-        else:
-            msg.update(place_x=float(pos[0]), place_y=float(pos[1]), place_z=float(pos[2]))
-    return msg
 
 
 class ReferenceFrames:
@@ -130,6 +100,8 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
     else:
         # Descriptors stream chunk by chunk (from the cache or computed): bounded memory on long queries.
         chunks = descriptor_chunks(traverse, model.conf, cache=opts.cache, cache_dir=opts.cache_dir)
+    if opts.online and unsupported(model):
+        raise McaplaceError(model_path, f"{unsupported(model)}: --online does not apply")
     try:
         result = match_traverse(model, chunks, traverse.times, traverse.distances, online=opts.online,
                                 motion=opts.motion)
@@ -176,7 +148,7 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
                         {"segments": a.n_segments, "query_segment": ps["query_segment"],
                          "distribution": [round(float(v), 9) for v in P[:, ps["query_segment"]]]}
                         for a, ps, P in zip(model.arrays, h.per_scale, result.P)]})
-                msg = match_message(model, result, i, query_segments)
+                msg = place_match(model, result.frame(i, query_segments))
                 place = msg["place_frame"]
                 yield from channels.frame(t, msg, len(model.scales),
                                           query_fix=traverse.positions[i] if lines_on_map else None,

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from mcaplace.errors import McaplaceError
 from mcaplace.io import atomic_output
+from mcaplace.io.sources import source_kind
 from mcaplace.options import (ConvertOptions, EvaluateOptions, MatchOptions, OptionError, Recognising, TrainOptions, build,
                               shared_table_problem)
 from mcaplace.io.layouts import layout_for, write_layout
@@ -51,7 +52,7 @@ class RunOptions:
 
 
 def _as_recording(source: Path, out: Path, name: str, opts: ConvertOptions) -> Path:
-    if convert.source_kind(source) == "mcap":
+    if source_kind(source) == "mcap":
         return source
     convert.main(source, out, opts.replace(name=name, overwrite=True))
     return out

@@ -1,0 +1,155 @@
+"""The default recogniser frame by frame, as a robot driving gets it: each answer from that frame and the
+ones before it, nothing of a later frame. numpy only.
+
+`OnlineRecogniser(model).step(descriptor, time_ns, distance)` recognises the next query frame: its features
+(the model's PCA and scaling), its fused evidence (`OnlineEvidence`: each SVM standardised by its decisions
+so far), one forward step of the place filter (`OnlineMotion`: the distance, time or frames since the frame
+before), and its place. `mcaplace live` calls it as frames arrive; `mcaplace match --online` calls it for
+every frame of a recording, so that both give the same answers for the same frames.
+
+The query's segments (for the messages) are cut as the frames arrive, at the reference's segment size of
+every scale: a frame's segment is how many reference-sized segments the query has covered since its
+first frame (in frames, seconds or metres, by the model's `segment_by`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mcaplace.recognition import place_filter
+from mcaplace.recognition.conf import Fusion
+from mcaplace.recognition.matching import FrameMatch, MatchResult, sequenced
+from mcaplace.recognition.model import PlaceModel
+from mcaplace.recognition.recogniser import OnlineEvidence, Recognition, Traverses, choose_motion
+from mcaplace.recognition.segmentation import SegmentationError, extent, segment_of_frames
+
+
+class OnlineSegments:
+    """The query's segment at every scale, frame by frame: reference-sized segments counted from the first
+    frame, numbered without gaps (a jump over a whole segment starts the next one)."""
+
+    def __init__(self, model: PlaceModel, distances: bool):
+        self.by = model.params["segment_by"]
+        if self.by == "distance" and not distances:
+            raise SegmentationError("segment-by distance needs distance travelled (convert with --gps or "
+                                    "--odometry); this traverse has none")
+        ref = extent(len(model.reference_times), self.by, model.reference_times, model.reference_distances)
+        self.sizes = [ref / a.n_segments for a in model.arrays]
+        self.origin: float | None = None
+        self.covered = 0.0  # since the first frame, never less than before
+        self.raw = [-1] * len(self.sizes)
+        self.current = [-1] * len(self.sizes)
+        self.n = 0
+
+    def add(self, time_ns: int, distance: float | None) -> list[int]:
+        """The segment of the next frame at every scale, coarse to fine."""
+        at = {"frames": float(self.n), "time": time_ns / 1e9}.get(self.by, distance)
+        if at is not None and math.isfinite(at) and self.origin is None:
+            self.origin = at
+        # Before the first distance, and where one is missing, the frame is where the last one was.
+        if at is not None and math.isfinite(at) and self.origin is not None:
+            self.covered = max(self.covered, at - self.origin)
+        for s, size in enumerate(self.sizes):
+            raw = int(math.floor(self.covered / size)) if size > 0 else 0
+            if raw != self.raw[s]:
+                self.raw[s], self.current[s] = raw, self.current[s] + 1
+        self.n += 1
+        return list(self.current)
+
+
+def unsupported(model: PlaceModel) -> str | None:
+    """Why the model cannot answer online, or None: only the place filter answers frame by frame."""
+    conf = model.recogniser
+    if isinstance(conf, Fusion) and conf.decide == "filter":
+        return None
+    rule = "the paper's multi-scale verification" if conf.decide == "verify" else "the line search (--decision lines)"
+    return (f"answers by {rule}, which needs the whole query; online recognition needs the place filter "
+            "(a model trained with the default --config and --decision)")
+
+
+class OnlineRecogniser:
+    """The place of each query frame as it arrives (`step`), by the model's place filter (the default
+    recogniser); `result()` is the MatchResult of every frame so far (what `match --online` writes)."""
+
+    def __init__(self, model: PlaceModel, motion: str | None = None, distances: bool = False):
+        problem = unsupported(model)
+        if problem:
+            raise ValueError(problem)
+        self.model, self.conf = model, model.recogniser
+        conf = self.conf
+        traverses = Traverses(np.zeros(0), np.zeros(0) if distances else None, model.reference_times,
+                              model.reference_distances)
+        self.kind = choose_motion(motion or conf.filter.motion, traverses)
+        ref_progress, self.scale = place_filter.visual_progress(model.reference_features)
+        self.motion = place_filter.OnlineMotion(self.kind, place_filter.SPEEDS[self.kind], model.reference_times,
+                                                model.reference_distances, ref_progress)
+        self.evidence = OnlineEvidence(model.arrays, model.reference_features, conf.sequence)
+        self.filter = place_filter.PlaceFilter(len(model.reference_times), self.motion, conf.filter,
+                                               conf.sequence.candidates, conf.sequence.margin_window)
+        # A frame that did not change (a stop, a repeated frame) says nothing new: its evidence counts for
+        # what changed. Online, the query's own scale of change is not known yet: the reference's stands in.
+        self.novelty: list[float] = []
+        self.filter.novelty = self.novelty
+        self.state = self.filter.start()
+        self.segments = OnlineSegments(model, distances)
+        self._previous: np.ndarray | None = None
+        self._fine_segment = segment_of_frames(model.arrays[-1].bounds, len(model.reference_times))
+        self._rows: list[tuple] = []
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def step(self, descriptor: np.ndarray, time_ns: int, distance: float | None = None) -> FrameMatch:
+        """Recognise the next query frame from its descriptor (before PCA), time (ns) and distance
+        travelled (m, or None)."""
+        q = self.model.features.transform(np.asarray(descriptor, np.float32)[None, :])[0]
+        q64 = np.asarray(q, np.float64)
+        if self._previous is None:
+            moved = 1.0
+        else:
+            change = float(np.linalg.norm(q64 - self._previous))
+            moved = float(change >= place_filter.STILL * max(self.scale, 1e-12))
+        self._previous = q64
+        self.novelty.append(moved)
+        t = self.motion.add(int(time_ns), distance, moved)
+        column, tops = self.evidence.frame(q)
+        a, ae = self.filter.forward(*self.state, t, self.filter.observe(column))
+        self.state = (a, ae)
+        places, values, elsewhere = self.filter.answer(a, ae, t)
+        place = int(places[0]) if elsewhere < 0.5 else -1  # "not on this route" where likelier than the route
+        confidence = float(values[0]) if place >= 0 else 0.0
+        candidates = places if place >= 0 else np.full_like(places, -1)
+        answer = int(self._fine_segment[place]) if place >= 0 else -1
+        query_segments = self.segments.add(int(time_ns), distance)
+        agreement = sum(int(_overlap(self.model.arrays, s, int(top[0]), answer)) for s, (top, _) in enumerate(tops))
+        self._rows.append((q, place, confidence, float(values[0]), candidates, elsewhere, tops, query_segments, time_ns))
+        return FrameMatch(t, place, answer, query_segments[-1], confidence, float(values[0]), agreement, candidates,
+                          elsewhere, [list(zip(map(int, top), map(float, score))) for top, score in tops],
+                          query_segments)
+
+    def result(self) -> MatchResult:
+        """Every frame so far as one MatchResult (online), as `match` writes it."""
+        rows = self._rows
+        n, n_scales = len(rows), len(self.model.arrays)
+        Q = np.array([r[0] for r in rows], np.float32).reshape(n, self.model.features.n_features)
+        segments = np.array([r[7] for r in rows], np.int64).reshape(n, n_scales)
+        bounds = [np.concatenate([[0], np.flatnonzero(np.diff(segments[:, s])) + 1, [n]]).astype(np.int64)
+                  for s in range(n_scales)]
+        rec = Recognition(np.array([r[1] for r in rows], np.int64), np.array([r[2] for r in rows]),
+                          np.array([r[3] for r in rows]), np.array([r[4] for r in rows], np.int64).reshape(n, -1),
+                          [np.array([r[6][s][0] for r in rows], np.int64).reshape(n, -1) for s in range(n_scales)],
+                          [np.array([r[6][s][1] for r in rows]).reshape(n, -1) for s in range(n_scales)],
+                          np.array([r[5] for r in rows]), self.kind)
+        result = sequenced(self.model, bounds, [segments[:, s] for s in range(n_scales)], rec, Q)
+        result.not_on_route, result.motion, result.online = rec.elsewhere, self.kind, True
+        return result
+
+
+def _overlap(arrays, s: int, segment: int, answer: int) -> bool:
+    """Whether scale s's segment overlaps the finest reference segment `answer`."""
+    if segment < 0 or answer < 0:
+        return False
+    b, fine = arrays[s].bounds, arrays[-1].bounds
+    return max(b[segment], fine[answer]) < min(b[segment + 1], fine[answer + 1])

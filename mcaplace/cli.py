@@ -60,7 +60,7 @@ def _command(sub, name: str, help: str, example: str, func) -> argparse.Argument
 # is imported, so that a wrong path is reported at once.
 INPUTS = {"convert": ("source",), "info": ("file",), "train": ("reference",), "match": ("model", "query"),
           "evaluate": ("matches",), "run": ("reference", "query"), "locate": ("model", "images"),
-          "layout": ("files",)}
+          "layout": ("files",), "live": ("model",)}
 WRITES_FILE = ("convert", "train", "match", "layout")
 
 
@@ -175,6 +175,20 @@ def _cmd_demo(args) -> int:
     return 0
 
 
+def _cmd_live(args) -> int:
+    opts = O.from_args(O.LiveOptions, args)
+    from mcaplace.stages import live
+
+    def serving(url: str) -> None:
+        print(f"serving {url}: in Foxglove, Open connection > Foxglove WebSocket > {url}; Ctrl-C ends the run",
+              flush=True)
+
+    summary = live.main(args.model, args.source, args.output, opts, on_serving=serving)
+    print(f"{args.output or 'live'}: {summary['frames']} frames recognised ({summary['answered']} with a place), "
+          f"{summary['dropped']} dropped behind the pace" + (", interrupted" if summary["interrupted"] else ""))
+    return 0
+
+
 def _cmd_batch(args) -> int:
     opts = O.from_args(O.BatchOptions, args)
     from mcaplace.stages import batch
@@ -265,6 +279,17 @@ def build_parser() -> argparse.ArgumentParser:
                  _cmd_demo)
     p.add_argument("-o", "--output", type=Path, default=Path("mcaplace-demo"), help="output folder (default mcaplace-demo)")
     p.add_argument("--jobs", type=O.INT.parse, default=0, help="processes for training (default 0: all cores)")
+    _common(p)
+
+    p = _command(sub, "live", "model + a recording, video, folder or camera -> places as it plays, shown in "
+                              "Foxglove (WebSocket) and recorded", "mcaplace live model.mcap winter.mcap --rate 4 "
+                              "-o live.mcap   (then in Foxglove: Open connection, ws://localhost:8765)", _cmd_live)
+    p.add_argument("model", type=Path, help="a model written by `mcaplace train` (the default recogniser)")
+    p.add_argument("source", help="an MCAP recording, ROS 2 bag folder, video or image folder; or a camera "
+                                  "device number (0) or stream URL (rtsp://...)")
+    p.add_argument("-o", "--output", type=_output_file, default=None,
+                   help="record what is published (.mcap, as `match --online` writes it; closed on Ctrl-C)")
+    O.add_arguments(p, O.LiveOptions)
     _common(p)
 
     p = _command(sub, "batch", "a manifest of routes and recordings as one Dask task graph",

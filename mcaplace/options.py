@@ -85,6 +85,10 @@ def _components(text: str) -> int | float:
     return _float(text) if any(c in text for c in ".eE") else _int(text)
 
 
+def _rate(text: str) -> float | str:
+    return "max" if text.strip() == "max" else _float(text)
+
+
 INT = Kind("integer", _int, (int,), "N")
 FLOAT = Kind("number", _float, (int, float), "X")
 STR = Kind("text", str, (str,), "TEXT")
@@ -94,6 +98,7 @@ SCALES = Kind("list of integers", _scales, (list, tuple), "S1,S2,...")
 NEGATIVES = Kind("integer or \"all\"", _negatives, (int, str), "N|all")
 SIZES = Kind("list of numbers", _sizes, (list, tuple), "Z1,Z2,...")
 COMPONENTS = Kind("integer or fraction", _components, (int, float), "K|FRACTION")
+RATE = Kind("number or \"max\"", _rate, (int, float, str), "R|max")
 
 
 def opt(default, help: str, kind: Kind = STR, *, choices=None, minimum=None, maximum=None, above=None,
@@ -246,6 +251,28 @@ def table_for(pattern: str | os.PathLike | None, source: str | os.PathLike) -> P
     return None if pattern is None else Path(str(pattern).replace(STEM, stem_of(source)))
 
 
+def _fps():
+    # A frame a day to a million a second: beyond, frame times either overflow or coincide.
+    return opt(None, "frame rate of inputs without times (image folders default to 1)", FLOAT, minimum=1e-5,
+               maximum=1e6, metavar="F")
+
+
+def _max_frames(manifest: bool = True):
+    return opt(None, "stop after N frames", INT, minimum=1, manifest=manifest)
+
+
+def _motion():
+    return opt(None, "place filter: what moves the place from one query frame to the next: distance (odometry or GPS "
+                     "on both traverses), time (the time elapsed), frames (the images' own change) or auto (distance "
+                     "where both traverses have it, else frames); default: the model's (auto)",
+               choices=("auto", "distance", "time", "frames"))
+
+
+def _reference():
+    return opt(None, "the reference recording, for the side-by-side match image (checked against the model's "
+                     "content hash)", PATH, manifest=False)
+
+
 def _overwrite():
     return opt(False, "replace an existing output", BOOL, manifest=False)
 
@@ -257,15 +284,13 @@ class ConvertOptions(Options):
     gps_topic: str | None = _gps_topic()
     odometry_topic: str | None = _odometry_topic()
     time: str | None = _clock()
-    # A frame a day to a million a second: beyond, frame times either overflow or coincide.
-    fps: float | None = opt(None, "frame rate of inputs without times (image folders default to 1)", FLOAT,
-                            minimum=1e-5, maximum=1e6, metavar="F")
+    fps: float | None = _fps()
     start_time: str | None = opt(None, "time of frame 0 with --fps: ISO 8601 or integer ns (default 0)",
                                  metavar="T", manifest=False)
     timestamps: Path | None = opt(None, "CSV: `file` or `frame_index`, and `time` (s) or `time_ns`", PATH,
                                   manifest=False)
     every: int = opt(1, "keep every Nth source frame", INT, minimum=1)
-    max_frames: int | None = opt(None, "stop after N frames", INT, minimum=1)
+    max_frames: int | None = _max_frames()
     name: str | None = opt(None, "route / traverse name (default: the source's name)", manifest=False)
     odometry: Path | None = opt(None, "CSV: time or frame index, x, y[, z][, yaw | qx, qy, qz, qw]", PATH)
     gps: Path | None = opt(None, "CSV: time or frame index, latitude, longitude[, altitude]", PATH)
@@ -375,16 +400,45 @@ class Recognising(Options):
 
     online: bool = opt(False, "place filter: each frame's answer from that frame and the ones before it (as a robot "
                               "driving gets it; off: smoothed over the whole query)", BOOL)
-    motion: str | None = opt(None, "place filter: what moves the place from one query frame to the next: distance "
-                                   "(odometry or GPS on both traverses), time (the time elapsed), frames (the images' "
-                                   "own change) or auto (distance where both traverses have it, else frames); "
-                                   "default: the model's (auto)", choices=("auto", "distance", "time", "frames"))
+    motion: str | None = _motion()
 
 
 @dataclass
 class MatchOptions(RecordingInput, Recognising):
-    reference: Path | None = opt(None, "the reference recording, for the side-by-side match image (checked "
-                                       "against the model's content hash)", PATH, manifest=False)
+    reference: Path | None = _reference()
+
+
+def _rate_check(value) -> str | None:
+    if isinstance(value, str):
+        return None if value == "max" else f"a number or \"max\", got {value!r}"
+    return None if 0.01 <= value <= 1000 else f"must be between 0.01 and 1000 (or max), got {value}"
+
+
+def _host_check(host: str) -> str | None:
+    return None if host and not any(c.isspace() for c in host) and "/" not in host else f"not a host name: {host!r}"
+
+
+@dataclass
+class LiveOptions(Options):
+    """`mcaplace live`: how the source plays, where its answers are served, what is recorded."""
+
+    rate: float | str = opt(1.0, "pace of a recording, video or folder: 1 as recorded, 4 four times faster, max as "
+                                 "fast as recognition goes (a camera goes at its own); a frame that falls behind "
+                                 "the pace is dropped and counted", RATE, check=_rate_check, manifest=False)
+    host: str = opt("127.0.0.1", "address the Foxglove WebSocket server listens on: the protocol has no "
+                                 "authentication, so only this machine unless you say otherwise (0.0.0.0: every "
+                                 "network)", metavar="HOST", manifest=False, check=_host_check)
+    port: int = opt(8765, "its port (0: a free one, printed)", INT, minimum=0, maximum=65535, manifest=False)
+    serve: bool = opt(True, "no WebSocket server: recognise and record only (with -o)", BOOL, manifest=False)
+    reference: Path | None = _reference()
+    topic: str | None = _topic()
+    time: str | None = _clock()
+    gps_topic: str | None = _gps_topic()
+    odometry_topic: str | None = _odometry_topic()
+    fps: float | None = _fps()
+    motion: str | None = _motion()
+    max_frames: int | None = _max_frames(manifest=False)
+    overwrite: bool = _overwrite()
 
 
 GROUND_TRUTH_HELP = ("index (frame i of the query is frame i of the reference), position (GPS or poses of both "
@@ -439,7 +493,7 @@ class BatchOptions(Options):
 
 
 STAGE_OPTIONS = {"convert": ConvertOptions, "train": TrainOptions, "match": MatchOptions,
-                 "evaluate": EvaluateOptions, "batch": BatchOptions}
+                 "evaluate": EvaluateOptions, "live": LiveOptions, "batch": BatchOptions}
 
 
 def declared(cls) -> list[dataclasses.Field]:

@@ -19,9 +19,12 @@ IMAGE_TOPIC = "/mcaplace/match/image"
 ANNOTATIONS_TOPIC = "/mcaplace/match/annotations"
 LOCATION_TOPIC = "/mcaplace/match/location"
 PLACE_LINE_TOPIC = "/mcaplace/match/place_line"
+ROUTE_TOPIC = "/mcaplace/reference/route"  # the reference's GPS track, once: the recognised place's context
 POSE_TOPIC = "/mcaplace/match/pose"
 SCORES_TOPIC = "/mcaplace/scores"
 LOG_TOPIC = "/mcaplace/log"
+MATCH_TOPICS = frozenset({MATCH_TOPIC, IMAGE_TOPIC, ANNOTATIONS_TOPIC, LOCATION_TOPIC, PLACE_LINE_TOPIC, POSE_TOPIC,
+                          SCORES_TOPIC, LOG_TOPIC, ROUTE_TOPIC})  # what MatchChannels may register
 NOT_ON_ROUTE = "not on this route"
 PANEL_HEIGHT = 96  # the side-by-side image is scaled up so that small frames and their labels are legible
 # JPEG quality of the side-by-side image: at 75 its labels and frames read as at 85 (looked at side by side)
@@ -34,6 +37,8 @@ NO_MATCH_COLOUR = (1.0, 0.6, 0.0)     # orange: no coherent match
 CORRECT_COLOUR = (0.1, 0.85, 0.2)     # green: a correct answer (report.mcap)
 WRONG_COLOUR = (0.95, 0.15, 0.15)     # red: a wrong answer (report.mcap)
 NO_TRUTH_COLOUR = (0.6, 0.6, 0.6)     # grey: no ground truth (report.mcap)
+ROUTE_COLOUR = (0.2, 0.7, 0.7)        # teal: the reference route
+ROUTE_POINTS = 2000                   # the route's line through at most this many of its fixes
 OUTCOME_COLOURS = {"tp": CORRECT_COLOUR, "fp": WRONG_COLOUR, "no_match": NO_MATCH_COLOUR, "no_truth": NO_TRUTH_COLOUR}
 OUTCOME_TEXT = {"tp": "correct", "fp": "wrong place", "no_match": "no coherent match", "no_truth": "no ground truth"}
 
@@ -121,6 +126,18 @@ class MatchChannels:
             out.protobuf_channel(PLACE_LINE_TOPIC, GeoJSON)
         if match_image:
             out.protobuf_channel(IMAGE_TOPIC, CompressedImage)
+        if position_kind == "gps":
+            out.protobuf_channel(ROUTE_TOPIC, GeoJSON)
+
+    @staticmethod
+    def route(t: int, lat_lon: np.ndarray, name: str):
+        """The reference route as one line (at most ROUTE_POINTS fixes, evenly spread), at the first frame."""
+        points = np.asarray(lat_lon, np.float64)
+        points = points[np.all(np.isfinite(points), axis=1)]
+        if len(points) > ROUTE_POINTS:
+            points = points[np.linspace(0, len(points) - 1, ROUTE_POINTS).round().astype(np.int64)]
+        return ROUTE_TOPIC, t, fg.geojson_line([(float(a), float(b)) for a, b in points], ROUTE_COLOUR,
+                                               f"the reference route ({name})", weight=2.0)
 
     @staticmethod
     def log(t: int, text: str):

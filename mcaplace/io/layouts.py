@@ -22,7 +22,8 @@ from mcaplace.errors import McaplaceError
 from mcaplace.io.channels import (ANNOTATIONS_TOPIC, ANSWER_COLOUR, CORRECT_COLOUR, EVALUATION_ANNOTATIONS_TOPIC,
                                   EVALUATION_LINE_TOPICS, EVALUATION_MATCH_ANNOTATIONS_TOPIC, EVALUATION_TOPIC,
                                   IMAGE_TOPIC, LOCATION_TOPIC, LOG_TOPIC, MATCH_TOPIC, NO_MATCH_COLOUR,
-                                  NO_TRUTH_COLOUR, PLACE_LINE_TOPIC, REPORT_IMAGE_PREFIX, WRONG_COLOUR)
+                                  NO_TRUTH_COLOUR, PLACE_LINE_TOPIC, REPORT_IMAGE_PREFIX, ROUTE_COLOUR, ROUTE_TOPIC,
+                                  WRONG_COLOUR)
 from mcaplace.io.foxglove import hex_colour
 from mcaplace.io.images import IMAGE_SCHEMAS
 from mcaplace.io.modelfile import SEGMENTS_TOPIC
@@ -116,7 +117,7 @@ def layout(kind: str, topics: set[str], camera: str | None, view: dict | None = 
         (f"{MATCH_TOPIC}.confidence", "confidence of the place"),
         (f"{MATCH_TOPIC}.not_on_route", "probability of not on this route (no place at 0.5 and above)")],
         x_path=f"{MATCH_TOPIC}.frame_index", y_range=(0, 1))
-    panels["map!route"] = _map(topics, {"/gps": TRACK, LOCATION_TOPIC: PLACE,
+    panels["map!route"] = _map(topics, {ROUTE_TOPIC: hex_colour(ROUTE_COLOUR), "/gps": TRACK, LOCATION_TOPIC: PLACE,
                                         PLACE_LINE_TOPIC: BLUE,
                                         EVALUATION_LINE_TOPICS["tp"]: GREEN,
                                         EVALUATION_LINE_TOPICS["fp"]: RED,

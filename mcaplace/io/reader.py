@@ -312,12 +312,24 @@ class Recording:
     def iter_frames(self, topic: str | None = None, skip_bad: bool = False) -> Iterator[Frame]:
         """Decoded frames of the image topic in log-time order; a bad frame fails, or is skipped and
         counted in `self.skipped_frames` with `skip_bad`."""
+        for _, _, _, frame in self.iter_playback(topic, skip_bad, every_channel=False):
+            if frame is not None:
+                yield frame
+
+    def iter_playback(self, topic: str | None = None, skip_bad: bool = False,
+                      every_channel: bool = True) -> Iterator[tuple]:
+        """(schema, channel, message, frame) of every message in log-time order, `frame` the decoded Frame
+        of a message of the image topic (as iter_frames gives it), else None."""
         topic = self.image_topic(topic)
         self.skipped_frames = 0
         decoders: dict[int, object] = {}
         stamps: dict = {}
         index = 0
-        for schema, channel, message in self.iter_messages([topic]):
+        topics = [c.topic for c in self.channels()] if every_channel else [topic]
+        for schema, channel, message in self.iter_messages(topics):
+            if channel.topic != topic:
+                yield schema, channel, message, None
+                continue
             name = schema.name if schema else ""
             if channel.id not in decoders:
                 decoders[channel.id] = (ros2_decoder(self.path, channel, schema)
@@ -330,9 +342,10 @@ class Recording:
             except (ImageDecodeError, ValueError, TypeError, AttributeError, McapError, IndexError) as exc:
                 if skip_bad:
                     self.skipped_frames += 1
+                    yield schema, channel, message, None
                     continue
                 raise McaplaceError(self.path, f"{topic} message at log time {message.log_time}: {exc}") from None
-            yield Frame(index, self._time_of(schema, channel, message, stamps), image, data, fmt)
+            yield schema, channel, message, Frame(index, self._time_of(schema, channel, message, stamps), image, data, fmt)
             index += 1
 
     # -- metadata and attachments ----------------------------------------------------------------------

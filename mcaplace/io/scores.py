@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mcaplace import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.io import source_frames
 from mcaplace.io.arrays import npz_bytes, read_npz
@@ -64,6 +65,16 @@ def score_arrays(model, traverse, result) -> dict[str, np.ndarray]:
     if model.reference_distances is not None:
         arrays["reference_distances"] = model.reference_distances
     return arrays
+
+
+def match_metadata(model, traverse, summary: dict) -> dict[str, str]:
+    """The matches file's metadata (MATCH_META): the run's summary, and what the model and query were."""
+    return {**{k: str(v) for k, v in summary.items() if v is not None},
+            "features": model.conf["name"], "segment_by": model.params["segment_by"],
+            "reference_name": model.reference["name"], "reference_hash": model.reference["content_hash"],
+            "query_hash": traverse.content_hash, "tool_version": __version__,
+            "position_kind": traverse.position_kind or "",
+            **{f"query_{k}": v for k, v in (traverse.sources or {}).items()}}
 
 
 def attach_scores(out, arrays: dict[str, np.ndarray]) -> None:

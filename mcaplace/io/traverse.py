@@ -26,8 +26,10 @@ import pyarrow as pa
 from mcaplace.errors import McaplaceError
 from mcaplace.features import describe, descriptor_key
 from mcaplace.io import atomic_output, open_recording, source_frames
+from mcaplace.io.channels import panel_image
 from mcaplace.io.descriptors import read_descriptor_channel
 from mcaplace.io.digest import content_hash
+from mcaplace.io.images import decode_image_bytes, encode_image
 from mcaplace.io.names import RECORDING_META
 from mcaplace.progress import progress
 from mcaplace.resources import cache_root
@@ -370,3 +372,23 @@ def given_descriptors(info: TraverseInfo, opts, source: str | os.PathLike | None
     if opts.descriptor_topic is not None:
         return channel_descriptors(info, opts.descriptor_topic, opts.descriptor_column)
     return table_descriptors(info, opts.descriptors_for(source or info.path), opts.descriptor_column)
+
+
+class ReferenceFrames:
+    """The reference frames the match image shows (`wanted`: every recognised place; None: every frame, for
+    a live run), read once and kept compressed (as stored where that is small, else as a JPEG at the
+    panel's height): memory is kilobytes a place."""
+
+    def __init__(self, path: Path, model, wanted: set[int] | None = None):
+        if content_hash(path) != model.reference["content_hash"]:
+            raise McaplaceError(path, "is not the recording this model was trained on (content hash differs)")
+        self._bytes: dict[int, bytes] = {}
+        with open_recording(path) as rec:
+            for frame in rec.iter_frames(model.reference.get("image_topic")):
+                if wanted is None or frame.index in wanted:
+                    small = frame.data is not None and len(frame.data) <= 32 << 10
+                    self._bytes[frame.index] = frame.data if small else encode_image(panel_image(frame.image), "jpeg", 90)
+
+    def get(self, index: int) -> np.ndarray | None:
+        data = self._bytes.get(index)
+        return None if data is None else panel_image(decode_image_bytes(data))

@@ -22,6 +22,15 @@ def dumps(obj) -> bytes:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
 
 
+def serialise(message) -> bytes:
+    """A message's bytes as written: a protobuf message (deterministic), raw bytes, or JSON (canonical)."""
+    if isinstance(message, ProtoMessage):
+        return message.SerializeToString(deterministic=True)
+    if isinstance(message, (bytes, bytearray)):
+        return bytes(message)
+    return dumps(message)
+
+
 class RecordingWriter:
     """An MCAP file being written. Call `close()` (or use `with`) to write the summary and index."""
 
@@ -79,13 +88,7 @@ class RecordingWriter:
     # -- messages --------------------------------------------------------------------------------------
     def write(self, topic: str, log_time: int, message, publish_time: int | None = None, sequence: int = 0) -> None:
         """Write a protobuf message, a JSON-able dict, or raw bytes on a registered channel."""
-        if isinstance(message, ProtoMessage):
-            data = message.SerializeToString(deterministic=True)
-        elif isinstance(message, (bytes, bytearray)):
-            data = bytes(message)
-        else:
-            data = dumps(message)
-        self._writer.add_message(channel_id=self._channel_ids[topic], log_time=int(log_time), data=data,
+        self._writer.add_message(channel_id=self._channel_ids[topic], log_time=int(log_time), data=serialise(message),
                                  publish_time=int(log_time if publish_time is None else publish_time),
                                  sequence=sequence)
 
@@ -99,7 +102,7 @@ class RecordingWriter:
         """Copy every channel of `recording` except `exclude` unchanged: raw bytes, same times; a channel
         named in `rename` is copied under its new topic. `merge` yields (topic, log time, message) in time
         order, for registered channels: they are written between the copied messages, each after the
-        copied ones of its time, so that the file stays in log-time order.
+        copied ones of its time, so that the file stays in log-time order (as `Interleave` does).
 
         MCAP has no append, so adding outputs to a recording means writing a new one that holds it.
         """
@@ -112,18 +115,21 @@ class RecordingWriter:
             while pending is not None and pending[1] < message.log_time:
                 self.write(*pending)
                 pending = next(merge, None)
-            topic = rename.get(channel.topic, channel.topic)
-            if topic not in self._channel_ids:
-                sid = self._schema(schema.name, schema.encoding, schema.data) if schema else 0
-                self._channel(topic, channel.message_encoding, sid, dict(channel.metadata))
-            self._writer.add_message(channel_id=self._channel_ids[topic], log_time=message.log_time,
-                                     data=message.data, publish_time=message.publish_time,
-                                     sequence=message.sequence)
+            self.copy_message(schema, channel, message, rename.get(channel.topic, channel.topic))
             copied += 1
         while pending is not None:
             self.write(*pending)
             pending = next(merge, None)
         return copied
+
+    def copy_message(self, schema, channel, message, topic: str | None = None) -> None:
+        """One message of another recording, unchanged (its channel registered as it is there, once)."""
+        topic = topic or channel.topic
+        if topic not in self._channel_ids:
+            sid = self._schema(schema.name, schema.encoding, schema.data) if schema else 0
+            self._channel(topic, channel.message_encoding, sid, dict(channel.metadata))
+        self._writer.add_message(channel_id=self._channel_ids[topic], log_time=message.log_time,
+                                 data=message.data, publish_time=message.publish_time, sequence=message.sequence)
 
     def copy_records(self, recording: Recording, skip_metadata: set[str] = frozenset()) -> None:
         """Copy attachments and metadata records of `recording` (except metadata named in `skip_metadata`)."""
@@ -140,3 +146,32 @@ class RecordingWriter:
 
     def add_metadata(self, name: str, data: dict) -> None:
         self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
+
+class Interleave:
+    """A recording's messages copied as they come (`copy`) with new items (`add`: topic, log time,
+    message) between them, each after the copied messages of its time: the order `copy_channels(merge=)`
+    gives, for a recording that is played rather than read whole (`mcaplace live`)."""
+
+    def __init__(self, out: RecordingWriter):
+        self.out, self.pending = out, []
+
+    def copy(self, schema, channel, message) -> None:
+        self._flush(message.log_time)
+        self.out.copy_message(schema, channel, message)
+
+    def add(self, items) -> None:
+        self.pending.extend(items)
+
+    def _flush(self, before: int | None = None) -> None:
+        keep = []
+        for item in self.pending:
+            if before is None or item[1] < before:
+                self.out.write(*item)
+            else:
+                keep.append(item)
+        self.pending = keep
+
+    def close(self) -> None:
+        self._flush()
+

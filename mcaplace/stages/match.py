@@ -27,40 +27,19 @@ import numpy as np
 from mcaplace import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
-from mcaplace.io.channels import IMAGE_TOPIC, NOT_ON_ROUTE, MatchChannels, panel_image
-from mcaplace.io.digest import content_hash
-from mcaplace.io.images import decode_image_bytes, encode_image
+from mcaplace.io.channels import IMAGE_TOPIC, NOT_ON_ROUTE, MatchChannels
 from mcaplace.io.modelfile import read_model
 from mcaplace.io.names import MATCH_META
-from mcaplace.io.scores import attach_scores, score_arrays
+from mcaplace.io.scores import attach_scores, match_metadata, score_arrays
 from mcaplace.options import MatchOptions
 from mcaplace.progress import progress
 from mcaplace.recognition.matching import match_traverse, place_match
 from mcaplace.recognition.online import unsupported
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.segmentation import SegmentationError, segment_of_frames
-from mcaplace.io.traverse import descriptor_chunks, given_descriptors, open_traverse
+from mcaplace.io.traverse import ReferenceFrames, descriptor_chunks, given_descriptors, open_traverse
 
 logger = logging.getLogger("mcaplace")
-
-
-class ReferenceFrames:
-    """The reference frames the match image shows (every recognised place), read once and kept compressed
-    (as stored where that is small, else as a JPEG at the panel's height): memory is kilobytes a place."""
-
-    def __init__(self, path: Path, model: PlaceModel, wanted: set[int]):
-        if content_hash(path) != model.reference["content_hash"]:
-            raise McaplaceError(path, "is not the recording this model was trained on (content hash differs)")
-        self._bytes: dict[int, bytes] = {}
-        with open_recording(path) as rec:
-            for frame in rec.iter_frames(model.reference.get("image_topic")):
-                if frame.index in wanted:
-                    small = frame.data is not None and len(frame.data) <= 32 << 10
-                    self._bytes[frame.index] = frame.data if small else encode_image(panel_image(frame.image), "jpeg", 90)
-
-    def get(self, index: int) -> np.ndarray | None:
-        data = self._bytes.get(index)
-        return None if data is None else panel_image(decode_image_bytes(data))
 
 
 def _given_descriptors(model: PlaceModel, traverse, opts: MatchOptions, model_path: Path, query: Path) -> np.ndarray:
@@ -135,6 +114,8 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
 
         def streams():
             """The match streams in log-time order, to be interleaved with the query's own messages."""
+            if kind == "gps":
+                yield channels.route(t0, model.reference_positions, model.reference["name"])
             # The summary where a viewer opens, not at the last instant.
             yield channels.log(t0, f"mcaplace {__version__} match: model {model_path.name} (scales {model.scales}, "
                                    f"{model.conf['name']}), query {query.name}, {len(traverse.times)} frames")
@@ -161,13 +142,7 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
         out.copy_records(rec)
         arrays = score_arrays(model, traverse, result)
         attach_scores(out, arrays)
-        out.add_metadata(MATCH_META, {**{k: str(v) for k, v in summary.items()},
-                                            "features": model.conf["name"], "segment_by": model.params["segment_by"],
-                                            "reference_name": model.reference["name"],
-                                            "reference_hash": model.reference["content_hash"],
-                                            "query_hash": traverse.content_hash, "tool_version": __version__,
-                                            "position_kind": traverse.position_kind or "",
-                                            **{f"query_{k}": v for k, v in (traverse.sources or {}).items()}})
+        out.add_metadata(MATCH_META, match_metadata(model, traverse, summary))
     how = f", place filter by {result.motion}, {'online' if result.online else 'smoothed'}" if result.motion else ""
     logger.info("%s: %d of %d query frames have a place (%s recogniser%s)", public(output), answered,
                 len(traverse.times), summary["config"], how)

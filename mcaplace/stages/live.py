@@ -1,0 +1,249 @@
+"""`mcaplace live`: a model and a source -> places recognised as the source plays, shown in Foxglove while
+it runs, and recorded.
+
+The source is anything `convert` reads (a recording, a ROS 2 bag, a video, an image folder), played at its
+recorded pace times `--rate` (or as fast as recognition goes: `--rate max`), or a camera or stream that
+OpenCV opens (device number or URL), at its own pace. Each frame is recognised online (the place filter's
+forward step: its answer from that frame and the ones before it; mcaplace.recognition.online), and what
+`match` writes for it is published at once on a Foxglove WebSocket server (the same channels, schemas and
+bytes, so that the matches layout works live) and written to `-o` (the file `match --online` would have
+written for the frames seen, scores.npz included, so that `evaluate` reads it). A frame that falls behind
+the pace (its successor is already due) is not recognised but counted as dropped; nothing queues.
+
+Ctrl-C (or SIGTERM) ends the run within a frame: the recording is closed, valid and in place. A source that
+ends ends the run; one that breaks ends it with a one-line error after the recording is closed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mcaplace import __version__
+from mcaplace.errors import McaplaceError
+from mcaplace.features import describe
+from mcaplace.io import RecordingWriter, atomic_output, check_output, public
+from mcaplace.io.channels import MATCH_TOPICS, MatchChannels
+from mcaplace.io.live_server import LiveServer
+from mcaplace.io.modelfile import read_model
+from mcaplace.io.names import MATCH_META
+from mcaplace.io.schemas import CompressedImage
+from mcaplace.io.scores import attach_scores, match_metadata, score_arrays
+from mcaplace.io.sources import Playback
+from mcaplace.io.traverse import ReferenceFrames, TraverseInfo
+from mcaplace.io.writer import Interleave
+from mcaplace.options import LiveOptions
+from mcaplace.progress import work_bar
+from mcaplace.recognition.matching import place_match
+from mcaplace.recognition.online import OnlineRecogniser, unsupported
+
+logger = logging.getLogger("mcaplace")
+
+
+class _Sinks:
+    """Where each item goes: the WebSocket server (at once) and the recording (in log-time order)."""
+
+    def __init__(self, server: LiveServer | None, merge: Interleave | None):
+        self.server, self.merge = server, merge
+        self.targets = [t for t in (server, merge.out if merge else None) if t is not None]
+
+    def protobuf_channel(self, topic, cls, metadata=None):
+        for t in self.targets:
+            t.protobuf_channel(topic, cls, metadata)
+
+    def json_channel(self, topic, schema_name, metadata=None):
+        for t in self.targets:
+            t.json_channel(topic, schema_name, metadata)
+
+    def copy(self, schema, channel, message):
+        if self.server:
+            self.server.copy(schema, channel, message)
+        if self.merge:
+            self.merge.copy(schema, channel, message)
+
+    def publish(self, items, latched: bool = False):
+        for item in items:
+            if self.server:
+                (self.server.latch if latched else self.server.write)(*item)
+        if self.merge:
+            self.merge.add(items)
+
+
+class _Pace:
+    """When each item is due: its log time after the first, over `rate` (None: at once)."""
+
+    def __init__(self, rate):
+        self.rate = None if rate == "max" else float(rate)
+        self.start_wall = self.start_log = None
+
+    def wait(self, log_time: int) -> float:
+        """Sleep until the item is due; how late it is (s)."""
+        if self.rate is None:
+            return 0.0
+        now = time.perf_counter()
+        if self.start_wall is None:
+            self.start_wall, self.start_log = now, log_time
+        due = self.start_wall + (log_time - self.start_log) / 1e9 / self.rate
+        while now < due:
+            time.sleep(min(due - now, 0.05))  # short steps: Ctrl-C is felt at once
+            now = time.perf_counter()
+        return now - due
+
+
+def main(model_path: str | os.PathLike, source: str, output: str | os.PathLike | None = None,
+         opts: LiveOptions | None = None, on_serving=None) -> dict:
+    """Play `source` against the model; returns the run's summary. `on_serving(url)` is called once the
+    server listens (the command line prints it)."""
+    opts = opts or LiveOptions()
+    model_path = Path(model_path)
+    output = Path(output) if output is not None else None
+    if output is None and not opts.serve:
+        raise McaplaceError(None, "--no-serve needs -o: with neither, nothing would be seen or kept")
+    inputs = (model_path, *([Path(source)] if Path(source).exists() else []), opts.reference)
+    if output is not None:
+        check_output(output, opts.overwrite, inputs)
+    model = read_model(model_path)
+    if unsupported(model):
+        raise McaplaceError(model_path, f"{unsupported(model)}: live needs a model that answers frame by frame")
+    if model.conf.get("descriptor") == "given":
+        raise McaplaceError(model_path, f"was trained on {model.conf['given']['name']} descriptors made elsewhere: "
+                                        "live describes frames itself")
+    refs = ReferenceFrames(Path(opts.reference), model) if opts.reference is not None else None
+    with Playback(source, opts.topic, opts.time, opts.gps_topic, opts.odometry_topic, opts.fps) as playback:
+        server = LiveServer(opts.host, opts.port) if opts.serve else None
+        try:
+            if server is not None and on_serving is not None:
+                on_serving(server.url)
+            if output is None:
+                return _play(model, model_path, playback, refs, _Sinks(server, None), opts)
+            with atomic_output(output, opts.overwrite, inputs=inputs) as tmp:
+                profile = playback.recording.header()[1] if playback.recording is not None else ""
+                with RecordingWriter(tmp, profile=profile) as out:
+                    merge = Interleave(out)
+                    summary = _play(model, model_path, playback, refs, _Sinks(server, merge), opts, out)
+            if summary.get("error"):
+                raise McaplaceError(playback.path or source, summary["error"])
+            return summary
+        finally:
+            if server is not None:
+                server.close()
+
+
+def _play(model, model_path: Path, playback: Playback, refs, sinks: _Sinks, opts: LiveOptions,
+          out: RecordingWriter | None = None) -> dict:
+    traverse = playback.traverse
+    has_distance = traverse is not None and traverse.distances is not None
+    engine = OnlineRecogniser(model, opts.motion, has_distance)
+    kind = model.reference.get("position_kind") if model.reference_positions is not None else None
+    lines_on_map = kind == "gps" and traverse is not None and traverse.position_kind == "gps" \
+        and traverse.positions is not None
+    channels = None
+    pace = _Pace("max" if playback.live else opts.rate)
+    latency, seen, times, dropped, answered, last_frame_log = [], [], [], 0, 0, None
+    error, interrupted = None, False
+    wall = time.perf_counter()
+    with work_bar(f"live {Path(str(playback.source)).name}", opts.max_frames or playback.total or 0, "frame") as bar:
+        try:
+            for item in playback.items():
+                late = pace.wait(item.log_time)
+                frame = item.frame
+                if channels is None and frame is not None:
+                    # At the first frame (its size sizes the borders): the channels, the route and the log.
+                    if item.written is not None:
+                        sinks.protobuf_channel(item.written[0], CompressedImage)
+                    channels = MatchChannels(sinks, frame.image.shape[:2], kind, lines_on_map,
+                                             model.reference.get("position_frame") or "odom",
+                                             match_image=refs is not None)
+                    t0 = frame.log_time
+                    if kind == "gps":
+                        sinks.publish([channels.route(t0, model.reference_positions, model.reference["name"])],
+                                      latched=True)
+                    sinks.publish([channels.log(t0, f"mcaplace {__version__} live: model {model_path.name} (scales "
+                                                    f"{model.scales}, {model.conf['name']}), source {playback.source}, "
+                                                    f"online, place filter by {engine.kind}")])
+                if item.copied is not None and item.copied[1].topic not in MATCH_TOPICS:
+                    sinks.copy(*item.copied)  # (a recording that holds match streams already: replaced)
+                elif item.written is not None:
+                    sinks.publish([item.written])
+                if frame is None:
+                    continue
+                # Behind the pace by more than a frame: its successor is due, this one is dropped.
+                period = (item.log_time - last_frame_log) / 1e9 / pace.rate if pace.rate and last_frame_log is not None else None
+                last_frame_log = item.log_time
+                if period is not None and late > period:
+                    dropped += 1
+                    continue
+                arrived = time.perf_counter()
+                i = frame.index
+                distance = None if not has_distance else float(traverse.distances[i])
+                match = engine.step(describe([frame.image], model.conf)[0], frame.log_time, distance)
+                msg = place_match(model, match)
+                place = msg["place_frame"]
+                answered += place >= 0
+                sinks.publish(channels.frame(frame.log_time, msg, len(model.scales),
+                                                query_fix=traverse.positions[i] if lines_on_map else None,
+                                                query_image=frame.image if refs is not None else None,
+                                                reference_image=refs.get(place) if refs is not None and place >= 0 else None))
+                if sinks.server is not None:
+                    sinks.server.resend_latched()
+                latency.append(time.perf_counter() - arrived)
+                seen.append(i)
+                times.append(frame.log_time)
+                bar.update(1)
+                if opts.max_frames is not None and len(seen) >= opts.max_frames:
+                    break
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the end of a live run, not a failure
+            interrupted = True
+        except McaplaceError as exc:  # the source broke: what was seen is kept
+            error = str(exc)
+    dropped += playback.dropped
+    seconds = time.perf_counter() - wall
+    ms = np.asarray(latency) * 1000
+    figures = ({f"latency_p{p}_ms": round(float(np.percentile(ms, p)), 3) for p in (50, 90, 99)} if len(ms) else {})
+    summary = {"query": str(public(playback.path)) if playback.path else str(playback.source),
+               "model": str(public(model_path)), "frames": len(seen), "answered": answered,
+               "no_coherent_match": len(seen) - answered, "scales": model.scales,
+               "config": model.params.get("config", "paper"), "motion": engine.kind, "online": True, "dropped": dropped,
+               "rate": str(opts.rate) if not playback.live else "camera", "seconds": round(seconds, 3),
+               "frames_per_second": round(len(seen) / seconds, 2) if seconds > 0 else 0.0, **figures,
+               **({"latency_max_ms": round(float(ms.max()), 3)} if len(ms) else {}),
+               "interrupted": interrupted, "error": error}
+    line = (f"{len(seen)} frames recognised ({answered} with a place), {dropped} dropped behind the pace; latency "
+            + (f"median {figures['latency_p50_ms']:.1f} ms, p90 {figures['latency_p90_ms']:.1f}, p99 "
+               f"{figures['latency_p99_ms']:.1f}, max {summary['latency_max_ms']:.1f}" if len(ms) else "-")
+            + f"; {summary['frames_per_second']:.1f} frames/s" + (" (interrupted)" if interrupted else ""))
+    logger.info("%s", line)
+    if channels is not None:
+        sinks.publish([channels.log(times[-1] if times else t0, line)])
+    if out is not None:
+        if sinks.merge is not None:
+            sinks.merge.close()
+        if seen:
+            result = engine.result()
+            played = _seen_traverse(playback, seen, times)
+            attach_scores(out, score_arrays(model, played, result))
+        if playback.recording is not None:
+            out.copy_records(playback.recording, skip_metadata={MATCH_META})
+        if seen:
+            summary["finest_segments"] = len(result.query_bounds[-1]) - 1
+        out.add_metadata(MATCH_META, match_metadata(model, played if seen else _seen_traverse(playback, [], []),
+                                                    {**summary, "live": True}))
+    return summary
+
+
+def _seen_traverse(playback: Playback, seen: list[int], times: list[int]) -> TraverseInfo:
+    """The traverse of the frames recognised (dropped ones left out), as score_arrays reads it."""
+    idx = np.asarray(seen, np.int64)
+    t = playback.traverse
+    if t is None:
+        return TraverseInfo(Path(str(playback.source)), str(playback.source), "", np.asarray(times, np.int64),
+                            None, None, None, playback.image_topic, source_index=idx)
+    source = np.arange(len(t.times)) if t.source_index is None else np.asarray(t.source_index)
+    return dataclasses.replace(t, times=t.times[idx], distances=None if t.distances is None else t.distances[idx],
+                               positions=None if t.positions is None else t.positions[idx], source_index=source[idx],
+                               log_times=None if t.log_times is None else t.log_times[idx])

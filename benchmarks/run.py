@@ -10,7 +10,9 @@ GridSearchCV loop with the same (C, gamma) for >= 95 % of SVMs; scoring <= 1 ms 
 opening a bag by header stamps (--time header) within 1.3x of opening it by log times; the place filter
 (`--only speeds`): R@1 and R@100P at other speeds, with stops, online and smoothed, by frames and by GPS,
 the shifted winter, self-match, an odometer's scale error, an off-route query and the online cost per
-frame, each beside the line search and the SeqSLAM-style baseline where they apply.
+frame, each beside the line search and the SeqSLAM-style baseline where they apply; `mcaplace live`
+(`--only live`): median latency <= 10 ms a frame against the 3,576-frame reference and <= 30 ms against
+30,000 frames, on one core, and its throughput at --rate max.
 """
 
 from __future__ import annotations
@@ -593,20 +595,20 @@ def _shifted_and_self(tmp: Path, model: Path) -> None:
 
 
 def _online_cost(recs: dict, model_path: Path) -> None:
-    """Online recognition per query frame against the 3,576-frame reference, features excluded: the SVMs'
-    evidence and the filter's forward step."""
+    """Online recognition per query frame against the 3,576-frame reference, descriptors made beforehand:
+    the PCA, the SVMs' evidence and the filter's forward step (mcaplace.recognition.online), by frames."""
     from mcaplace.io.modelfile import read_model
-    from mcaplace.recognition.recogniser import Traverses, filter_places
     from mcaplace.io.traverse import load_traverse
+    from mcaplace.recognition.online import OnlineRecogniser
 
     model = read_model(model_path)
     q = load_traverse(recs["winter"], model.conf)
-    Q = model.features.transform(q.descriptors)
-    n, n_ref = len(Q), len(model.reference_features)
+    n, n_ref = len(q.descriptors), len(model.reference_features)
 
     def online(m: int):
-        traverses = Traverses(np.arange(m) * 10**9, None, np.arange(n_ref) * 10**9, None)
-        filter_places(model.arrays, model.reference_features, Q[:m], model.params, traverses, online=True)
+        engine = OnlineRecogniser(model)
+        for k, d in enumerate(q.descriptors[:m]):
+            engine.step(d, k * 10**9)
 
     online(64)  # compiled
     t = time.perf_counter()
@@ -762,11 +764,64 @@ def bench_pipeline(tmp: Path, quick: bool) -> None:
            check(per[1] <= 1.2 * per[0]) + " (flat)")
 
 
+_ONE_CORE = ("import os, sys; os.sched_setaffinity(0, {min(os.sched_getaffinity(0))});"
+             " from mcaplace.cli import main; sys.exit(main(sys.argv[1:]))")
+
+
+def _live_figures(model: Path, query: Path, out: Path, *extra: str) -> dict:
+    """`mcaplace live --rate max` on one core, the server on and the recording written: its summary."""
+    from mcaplace.io import open_recording
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    subprocess.run([PY, "-c", _ONE_CORE, "live", str(model), str(query), "--rate", "max", "--port", "0", "-o",
+                    str(out), "--overwrite", "-q", *extra], check=True, capture_output=True, env=env)
+    with open_recording(out) as rec:
+        return rec.metadata()["mcaplace.match"]
+
+
+def bench_live(tmp: Path, quick: bool) -> None:
+    """`mcaplace live` against the 3,576-frame Nordland reference and a 30,000-frame one, on one core: each
+    frame's latency from its arrival to its published answer (features, evidence, filter, the channels
+    published and recorded), the throughput at --rate max, beside `match --online` of the same frames in
+    the same run (the baseline: the same recognition, from a file, nothing published live)."""
+    if not NORDLAND.is_dir():
+        report("live", "skipped: ../shared Nordland data not present")
+        return
+    from mcaplace.options import TrainOptions
+    from mcaplace.stages import train
+
+    recs = _nordland_recordings(tmp)
+    model = tmp / "default.mcap"
+    if not model.exists():
+        train.main(recs["summer"], model, TrainOptions(jobs=0, overwrite=True))
+    big_n = 10000 if quick else 30000
+    big = tmp / f"model{big_n}.mcap"
+    if not big.exists():
+        ref = tmp / f"ref{big_n}.mcap"
+        if not ref.exists():
+            _timed_run(["convert", str(_folder_of(big_n, tmp)), "-o", str(ref), "--fps", "1"], tmp)
+        _timed_run(["train", str(ref), "-o", str(big), "--overwrite"], tmp)
+    frames = 1000 if quick else 3576
+    for n, m, target, extra in ((3576, model, 10.0, ["--reference", str(recs["summer"])]), (big_n, big, 30.0, [])):
+        cap = [] if frames == 3576 else ["--max-frames", str(frames)]
+        f = _live_figures(m, recs["winter"], tmp / f"live{n}.mcap", *extra, *cap)
+        t = time.perf_counter()
+        subprocess.run([PY, "-c", _ONE_CORE, "match", str(m), str(recs["winter"]), "--online", "-o",
+                        str(tmp / f"online{n}.mcap"), "--overwrite", "-q", *extra], check=True, capture_output=True)
+        baseline = (time.perf_counter() - t) / 3576 * 1000
+        p50 = float(f["latency_p50_ms"])
+        report(f"live, {n} reference frames: latency median / p90 / p99", f"{p50:.1f} / {float(f['latency_p90_ms']):.1f}"
+               f" / {float(f['latency_p99_ms']):.1f} ms", check(p50 <= target) + f" (median <= {target:.0f} ms, one core)")
+        report(f"  --rate max throughput ({f['frames']} frames, motion by {f['motion']})",
+               f"{float(f['frames_per_second']):.0f} frames/s, {f['dropped']} dropped",
+               f"{p50 / baseline:.2f}x match --online's {baseline:.1f} ms per frame (all in, same run)")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="smaller sizes; bundled sample only")
     ap.add_argument("--only", choices=("convert", "features", "svm", "agreement", "batch", "long", "accuracy", "speeds",
-                                       "pipeline"), help="run one group")
+                                       "pipeline", "live"), help="run one group")
     args = ap.parse_args()
     from mcaplace.progress import set_quiet
     set_quiet(True)
@@ -792,6 +847,8 @@ def main() -> int:
             bench_speeds(tmp, args.quick)
         if args.only in (None, "pipeline"):
             bench_pipeline(tmp, args.quick)
+        if args.only in (None, "live"):
+            bench_live(tmp, args.quick)
     return 0
 
 

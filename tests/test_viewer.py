@@ -151,7 +151,7 @@ def _what_panels_show(png: Path, layout: dict) -> dict[str, tuple[float, float, 
     h, w = im.shape[:2]
     # The viewer's own sidebar takes the left 22 % and its playback bar the bottom 7 % (Studio 1.48, 1920 x 1080).
     boxes = _panel_boxes(layout["layout"], (0.2215 * w, 0, w, 0.928 * h), {})
-    lines = np.array([[51, 217, 26], [255, 140, 38], [26, 26, 242]], float)  # BGR: green, blue, red
+    lines = np.array([[51, 217, 26], [255, 140, 38], [26, 26, 242], [178, 178, 51]], float)  # BGR: green, blue, red, teal route
     out = {}
     for panel, (x0, y0, x1, y1) in boxes.items():
         c = im[int(y0 + 28 + (y1 - y0) * 0.02):int(y1 - (y1 - y0) * 0.02), int(x0 + (x1 - x0) * 0.03):int(x1 - (x1 - x0) * 0.03)]

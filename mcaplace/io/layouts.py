@@ -111,7 +111,9 @@ def layout(kind: str, topics: set[str], camera: str | None, view: dict | None = 
     panels["Image!match"] = _image(IMAGE_TOPIC, [EVALUATION_MATCH_ANNOTATIONS_TOPIC] if report else [])
     panels["Plot!place"] = _plot("recognised reference frame by query frame", [
         (f"{MATCH_TOPIC}.place_frame", "recognised reference frame (-1: none)"),
-        (f"{MATCH_TOPIC}.frame_index", "query frame (the true place where the traverses are aligned)")],
+        # The same field as the x-axis, by another path: Studio 1.48 live doubles the x-values of a series
+        # whose path is the x-axis path's (seen on a live connection), a filter that keeps all makes it another.
+        (f"{MATCH_TOPIC}{{frame_index>=0}}.frame_index", "query frame (the true place where the traverses are aligned)")],
         x_path=f"{MATCH_TOPIC}.frame_index")
     panels["Plot!confidence"] = _plot("how sure, by query frame", [
         (f"{MATCH_TOPIC}.confidence", "confidence of the place"),

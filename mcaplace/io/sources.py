@@ -274,7 +274,8 @@ class Playback:
         """A camera or stream: it goes at its own pace (no --rate), and has no end of its own."""
         return self._camera is not None
 
-    def items(self) -> Iterator[Played]:
+    def items(self, stop=None) -> Iterator[Played]:
+        """The source's items in order; a camera's wait for its next frame ends when `stop` (an Event) is set."""
         from mcaplace.io import foxglove as fg
         from mcaplace.io.reader import Frame
 
@@ -284,7 +285,7 @@ class Playback:
                     frame.log_time = int(self.traverse.times[frame.index])  # by the traverse's clock
                 yield Played(message.log_time, frame, copied=(schema, channel, message))
         elif self._camera is not None:
-            for index, (t, image) in enumerate(self._camera.frames()):
+            for index, (t, image) in enumerate(self._camera.frames(stop)):
                 data = encode_image(image, "jpeg", 90)
                 yield Played(t, Frame(index, t, image, data, "jpeg"),
                              written=(IMAGE_TOPIC, t, fg.compressed_image(t, data, "jpeg")))
@@ -345,10 +346,10 @@ class _Camera:
                 self._latest = (time.time_ns(), image)
                 self._new.notify_all()
 
-    def frames(self):
-        while True:
+    def frames(self, stop=None):
+        while stop is None or not stop.is_set():
             with self._new:
-                while self._latest is None and not self.ended:
+                while self._latest is None and not self.ended and not (stop is not None and stop.is_set()):
                     self._new.wait(0.1)
                 if self._latest is None:
                     return

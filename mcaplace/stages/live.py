@@ -16,9 +16,12 @@ ends ends the run; one that breaks ends it with a one-line error after the recor
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import os
+import signal
+import threading
 import time
 from pathlib import Path
 
@@ -48,8 +51,8 @@ logger = logging.getLogger("mcaplace")
 class _Sinks:
     """Where each item goes: the WebSocket server (at once) and the recording (in log-time order)."""
 
-    def __init__(self, server: LiveServer | None, merge: Interleave | None):
-        self.server, self.merge = server, merge
+    def __init__(self, server: LiveServer | None, merge: Interleave | None, stop: threading.Event):
+        self.server, self.merge, self.stop = server, merge, stop
         self.targets = [t for t in (server, merge.out if merge else None) if t is not None]
 
     def protobuf_channel(self, topic, cls, metadata=None):
@@ -77,22 +80,41 @@ class _Sinks:
 class _Pace:
     """When each item is due: its log time after the first, over `rate` (None: at once)."""
 
-    def __init__(self, rate):
+    def __init__(self, rate, stop: threading.Event):
         self.rate = None if rate == "max" else float(rate)
         self.start_wall = self.start_log = None
+        self.stop = stop
 
     def wait(self, log_time: int) -> float:
-        """Sleep until the item is due; how late it is (s)."""
+        """Sleep until the item is due (or the run is stopped); how late it is (s)."""
         if self.rate is None:
             return 0.0
         now = time.perf_counter()
         if self.start_wall is None:
             self.start_wall, self.start_log = now, log_time
         due = self.start_wall + (log_time - self.start_log) / 1e9 / self.rate
-        while now < due:
-            time.sleep(min(due - now, 0.05))  # short steps: Ctrl-C is felt at once
+        if now < due:
+            self.stop.wait(due - now)
             now = time.perf_counter()
         return now - due
+
+
+@contextlib.contextmanager
+def _stopped_by_signals():
+    """An Event set by Ctrl-C or SIGTERM while the run plays: it ends between two items, never inside a
+    write, so that the recording closes whole. (In a thread other than the main one, signals stay as they are.)"""
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in previous:
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def main(model_path: str | os.PathLike, source: str, output: str | os.PathLike | None = None,
@@ -114,18 +136,19 @@ def main(model_path: str | os.PathLike, source: str, output: str | os.PathLike |
         raise McaplaceError(model_path, f"was trained on {model.conf['given']['name']} descriptors made elsewhere: "
                                         "live describes frames itself")
     refs = ReferenceFrames(Path(opts.reference), model) if opts.reference is not None else None
-    with Playback(source, opts.topic, opts.time, opts.gps_topic, opts.odometry_topic, opts.fps) as playback:
+    with Playback(source, opts.topic, opts.time, opts.gps_topic, opts.odometry_topic, opts.fps) as playback, \
+            _stopped_by_signals() as stop:
         server = LiveServer(opts.host, opts.port) if opts.serve else None
         try:
             if server is not None and on_serving is not None:
                 on_serving(server.url)
             if output is None:
-                return _play(model, model_path, playback, refs, _Sinks(server, None), opts)
+                return _play(model, model_path, playback, refs, _Sinks(server, None, stop), opts)
             with atomic_output(output, opts.overwrite, inputs=inputs) as tmp:
                 profile = playback.recording.header()[1] if playback.recording is not None else ""
                 with RecordingWriter(tmp, profile=profile) as out:
                     merge = Interleave(out)
-                    summary = _play(model, model_path, playback, refs, _Sinks(server, merge), opts, out)
+                    summary = _play(model, model_path, playback, refs, _Sinks(server, merge, stop), opts, out)
             if summary.get("error"):
                 raise McaplaceError(playback.path or source, summary["error"])
             return summary
@@ -139,18 +162,23 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: _Sinks, opts
     traverse = playback.traverse
     has_distance = traverse is not None and traverse.distances is not None
     engine = OnlineRecogniser(model, opts.motion, has_distance)
+    _warm_up(model, opts.motion, has_distance)
     kind = model.reference.get("position_kind") if model.reference_positions is not None else None
     lines_on_map = kind == "gps" and traverse is not None and traverse.position_kind == "gps" \
         and traverse.positions is not None
     channels = None
-    pace = _Pace("max" if playback.live else opts.rate)
+    stop = sinks.stop
+    pace = _Pace("max" if playback.live else opts.rate, stop)
     latency, seen, times, dropped, answered, last_frame_log = [], [], [], 0, 0, None
     error, interrupted = None, False
     wall = time.perf_counter()
     with work_bar(f"live {Path(str(playback.source)).name}", opts.max_frames or playback.total or 0, "frame") as bar:
         try:
-            for item in playback.items():
+            for item in playback.items(stop):
                 late = pace.wait(item.log_time)
+                if stop.is_set():
+                    interrupted = True
+                    break
                 frame = item.frame
                 if channels is None and frame is not None:
                     # At the first frame (its size sizes the borders): the channels, the route and the log.
@@ -197,8 +225,6 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: _Sinks, opts
                 bar.update(1)
                 if opts.max_frames is not None and len(seen) >= opts.max_frames:
                     break
-        except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the end of a live run, not a failure
-            interrupted = True
         except McaplaceError as exc:  # the source broke: what was seen is kept
             error = str(exc)
     dropped += playback.dropped
@@ -234,6 +260,14 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: _Sinks, opts
         out.add_metadata(MATCH_META, match_metadata(model, played if seen else _seen_traverse(playback, [], []),
                                                     {**summary, "live": True}))
     return summary
+
+
+def _warm_up(model, motion: str | None, has_distance: bool) -> None:
+    """One frame through a scratch recogniser before the first real one: numba's kernels load (from its
+    cache) at their first call, and the first frame's latency is then a frame's (300 ms less)."""
+    width, height = model.conf["preprocess"]["size"]
+    scratch = OnlineRecogniser(model, motion, has_distance)
+    scratch.step(describe([np.zeros((height, width, 3), np.uint8)], model.conf)[0], 0, 0.0 if has_distance else None)
 
 
 def _seen_traverse(playback: Playback, seen: list[int], times: list[int]) -> TraverseInfo:

@@ -1,0 +1,215 @@
+"""`mcaplace live`: a recording played against a model, recognised online, published on a Foxglove WebSocket
+server and recorded; what it records is what `match --online` writes; a real client sees the channels;
+Ctrl-C closes the recording; bad sources and options are one-line errors."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import SAMPLE, SHARED, assert_bad_input
+from mcaplace.io import open_recording
+from mcaplace.io.channels import IMAGE_TOPIC, LOG_TOPIC, MATCH_TOPIC, ROUTE_TOPIC
+
+PY = sys.executable
+
+
+def _messages(path: Path) -> dict[str, list[tuple[int, bytes]]]:
+    out: dict[str, list] = {}
+    with open_recording(path) as rec:
+        for _, channel, message in rec.iter_messages():
+            out.setdefault(channel.topic, []).append((message.log_time, message.data))
+    return out
+
+
+def _start(*args, cwd: Path) -> tuple[subprocess.Popen, str]:
+    """`mcaplace live ...` in a process of its own; (process, the URL it serves)."""
+    proc = subprocess.Popen([PY, "-m", "mcaplace", "live", *map(str, args), "--port", "0"], cwd=cwd,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    assert line.startswith("serving ws://"), (line, proc.stderr.read() if proc.poll() is not None else "")
+    return proc, line.split()[1].rstrip(":")
+
+
+def test_live_records_what_match_online_writes_and_evaluate_reads_it(tmp_path, run_cli, sample_default,
+                                                                       sample_summer, sample_winter):
+    model = sample_default[0]
+    live, matched = tmp_path / "live.mcap", tmp_path / "match.mcap"
+    result = run_cli("live", model, sample_winter, "--rate", "max", "--port", "0", "-o", live,
+                     "--reference", sample_summer, "-q")
+    assert result.code == 0, result.err
+    assert "serving ws://localhost:" in result.out and "300 frames recognised" in result.out
+    assert run_cli("match", model, sample_winter, "--online", "-o", matched, "--reference", sample_summer,
+                   "-q").code == 0
+    a, b = _messages(matched), _messages(live)
+    assert set(a) == set(b) and ROUTE_TOPIC in a
+    for topic in a:
+        if topic != LOG_TOPIC:  # the log says which command ran, and live's last line its latency
+            assert a[topic] == b[topic], topic
+    with open_recording(matched) as x, open_recording(live) as y:
+        scores = {r.name: r.data for r in x.attachments()}, {r.name: r.data for r in y.attachments()}
+        meta = y.metadata()["mcaplace.match"]
+    assert scores[0]["scores.npz"] == scores[1]["scores.npz"]
+    assert meta["live"] == "True" and meta["dropped"] == "0" and float(meta["latency_p50_ms"]) > 0
+    assert run_cli("evaluate", live, "-o", tmp_path / "report", "-q").code == 0
+    # An existing recording is not replaced without --overwrite.
+    assert_bad_input(run_cli("live", model, sample_winter, "--rate", "max", "--no-serve", "-o", live), "live.mcap")
+
+
+def test_a_client_sees_the_channels_and_a_late_one_gets_the_route(tmp_path, sample_default, sample_summer,
+                                                                  sample_winter):
+    """A plain WebSocket client speaking Foxglove's protocol: the advertised channels are match's, with their
+    schemas; subscribed, it receives the camera, the matches and, connecting after the start, the route."""
+    websockets = pytest.importorskip("websockets")
+    proc, url = _start(sample_default[0], sample_winter, "--rate", "25", "--reference", sample_summer,
+                       "-o", tmp_path / "live.mcap", cwd=tmp_path)
+
+    async def client(seconds: float) -> tuple[dict, dict]:
+        async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
+            channels, got = {}, {}
+            deadline = time.monotonic() + seconds
+            while time.monotonic() < deadline:
+                try:
+                    frame = await asyncio.wait_for(ws.recv(), 1.0)
+                except asyncio.TimeoutError:
+                    continue
+                if isinstance(frame, str):
+                    msg = json.loads(frame)
+                    if msg["op"] == "advertise":
+                        new = {c["id"]: c for c in msg["channels"]}
+                        channels.update(new)
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                            {"id": cid, "channelId": cid} for cid in new]}))
+                    continue
+                op, sub, log_time = struct.unpack("<BIQ", frame[:13])
+                if op == 1:
+                    got.setdefault(channels[sub]["topic"], []).append((log_time, frame[13:]))
+            return channels, got
+
+    try:
+        time.sleep(1.0)  # the run has started: this client is a late one
+        channels, got = asyncio.run(client(3.0))
+        second, _ = asyncio.run(client(1.5))  # clients come and go
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+    topics = {c["topic"]: c for c in channels.values()}
+    assert {MATCH_TOPIC, IMAGE_TOPIC, ROUTE_TOPIC, "/camera/image/compressed", "/gps"} <= set(topics)
+    assert topics[MATCH_TOPIC]["schemaName"] == "mcaplace.PlaceMatch" and topics[MATCH_TOPIC]["encoding"] == "json"
+    assert topics[IMAGE_TOPIC]["schemaName"] == "foxglove.CompressedImage"
+    assert set(topics) == {c["topic"] for c in second.values()}
+    matches = [json.loads(data) for _, data in got[MATCH_TOPIC]]
+    assert len(matches) >= 20 and all("place_frame" in m and "confidence" in m for m in matches)
+    assert [m["frame_index"] for m in matches] == list(range(matches[0]["frame_index"], matches[-1]["frame_index"] + 1))
+    assert got[ROUTE_TOPIC] and b"LineString" in got[ROUTE_TOPIC][0][1]  # the route, though it was published before
+    assert len(got["/camera/image/compressed"]) >= 20
+    # Stopped by Ctrl-C: the recording is closed, valid and holds what was published.
+    recorded = _messages(tmp_path / "live.mcap")
+    assert 0 < len(recorded[MATCH_TOPIC]) < 300 and "interrupted" in out
+
+
+def test_ctrl_c_ends_a_live_run_within_a_second_with_the_recording_kept(tmp_path, sample_default, sample_winter):
+    proc, _ = _start(sample_default[0], sample_winter, "--rate", "2", "-o", tmp_path / "live.mcap", cwd=tmp_path)
+    time.sleep(2.5)
+    sent = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=20)
+    assert time.monotonic() - sent < 1.0 and proc.returncode == 0, err
+    assert "interrupted" in out and "Traceback" not in err
+    with open_recording(tmp_path / "live.mcap") as rec:
+        n = sum(1 for _ in rec.iter_messages([MATCH_TOPIC]))
+        assert "scores.npz" in {a.name for a in rec.attachments()}
+    assert 2 <= n <= 10  # about 5 frames at twice their recorded pace (1 frame/s)
+    assert not [p for p in tmp_path.iterdir() if p.name != "live.mcap"]  # no temporary file left
+
+
+def test_live_from_a_folder_and_from_a_stream(tmp_path, run_cli, sample_default):
+    import cv2
+
+    model = sample_default[0]
+    result = run_cli("live", model, SAMPLE / "winter", "--fps", "1", "--rate", "max", "--no-serve",
+                     "--max-frames", "40", "-o", tmp_path / "folder.mcap", "-q")
+    assert result.code == 0, result.err
+    got = _messages(tmp_path / "folder.mcap")
+    places = [json.loads(d)["place_frame"] for _, d in got[MATCH_TOPIC]]
+    assert len(places) == 40 and len(got["/camera/image/compressed"]) == 40
+    assert np.mean(np.abs(np.array(places[10:]) - np.arange(10, 40)) <= 2) >= 0.8
+    # A stream (here a video given as a URL): frames as they come, the reader keeping the latest only.
+    video = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 32))
+    for name in sorted((SAMPLE / "winter").glob("*.png"))[:30]:
+        writer.write(cv2.imread(str(name)))
+    writer.release()
+    result = run_cli("live", model, f"file://{video}", "--no-serve", "-o", tmp_path / "stream.mcap", "-q")
+    assert result.code == 0, result.err
+    seen = len(_messages(tmp_path / "stream.mcap")[MATCH_TOPIC])
+    assert 1 <= seen <= 30 and f"{30 - seen} dropped" in result.out
+
+
+def test_live_bad_input(tmp_path, run_cli, sample_trained, sample_default, sample_winter):
+    model = sample_default[0]
+    assert_bad_input(run_cli("live", sample_trained[0], sample_winter, "--no-serve", "-o", tmp_path / "a.mcap"),
+                     "model.mcap", "frame by frame")
+    assert_bad_input(run_cli("live", model, tmp_path / "none.mcap", "--no-serve", "-o", tmp_path / "a.mcap"),
+                     "none.mcap", "no such file")
+    assert_bad_input(run_cli("live", model, "7", "--no-serve", "-o", tmp_path / "a.mcap"), "7", "camera")
+    assert_bad_input(run_cli("live", model, sample_winter, "--no-serve"), "--no-serve needs -o")
+    assert_bad_input(run_cli("live", model, sample_winter, "--rate", "0"), "--rate")
+    assert_bad_input(run_cli("live", model, SAMPLE / "winter", "--gps-topic", "/gps", "--no-serve", "-o",
+                             tmp_path / "a.mcap"), "winter", "apply to recordings")
+    # A source that breaks mid-run: the run ends with a line naming it, and what was seen is recorded.
+    data = sample_winter.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:len(data) // 2])
+    result = run_cli("live", model, cut, "--rate", "max", "--no-serve", "-o", tmp_path / "kept.mcap")
+    assert result.code == 0 and "cut.mcap: damaged or truncated" in result.err, result.err
+    assert 0 < len(_messages(tmp_path / "kept.mcap")[MATCH_TOPIC]) < 300
+    # The port is taken: one line naming the address.
+    import socket
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert_bad_input(run_cli("live", model, sample_winter, "--port", port), f"127.0.0.1:{port}")
+
+
+RENDER = SHARED / "tools" / "foxglove-view" / "render.sh"
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+@pytest.mark.skipif(not RENDER.exists() or shutil.which("bash") is None, reason="the shared viewer tool is absent")
+def test_a_real_foxglove_viewer_shows_a_live_run(tmp_path, run_cli, sample_default, sample_summer, sample_winter):
+    """Studio 1.48 connected to `mcaplace live` over the WebSocket (STRICT: no problem reported): the live
+    camera with its border, the match image and the map show something."""
+    from test_viewer import _what_panels_show  # the file viewer's check of each panel's pixels
+
+    layout = tmp_path / "layout.json"
+    assert run_cli("layout", sample_default[1], "-o", layout).code == 0
+    proc, url = _start(sample_default[0], sample_winter, "--rate", "4", "--reference", sample_summer, cwd=tmp_path)
+    shots = tmp_path / "shots"
+    try:
+        env = {**os.environ, "STRICT": "1", "SETTLE": "20"}
+        done = subprocess.run(["bash", str(RENDER), url.replace("localhost", "127.0.0.1"), str(layout), str(shots)],
+                              capture_output=True, text=True, env=env, timeout=540)
+        assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=20)
+    summary = json.loads(next(shots.glob("*-summary.json")).read_text())
+    assert not summary["player_problems_from_console"] and not summary["boot_errors"], summary
+    shown = _what_panels_show(next(shots.glob("*-layout.png")), json.loads(layout.read_text()))
+    assert shown["Image!camera"][0] > 15 and shown["Image!match"][0] > 15, shown  # the live camera, the place
+    assert shown["map!route"][2] > 200, shown  # the reference route and the lines to the recognised place

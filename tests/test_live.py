@@ -135,6 +135,20 @@ def test_ctrl_c_ends_a_live_run_within_a_second_with_the_recording_kept(tmp_path
     assert not [p for p in tmp_path.iterdir() if p.name != "live.mcap"]  # no temporary file left
 
 
+def test_frames_behind_the_pace_are_dropped_and_counted(tmp_path, run_cli, sample_default, sample_winter):
+    """At 1,000 times the recorded pace (a frame every millisecond) recognition cannot keep up: frames whose
+    successor is already due are dropped, counted, and never queued; the ones recognised are recorded."""
+    result = run_cli("live", sample_default[0], sample_winter, "--rate", "1000", "--no-serve",
+                     "-o", tmp_path / "live.mcap", "-q")
+    assert result.code == 0, result.err
+    with open_recording(tmp_path / "live.mcap") as rec:
+        meta = rec.metadata()["mcaplace.match"]
+        recognised = sum(1 for _ in rec.iter_messages([MATCH_TOPIC]))
+        cameras = sum(1 for _ in rec.iter_messages(["/camera/image/compressed"]))
+    assert int(meta["dropped"]) > 0 and recognised + int(meta["dropped"]) == 300 == cameras
+    assert int(meta["frames"]) == recognised and f"{meta['dropped']} dropped" in result.out
+
+
 def test_live_from_a_folder_and_from_a_stream(tmp_path, run_cli, sample_default):
     import cv2
 
@@ -176,6 +190,19 @@ def test_live_bad_input(tmp_path, run_cli, sample_trained, sample_default, sampl
     result = run_cli("live", model, cut, "--rate", "max", "--no-serve", "-o", tmp_path / "kept.mcap")
     assert result.code == 0 and "cut.mcap: damaged or truncated" in result.err, result.err
     assert 0 < len(_messages(tmp_path / "kept.mcap")[MATCH_TOPIC]) < 300
+    # A frame that cannot be decoded part-way: one line naming the recording, and the frames before it kept.
+    from mcaplace.io import foxglove as fg
+    from mcaplace.io.schemas import CompressedImage
+    from mcaplace.io.writer import RecordingWriter
+    bad = tmp_path / "bad-frame.mcap"
+    with RecordingWriter(bad) as out, open_recording(sample_winter) as rec:
+        out.protobuf_channel("/camera/image/compressed", CompressedImage)
+        for frame in rec.iter_frames():
+            data = frame.data if frame.index != 50 else b"\x89PNG not an image"
+            out.write("/camera/image/compressed", frame.log_time, fg.compressed_image(frame.log_time, data, "png"))
+    result = run_cli("live", model, bad, "--rate", "max", "--no-serve", "-o", tmp_path / "before.mcap")
+    assert_bad_input(result, "bad-frame.mcap", "log time 50000000000", "50 frames before it are recorded")
+    assert len(_messages(tmp_path / "before.mcap")[MATCH_TOPIC]) == 50
     # The port is taken: one line naming the address.
     import socket
     with socket.socket() as taken:

@@ -112,3 +112,33 @@ class LiveServer:
         for channel in self._channels.values():
             channel.close()
         self.server.stop()
+
+
+class Tee:
+    """Where each item of a live run goes: the WebSocket server (at once) and the recording (an Interleave,
+    in log-time order); `stop` is the run's Event (set by Ctrl-C), for the parts that wait."""
+
+    def __init__(self, server: "LiveServer | None", merge, stop):
+        self.server, self.merge, self.stop = server, merge, stop
+        self.targets = [t for t in (server, merge.out if merge else None) if t is not None]
+
+    def protobuf_channel(self, topic, cls, metadata=None):
+        for t in self.targets:
+            t.protobuf_channel(topic, cls, metadata)
+
+    def json_channel(self, topic, schema_name, metadata=None):
+        for t in self.targets:
+            t.json_channel(topic, schema_name, metadata)
+
+    def copy(self, schema, channel, message):
+        if self.server:
+            self.server.copy(schema, channel, message)
+        if self.merge:
+            self.merge.copy(schema, channel, message)
+
+    def publish(self, items, latched: bool = False):
+        for item in items:
+            if self.server:
+                (self.server.latch if latched else self.server.write)(*item)
+        if self.merge:
+            self.merge.add(items)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 import os
 import re
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -360,3 +361,25 @@ class _Camera:
         self._stop.set()
         self._thread.join(timeout=2)
         self.cap.release()
+
+
+class Pace:
+    """When each item is due: its log time after the first, over `rate` (None: at once)."""
+
+    def __init__(self, rate, stop):
+        self.rate = None if rate == "max" else float(rate)
+        self.start_wall = self.start_log = None
+        self.stop = stop
+
+    def wait(self, log_time: int) -> float:
+        """Sleep until the item is due (or the run is stopped); how late it is (s)."""
+        if self.rate is None:
+            return 0.0
+        now = time.perf_counter()
+        if self.start_wall is None:
+            self.start_wall, self.start_log = now, log_time
+        due = self.start_wall + (log_time - self.start_log) / 1e9 / self.rate
+        if now < due:
+            self.stop.wait(due - now)
+            now = time.perf_counter()
+        return now - due

@@ -32,12 +32,12 @@ from mcaplace.errors import McaplaceError
 from mcaplace.features import describe
 from mcaplace.io import RecordingWriter, atomic_output, check_output, public
 from mcaplace.io.channels import MATCH_TOPICS, MatchChannels
-from mcaplace.io.live_server import LiveServer
+from mcaplace.io.live_server import LiveServer, Tee
 from mcaplace.io.modelfile import read_model
 from mcaplace.io.names import MATCH_META
 from mcaplace.io.schemas import CompressedImage
 from mcaplace.io.scores import attach_scores, match_metadata, score_arrays
-from mcaplace.io.sources import Playback
+from mcaplace.io.sources import Pace, Playback
 from mcaplace.io.traverse import ReferenceFrames, TraverseInfo
 from mcaplace.io.writer import Interleave
 from mcaplace.options import LiveOptions
@@ -46,57 +46,6 @@ from mcaplace.recognition.matching import place_match
 from mcaplace.recognition.online import OnlineRecogniser, unsupported
 
 logger = logging.getLogger("mcaplace")
-
-
-class _Sinks:
-    """Where each item goes: the WebSocket server (at once) and the recording (in log-time order)."""
-
-    def __init__(self, server: LiveServer | None, merge: Interleave | None, stop: threading.Event):
-        self.server, self.merge, self.stop = server, merge, stop
-        self.targets = [t for t in (server, merge.out if merge else None) if t is not None]
-
-    def protobuf_channel(self, topic, cls, metadata=None):
-        for t in self.targets:
-            t.protobuf_channel(topic, cls, metadata)
-
-    def json_channel(self, topic, schema_name, metadata=None):
-        for t in self.targets:
-            t.json_channel(topic, schema_name, metadata)
-
-    def copy(self, schema, channel, message):
-        if self.server:
-            self.server.copy(schema, channel, message)
-        if self.merge:
-            self.merge.copy(schema, channel, message)
-
-    def publish(self, items, latched: bool = False):
-        for item in items:
-            if self.server:
-                (self.server.latch if latched else self.server.write)(*item)
-        if self.merge:
-            self.merge.add(items)
-
-
-class _Pace:
-    """When each item is due: its log time after the first, over `rate` (None: at once)."""
-
-    def __init__(self, rate, stop: threading.Event):
-        self.rate = None if rate == "max" else float(rate)
-        self.start_wall = self.start_log = None
-        self.stop = stop
-
-    def wait(self, log_time: int) -> float:
-        """Sleep until the item is due (or the run is stopped); how late it is (s)."""
-        if self.rate is None:
-            return 0.0
-        now = time.perf_counter()
-        if self.start_wall is None:
-            self.start_wall, self.start_log = now, log_time
-        due = self.start_wall + (log_time - self.start_log) / 1e9 / self.rate
-        if now < due:
-            self.stop.wait(due - now)
-            now = time.perf_counter()
-        return now - due
 
 
 @contextlib.contextmanager
@@ -143,21 +92,23 @@ def main(model_path: str | os.PathLike, source: str, output: str | os.PathLike |
             if server is not None and on_serving is not None:
                 on_serving(server.url)
             if output is None:
-                return _play(model, model_path, playback, refs, _Sinks(server, None, stop), opts)
-            with atomic_output(output, opts.overwrite, inputs=inputs) as tmp:
-                profile = playback.recording.header()[1] if playback.recording is not None else ""
-                with RecordingWriter(tmp, profile=profile) as out:
-                    merge = Interleave(out)
-                    summary = _play(model, model_path, playback, refs, _Sinks(server, merge, stop), opts, out)
-            if summary.get("error"):
-                raise McaplaceError(playback.path or source, summary["error"])
+                summary = _play(model, model_path, playback, refs, Tee(server, None, stop), opts)
+            else:
+                with atomic_output(output, opts.overwrite, inputs=inputs) as tmp:
+                    profile = playback.recording.header()[1] if playback.recording is not None else ""
+                    with RecordingWriter(tmp, profile=profile) as out:
+                        merge = Interleave(out)
+                        summary = _play(model, model_path, playback, refs, Tee(server, merge, stop), opts, out)
+            if summary.get("error"):  # the source broke: said in one line, after what came before it is kept
+                kept = f" (the {summary['frames']} frames before it are recorded in {public(output)})" if output else ""
+                raise McaplaceError(None, summary["error"] + kept)
             return summary
         finally:
             if server is not None:
                 server.close()
 
 
-def _play(model, model_path: Path, playback: Playback, refs, sinks: _Sinks, opts: LiveOptions,
+def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: LiveOptions,
           out: RecordingWriter | None = None) -> dict:
     traverse = playback.traverse
     has_distance = traverse is not None and traverse.distances is not None
@@ -168,7 +119,7 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: _Sinks, opts
         and traverse.positions is not None
     channels = None
     stop = sinks.stop
-    pace = _Pace("max" if playback.live else opts.rate, stop)
+    pace = Pace("max" if playback.live else opts.rate, stop)
     latency, seen, times, dropped, answered, last_frame_log = [], [], [], 0, 0, None
     error, interrupted = None, False
     wall = time.perf_counter()

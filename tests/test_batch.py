@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -88,13 +89,17 @@ def test_local_cluster_with_a_broken_query_then_rerun(workspace, run_cli):
     assert not list((workspace / "data").rglob("*.features.arrow"))
     assert list(out.glob("*/cache/*.features.arrow"))
     before = _outputs(out)
+    first = pq.read_table(out / "summary.parquet").to_pylist()
     r = run_cli("batch", workspace / "m.toml", "-o", out, "--workers", "2", "-q")
     _check(out, r)
     assert _outputs(out) == before  # nothing recomputed
-    # ... and the table says so: done before, no time, the failure's message under the table, not in it.
+    # ... and the table says so: done before, with what the work cost when it was done, the failure's
+    # message under the table, not in it.
     table = pq.read_table(out / "summary.parquet").to_pylist()
-    assert [row["done_before"] for row in table].count(True) == 2 and all(
-        row["seconds"] is None for row in table if row["done_before"])
+    assert [row["done_before"] for row in table].count(True) == 2
+    assert {(r["route"], r["query"]): r["seconds"] for r in table if r["done_before"]} == {
+        (r["route"], r["query"]): r["seconds"] for r in first if r["done_before"] is False and r["status"] == "ok"}
+    assert all(r["seconds"] > 0 for r in table if r["done_before"])
     lines = r.out.splitlines()
     assert "2 of 3 queries done before, skipped" in r.out and any(line.startswith("(1) summer-winter / broken.mcap:") for line in lines)
     assert max(len(line) for line in lines if "broken.mcap:" not in line) < 140
@@ -117,35 +122,145 @@ def _free_port() -> int:
 def test_separate_scheduler_and_workers(workspace, run_cli):
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
-    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
-    env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
-    sched = subprocess.Popen([*dask, "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
-    worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nworkers", "2",
-                               "--nthreads", "1", "--no-dashboard"], stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL, env=env, cwd=workspace)
+    sched = _scheduler(port)
+    # Workers started as Dask's documentation starts them: `dask worker ADDRESS`, each under its nanny, in a
+    # daemon process (which may not start processes of its own). Two, then one: fits as tasks, then threads.
+    worker = _workers(address, 2, workspace)
     try:
-        from distributed import Client
-        deadline = time.time() + 60
-        while time.time() < deadline:
-            try:
-                with Client(address, timeout="5s") as c:
-                    if len(c.scheduler_info()["workers"]) >= 2:
-                        break
-            except OSError:
-                pass
-            time.sleep(0.5)
+        _wait_for_workers(address, 2)
         out = workspace / "out"
         r = run_cli("batch", workspace / "m.toml", "-o", out, "--scheduler", address, "-q")
         _check(out, r)
+        _stop(worker)
+        worker = _workers(address, 1, workspace)
+        _wait_for_workers(address, 1, exactly=True)
+        r = run_cli("batch", workspace / "m.toml", "-o", workspace / "out1", "--scheduler", address, "-q")
+        _check(workspace / "out1", r)
     finally:
-        for p in (worker, sched):
-            p.terminate()
-        for p in (worker, sched):
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        _stop(worker, sched)
+
+
+def _scheduler(port: int) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port",
+                             str(port), "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def _workers(address: str, n: int, cwd: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nworkers", str(n),
+                             "--nthreads", "1", "--no-dashboard"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, cwd=cwd)
+
+
+def _wait_for_workers(address: str, n: int, exactly: bool = False) -> None:
+    from distributed import Client
+
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        try:
+            with Client(address, timeout="5s") as c:
+                count = len(c.scheduler_info()["workers"])
+                if count == n or (count >= n and not exactly):
+                    return
+        except OSError:
+            pass
+        time.sleep(0.5)
+    raise AssertionError(f"{n} workers did not join {address}")
+
+
+def _stop(*procs: subprocess.Popen) -> None:
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+MANY = """
+[defaults]
+fps = 1
+tolerance = 2
+"""
+
+
+def _many_routes(workspace: Path, n: int) -> Path:
+    """n routes of the sample (default recogniser), each its own reference and query copy."""
+    text = MANY
+    for k in range(n):
+        for season in ("summer", "winter"):
+            dst = workspace / "many" / f"{season}{k}"
+            if not dst.exists():
+                shutil.copytree(SAMPLE / season, dst)
+        text += f'[[route]]\nname = "r{k}"\nreference = "many/summer{k}"\nqueries = ["many/winter{k}"]\n'
+    (workspace / "many.toml").write_text(text)
+    return workspace / "many.toml"
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_real_dask_faults_a_lost_scheduler_a_silent_address_and_ctrl_c(workspace, run_cli):
+    """Found with real `dask scheduler` / `dask worker` processes: the scheduler killed mid-batch is exit 2
+    with what finished kept; an address that accepts connections and never answers fails within
+    --worker-timeout; after Ctrl-C nothing more is written into the output folder."""
+    manifest = _many_routes(workspace, 6)
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    sched, worker = _scheduler(port), _workers(address, 2, workspace)
+    out = workspace / "lost"
+    try:
+        _wait_for_workers(address, 2)
+        batch = subprocess.Popen([sys.executable, "-m", "mcaplace", "batch", str(manifest), "-o", str(out),
+                                  "--scheduler", address, "--worker-timeout", "5", "-q"], stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True)
+        deadline = time.time() + 120
+        while time.time() < deadline and len(list(out.glob("*/reports/*/metrics.json"))) < 2:
+            time.sleep(0.2)
+        time.sleep(1.0)  # the first results have reached the batch
+        sched.kill()  # mid-batch: some queries finished, others not
+        _, err = batch.communicate(timeout=120)
+    finally:
+        _stop(worker, sched)
+    assert batch.returncode == 2, err
+    assert "Traceback" not in err and "scheduler was lost" in err and "rerun to continue" in err, err
+    rows = pq.read_table(out / "summary.parquet").to_pylist()
+    assert 1 <= len([r for r in rows if r["status"] == "ok"]) < 6
+    assert len(list(out.glob("*/reports/*/metrics.json"))) >= 2  # what finished is kept
+    # Something accepts connections there and never answers: an error within the timeout, not a hang.
+    silent = socket.socket()
+    silent.bind(("127.0.0.1", 0))
+    silent.listen()
+    try:
+        t = time.monotonic()
+        r = run_cli("batch", manifest, "-o", workspace / "silent", "--scheduler",
+                    f"tcp://127.0.0.1:{silent.getsockname()[1]}", "--worker-timeout", "3")
+        assert time.monotonic() - t < 15
+        assert_bad_input(r, "--scheduler", "cannot reach the Dask scheduler")
+    finally:
+        silent.close()
+    # Ctrl-C: exit 130, and the workers write nothing more into the output folder.
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    sched, worker = _scheduler(port), _workers(address, 2, workspace)
+    out = workspace / "interrupted"
+    try:
+        _wait_for_workers(address, 2)
+        batch = subprocess.Popen([sys.executable, "-m", "mcaplace", "batch", str(manifest), "-o", str(out),
+                                  "--scheduler", address, "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                 text=True)
+        deadline = time.time() + 120
+        while time.time() < deadline and not list(out.glob("*/model-*.mcap")):
+            time.sleep(0.2)
+        batch.send_signal(signal.SIGINT)
+        _, err = batch.communicate(timeout=60)
+        assert batch.returncode == 130, err
+        time.sleep(1.0)  # a task that was running finishes, sees the batch gone and removes its output
+        written = {p for p in out.rglob("*") if p.is_file() and not p.name.endswith(".seconds.json")}
+        time.sleep(10)
+        assert {p for p in out.rglob("*") if p.is_file() and not p.name.endswith(".seconds.json")} <= written
+        assert not list(out.glob(".batch-*.lease"))
+    finally:
+        _stop(worker, sched)
 
 
 def test_manifest_errors_name_the_line(tmp_path, run_cli):

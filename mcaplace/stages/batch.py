@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import glob
 import hashlib
+import itertools
 import json
 import logging
 import os
@@ -184,7 +185,32 @@ def _pick(options: dict, cls) -> dict:
 
 
 def _ok(path, started, skipped=False, **extra):
-    return {"status": "ok", "path": str(path), "seconds": round(time.perf_counter() - started, 2), "skipped": skipped, **extra}
+    """A task's result. The seconds of work done by an earlier run are that run's (kept beside its output,
+    `_record`), so that a rerun's table still says what the work cost."""
+    seconds = round(time.perf_counter() - started, 2)
+    if skipped:
+        seconds = _recorded(Path(path), seconds)
+    return {"status": "ok", "path": str(path), "seconds": seconds, "skipped": skipped, **extra}
+
+
+def _seconds_file(out: Path) -> Path:
+    return out / "batch-seconds.json" if out.is_dir() else out.with_name(out.name + ".seconds.json")
+
+
+def _record(result: dict) -> None:
+    """Keep a finished output's seconds beside it (read back by a rerun that skips it)."""
+    if result.get("status") == "ok" and not result.get("skipped") and result.get("written", True):
+        try:
+            _seconds_file(Path(result["path"])).write_text(json.dumps({"seconds": result["seconds"]}))
+        except OSError:
+            pass  # the figure is lost, not the output
+
+
+def _recorded(out: Path, default: float) -> float:
+    try:
+        return float(json.loads(_seconds_file(out).read_text())["seconds"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return default
 
 
 def _failed(error: str, started: float) -> dict:
@@ -197,20 +223,43 @@ def _failed(error: str, started: float) -> dict:
 
 
 def _guard(fn):
-    def run(*args, **kw):
+    """A task as Dask runs it: results instead of exceptions (one bad recording must not stop the batch),
+    the output's seconds kept beside it, and nothing left behind once the batch that asked for it has gone
+    (its lease file removed: Ctrl-C, or the batch's process died) – a task still running then removes
+    what it wrote."""
+    def run(*args, lease: str | None = None, **kw):
         started = time.perf_counter()
         upstream = [a for a in args if isinstance(a, dict) and a.get("status") == "failed"]
         if upstream:
             return _failed(upstream[0]["error"], started)
+        if lease is not None and not Path(lease).exists():
+            return _failed("cancelled: the batch that asked for it has ended", started)
         try:
-            return fn(started, *args, **kw)
+            result = fn(started, *args, **kw)
         except McaplaceError as exc:
             return _failed(str(exc), started)
         except Exception as exc:  # noqa: BLE001 - one bad recording must not stop the batch
             return _failed(f"{type(exc).__name__}: {exc}", started)
+        if lease is not None and not Path(lease).exists() and result["status"] == "ok" and not result["skipped"] \
+                and result.get("written", True):
+            _remove(Path(result["path"]))
+            return _failed("cancelled: the batch that asked for it has ended", started)
+        _record(result)
+        # What the query's row adds up: this task's seconds and those of the query's tasks before it.
+        result["chain_seconds"] = round(result["seconds"] + result.pop("upstream_seconds", 0.0), 2)
+        return result
 
     run.__name__ = fn.__name__
     return run
+
+
+def _remove(path: Path) -> None:
+    import shutil
+
+    if path.is_dir():
+        shutil.rmtree(path, ignore_errors=True)
+    elif path.exists():
+        path.unlink(missing_ok=True)
 
 
 def _cache_of(out: Path) -> Path:
@@ -233,7 +282,7 @@ def task_convert(started, source: str, out: str, options: dict) -> dict:
 
     source, out = Path(source), Path(out)
     if source_kind(source) == "mcap" and not options.get("every", 1) > 1:
-        return _ok(source, started, skipped=True, converted=False)
+        return _ok(source, started, skipped=True, converted=False, written=False)
     if _finished(out):
         return _ok(out, started, skipped=True, converted=True)
     convert.main(source, out, O.build(O.ConvertOptions, options, name=source.stem, overwrite=True))
@@ -256,20 +305,30 @@ def task_train(started, reference: dict, out: str, options: dict, distribute: bo
     out = Path(out)
     if _finished(out):
         return _ok(out, started, skipped=True)
-    mapper = _dask_mapper() if distribute else None
-    train.main(reference["path"], out, _reading(O.TrainOptions, options, reference, cache_dir=_cache_of(out)),
-               mapper=mapper)
+    worker = _worker()
+    mapper = _dask_mapper() if distribute and worker is not None else None
+    # In a Dask worker, training starts no processes of its own: a worker started as Dask's documentation
+    # starts it (`dask worker`, under its nanny) is a daemon process, which may not have children. Its fits
+    # are tasks of the cluster (several workers) or run on the worker's own threads.
+    run_here = {} if worker is None or mapper is not None else {"jobs": 1, "threads": max(1, worker.state.nthreads)}
+    train.main(reference["path"], out, _reading(O.TrainOptions, options, reference, cache_dir=_cache_of(out),
+                                                **run_here), mapper=mapper)
     return _ok(out, started)
+
+
+def _worker():
+    """The Dask worker this task runs on, or None (run in the batch's own process)."""
+    from distributed import get_worker
+
+    try:
+        return get_worker()
+    except ValueError:
+        return None
 
 
 def _dask_mapper():
     """Spread SVM fits as tasks of their own on the cluster this task runs on."""
-    from distributed import get_worker, worker_client
-
-    try:
-        get_worker()
-    except ValueError:
-        return None
+    from distributed import worker_client
 
     def mapper(fn, X, tasks):
         with worker_client() as client:
@@ -286,10 +345,10 @@ def task_match(started, model: dict, query: dict, reference: dict, out: str, opt
 
     out = Path(out)
     if _finished(out):
-        return _ok(out, started, skipped=True)
+        return _ok(out, started, skipped=True, upstream_seconds=query.get("chain_seconds", 0.0))
     match.main(model["path"], query["path"], out, _reading(O.MatchOptions, options, query, cache_dir=_cache_of(out),
                                                            reference=Path(reference["path"])))
-    return _ok(out, started)
+    return _ok(out, started, upstream_seconds=query.get("chain_seconds", 0.0))
 
 
 @_guard
@@ -301,7 +360,11 @@ def task_evaluate(started, matches: dict, out: str, options: dict) -> dict:
     if not skipped:
         evaluate.main(matches["path"], out, O.build(O.EvaluateOptions, options, overwrite=True))
     metrics = json.loads((out / "metrics.json").read_text())
-    return _ok(out, started, skipped=skipped, metrics=metrics["methods"])
+    method, m, base = _headline(metrics["methods"])  # the row's figures only: results stay small
+    figures = {"level": m.get("level", "segment"), "method": method, "recall_at_1": m["recall_at_1"],
+               "recall_at_100p": m["recall_at_100p"], "auc": m["auc"],
+               "seqslam_recall_at_1": base["recall_at_1"] if base else None, "seqslam_auc": base["auc"] if base else None}
+    return _ok(out, started, skipped=skipped, figures=figures, upstream_seconds=matches.get("chain_seconds", 0.0))
 
 
 # -- the graph -------------------------------------------------------------------------------------------
@@ -324,7 +387,7 @@ def plan(routes: list[Route], out_dir: Path) -> list[dict]:
                 conv[f"{v}_hash"] = fp(conv[v])
         ref_key = key_of(fp(route.reference), conv, __version__)
         ref_id = f"convert-{route.name}-reference-{ref_key}"
-        tasks.append({"id": ref_id, "fn": "convert", "args": [str(route.reference),
+        tasks.append({"id": ref_id, "fn": "convert", "route": route.name, "args": [str(route.reference),
                       str(inside(out_dir, base / "recordings" / f"{_safe_stem(route.reference)}-{ref_key}.mcap")), conv]})
         topts = _pick(route.options, O.TrainOptions)
         # Descriptor tables are named for the recordings as listed ({stem}), not for their converted copies.
@@ -332,7 +395,7 @@ def plan(routes: list[Route], out_dir: Path) -> list[dict]:
         table = O.table_for(pattern, route.reference)
         model_key = key_of(ref_key, topts, table and fp(table), __version__)
         model_id = f"train-{route.name}-{model_key}"
-        tasks.append({"id": model_id, "fn": "train", "deps": [ref_id], "args": [
+        tasks.append({"id": model_id, "fn": "train", "route": route.name, "deps": [ref_id], "args": [
             str(inside(out_dir, base / f"model-{model_key}.mcap")), {**route.options, "descriptors": table}]})
         eopts = _pick(route.options, O.EvaluateOptions)
         if "ground_truth" in eopts and eopts["ground_truth"] not in ("index", "position"):
@@ -348,7 +411,7 @@ def plan(routes: list[Route], out_dir: Path) -> list[dict]:
             mopts = _pick(route.options, O.MatchOptions)
             m_key = key_of(model_key, q_key, mopts, q_table and fp(q_table), __version__)
             m_id = f"match-{route.name}-{stem}-{m_key}"
-            tasks.append({"id": m_id, "fn": "match", "deps": [model_id, q_id, ref_id], "args": [
+            tasks.append({"id": m_id, "fn": "match", "route": route.name, "deps": [model_id, q_id, ref_id], "args": [
                 str(inside(out_dir, base / "matches" / f"{stem}-{m_key}.mcap")), {**route.options, "descriptors": q_table}]})
             e_key = key_of(m_key, eopts, __version__)
             tasks.append({"id": f"evaluate-{route.name}-{stem}-{e_key}", "fn": "evaluate", "deps": [m_id],
@@ -365,16 +428,15 @@ def _client(opts: O.BatchOptions):
     import dask
     from distributed import Client, LocalCluster
 
-    dask.config.set({"distributed.worker.daemon": False, "distributed.logging.distributed": "error"})
-    logging.getLogger("distributed").setLevel(logging.ERROR)
+    dask.config.set({"distributed.worker.daemon": False, "distributed.logging.distributed": "critical"})
+    # The batch says what went wrong with the cluster in its own line; distributed's own reconnection
+    # tracebacks would bury it.
+    for name in ["distributed", *[n for n in logging.root.manager.loggerDict if n.startswith("distributed.")]]:
+        logging.getLogger(name).setLevel(logging.CRITICAL)
     wait = opts.worker_timeout
     cluster = None
     if opts.scheduler:
-        try:
-            client = Client(opts.scheduler, timeout=f"{wait}s")
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise McaplaceError("--scheduler", f"cannot reach the Dask scheduler at {opts.scheduler} within "
-                                               f"{wait:g} s ({type(exc).__name__})") from None
+        client = _connect(opts.scheduler, wait)
     else:
         # A random port for the scheduler's web server: no dashboard is asked for, and a busy 8787 (another
         # cluster) must not make Dask warn.
@@ -391,36 +453,34 @@ def _client(opts: O.BatchOptions):
     return client, cluster
 
 
+def _connect(address: str, wait: float):
+    """A client of the scheduler at `address`, within `wait` seconds whatever answers there (something that
+    accepts connections and never speaks would otherwise hold the handshake far longer)."""
+    import threading
+
+    from distributed import Client
+
+    box: dict = {}
+
+    def connect():
+        try:
+            box["client"] = Client(address, timeout=f"{wait}s")
+        except Exception as exc:  # noqa: BLE001 - reported below as the scheduler's problem
+            box["error"] = exc
+
+    thread = threading.Thread(target=connect, name="mcaplace-connect", daemon=True)
+    thread.start()
+    thread.join(wait + 5)
+    if "client" in box:
+        return box["client"]
+    why = type(box["error"]).__name__ if "error" in box else "no answer"
+    raise McaplaceError("--scheduler", f"cannot reach the Dask scheduler at {address} within {wait:g} s ({why})")
+
+
 def _close(client, cluster) -> None:
     client.close(timeout=10)
     if cluster is not None:
         cluster.close(timeout=10)
-
-
-def _gather(client, futures: list, opts: O.BatchOptions) -> list:
-    """Wait for every future; a cluster left without workers for `worker_timeout` seconds is an error, not a
-    wait forever."""
-    from distributed import wait
-
-    from mcaplace.progress import work_bar
-
-    alone_since = None
-    with work_bar("batch tasks", len(futures), "task") as bar:
-        while True:
-            bar.update(sum(f.done() for f in futures) - bar.n)
-            try:
-                wait(futures, timeout=2)
-                return client.gather(futures)
-            except TimeoutError:
-                pass
-            if client.scheduler_info().get("workers"):
-                alone_since = None
-            elif alone_since is None:
-                alone_since = time.monotonic()
-            elif time.monotonic() - alone_since > opts.worker_timeout:
-                raise McaplaceError("--scheduler" if opts.scheduler else None,
-                                    f"every Dask worker left and none came back within {opts.worker_timeout:g} s; "
-                                    "finished outputs are kept, rerun to continue")
 
 
 def _outside_inputs(out_dir: Path, inputs: list[Path]) -> None:
@@ -446,37 +506,129 @@ def main(manifest: str | os.PathLike, out_dir: str | os.PathLike, opts: O.BatchO
     out_dir.mkdir(parents=True, exist_ok=True)
     tasks = plan(routes, out_dir)
     if opts.overwrite:  # recompute everything: remove the outputs this manifest names (all inside out_dir)
-        import shutil
         for t in tasks:
             target = Path(t["args"][1] if t["fn"] == "convert" else t["args"][0])
-            if target.is_dir():
-                shutil.rmtree(target)
-            elif target.is_file():
-                target.unlink()
+            _remove(target)
+            _remove(_seconds_file(target))
     client, cluster = _client(opts)
     started = time.perf_counter()
+    lease = out_dir / f".batch-{os.getpid()}-{time.time_ns()}.lease"
+    lease.write_text(str(manifest))
+    summary = SummaryWriter(out_dir)
     try:
-        distribute = len(client.scheduler_info().get("workers", {})) > 1
-        futures = {}
-        for t in tasks:
-            deps = [futures[d] for d in t.get("deps", [])]
-            fn = FUNCTIONS[t["fn"]]
-            if t["fn"] == "convert":
-                args = t["args"]
-            elif t["fn"] == "train":
-                args = [deps[0], *t["args"], distribute]
-            elif t["fn"] == "match":
-                args = [*deps, *t["args"]]
-            else:
-                args = [deps[0], *t["args"]]
-            futures[t["id"]] = client.submit(fn, *args, key=t["id"], pure=False)
-        results = dict(zip(futures, _gather(client, list(futures.values()), opts)))
+        for row in _run(client, tasks, opts, lease):
+            summary.add(row)
+    except BaseException:
+        lease.unlink(missing_ok=True)  # tasks still running remove what they write from now on
+        summary.close()  # what finished is in the summary
+        raise
     finally:
+        lease.unlink(missing_ok=True)
         _close(client, cluster)
-    rows = _summary_rows(tasks, results)
-    _write_summary(out_dir, rows)
-    logger.info("batch finished in %.1f s", time.perf_counter() - started)
+    summary.close()
+    rows = summary.rows
+    before = sum(r["done_before"] for r in rows)
+    logger.info("batch finished in %.1f s: %d queries, %d done before", time.perf_counter() - started, len(rows), before)
     return rows
+
+
+ROUTES_PER_WORKER = 2  # routes in flight per worker: enough to keep every worker busy, few enough to stay small
+
+
+def _run(client, tasks: list[dict], opts: O.BatchOptions, lease: Path):
+    """The graph in waves: a few routes at a time on the cluster (ROUTES_PER_WORKER per worker); a route's
+    futures are released once its queries are evaluated, and the next route goes in. Yields each query's
+    summary row as it finishes, so that memory does not grow with the number of routes. A cluster left
+    without workers, or a lost scheduler, for `worker_timeout` seconds is an error (exit 2), after the rows
+    of what finished."""
+    from distributed import as_completed
+
+    from mcaplace.progress import work_bar
+
+    groups: dict[str, list[dict]] = {}
+    for t in tasks:
+        groups.setdefault(t["route"], []).append(t)
+    waiting = iter(groups.values())
+    n_workers = len(client.scheduler_info().get("workers", {}))
+    distribute = n_workers > 1
+    limit = max(2, ROUTES_PER_WORKER * max(n_workers, 1))
+    running: dict[str, dict] = {}   # route -> its futures, while any of its queries is not evaluated
+    left: dict[str, int] = {}       # route -> queries not evaluated yet
+    evaluations: dict = {}          # a query's evaluate future -> (route, task)
+    done = as_completed()
+
+    def submit(group: list[dict]) -> None:
+        futures = {}
+        for t in group:
+            deps = [futures[d] for d in t.get("deps", [])]
+            if t["fn"] == "train":
+                args = [deps[0], *t["args"], distribute]
+            else:  # convert: its source; match: model, query, reference; evaluate: the matches
+                args = [*deps, *t["args"]]
+            futures[t["id"]] = client.submit(FUNCTIONS[t["fn"]], *args, key=t["id"], pure=False, lease=str(lease))
+            if t.get("summary"):
+                evaluations[futures[t["id"]]] = (t["route"], t)
+                done.add(futures[t["id"]])
+        route = group[0]["route"]
+        running[route], left[route] = futures, sum(1 for t in group if t.get("summary"))
+
+    for group in itertools.islice(waiting, limit):
+        submit(group)
+    total = sum(1 for t in tasks if t.get("summary"))
+    lost_since = None
+    with work_bar("batch queries", total, "query") as bar:
+        while not done.is_empty() or running:
+            finished = done.next_batch(block=False)
+            if not finished:
+                lost_since = _check_cluster(client, opts, lost_since, bar.n, total)
+                time.sleep(0.2)
+                continue
+            lost_since = None
+            for future in finished:
+                route, t = evaluations.pop(future)
+                if future.status == "cancelled" and client.status != "running":
+                    _lost(opts, "the connection to the Dask scheduler was lost", bar.n, total)
+                yield _row(t, _result_of(future))
+                bar.update(1)
+                left[route] -= 1
+                if left[route] == 0:  # the route is done: its futures go, the next route comes in
+                    del running[route], left[route]
+                    group = next(waiting, None)
+                    if group is not None:
+                        submit(group)
+
+
+def _result_of(future) -> dict:
+    """A task's result; a task that never finished (its worker died each time, the scheduler gave it up) as
+    a failed one."""
+    try:
+        return future.result()
+    except Exception as exc:  # noqa: BLE001 - KilledWorker, CancelledError, a lost connection
+        return {"status": "failed", "error": f"the cluster could not run it ({type(exc).__name__}: {exc})",
+                "seconds": None}
+
+
+def _check_cluster(client, opts: O.BatchOptions, lost_since: float | None, finished: int, total: int) -> float | None:
+    """None while the cluster has a scheduler and a worker; else since when it has not, and an error once
+    that has lasted `worker_timeout` seconds."""
+    try:
+        ok = client.status == "running" and bool(client.scheduler_info().get("workers"))
+    except Exception:  # noqa: BLE001 - the scheduler's connection is gone
+        ok = False
+    if ok:
+        return None
+    lost_since = lost_since or time.monotonic()
+    if time.monotonic() - lost_since > opts.worker_timeout:
+        _lost(opts, ("the connection to the Dask scheduler was lost" if client.status != "running"
+                     else "every Dask worker left") + f" and did not come back within {opts.worker_timeout:g} s",
+              finished, total)
+    return lost_since
+
+
+def _lost(opts: O.BatchOptions, what: str, finished: int, total: int):
+    raise McaplaceError("--scheduler" if opts.scheduler else None,
+                        f"{what}; {finished} of {total} queries had finished (kept, in summary.parquet): rerun to "
+                        "continue")
 
 
 SUMMARY_COLUMNS = (("route", "string"), ("query", "string"), ("status", "string"), ("error", "string"),
@@ -492,40 +644,54 @@ def _headline(metrics: dict) -> tuple[str, dict, dict | None]:
     return method, metrics[f"{method}{suffix}"], metrics.get(f"seqslam{suffix}")
 
 
-def _summary_rows(tasks: list[dict], results: dict) -> list[dict]:
-    rows = []
-    for t in tasks:
-        if not t.get("summary"):
-            continue
-        r = results[t["id"]]
-        row = {name: None for name, _ in SUMMARY_COLUMNS}
-        row.update(route=t["route"], query=t["query"], status=r["status"], error=r.get("error", ""),
-                   report=r.get("path", ""), done_before=bool(r.get("skipped")))
-        # Seconds of the query's own chain (convert, match, evaluate), excluding the shared training.
-        match_task = next(x for x in tasks if x["id"] == t["deps"][0])
-        chain = [t["id"], match_task["id"], match_task["deps"][1]]  # evaluate, match, the query's convert
-        # A query finished by an earlier run took no time now: its seconds are unknown (None), not the check's.
-        row["seconds"] = None if row["done_before"] else round(sum(results[c].get("seconds", 0.0) for c in chain
-                                                                    if c in results), 2)
-        if r["status"] == "ok":
-            method, m, base = _headline(r["metrics"])
-            row.update(level=m.get("level", "segment"), method=method, recall_at_1=m["recall_at_1"],
-                       recall_at_100p=m["recall_at_100p"], auc=m["auc"],
-                       seqslam_recall_at_1=base["recall_at_1"] if base else None, seqslam_auc=base["auc"] if base else None)
-        rows.append(row)
-    return rows
+def _row(t: dict, r: dict) -> dict:
+    """A query's summary row from its evaluate task's result. Seconds are the query's own chain (its
+    conversion, matching and evaluation; the shared training not counted), as measured when each was done."""
+    row = {name: None for name, _ in SUMMARY_COLUMNS}
+    row.update(route=t["route"], query=t["query"], status=r["status"], error=r.get("error", ""),
+               report=r.get("path", ""), done_before=bool(r.get("skipped")), seconds=r.get("chain_seconds"))
+    if r["status"] == "ok":
+        row.update(r["figures"])
+    return row
 
 
-def _write_summary(out_dir: Path, rows: list[dict]) -> None:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+class SummaryWriter:
+    """summary.parquet written as the rows come (a row group per ROWS_PER_GROUP rows, then renamed into
+    place when the batch ends, finished or not); `rows` keeps them for the printed table (small dicts)."""
 
-    from mcaplace.io import atomic_output
+    ROWS_PER_GROUP = 512
 
-    schema = pa.schema([(name, getattr(pa, kind)()) for name, kind in SUMMARY_COLUMNS])
-    table = pa.Table.from_pylist(rows, schema=schema)
-    with atomic_output(out_dir / "summary.parquet", overwrite=True) as tmp:
-        pq.write_table(table, tmp)
+    def __init__(self, out_dir: Path):
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        self.path = out_dir / "summary.parquet"
+        self.tmp = out_dir / f".summary.parquet.{os.getpid()}.tmp"
+        self.schema = pa.schema([(name, getattr(pa, kind)()) for name, kind in SUMMARY_COLUMNS])
+        self.writer = pq.ParquetWriter(self.tmp, self.schema)
+        self.rows: list[dict] = []
+        self._pending: list[dict] = []
+
+    def add(self, row: dict) -> None:
+        self.rows.append(row)
+        self._pending.append(row)
+        if len(self._pending) >= self.ROWS_PER_GROUP:
+            self._flush()
+
+    def _flush(self) -> None:
+        import pyarrow as pa
+
+        if self._pending:
+            self.writer.write_table(pa.Table.from_pylist(self._pending, schema=self.schema))
+            self._pending = []
+
+    def close(self) -> None:
+        if self.writer is None:
+            return
+        self._flush()
+        self.writer.close()
+        self.writer = None
+        os.replace(self.tmp, self.path)
 
 
 def format_summary(rows: list[dict]) -> str:

@@ -313,6 +313,70 @@ def bench_batch(tmp: Path, quick: bool) -> None:
            f"{seconds[1]:.1f} vs {seconds[2]:.1f} s = {seconds[1] / seconds[2]:.2f}x speed-up")
 
 
+def _fleet_manifest(tmp: Path, n: int, frames: int = 20) -> Path:
+    """n small routes (`frames` summer frames as the reference, the same winter frames as the query; hard
+    links), the default recogniser: the batch's own cost is what is measured, not recognition."""
+    data = tmp / "fleet-data"
+    summer, winter = (sorted((SAMPLE / s).glob("*.png")) for s in ("summer", "winter"))
+    text = "[defaults]\nfps = 1\ntolerance = 2\nbaselines = false\n"
+    for k in range(n):
+        for season, files in (("summer", summer), ("winter", winter)):
+            folder = data / f"{season}{k}"
+            if not folder.is_dir():
+                folder.mkdir(parents=True)
+                start = (k * 7) % (len(files) - frames)
+                for i, f in enumerate(files[start:start + frames]):
+                    os.link(f, folder / f"{i:04d}.png")
+        text += f'[[route]]\nname = "r{k}"\nreference = "{data}/summer{k}"\nqueries = ["{data}/winter{k}"]\n'
+    manifest = tmp / f"fleet-{n}.toml"
+    manifest.write_text(text)
+    return manifest
+
+
+def bench_fleet(tmp: Path, quick: bool) -> None:
+    """`mcaplace batch` at fleet size on a cluster of 2 workers (a scheduler and workers of their own, so
+    that the submitting process is measured alone): its peak memory at 100 and 1,000 routes (it must not
+    grow with the routes; target < 1 GB at 10,000), routes per minute, and its overhead per route (a rerun
+    that finds everything done: planning, hashing inputs, scheduling, checking outputs) apart from the work."""
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    sched = subprocess.Popen([PY, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", str(port),
+                              "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers = subprocess.Popen([PY, "-m", "distributed.cli.dask_worker", address, "--nworkers", "2", "--nthreads", "1",
+                                "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        rows = []
+        for n in ((100, 300) if quick else (100, 1000)):
+            manifest = _fleet_manifest(tmp, n)
+            cmd = [PY, "-m", "mcaplace", "batch", str(manifest), "-o", str(tmp / f"fleet-out-{n}"), "--scheduler",
+                   address, "-q"]
+            t = time.perf_counter()
+            peak = peak_rss_mb(cmd)
+            wall = time.perf_counter() - t
+            t = time.perf_counter()
+            again = peak_rss_mb(cmd)
+            rerun = time.perf_counter() - t
+            rows.append((n, peak, wall, again, rerun))
+            report(f"batch, {n} routes (20 + 20 frames), 2 workers: submitting process peak",
+                   f"{peak:.0f} MB (rerun {again:.0f} MB)", check(peak < 1024) + " (< 1 GB)")
+            report("  routes per minute / batch overhead per route (rerun, all done)",
+                   f"{60 * n / wall:.1f} / {1000 * rerun / n:.0f} ms", f"{wall:.0f} s, rerun {rerun:.1f} s")
+        (n0, p0, *_), (n1, p1, *_) = rows[0], rows[-1]
+        report(f"  peak memory, {n0} vs {n1} routes", f"{p0:.0f} vs {p1:.0f} MB = {p1 / p0:.2f}x",
+               check(p1 <= 1.25 * p0) + " (does not grow with the routes)")
+    finally:
+        for p in (workers, sched):
+            p.terminate()
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
 def bench_long(tmp: Path, quick: bool) -> None:
     """Peak memory of convert, features, train and match as recordings grow (100,000 frames)."""
     sizes = (10_000, 30_000) if quick else (10_000, 100_000)
@@ -821,7 +885,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="smaller sizes; bundled sample only")
     ap.add_argument("--only", choices=("convert", "features", "svm", "agreement", "batch", "long", "accuracy", "speeds",
-                                       "pipeline", "live"), help="run one group")
+                                       "pipeline", "live", "fleet"), help="run one group")
     args = ap.parse_args()
     from mcaplace.progress import set_quiet
     set_quiet(True)
@@ -849,6 +913,8 @@ def main() -> int:
             bench_pipeline(tmp, args.quick)
         if args.only in (None, "live"):
             bench_live(tmp, args.quick)
+        if args.only in (None, "fleet"):
+            bench_fleet(tmp, args.quick)
     return 0
 
 

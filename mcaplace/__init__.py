@@ -6,7 +6,7 @@ bundled Nordland sample (`summer/` and `winter/`, 300 frames each). They are imp
 that the command line starts without numba and scikit-learn.
 """
 
-__version__ = "0.4.0"
+__version__ = "0.5.0"
 __all__ = ["PlaceRecognizer", "Places", "SAMPLE", "__version__"]
 
 

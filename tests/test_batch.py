@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -204,23 +205,15 @@ def test_real_dask_faults_a_lost_scheduler_a_silent_address_and_ctrl_c(workspace
     with what finished kept; an address that accepts connections and never answers fails within
     --worker-timeout; after Ctrl-C nothing more is written into the output folder."""
     manifest = _many_routes(workspace, 6)
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    sched, worker = _scheduler(port), _workers(address, 2, workspace)
     out = workspace / "lost"
-    try:
-        _wait_for_workers(address, 2)
-        batch = subprocess.Popen([sys.executable, "-m", "mcaplace", "batch", str(manifest), "-o", str(out),
-                                  "--scheduler", address, "--worker-timeout", "5", "-q"], stdout=subprocess.PIPE,
-                                 stderr=subprocess.PIPE, text=True)
+    with _cluster(workspace) as (address, sched):
+        batch = _batch(manifest, out, address, "--worker-timeout", "5")
         deadline = time.time() + 120
         while time.time() < deadline and len(list(out.glob("*/reports/*/metrics.json"))) < 2:
             time.sleep(0.2)
         time.sleep(1.0)  # the first results have reached the batch
         sched.kill()  # mid-batch: some queries finished, others not
         _, err = batch.communicate(timeout=120)
-    finally:
-        _stop(worker, sched)
     assert batch.returncode == 2, err
     assert "Traceback" not in err and "scheduler was lost" in err and "rerun to continue" in err, err
     rows = pq.read_table(out / "summary.parquet").to_pylist()
@@ -239,15 +232,9 @@ def test_real_dask_faults_a_lost_scheduler_a_silent_address_and_ctrl_c(workspace
     finally:
         silent.close()
     # Ctrl-C: exit 130, and the workers write nothing more into the output folder.
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    sched, worker = _scheduler(port), _workers(address, 2, workspace)
     out = workspace / "interrupted"
-    try:
-        _wait_for_workers(address, 2)
-        batch = subprocess.Popen([sys.executable, "-m", "mcaplace", "batch", str(manifest), "-o", str(out),
-                                  "--scheduler", address, "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                 text=True)
+    with _cluster(workspace) as (address, _):
+        batch = _batch(manifest, out, address)
         deadline = time.time() + 120
         while time.time() < deadline and not list(out.glob("*/model-*.mcap")):
             time.sleep(0.2)
@@ -259,8 +246,24 @@ def test_real_dask_faults_a_lost_scheduler_a_silent_address_and_ctrl_c(workspace
         time.sleep(10)
         assert {p for p in out.rglob("*") if p.is_file() and not p.name.endswith(".seconds.json")} <= written
         assert not list(out.glob(".batch-*.lease"))
+
+
+@contextlib.contextmanager
+def _cluster(cwd: Path, n: int = 2):
+    """A `dask scheduler` and `dask worker --nworkers n` of their own on 127.0.0.1: (address, scheduler)."""
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    sched, worker = _scheduler(port), _workers(address, n, cwd)
+    try:
+        _wait_for_workers(address, n)
+        yield address, sched
     finally:
         _stop(worker, sched)
+
+
+def _batch(manifest: Path, out: Path, address: str, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "mcaplace", "batch", str(manifest), "-o", str(out), "--scheduler",
+                             address, "-q", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def test_manifest_errors_name_the_line(tmp_path, run_cli):

@@ -20,6 +20,7 @@ from mcaplace import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.evaluate import baselines, frames, ground_truth
 from mcaplace.evaluate.metrics import Curve, figures
+from mcaplace.evaluate.scores import Scores
 from mcaplace.options import EvaluateOptions
 from mcaplace.recognition.matching import frames_in_segments
 from mcaplace.recognition.segmentation import segment_of_frames
@@ -78,11 +79,10 @@ def truth_table(opts: EvaluateOptions, n_query: int, n_ref: int) -> dict[int, li
     return mapping
 
 
-def _source_indices(z: dict) -> tuple[np.ndarray, np.ndarray] | None:
+def _source_indices(z: Scores) -> tuple[np.ndarray, np.ndarray] | None:
     """Each frame's index in its source, for both traverses; None where they are 0..n-1 (nothing skipped)."""
-    n_q, n_ref = len(z["query_times"]), len(z["reference_times"])
-    q = np.asarray(z["query_source_index"]) if "query_source_index" in z else np.arange(n_q)
-    r = np.asarray(z["reference_source_index"]) if "reference_source_index" in z else np.arange(n_ref)
+    n_q, n_ref = len(z.query_times), len(z.reference_times)
+    q, r = z.query_source_index, z.reference_source_index
     if np.array_equal(q, np.arange(n_q)) and np.array_equal(r, np.arange(n_ref)):
         return None
     return q, r
@@ -104,16 +104,15 @@ def _in_positions(mapping: dict[int, list[int]], q_src: np.ndarray, r_src: np.nd
     return out
 
 
-def truth_matrix(opts: EvaluateOptions, z: dict, qb: np.ndarray, rb: np.ndarray, n_ref: int, source: Path,
+def truth_matrix(opts: EvaluateOptions, z: Scores, qb: np.ndarray, rb: np.ndarray, n_ref: int, source: Path,
                  table: dict[int, list[int]] | None = None) -> np.ndarray:
     gt = opts.ground_truth
     if gt == "index" and table is None:
         return ground_truth.by_index(qb, rb, n_ref, opts.tolerance, opts.segment_tolerance)
     if gt == "position":
-        if "query_positions" not in z:
+        if z.position_kind is None:
             raise McaplaceError(source, "position ground truth needs GPS or poses in both the reference and the query")
-        return ground_truth.by_position(z["query_positions"], z["reference_positions"],
-                                        "gps" if z["query_positions"].shape[1] == 2 else "pose", qb, rb,
+        return ground_truth.by_position(z.query_positions, z.reference_positions, z.position_kind, qb, rb,
                                         opts.metres, opts.segment_tolerance)
     return ground_truth.by_table(table, qb, rb, n_ref, opts.tolerance, opts.segment_tolerance)
 
@@ -134,77 +133,62 @@ class Evaluation:
     scales: list[int]
 
 
-def _scales(z) -> list[int]:
-    """Segments per traverse at each scale, from the bounds match stored."""
-    M = sum(1 for k in z if k.endswith("_reference_bounds"))
-    return [len(z[f"scale{s}_reference_bounds"]) - 1 for s in range(M)]
-
-
-def _places(z) -> tuple[np.ndarray, np.ndarray]:
+def _places(z: Scores) -> tuple[np.ndarray, np.ndarray]:
     """The matched places and confidences (files of mcaplace 0.2 hold only the segment answers)."""
-    if "place_candidates" in z:
-        return z["place_candidates"], z["place_confidence"]
-    M = len(_scales(z))
-    qb, rb = z[f"scale{M - 1}_query_bounds"], z[f"scale{M - 1}_reference_bounds"]
+    if z.place_candidates is not None:
+        return z.place_candidates, z.place_confidence
+    qb, rb = z.fine.query_bounds, z.fine.reference_bounds
     seg = segment_of_frames(qb, int(qb[-1]))
-    place = frames_in_segments(z["multi_answer"][seg], seg, qb, rb)
-    return place[:, None], z["multi_score"][seg]
+    place = frames_in_segments(z.multi_answer[seg], seg, qb, rb)
+    return place[:, None], z.multi_score[seg]
 
 
-def _decision(z) -> str:
-    """How the matches' places were decided: verify (the paper's multi-scale verification), filter or
-    sequence (the default recogniser's). Files of mcaplace 0.2 name no rule: theirs was verify."""
-    if "decision" in z:
-        return str(z["decision"][0])
-    return "verify" if str(z["recogniser"][0] if "recogniser" in z else "paper") == "paper" else "sequence"
-
-
-def _main_method(z) -> str:
+def _main_method(z: Scores) -> str:
     """The method name the figures give the matches' own answers: the rule decides, not the configuration's name."""
-    return "multi" if _decision(z) == "verify" else "mcaplace"
+    return "multi" if z.decision == "verify" else "mcaplace"
 
 
-def _frame_methods(z, opts: EvaluateOptions, length: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def _frame_methods(z: Scores, opts: EvaluateOptions, length: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Every method's ranked answers per query frame (n, k) and confidence (n,)."""
     out = {_main_method(z): _places(z)}
-    n = len(z["query_times"])
-    for s, S in enumerate(_scales(z)):
-        if f"scale{s}_P" not in z:
+    n = len(z.query_times)
+    for sc in z.scales:
+        if sc.P is None:
             continue
-        P, qb, rb = z[f"scale{s}_P"], z[f"scale{s}_query_bounds"], z[f"scale{s}_reference_bounds"]
+        P, qb, rb = sc.P, sc.query_bounds, sc.reference_bounds
         seg = segment_of_frames(qb, n)
         ranked = np.stack([top_k(P[:, j], min(10, P.shape[0])) for j in range(P.shape[1])])  # (S_q, k)
         cand = np.stack([frames_in_segments(ranked[seg, r], seg, qb, rb) for r in range(ranked.shape[1])], axis=1)
-        out[f"single:{S}"] = cand, P[ranked[seg, 0], seg]
+        out[f"single:{sc.segments}"] = cand, P[ranked[seg, 0], seg]
     if opts.baselines:
-        out["nn"] = baselines.nearest_neighbour(z["reference_features"], z["query_features"])
-        out["seqslam"] = baselines.seqslam(z["reference_features"], z["query_features"], length=length)
+        out["nn"] = baselines.nearest_neighbour(z.reference_features, z.query_features)
+        out["seqslam"] = baselines.seqslam(z.reference_features, z.query_features, length=length)
     return out
 
 
-def frame_truth(opts: EvaluateOptions, z, table, source: Path) -> frames.FrameTruth:
-    n_q, n_ref = len(z["query_times"]), len(z["reference_times"])
+def frame_truth(opts: EvaluateOptions, z: Scores, table, source: Path) -> frames.FrameTruth:
+    n_q, n_ref = len(z.query_times), len(z.reference_times)
     if opts.ground_truth == "index" and table is None:
         return frames.truth_by_index(n_q, n_ref, opts.tolerance)
     if opts.ground_truth == "position":
-        if "query_positions" not in z:
+        if z.position_kind is None:
             raise McaplaceError(source, "position ground truth needs GPS or poses in both the reference and the query")
-        kind = "gps" if z["query_positions"].shape[1] == 2 else "pose"
-        return frames.truth_by_position(z["query_positions"], z["reference_positions"], kind, opts.metres)
+        return frames.truth_by_position(z.query_positions, z.reference_positions, z.position_kind, opts.metres)
     return frames.truth_by_table(table, n_q, n_ref, opts.tolerance)
 
 
-def _sequence_length(opts: EvaluateOptions, z) -> int:
+def _sequence_length(opts: EvaluateOptions, z: Scores) -> int:
     if opts.seq_length is not None:
         return opts.seq_length
-    stored = int(z["sequence_length"][0]) if "sequence_length" in z else 0
-    return stored if stored > 0 else 20
+    return z.sequence_length if z.sequence_length > 0 else 20
 
 
-def evaluate_arrays(z: dict[str, np.ndarray], opts: EvaluateOptions, source: Path, meta: dict | None = None) -> Evaluation:
-    """Every method's figures from the arrays `match` writes (scores.npz), at `opts.level`."""
+def evaluate_arrays(z: Scores | dict[str, np.ndarray], opts: EvaluateOptions, source: Path,
+                    meta: dict | None = None) -> Evaluation:
+    """Every method's figures from what `match` writes (scores.npz: its arrays, or Scores), at `opts.level`."""
     meta = meta or {}
-    n_query, n_ref = len(z["query_times"]), len(z["reference_times"])
+    z = z if isinstance(z, Scores) else Scores.from_arrays(z)
+    n_query, n_ref = len(z.query_times), len(z.reference_times)
     table = truth_table(opts, n_query, n_ref)
     sources = _source_indices(z)
     if sources is not None and opts.ground_truth != "position":
@@ -217,10 +201,10 @@ def evaluate_arrays(z: dict[str, np.ndarray], opts: EvaluateOptions, source: Pat
                        "sequences are cut to the query", length, n_query)
     ev = (_frame_level if opts.level == "frame" else _segment_level)(z, opts, source, table, length)
     scales = ev.scales
-    rb_f = z[f"scale{len(scales) - 1}_reference_bounds"]
+    rb_f = z.fine.reference_bounds
     metres = None
-    if "reference_distances" in z:
-        d = z["reference_distances"]
+    if z.reference_distances is not None:
+        d = z.reference_distances
         metres = float(np.mean(d[rb_f[1:] - 1] - d[rb_f[:-1]]))
     gt = ev.report["ground_truth"]
     gt.update(source=opts.ground_truth, tolerance_frames=opts.tolerance, level=opts.level, scales=scales,
@@ -229,15 +213,14 @@ def evaluate_arrays(z: dict[str, np.ndarray], opts: EvaluateOptions, source: Pat
     if opts.ground_truth == "position":
         gt["tolerance_metres"] = opts.metres
     ev.report.update(matches=str(source), features=meta.get("features"), segment_by=meta.get("segment_by"),
-                     recogniser=str(z["recogniser"][0]) if "recogniser" in z else "paper",
-                     decision=_decision(z), tool_version=__version__)
+                     recogniser=z.recogniser, decision=z.decision, tool_version=__version__)
     if gt["queries_with_truth"] < 0.5 * gt["queries"]:
         logger.warning("%s: the ground truth (%s) covers %d of %d query %ss; the figures describe only those",
                        source, opts.ground_truth, gt["queries_with_truth"], gt["queries"], ev.unit)
     return ev
 
 
-def _frame_level(z, opts: EvaluateOptions, source: Path, table, length: int) -> Evaluation:
+def _frame_level(z: Scores, opts: EvaluateOptions, source: Path, table, length: int) -> Evaluation:
     truth = frame_truth(opts, z, table, source)
     methods = _frame_methods(z, opts, length)
     results, curves = {}, {"threshold": {}}
@@ -245,7 +228,7 @@ def _frame_level(z, opts: EvaluateOptions, source: Path, table, length: int) -> 
     for name, (cand, conf) in methods.items():
         results[name], curves["threshold"][name] = frames.frame_figures(cand, conf, truth)
         correct[name] = truth.correct(cand[:, :1])[:, 0]
-    scales = _scales(z)
+    scales = z.segments
     singles = [f"single:{S}" for S in scales if f"single:{S}" in results]
     if "multi" in results and singles:
         best = max(results[n]["recall_at_100p"] for n in singles)
@@ -253,23 +236,21 @@ def _frame_level(z, opts: EvaluateOptions, source: Path, table, length: int) -> 
     main = "mcaplace" if "mcaplace" in methods else "multi"
     place = methods[main][0][:, 0]
     n = len(place)
-    fine_r = z[f"scale{len(scales) - 1}_reference_bounds"]
-    ref_seg = segment_of_frames(fine_r, len(z["reference_times"]))
+    ref_seg = segment_of_frames(z.fine.reference_bounds, len(z.reference_times))
     has = truth.has_truth
     outcome = ["no_truth" if not has[i] else "no_match" if place[i] < 0 else "tp" if correct[main][i] else "fp"
                for i in range(n)]
     true_segs = [np.unique(ref_seg[truth.frames[truth.indptr[i]:truth.indptr[i + 1]]]) for i in range(n)]
-    cols = {"frame_index": np.arange(n), "time_ns": z["query_times"],
+    cols = {"frame_index": np.arange(n), "time_ns": z.query_times,
             "truth": [truth.frames[truth.indptr[i]:truth.indptr[i + 1]].tolist() for i in range(n)]}
     for name, (cand, conf) in methods.items():
         c = name.replace(":", "_")
         cols[f"{c}_place"], cols[f"{c}_confidence"], cols[f"{c}_correct"] = cand[:, 0], conf, correct[name]
         cols[f"{c}_error_frames"] = truth.error(cand[:, 0])
-    if "query_positions" in z and "reference_positions" in z:
-        kind = "gps" if z["query_positions"].shape[1] == 2 else "pose"
+    if z.position_kind is not None:
         ok = place >= 0
         err = np.full(n, np.nan)
-        err[ok] = ground_truth.point_metres(z["query_positions"][ok], z["reference_positions"][place[ok]], kind)
+        err[ok] = ground_truth.point_metres(z.query_positions[ok], z.reference_positions[place[ok]], z.position_kind)
         cols[f"{main}_error_metres"] = err
     truth_line = np.array([np.mean(truth.frames[truth.indptr[i]:truth.indptr[i + 1]]) if has[i] else np.nan
                            for i in range(n)])
@@ -280,30 +261,30 @@ def _frame_level(z, opts: EvaluateOptions, source: Path, table, length: int) -> 
                       np.where(place >= 0, ref_seg[np.maximum(place, 0)], -1), true_segs, truth.error(place), scales)
 
 
-def _segment_level(z, opts: EvaluateOptions, source: Path, table, length: int) -> Evaluation:
-    scales = _scales(z)
+def _segment_level(z: Scores, opts: EvaluateOptions, source: Path, table, length: int) -> Evaluation:
+    scales = z.segments
     M = len(scales)
-    n_ref = len(z["reference_times"])
-    qb_f, rb_f = z[f"scale{M - 1}_query_bounds"], z[f"scale{M - 1}_reference_bounds"]
+    n_ref = len(z.reference_times)
+    qb_f, rb_f = z.fine.query_bounds, z.fine.reference_bounds
     truth = truth_matrix(opts, z, qb_f, rb_f, n_ref, source, table)
     methods: dict[str, list[list[tuple[int, float]]]] = {}
     truths: dict[str, np.ndarray] = {}
-    if _main_method(z) == "multi" and "multi_ranked" in z:
+    if _main_method(z) == "multi" and z.multi_ranked is not None:
         methods["multi"] = [[(int(r), float(v)) for r, v in zip(row, vals) if r >= 0]
-                            for row, vals in zip(z["multi_ranked"], z["multi_ranked_score"])]
+                            for row, vals in zip(z.multi_ranked, z.multi_ranked_score)]
     else:
         cand, conf = _places(z)
         methods["mcaplace"] = baselines.by_vote(cand[:, 0], conf, qb_f, rb_f, n_ref)
     truths[next(iter(methods))] = truth
-    for s, S in enumerate(scales):
-        if f"scale{s}_P" in z:
-            qb, rb = z[f"scale{s}_query_bounds"], z[f"scale{s}_reference_bounds"]
-            methods[f"single:{S}"] = single_scale(z[f"scale{s}_P"])
-            truths[f"single:{S}"] = truth if s == M - 1 else truth_matrix(opts, z, qb, rb, n_ref, source, table)
+    for s, sc in enumerate(z.scales):
+        if sc.P is not None:
+            methods[f"single:{sc.segments}"] = single_scale(sc.P)
+            truths[f"single:{sc.segments}"] = truth if s == M - 1 else truth_matrix(
+                opts, z, sc.query_bounds, sc.reference_bounds, n_ref, source, table)
     if opts.baselines:
         for name, fn in (("nn", baselines.nearest_neighbour), ("seqslam", baselines.seqslam)):
-            cand, conf = (fn(z["reference_features"], z["query_features"], length=length) if name == "seqslam"
-                          else fn(z["reference_features"], z["query_features"]))
+            cand, conf = (fn(z.reference_features, z.query_features, length=length) if name == "seqslam"
+                          else fn(z.reference_features, z.query_features))
             methods[name] = baselines.by_vote(cand[:, 0], conf, qb_f, rb_f, n_ref)
             truths[name] = truth
     results, curves = {}, {"rank": {}, "threshold": {}}
@@ -330,7 +311,7 @@ def _segment_level(z, opts: EvaluateOptions, source: Path, table, length: int) -
     true_segs = [np.nonzero(truth[q])[0] for q in seg]
     error = np.array([np.nan if answers[q] < 0 or not len(t) else float(answers[q] - t[np.argmin(np.abs(t - answers[q]))])
                       for q, t in zip(seg, true_segs)])
-    t = z["query_times"]
+    t = z.query_times
     cols = {"query_segment": np.arange(len(qb_f) - 1), "first_frame": qb_f[:-1], "last_frame": qb_f[1:] - 1,
             "start_time_ns": t[qb_f[:-1]], "truth": [np.nonzero(r)[0].tolist() for r in truth]}
     for name, lists in methods.items():

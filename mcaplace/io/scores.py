@@ -11,6 +11,7 @@ import numpy as np
 
 from mcaplace import __version__
 from mcaplace.errors import McaplaceError
+from mcaplace.evaluate.scores import Scores
 from mcaplace.io import source_frames
 from mcaplace.io.arrays import npz_bytes, read_npz
 from mcaplace.io.names import MATCH_META
@@ -93,11 +94,14 @@ def scores_of(rec) -> dict[str, np.ndarray] | None:
         raise McaplaceError(rec.path, str(exc)) from None
 
 
-def load_scores(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
-    """A matches file's arrays and its match metadata; anything else is an error naming the file."""
+def load_scores(path: Path) -> tuple[Scores, dict[str, str]]:
+    """A matches file's scores, typed, and its match metadata; anything else is an error naming the file."""
     with open_recording(path) as rec:
         meta = rec.metadata().get(MATCH_META)
         z = scores_of(rec) if meta is not None else None
     if z is None:
         raise McaplaceError(path, "not an mcaplace matches file (no scores.npz attachment); run `mcaplace match`")
-    return z, meta
+    try:
+        return Scores.from_arrays(z), meta
+    except (KeyError, IndexError) as exc:
+        raise McaplaceError(path, f"scores.npz lacks {exc} (a damaged matches file?)") from None

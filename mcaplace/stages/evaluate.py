@@ -22,6 +22,7 @@ from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recor
 from mcaplace.io.channels import IMAGE_TOPIC, MATCH_TOPIC, NOT_ON_ROUTE, OUTCOME_TEXT, ReportChannels
 from mcaplace.io.digest import content_hash
 from mcaplace.io.names import REPORT_META
+from mcaplace.evaluate.scores import Scores
 from mcaplace.io.scores import load_scores
 from mcaplace.options import EvaluateOptions
 
@@ -40,9 +41,9 @@ def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateO
     pictures = {"pr_curves": plots.pr_curves(ev.curves, title),
                 "ground_truth": plots.ground_truth_plot(ev.along_route, ev.unit,
                                                         f"answers along the route ({ev.unit}s)")}
-    for s, S in enumerate(ev.scales):
-        if f"scale{s}_P" in z:
-            pictures[f"score_matrix_{S}"] = plots.score_matrix(z[f"scale{s}_P"], S)
+    for sc in z.scales:
+        if sc.P is not None:
+            pictures[f"score_matrix_{sc.segments}"] = plots.score_matrix(sc.P, sc.segments)
     # report.mcap's pictures are drawn for its Image panels: the recogniser alone, fonts that read there.
     short = f"{meta.get('features')} features, {ev.unit} level"
     in_panels = {**pictures, "pr_curves": plots.pr_curves(ev.curves, f"precision-recall, {short}", panel=True),
@@ -68,7 +69,7 @@ def _warn_below_baseline(report: dict, matches: Path) -> None:
                    ours["recall_at_1"], base["recall_at_1"])
 
 
-def _tables(folder: Path, z, ev: Evaluation) -> None:
+def _tables(folder: Path, z: Scores, ev: Evaluation) -> None:
     pq.write_table(pa.table(ev.table), folder / "per_query.parquet")
     rows = {"method": [], "sweep": [], "point": [], "threshold": [], "precision": [], "recall": []}
     for sweep, by_method in ev.curves.items():
@@ -82,20 +83,18 @@ def _tables(folder: Path, z, ev: Evaluation) -> None:
                 rows["recall"].append(float(c.recall[i]))
     pq.write_table(pa.table(rows), folder / "pr_curves.parquet")
     parts = []
-    for s, S in enumerate(ev.scales):
-        if f"scale{s}_P" not in z:
+    for sc in z.scales:
+        if sc.P is None:
             continue
-        P, F = z[f"scale{s}_P"], z[f"scale{s}_F"]
+        P, F = sc.P, sc.F
         i, j = np.meshgrid(np.arange(P.shape[0]), np.arange(P.shape[1]), indexing="ij")
-        parts.append(pa.table({"segments": np.full(P.size, S), "reference_segment": i.ravel(),
+        parts.append(pa.table({"segments": np.full(P.size, sc.segments), "reference_segment": i.ravel(),
                                "query_segment": j.ravel(), "P": P.ravel(), "F": F.ravel()}))
     if parts:
         pq.write_table(pa.concat_tables(parts), folder / "scores.parquet")
 
 
-
-
-def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Evaluation, z: dict,
+def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Evaluation, z: Scores,
                  self_contained: bool) -> None:
     """What evaluation adds to the matches, for Foxglove: the pictures and per-frame correctness
     (mcaplace.Evaluation, and a border on the query image: green correct, red wrong, orange no coherent
@@ -114,9 +113,7 @@ def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Eval
         match_size = (next((f.image.shape[:2] for f in rec.iter_frames(IMAGE_TOPIC)), None)
                       if IMAGE_TOPIC in rec.topics() else None)
         messages = {m["frame_index"]: m for m in (json.loads(msg.data) for _, _, msg in rec.iter_messages([MATCH_TOPIC]))}
-        query_fixes = z.get("query_positions")
-        if query_fixes is None or query_fixes.shape[1] != 2 or "reference_positions" not in z:  # not lat/lon
-            query_fixes = None
+        query_fixes = z.query_positions if z.position_kind == "gps" else None  # lines on the map: lat/lon
         channels = ReportChannels(out, ev.unit, ev.main, size, match_size, query_fixes is not None, list(pictures))
         t0 = int(times[0]) if len(times) else 0
         unit = "frames" if ev.unit == "frame" else "segments"

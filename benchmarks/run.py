@@ -293,6 +293,7 @@ def bench_agreement(tmp: Path, quick: bool) -> None:
 
 def bench_batch(tmp: Path, quick: bool) -> None:
     """A manifest of 8 queries on one route, on a local cluster of 1 and of 2 workers."""
+    from mcaplace.options import BatchOptions
     from mcaplace.stages import batch, convert
 
     data = tmp / "batch-data"
@@ -307,7 +308,7 @@ def bench_batch(tmp: Path, quick: bool) -> None:
     seconds = {}
     for workers in (1, 2):
         t = time.perf_counter()
-        batch.main(manifest, tmp / f"batch-out-{workers}", batch.BatchOptions(workers=workers, quiet=True))
+        batch.main(manifest, tmp / f"batch-out-{workers}", BatchOptions(workers=workers, quiet=True))
         seconds[workers] = time.perf_counter() - t
     report("batch: 8 queries, 1 route, 1 vs 2 workers",
            f"{seconds[1]:.1f} vs {seconds[2]:.1f} s = {seconds[1] / seconds[2]:.2f}x speed-up")

@@ -37,7 +37,7 @@ from mcaplace.progress import work_bar
 from mcaplace.recognition import smo
 from mcaplace.recognition.matching import MatchResult, match_traverse
 from mcaplace.recognition.model import PlaceModel
-from mcaplace.recognition.conf import Recogniser, Scales, SVMConf, from_options, to_params
+from mcaplace.recognisers import Recogniser, Scales, SVMConf, from_options, to_params
 from mcaplace.recognition.segmentation import SegmentationError, counts_for_sizes, ladder, segment_bounds
 from mcaplace.recognition.svm_array import GRIDS, SVMArray, train_segment_svm
 

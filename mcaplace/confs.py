@@ -9,7 +9,7 @@ configuration that made a model is stored in the model, and a query is described
 
 from __future__ import annotations
 
-from mcaplace.recognition.conf import FilterConf, Fusion, Recogniser, Scales, SequenceConf, SVMConf, Verification
+from mcaplace.recognisers import FilterConf, Fusion, Recogniser, Scales, SequenceConf, SVMConf, Verification
 
 FEATURES: dict[str, dict] = {
     # Paper section 3.5: PCA of 64x48 histogram-equalised pixels, 38 components (90 % of the variance).
@@ -21,7 +21,7 @@ FEATURES: dict[str, dict] = {
 }
 
 # Recognisers (`--config`): how the SVM arrays are trained and how their evidence becomes a place, one typed
-# configuration per decision rule (mcaplace.recognition.conf, where each constant is explained). Both are
+# configuration per decision rule (mcaplace.recognisers, where each constant is explained). Both are
 # built on the same parts: segment SVM arrays at several scales and evidence across scales.
 RECOGNISERS: dict[str, Recogniser] = {
     # Measured best on Nordland summer -> winter and a sideways-shifted winter (docs/results.md, README):

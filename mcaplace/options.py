@@ -1,6 +1,6 @@
 """Every option of every stage, declared once: its type, default, check and help.
 
-The command line (`mcaplace.cli`), the batch manifest's checks (`mcaplace.stages.batch`) and the README's
+The command line (`mcaplace.cli`), the batch manifest's checks (`mcaplace.batch.manifest`) and the README's
 option tables (`python -m mcaplace.options`, checked by a test) are all made from these declarations.
 An options object checks itself when it is made (`__post_init__`), so a stage never starts on a bad value,
 whoever made it: the command line, a manifest, or Python code. This module imports nothing heavy, so that

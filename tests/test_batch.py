@@ -17,7 +17,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from conftest import SAMPLE, assert_bad_input
-from mcaplace.stages.batch import load_manifest
+from mcaplace.batch.manifest import load_manifest
 
 MANIFEST = """
 [defaults]
@@ -284,7 +284,7 @@ def test_manifest_errors_name_the_line(tmp_path, run_cli):
 
 
 def test_paths_stay_inside_the_output_folder(tmp_path):
-    from mcaplace.stages.batch import inside, plan
+    from mcaplace.batch.graph import inside, plan
     from mcaplace.errors import McaplaceError
 
     (tmp_path / "ref.mcap").write_bytes(b"")
@@ -357,7 +357,7 @@ def test_ros2_bag_folders_and_descriptor_tables(tmp_path, run_cli):
 
 def test_advice_names_the_manifest_key():
     """Issue #20: in a batch, "pass --skip-bad" is a manifest key, not a flag the user never typed."""
-    from mcaplace.stages.batch import _failed
+    from mcaplace.stages.batch_tasks import _failed
 
     error = _failed("winter/0100.png: unreadable image (bad); pass --skip-bad to skip such files", 0.0)["error"]
     assert "set skip_bad = true in the manifest" in error and "--skip-bad" not in error

@@ -358,7 +358,7 @@ def test_recogniser_configurations_are_typed_checked_and_round_trip():
     from mcaplace.api import settings
     from mcaplace.confs import RECOGNISERS
     from mcaplace.options import TrainOptions
-    from mcaplace.recognition.conf import ConfError, FilterConf, Fusion, SVMConf, Verification, from_params, to_params
+    from mcaplace.recognisers import ConfError, FilterConf, Fusion, SVMConf, Verification, from_params, to_params
 
     assert isinstance(RECOGNISERS["paper"], Verification) and isinstance(RECOGNISERS["default"], Fusion)
     for conf in RECOGNISERS.values():

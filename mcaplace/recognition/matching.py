@@ -1,6 +1,6 @@
 """Matching a query traverse with a model: the place of every query frame. numpy only.
 
-Two ways, by the model's decision rule (mcaplace.recognition.conf):
+Two ways, by the model's decision rule (mcaplace.recognisers):
 - `verify` (the paper): the query is cut into as many segments as the reference at every scale, every SVM
   scores every query segment (firing scores, place recognition distributions), and multi-scale
   verification gives each finest query segment an answer or "no coherent match"; a query frame's place is
@@ -12,94 +12,15 @@ Two ways, by the model's decision rule (mcaplace.recognition.conf):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from mcaplace.recognition.model import PlaceModel
-from mcaplace.recognition.recogniser import Recognition, Traverses, filter_places, recognise
+from mcaplace.recognition.online import OnlineRecogniser
+from mcaplace.recognition.recogniser import Traverses, filter_places, recognise
+from mcaplace.recognition.results import MatchResult, sequenced
 from mcaplace.recognition.segmentation import extent, segment_bounds, segment_of_frames
 from mcaplace.recognition.svm_array import firing_scores, recognition_distribution, squared_distances
-from mcaplace.recognition.verification import Hypothesis, verify
-
-
-@dataclass
-class MatchResult:
-    query_bounds: list[np.ndarray]        # per scale, coarse to fine
-    frame_segment: np.ndarray             # (n,) finest query segment of each frame
-    features: np.ndarray                  # (n, k) the query's scaled features
-    place_frame: np.ndarray               # (n,) int64 reference frame recognised, -1 = none
-    confidence: np.ndarray                # (n,) how sure (the threshold sweep's score)
-    answer: np.ndarray                    # (n,) int64 finest reference segment holding the place, -1 = none
-    score: np.ndarray                     # (n,) the answer's summed score (verify) or sequence score
-    agreement: np.ndarray                 # (n,) int64 scales whose best candidates overlap the answer
-    candidates: np.ndarray                # (n, k) int64 places ranked best first (-1 padded): recall@k
-    scale_candidates: list[list[list[tuple[int, float]]]]  # per scale, per frame: [(segment, score)] best first
-    P: list[np.ndarray] = field(default_factory=list)      # verify: per scale (S_ref, S_query) distributions
-    F: list[np.ndarray] = field(default_factory=list)      # verify: per scale firing scores
-    hypotheses: list[Hypothesis] = field(default_factory=list)  # verify: per finest query segment
-    not_on_route: np.ndarray | None = None  # filter: (n,) probability that the frame's place is not on the route
-    motion: str = ""                        # filter: distance, time or frames
-    online: bool = False                    # filter: each answer from that frame and the ones before it
-
-    @property
-    def coherent(self) -> np.ndarray:
-        return self.place_frame >= 0
-
-
-    def frame(self, i: int, query_segments: list[np.ndarray]) -> "FrameMatch":
-        """Query frame i's match (`query_segments[s]`: the query segment of every frame at scale s)."""
-        return FrameMatch(i, int(self.place_frame[i]), int(self.answer[i]), int(self.frame_segment[i]),
-                          float(self.confidence[i]), float(self.score[i]), int(self.agreement[i]),
-                          None if self.hypotheses else self.candidates[i],
-                          None if self.not_on_route is None else float(self.not_on_route[i]),
-                          [cands[i] for cands in self.scale_candidates], [int(qs[i]) for qs in query_segments])
-
-
-@dataclass
-class FrameMatch:
-    """One query frame's match: what its mcaplace.PlaceMatch message says (`place_match`)."""
-
-    index: int
-    place: int                        # reference frame, -1 = none
-    answer: int                       # finest reference segment holding the place, -1 = none
-    query_segment: int                # finest query segment of the frame
-    confidence: float
-    score: float
-    agreement: int                    # scales whose best candidates overlap the answer
-    candidates: np.ndarray | None     # (k,) places ranked best first (None: the paper's verification)
-    not_on_route: float | None        # the place filter's probability of "not on this route"
-    scale_candidates: list[list[tuple[int, float]]]  # per scale: [(segment, score)] best first
-    query_segments: list[int]         # per scale: the query segment of the frame
-
-
-def place_match(model: PlaceModel, f: FrameMatch) -> dict:
-    """The mcaplace.PlaceMatch message of a frame's match (version 2: -1 where there is no value)."""
-    fine = model.arrays[-1]
-    place, answer = f.place, f.answer
-    msg = {"frame_index": f.index, "query_segment": f.query_segment, "answer": answer,
-           "coherent": int(place >= 0), "place_frame": place,
-           "place_time_ns": int(model.reference_times[place]) if place >= 0 else 0,
-           "confidence": round(f.confidence, 9), "score": round(f.score, 9),
-           **({"not_on_route": round(f.not_on_route, 9)} if f.not_on_route is not None else {}),
-           **({"place_candidates": [int(c) for c in f.candidates]} if f.candidates is not None else {}),
-           "scales_in_agreement": f.agreement, "answer_first_frame": -1, "answer_last_frame": -1,
-           "answer_start_time_ns": 0, "answer_end_time_ns": 0,
-           "scales": [{"segments": a.n_segments, "query_segment": qs, "k": len(cands), "best": cands[0][0],
-                       "candidates": [{"segment": c, "score": round(v, 9)} for c, v in cands]}
-                      for a, qs, cands in zip(model.arrays, f.query_segments, f.scale_candidates)]}
-    if answer >= 0:
-        first, last = int(fine.bounds[answer]), int(fine.bounds[answer + 1]) - 1
-        msg.update(answer_first_frame=first, answer_last_frame=last,
-                   answer_start_time_ns=int(model.reference_times[first]),
-                   answer_end_time_ns=int(model.reference_times[last]))
-    if place >= 0 and model.reference_positions is not None:
-        pos = model.reference_positions[place]
-        if model.reference.get("position_kind") == "gps":
-            msg.update(place_latitude=float(pos[0]), place_longitude=float(pos[1]))
-        else:
-            msg.update(place_x=float(pos[0]), place_y=float(pos[1]), place_z=float(pos[2]))
-    return msg
+from mcaplace.recognition.verification import verify
 
 
 def query_bounds(model: PlaceModel, n: int, times: np.ndarray, distances: np.ndarray | None) -> list[np.ndarray]:
@@ -141,14 +62,6 @@ def _descriptor_chunks(descriptors, chunk: int):
     else:
         for item in descriptors:
             yield item[1] if isinstance(item, tuple) else item
-
-
-def _overlaps(arrays, s: int, segment: np.ndarray, answer: np.ndarray) -> np.ndarray:
-    """Whether scale s's segment overlaps the finest reference segment `answer` (elementwise)."""
-    b, fine = arrays[s].bounds, arrays[-1].bounds
-    ok = (segment >= 0) & (answer >= 0)
-    sa, an = np.where(ok, segment, 0), np.where(ok, answer, 0)
-    return ok & (np.maximum(b[sa], fine[an]) < np.minimum(b[sa + 1], fine[an + 1]))
 
 
 def match_traverse(model: PlaceModel, descriptors, times: np.ndarray, distances: np.ndarray | None,
@@ -195,8 +108,6 @@ def match_traverse(model: PlaceModel, descriptors, times: np.ndarray, distances:
 
 def _online(model, descriptors, times, distances, chunk: int, motion: str | None) -> MatchResult:
     """Every frame through the online recogniser, in order: what `mcaplace live` answers for the same frames."""
-    from mcaplace.recognition.online import OnlineRecogniser  # it builds on this module's results
-
     engine = OnlineRecogniser(model, motion, distances is not None)
     n = len(times)
     for block in _descriptor_chunks(descriptors, chunk):
@@ -241,15 +152,3 @@ def _in_segment(model, a, frame_q, fine_q, fine_r, Q) -> np.ndarray:
     return frames_in_segments(a, frame_q, fine_q, fine_r)
 
 
-def sequenced(model, bounds, segs, rec: Recognition, Q) -> MatchResult:
-    """The MatchResult of a recognition by fused evidence (the query cut into `bounds`, `segs` per scale)."""
-    fine_r = model.arrays[-1].bounds
-    n_ref = len(model.reference_times)
-    answer = np.where(rec.place >= 0, segment_of_frames(fine_r, n_ref)[np.maximum(rec.place, 0)], -1)
-    agreement = sum(_overlaps(model.arrays, s, rec.scale_segments[s][:, 0], answer).astype(np.int64)
-                    for s in range(len(model.arrays)))
-    scale_candidates = [[list(zip(map(int, seg_row), map(float, score_row)))
-                         for seg_row, score_row in zip(rec.scale_segments[s], rec.scale_scores[s])]
-                        for s in range(len(model.arrays))]
-    return MatchResult(bounds, segs[-1], Q, rec.place, rec.confidence, answer.astype(np.int64), rec.score,
-                       np.asarray(agreement, np.int64), rec.candidates, scale_candidates)

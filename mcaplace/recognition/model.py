@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mcaplace.features import FeatureModel
-from mcaplace.recognition.conf import ConfError, Recogniser, from_params
+from mcaplace.recognisers import ConfError, Recogniser, from_params
 from mcaplace.recognition.svm_array import SVMArray
 
 FORMAT = "mcaplace.model"

@@ -19,8 +19,8 @@ import math
 import numpy as np
 
 from mcaplace.recognition import place_filter
-from mcaplace.recognition.conf import Fusion
-from mcaplace.recognition.matching import FrameMatch, MatchResult, sequenced
+from mcaplace.recognisers import Fusion
+from mcaplace.recognition.results import FrameMatch, MatchResult, sequenced
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.recogniser import OnlineEvidence, Recognition, Traverses, choose_motion
 from mcaplace.recognition.segmentation import SegmentationError, extent, segment_of_frames

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from mcaplace.recognition.conf import FilterConf
+from mcaplace.recognisers import FilterConf
 from mcaplace.recognition.smo import JIT
 
 MOTIONS = ("frames", "time", "distance")

@@ -28,7 +28,7 @@ import numpy as np
 
 from mcaplace.determinism import one_blas_thread
 from mcaplace.recognition import place_filter
-from mcaplace.recognition.conf import Fusion, SequenceConf
+from mcaplace.recognisers import Fusion, SequenceConf
 from mcaplace.recognition.segmentation import segment_of_frames
 from mcaplace.recognition.sequence import local_contrast, search, standardise_columns
 from mcaplace.recognition.svm_array import SVMArray, squared_distances

@@ -42,7 +42,7 @@ from mcaplace.io.traverse import ReferenceFrames, TraverseInfo
 from mcaplace.io.writer import Interleave
 from mcaplace.options import LiveOptions
 from mcaplace.progress import work_bar
-from mcaplace.recognition.matching import place_match
+from mcaplace.recognition.results import place_match
 from mcaplace.recognition.online import OnlineRecogniser, unsupported
 
 logger = logging.getLogger("mcaplace")

@@ -33,7 +33,8 @@ from mcaplace.io.names import MATCH_META
 from mcaplace.io.scores import attach_scores, match_metadata, score_arrays
 from mcaplace.options import MatchOptions
 from mcaplace.progress import progress
-from mcaplace.recognition.matching import match_traverse, place_match
+from mcaplace.recognition.matching import match_traverse
+from mcaplace.recognition.results import place_match
 from mcaplace.recognition.online import unsupported
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.segmentation import SegmentationError, segment_of_frames

@@ -1,7 +1,7 @@
 """`mcaplace train`: a reference recording -> a model (one RBF SVM per reference segment and scale).
 
 The recogniser configuration (`--config`, `mcaplace.confs.RECOGNISERS`) gives every training setting that
-the options leave unset (`mcaplace.recognition.conf.from_options`); the configuration used is recorded in
+the options leave unset (`mcaplace.recognisers.from_options`); the configuration used is recorded in
 the model (`params`, read back typed as `PlaceModel.recogniser`), and `match` follows it. The training itself is `mcaplace.api.PlaceRecognizer`'s: this stage reads the recording
 and writes the model file.
 """

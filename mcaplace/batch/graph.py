@@ -1,0 +1,107 @@
+"""The batch's task graph: every task of every route (convert what is not MCAP, train, match, evaluate)
+with its output, named by a content hash of its inputs and options, so that a rerun skips what is done and
+redoes what changed; no output path leaves the output folder."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+from pathlib import Path
+
+from mcaplace import __version__
+from mcaplace import options as O
+from mcaplace.batch.manifest import Route
+from mcaplace.errors import McaplaceError
+
+def fingerprint(path: Path) -> str:
+    """Content hash of a file, or of a folder's files (names and bytes, in name order)."""
+    from mcaplace.io.digest import feed
+
+    h = hashlib.blake2b(digest_size=12)
+    if path.is_dir():
+        for p in sorted(path.rglob("*")):
+            if p.is_file():
+                h.update(str(p.relative_to(path)).encode() + b"\0")
+                feed(h, p)
+    elif path.is_file():
+        feed(h, path)
+    else:
+        h.update(b"missing:" + str(path).encode())
+    return h.hexdigest()
+
+
+def key_of(*parts) -> str:
+    return hashlib.blake2b(json.dumps(parts, sort_keys=True, default=str).encode(), digest_size=6).hexdigest()
+
+
+def _safe_stem(path: Path | str) -> str:
+    stem = re.sub(r"[^A-Za-z0-9_.-]", "_", Path(str(path)).name.rsplit(".", 1)[0] if Path(str(path)).suffix else Path(str(path)).name)
+    return stem.strip(".") or "input"
+
+
+def inside(out_dir: Path, candidate: Path) -> Path:
+    """Refuse any output path that would leave the output folder (names are sanitised; this is the guard)."""
+    resolved = candidate.resolve()
+    if os.path.commonpath([str(out_dir.resolve()), str(resolved)]) != str(out_dir.resolve()):
+        raise McaplaceError(candidate, "would be written outside the output folder")
+    return resolved
+
+
+def _pick(options: dict, cls) -> dict:
+    """The manifest options that stage `cls` reads (they also name its output)."""
+    names = {f.name for f in O.declared(cls) if f.metadata["manifest"]}
+    return {k: v for k, v in options.items() if k in names}
+
+
+def plan(routes: list[Route], out_dir: Path) -> list[dict]:
+    """Every task with its output path (named by content hashes) and dependencies, in graph order."""
+    tasks = []
+    fp_cache: dict[Path, str] = {}
+
+    def fp(p: Path | str) -> str:
+        p = Path(p)
+        if p not in fp_cache:
+            fp_cache[p] = fingerprint(p)
+        return fp_cache[p]
+
+    for route in routes:
+        base = inside(out_dir, out_dir / route.name)
+        conv = _pick(route.options, O.ConvertOptions)
+        for v in ("gps", "odometry"):
+            if v in conv:
+                conv[f"{v}_hash"] = fp(conv[v])
+        ref_key = key_of(fp(route.reference), conv, __version__)
+        ref_id = f"convert-{route.name}-reference-{ref_key}"
+        tasks.append({"id": ref_id, "fn": "convert", "route": route.name, "args": [str(route.reference),
+                      str(inside(out_dir, base / "recordings" / f"{_safe_stem(route.reference)}-{ref_key}.mcap")), conv]})
+        topts = _pick(route.options, O.TrainOptions)
+        # Descriptor tables are named for the recordings as listed ({stem}), not for their converted copies.
+        pattern = route.options.get("descriptors")
+        table = O.table_for(pattern, route.reference)
+        model_key = key_of(ref_key, topts, table and fp(table), __version__)
+        model_id = f"train-{route.name}-{model_key}"
+        tasks.append({"id": model_id, "fn": "train", "route": route.name, "deps": [ref_id], "args": [
+            str(inside(out_dir, base / f"model-{model_key}.mcap")), {**route.options, "descriptors": table}]})
+        eopts = _pick(route.options, O.EvaluateOptions)
+        if "ground_truth" in eopts and eopts["ground_truth"] not in ("index", "position"):
+            eopts["ground_truth_hash"] = fp(eopts["ground_truth"])
+        for query in route.queries:
+            stem = _safe_stem(query)
+            q_key = key_of(fp(query) if isinstance(query, Path) else f"nomatch:{query}", conv, __version__)
+            q_id = f"convert-{route.name}-{stem}-{q_key}"
+            tasks.append({"id": q_id, "fn": "convert", "args": [
+                str(query), str(inside(out_dir, base / "recordings" / f"{stem}-{q_key}.mcap")), conv],
+                "query": str(query), "route": route.name})
+            q_table = O.table_for(pattern, query)
+            mopts = _pick(route.options, O.MatchOptions)
+            m_key = key_of(model_key, q_key, mopts, q_table and fp(q_table), __version__)
+            m_id = f"match-{route.name}-{stem}-{m_key}"
+            tasks.append({"id": m_id, "fn": "match", "route": route.name, "deps": [model_id, q_id, ref_id], "args": [
+                str(inside(out_dir, base / "matches" / f"{stem}-{m_key}.mcap")), {**route.options, "descriptors": q_table}]})
+            e_key = key_of(m_key, eopts, __version__)
+            tasks.append({"id": f"evaluate-{route.name}-{stem}-{e_key}", "fn": "evaluate", "deps": [m_id],
+                          "args": [str(inside(out_dir, base / "reports" / f"{stem}-{e_key}")), route.options],
+                          "query": str(query), "route": route.name, "summary": True})
+    return tasks

@@ -1,0 +1,93 @@
+"""The batch's result: one row per query (its figures, status, error, seconds), written to
+summary.parquet as the rows come, and the printed table."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+SUMMARY_COLUMNS = (("route", "string"), ("query", "string"), ("status", "string"), ("error", "string"),
+                   ("level", "string"), ("method", "string"), ("recall_at_1", "float64"), ("recall_at_100p", "float64"),
+                   ("auc", "float64"), ("seqslam_recall_at_1", "float64"), ("seqslam_auc", "float64"),
+                   ("seconds", "float64"), ("done_before", "bool_"), ("report", "string"))
+
+
+def headline(metrics: dict) -> tuple[str, dict, dict | None]:
+    """The recogniser's figures (threshold sweep) and the SeqSLAM-style baseline's, at either level."""
+    suffix = "/threshold" if any(k.endswith("/threshold") for k in metrics) else ""
+    method = "mcaplace" if f"mcaplace{suffix}" in metrics else "multi"
+    return method, metrics[f"{method}{suffix}"], metrics.get(f"seqslam{suffix}")
+
+
+def row(t: dict, r: dict) -> dict:
+    """A query's summary row from its evaluate task's result. Seconds are the query's own chain (its
+    conversion, matching and evaluation; the shared training not counted), as measured when each was done."""
+    row = {name: None for name, _ in SUMMARY_COLUMNS}
+    row.update(route=t["route"], query=t["query"], status=r["status"], error=r.get("error", ""),
+               report=r.get("path", ""), done_before=bool(r.get("skipped")), seconds=r.get("chain_seconds"))
+    if r["status"] == "ok":
+        row.update(r["figures"])
+    return row
+
+
+class SummaryWriter:
+    """summary.parquet written as the rows come (a row group per ROWS_PER_GROUP rows, then renamed into
+    place when the batch ends, finished or not); `rows` keeps them for the printed table (small dicts)."""
+
+    ROWS_PER_GROUP = 512
+
+    def __init__(self, out_dir: Path):
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        self.path = out_dir / "summary.parquet"
+        self.tmp = out_dir / f".summary.parquet.{os.getpid()}.tmp"
+        self.schema = pa.schema([(name, getattr(pa, kind)()) for name, kind in SUMMARY_COLUMNS])
+        self.writer = pq.ParquetWriter(self.tmp, self.schema)
+        self.rows: list[dict] = []
+        self._pending: list[dict] = []
+
+    def add(self, row: dict) -> None:
+        self.rows.append(row)
+        self._pending.append(row)
+        if len(self._pending) >= self.ROWS_PER_GROUP:
+            self._flush()
+
+    def _flush(self) -> None:
+        import pyarrow as pa
+
+        if self._pending:
+            self.writer.write_table(pa.Table.from_pylist(self._pending, schema=self.schema))
+            self._pending = []
+
+    def close(self) -> None:
+        if self.writer is None:
+            return
+        self._flush()
+        self.writer.close()
+        self.writer = None
+        os.replace(self.tmp, self.path)
+
+
+def format_summary(rows: list[dict]) -> str:
+    """The printed table, one row per query, and below it each failure's message (so that the table stays
+    readable at hundreds of routes) and how many queries an earlier run had finished."""
+    # The figures are the threshold sweep over the confidence, at the evaluation's level (in its column).
+    head = ("route", "query", "status", "level", "method", "R@1", "R@100P", "AUC", "SeqSLAM R@1", "SeqSLAM AUC", "s")
+    body, notes = [], []
+    for r in rows:
+        f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+        if r["status"] == "failed":
+            notes.append(f"({len(notes) + 1}) {r['route']} / {Path(r['query']).name}: {r['error']}")
+            status = f"failed ({len(notes)})"
+        else:
+            status = "done before" if r.get("done_before") else r["status"]
+        body.append((r["route"], Path(r["query"]).name, status, r["level"] or "-", r["method"] or "-",
+                     f(r["recall_at_1"]), f(r["recall_at_100p"]), f(r["auc"]), f(r["seqslam_recall_at_1"]),
+                     f(r["seqslam_auc"]), f"{r['seconds']:.1f}" if r["seconds"] is not None else "-"))
+    widths = [max(len(str(x[i])) for x in [head, *body]) for i in range(len(head))]
+    lines = ["  ".join(str(c).ljust(w) for c, w in zip(row, widths)).rstrip() for row in [head, *body]]
+    before = sum(1 for r in rows if r.get("done_before"))
+    if before:
+        lines.append(f"{before} of {len(rows)} queries done before, skipped (--overwrite recomputes them)")
+    return "\n".join(lines + notes)

@@ -6,6 +6,7 @@ import json
 import re
 
 import numpy as np
+import pytest
 import pyarrow.parquet as pq
 
 from conftest import SAMPLE, assert_bad_input
@@ -110,6 +111,7 @@ def test_baselines_find_a_shifted_copy():
     assert np.array_equal(got[0], expect[0]) and np.allclose(got[1], expect[2])
 
 
+@pytest.mark.slow  # end to end, over 4 s: run by .ci/run (python -m pytest -m slow)
 def test_layout_names_only_topics_the_tool_writes(tmp_path, run_cli):
     layout = json.loads(layout_path().read_text())
     assert {"configById", "layout", "globalVariables", "userNodes", "playbackConfig"} <= set(layout)

@@ -67,6 +67,8 @@ def test_live_records_what_match_online_writes_and_evaluate_reads_it(tmp_path, r
     assert_bad_input(run_cli("live", model, sample_winter, "--rate", "max", "--no-serve", "-o", live), "live.mcap")
 
 
+@pytest.mark.slow  # end to end, over 4 s: run by .ci/run (python -m pytest -m slow)
+@pytest.mark.timeout(120)
 def test_a_client_sees_the_channels_and_a_late_one_gets_the_route(tmp_path, sample_default, sample_summer,
                                                                   sample_winter):
     """A plain WebSocket client speaking Foxglove's protocol: the advertised channels are match's, with their

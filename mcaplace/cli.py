@@ -44,6 +44,13 @@ def _output_file(text: str) -> Path:
     return Path(text)
 
 
+def _location(text: str):
+    """A folder, or a store's URL (s3://bucket/prefix), kept as given."""
+    from mcaplace.io.store import is_url
+
+    return text if is_url(text) else Path(text)
+
+
 def _common(p: argparse.ArgumentParser, writes: bool = True) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars or info lines; warnings and errors only")
     if writes:
@@ -195,7 +202,7 @@ def _cmd_batch(args) -> int:
 
     rows = batch.main(args.manifest, args.output, opts)
     print(batch.format_summary(rows))
-    print(f"wrote {args.output}/summary.parquet")
+    print(f"wrote {str(args.output).rstrip('/')}/summary.parquet")
     failed = [r for r in rows if r["status"] != "ok"]
     if failed:
         print(f"mcaplace: error: {len(failed)} of {len(rows)} queries failed (see the table and summary.parquet)",
@@ -295,7 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "batch", "a manifest of routes and recordings as one Dask task graph",
                  "mcaplace batch routes.toml -o out --workers 2", _cmd_batch)
     p.add_argument("manifest", type=Path, help="TOML manifest: [defaults] and [[route]] entries (see the README)")
-    p.add_argument("-o", "--output", type=Path, required=True, help="output folder (reused: finished work is kept)")
+    p.add_argument("-o", "--output", type=_location, required=True,
+                   help="output folder, or a store's URL such as s3://bucket/prefix (reused: finished work is kept)")
     O.add_arguments(p, O.BatchOptions)
     _common(p)
     return parser

@@ -300,9 +300,12 @@ def test_paths_stay_inside_the_output_folder(tmp_path):
     link = out / "link"
     link.symlink_to(tmp_path)
     with pytest.raises(McaplaceError, match="outside the output folder"):
-        inside(out, link / "x.mcap")
+        inside(out, "link", "x.mcap")
     with pytest.raises(McaplaceError, match="outside the output folder"):
-        inside(out, out / ".." / "x.mcap")
+        inside(out, "..", "x.mcap")
+    with pytest.raises(McaplaceError, match="outside the output folder"):
+        inside("s3://bucket/out", "..", "x.mcap")
+    assert inside("s3://bucket/out/", "r", "model.mcap") == "s3://bucket/out/r/model.mcap"
 
 
 BAG_MANIFEST = """
@@ -362,3 +365,70 @@ def test_advice_names_the_manifest_key():
     error = _failed("winter/0100.png: unreadable image (bad); pass --skip-bad to skip such files", 0.0)["error"]
     assert "set skip_bad = true in the manifest" in error and "--skip-bad" not in error
     assert "pass --overwrite" in _failed("x.mcap: output exists (pass --overwrite to replace it)", 0.0)["error"]
+
+
+S3_MANIFEST = """
+[defaults]
+fps = 1
+tolerance = 2
+baselines = false
+
+[[route]]
+name = "bucket-route"
+reference = "s3://fleet/data/summer"
+queries = ["s3://fleet/data/win*"]
+"""
+
+
+@pytest.fixture
+def s3(tmp_path, monkeypatch):
+    """A real S3 API on 127.0.0.1 (moto's server, started here and stopped after), with a bucket holding
+    the sample's two traverses as image folders; no credentials of anyone's (moto takes any)."""
+    moto_server = pytest.importorskip("moto.server")
+    pytest.importorskip("s3fs")
+    server = moto_server.ThreadedMotoServer(ip_address="127.0.0.1", port=_free_port())
+    server.start()
+    host, port = server.get_host_and_port()
+    for key, value in {"AWS_ACCESS_KEY_ID": "testing", "AWS_SECRET_ACCESS_KEY": "testing",
+                       "AWS_DEFAULT_REGION": "us-east-1", "FSSPEC_S3_ENDPOINT_URL": f"http://{host}:{port}"}.items():
+        monkeypatch.setenv(key, value)
+    import fsspec
+    fsspec.config.set_conf_env(fsspec.config.conf)  # the endpoint, for this process as for the workers
+    fs = fsspec.filesystem("s3", endpoint_url=f"http://{host}:{port}", skip_instance_cache=True)
+    fs.mkdir("fleet")
+    for season in ("summer", "winter"):
+        for f in sorted((SAMPLE / season).glob("*.png"))[:60]:
+            fs.put_file(str(f), f"fleet/data/{season}/{f.name}")
+    (tmp_path / "s3.toml").write_text(S3_MANIFEST)
+    yield fs, tmp_path / "s3.toml"
+    server.stop()
+
+
+@pytest.mark.slow  # end to end, over 5 s: run by .ci/run (python -m pytest -m slow)
+@pytest.mark.timeout(600)
+def test_inputs_and_outputs_on_object_storage(s3, tmp_path, run_cli):
+    """Inputs and the output folder as s3:// URLs, through fsspec, against a real S3 API: every output put
+    whole, summary.parquet in the bucket, a rerun that recomputes nothing; nothing written locally but the
+    workers' scratch copies."""
+    fs, manifest = s3
+    r = run_cli("batch", manifest, "-o", "s3://fleet/out", "--workers", "1", "-q")
+    assert r.code == 0, r.err
+    objects = set(fs.find("fleet/out"))
+    assert any(o.endswith("summary.parquet") for o in objects) and any("/model-" in o for o in objects)
+    report = [o for o in objects if o.endswith("/metrics.json")]
+    assert len(report) == 1 and f"{report[0].rsplit('/', 1)[0]}/_COMPLETE" in objects
+    assert not [o for o in objects if o.endswith(".lease")]
+    assert [p.name for p in tmp_path.iterdir()] == ["s3.toml"]  # nothing beside the manifest
+    import io
+    rows = pq.read_table(io.BytesIO(fs.cat_file("fleet/out/summary.parquet"))).to_pylist()
+    assert len(rows) == 1 and rows[0]["status"] == "ok" and rows[0]["recall_at_1"] > 0.5
+    assert rows[0]["query"] == "s3://fleet/data/winter" and rows[0]["report"].startswith("s3://fleet/out/")
+    times = {o: fs.info(o)["LastModified"] for o in objects if not o.endswith("summary.parquet")}
+    r = run_cli("batch", manifest, "-o", "s3://fleet/out", "--workers", "1", "-q")
+    assert r.code == 0 and "1 of 1 queries done before" in r.out, r.out + r.err
+    assert {o: fs.info(o)["LastModified"] for o in times} == times  # nothing put again
+    again = pq.read_table(io.BytesIO(fs.cat_file("fleet/out/summary.parquet"))).to_pylist()
+    assert again[0]["done_before"] and again[0]["seconds"] == rows[0]["seconds"]
+    # An input that is not there: said before anything runs.
+    manifest.write_text(S3_MANIFEST.replace("s3://fleet/data/summer", "s3://fleet/data/autumn"))
+    assert_bad_input(run_cli("batch", manifest, "-o", "s3://fleet/out2"), "s3.toml", "autumn")

@@ -14,23 +14,7 @@ from mcaplace import __version__
 from mcaplace import options as O
 from mcaplace.batch.manifest import Route
 from mcaplace.errors import McaplaceError
-
-def fingerprint(path: Path) -> str:
-    """Content hash of a file, or of a folder's files (names and bytes, in name order)."""
-    from mcaplace.io.digest import feed
-
-    h = hashlib.blake2b(digest_size=12)
-    if path.is_dir():
-        for p in sorted(path.rglob("*")):
-            if p.is_file():
-                h.update(str(p.relative_to(path)).encode() + b"\0")
-                feed(h, p)
-    elif path.is_file():
-        feed(h, path)
-    else:
-        h.update(b"missing:" + str(path).encode())
-    return h.hexdigest()
-
+from mcaplace.io import store
 
 def key_of(*parts) -> str:
     return hashlib.blake2b(json.dumps(parts, sort_keys=True, default=str).encode(), digest_size=6).hexdigest()
@@ -41,12 +25,18 @@ def _safe_stem(path: Path | str) -> str:
     return stem.strip(".") or "input"
 
 
-def inside(out_dir: Path, candidate: Path) -> Path:
-    """Refuse any output path that would leave the output folder (names are sanitised; this is the guard)."""
+def inside(out_dir, *parts: str) -> str:
+    """The output `parts` below the output folder (a path or a store's URL), refused if it would leave it
+    (names are sanitised; this is the guard)."""
+    if store.is_url(out_dir):
+        if any(p in ("", ".", "..") or "/" in p for p in parts):
+            raise McaplaceError(store.join(str(out_dir), *parts), "would be written outside the output folder")
+        return store.join(str(out_dir), *parts)
+    candidate = Path(out_dir, *parts)
     resolved = candidate.resolve()
-    if os.path.commonpath([str(out_dir.resolve()), str(resolved)]) != str(out_dir.resolve()):
+    if os.path.commonpath([str(Path(out_dir).resolve()), str(resolved)]) != str(Path(out_dir).resolve()):
         raise McaplaceError(candidate, "would be written outside the output folder")
-    return resolved
+    return str(resolved)
 
 
 def _pick(options: dict, cls) -> dict:
@@ -55,19 +45,18 @@ def _pick(options: dict, cls) -> dict:
     return {k: v for k, v in options.items() if k in names}
 
 
-def plan(routes: list[Route], out_dir: Path) -> list[dict]:
+def plan(routes: list[Route], out_dir) -> list[dict]:
     """Every task with its output path (named by content hashes) and dependencies, in graph order."""
     tasks = []
-    fp_cache: dict[Path, str] = {}
+    fp_cache: dict[str, str] = {}
 
     def fp(p: Path | str) -> str:
-        p = Path(p)
+        p = str(p)
         if p not in fp_cache:
-            fp_cache[p] = fingerprint(p)
+            fp_cache[p] = store.fingerprint(p)
         return fp_cache[p]
 
     for route in routes:
-        base = inside(out_dir, out_dir / route.name)
         conv = _pick(route.options, O.ConvertOptions)
         for v in ("gps", "odometry"):
             if v in conv:
@@ -75,7 +64,7 @@ def plan(routes: list[Route], out_dir: Path) -> list[dict]:
         ref_key = key_of(fp(route.reference), conv, __version__)
         ref_id = f"convert-{route.name}-reference-{ref_key}"
         tasks.append({"id": ref_id, "fn": "convert", "route": route.name, "args": [str(route.reference),
-                      str(inside(out_dir, base / "recordings" / f"{_safe_stem(route.reference)}-{ref_key}.mcap")), conv]})
+                      inside(out_dir, route.name, "recordings", f"{_safe_stem(route.reference)}-{ref_key}.mcap"), conv]})
         topts = _pick(route.options, O.TrainOptions)
         # Descriptor tables are named for the recordings as listed ({stem}), not for their converted copies.
         pattern = route.options.get("descriptors")
@@ -83,25 +72,25 @@ def plan(routes: list[Route], out_dir: Path) -> list[dict]:
         model_key = key_of(ref_key, topts, table and fp(table), __version__)
         model_id = f"train-{route.name}-{model_key}"
         tasks.append({"id": model_id, "fn": "train", "route": route.name, "deps": [ref_id], "args": [
-            str(inside(out_dir, base / f"model-{model_key}.mcap")), {**route.options, "descriptors": table}]})
+            inside(out_dir, route.name, f"model-{model_key}.mcap"), {**route.options, "descriptors": table}]})
         eopts = _pick(route.options, O.EvaluateOptions)
         if "ground_truth" in eopts and eopts["ground_truth"] not in ("index", "position"):
             eopts["ground_truth_hash"] = fp(eopts["ground_truth"])
         for query in route.queries:
             stem = _safe_stem(query)
-            q_key = key_of(fp(query) if isinstance(query, Path) else f"nomatch:{query}", conv, __version__)
+            q_key = key_of(fp(query), conv, __version__)
             q_id = f"convert-{route.name}-{stem}-{q_key}"
             tasks.append({"id": q_id, "fn": "convert", "args": [
-                str(query), str(inside(out_dir, base / "recordings" / f"{stem}-{q_key}.mcap")), conv],
+                str(query), inside(out_dir, route.name, "recordings", f"{stem}-{q_key}.mcap"), conv],
                 "query": str(query), "route": route.name})
             q_table = O.table_for(pattern, query)
             mopts = _pick(route.options, O.MatchOptions)
             m_key = key_of(model_key, q_key, mopts, q_table and fp(q_table), __version__)
             m_id = f"match-{route.name}-{stem}-{m_key}"
             tasks.append({"id": m_id, "fn": "match", "route": route.name, "deps": [model_id, q_id, ref_id], "args": [
-                str(inside(out_dir, base / "matches" / f"{stem}-{m_key}.mcap")), {**route.options, "descriptors": q_table}]})
+                inside(out_dir, route.name, "matches", f"{stem}-{m_key}.mcap"), {**route.options, "descriptors": q_table}]})
             e_key = key_of(m_key, eopts, __version__)
             tasks.append({"id": f"evaluate-{route.name}-{stem}-{e_key}", "fn": "evaluate", "deps": [m_id],
-                          "args": [str(inside(out_dir, base / "reports" / f"{stem}-{e_key}")), route.options],
+                          "args": [inside(out_dir, route.name, "reports", f"{stem}-{e_key}"), route.options],
                           "query": str(query), "route": route.name, "summary": True})
     return tasks

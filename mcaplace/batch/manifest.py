@@ -13,6 +13,7 @@ from pathlib import Path
 
 from mcaplace import options as O
 from mcaplace.errors import McaplaceError
+from mcaplace.io import store
 
 ROUTE_KEYS = {"name", "reference", "queries"}
 SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
@@ -21,8 +22,8 @@ SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 @dataclass
 class Route:
     name: str
-    reference: Path
-    queries: list[Path]
+    reference: Path | str        # a path, or a store's URL
+    queries: list[Path | str]
     options: dict = field(default_factory=dict)
 
 
@@ -109,6 +110,13 @@ def load_manifest(path: str | os.PathLike) -> list[Route]:
 
         resolved: list[Path | str] = []
         for pattern in queries:
+            if store.is_url(pattern):  # on object storage: kept as a URL, its globs listed there
+                hits = store.glob(pattern) if glob.has_magic(pattern) else [pattern]
+                if not hits:
+                    raise McaplaceError(path, f"line {_line_of(text, 'queries', start)}: queries: {pattern!r} "
+                                              "matches no object")
+                resolved.extend(hits)
+                continue
             full = str(path.parent / pattern) if not os.path.isabs(pattern) else pattern
             if glob.has_magic(full):
                 hits = sorted(real(p, "queries") for p in glob.glob(full))
@@ -118,8 +126,9 @@ def load_manifest(path: str | os.PathLike) -> list[Route]:
                 resolved.extend(hits)
             else:
                 resolved.append(real(full, "queries"))
-        reference = real(path.parent / raw["reference"], "reference")
-        if not reference.exists():
+        reference = raw["reference"] if store.is_url(raw["reference"]) else real(path.parent / raw["reference"],
+                                                                                  "reference")
+        if not store.exists(str(reference)):
             raise McaplaceError(path, f"line {_line_of(text, 'reference', start)}: reference {raw['reference']!r} "
                                       f"does not exist ({reference})")
         routes.append(Route(name, reference, resolved, options))

@@ -36,12 +36,18 @@ class SummaryWriter:
 
     ROWS_PER_GROUP = 512
 
-    def __init__(self, out_dir: Path):
+    def __init__(self, out_dir):
+        import tempfile
+
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        self.path = out_dir / "summary.parquet"
-        self.tmp = out_dir / f".summary.parquet.{os.getpid()}.tmp"
+        from mcaplace.io import store
+
+        self.location = store.join(str(out_dir), "summary.parquet")
+        # Beside its final name on a file system (renamed into place); on object storage, here (then put).
+        here = Path(tempfile.gettempdir()) if store.is_url(out_dir) else Path(out_dir)
+        self.tmp = here / f".summary.parquet.{os.getpid()}.{id(self)}.tmp"
         self.schema = pa.schema([(name, getattr(pa, kind)()) for name, kind in SUMMARY_COLUMNS])
         self.writer = pq.ParquetWriter(self.tmp, self.schema)
         self.rows: list[dict] = []
@@ -63,10 +69,16 @@ class SummaryWriter:
     def close(self) -> None:
         if self.writer is None:
             return
+        from mcaplace.io import store
+
         self._flush()
         self.writer.close()
         self.writer = None
-        os.replace(self.tmp, self.path)
+        if store.is_url(self.location):
+            store.publish(self.tmp, self.location)
+            self.tmp.unlink(missing_ok=True)
+        else:
+            os.replace(self.tmp, self.location)
 
 
 def format_summary(rows: list[dict]) -> str:

@@ -21,6 +21,7 @@ from mcaplace.batch.graph import plan
 from mcaplace.batch.manifest import load_manifest
 from mcaplace.batch.summary import SummaryWriter, format_summary
 from mcaplace.errors import McaplaceError
+from mcaplace.io import store
 from mcaplace.stages.batch_tasks import FUNCTIONS, remove, seconds_file
 
 logger = logging.getLogger("mcaplace")
@@ -40,34 +41,36 @@ def _outside_inputs(out_dir: Path, inputs: list[Path]) -> None:
 
 
 def main(manifest: str | os.PathLike, out_dir: str | os.PathLike, opts: O.BatchOptions | None = None) -> list[dict]:
+    """Run the manifest into `out_dir` (a folder, or a store's URL such as s3://bucket/prefix)."""
     opts = opts or O.BatchOptions()
-    out_dir = Path(out_dir)
+    out_dir = str(out_dir) if store.is_url(out_dir) else Path(out_dir)
     routes = load_manifest(manifest)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise McaplaceError(out_dir, "output exists and is not a folder")
-    _outside_inputs(out_dir, [Path(manifest)] + [p for r in routes for p in (r.reference, *r.queries)
-                                                 if isinstance(p, Path)])
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if not store.is_url(out_dir):
+        if out_dir.exists() and not out_dir.is_dir():
+            raise McaplaceError(out_dir, "output exists and is not a folder")
+        _outside_inputs(out_dir, [Path(manifest)] + [p for r in routes for p in (r.reference, *r.queries)
+                                                     if isinstance(p, Path)])
+        out_dir.mkdir(parents=True, exist_ok=True)
     tasks = plan(routes, out_dir)
     if opts.overwrite:  # recompute everything: remove the outputs this manifest names (all inside out_dir)
         for t in tasks:
-            target = Path(t["args"][1] if t["fn"] == "convert" else t["args"][0])
-            remove(target)
+            target = t["args"][1] if t["fn"] == "convert" else t["args"][0]
             remove(seconds_file(target))
+            remove(target)
     client, cluster = client_for(opts)
     started = time.perf_counter()
-    lease = out_dir / f".batch-{os.getpid()}-{time.time_ns()}.lease"
-    lease.write_text(str(manifest))
+    lease = store.join(str(out_dir), f".batch-{os.getpid()}-{time.time_ns()}.lease")
+    store.write_text(lease, str(manifest))
     summary = SummaryWriter(out_dir)
     try:
         for row in run(client, tasks, opts, lease, FUNCTIONS):
             summary.add(row)
     except BaseException:
-        lease.unlink(missing_ok=True)  # tasks still running remove what they write from now on
+        store.remove(lease)  # tasks still running remove what they write from now on
         summary.close()  # what finished is in the summary
         raise
     finally:
-        lease.unlink(missing_ok=True)
+        store.remove(lease)
         close(client, cluster)
     summary.close()
     rows = summary.rows

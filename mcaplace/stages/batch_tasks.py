@@ -4,14 +4,19 @@ run finished, and removes what it wrote once the batch that asked for it has end
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import re
+import shutil
+import tempfile
 import time
 from pathlib import Path
 
 from mcaplace import options as O
 from mcaplace.batch.summary import headline
 from mcaplace.errors import McaplaceError
+from mcaplace.io import store
 from mcaplace.io.sources import source_kind
 
 def _ok(path, started, skipped=False, **extra):
@@ -19,26 +24,27 @@ def _ok(path, started, skipped=False, **extra):
     `_record`), so that a rerun's table still says what the work cost."""
     seconds = round(time.perf_counter() - started, 2)
     if skipped:
-        seconds = _recorded(Path(path), seconds)
+        seconds = _recorded(str(path), seconds)
     return {"status": "ok", "path": str(path), "seconds": seconds, "skipped": skipped, **extra}
 
 
-def seconds_file(out: Path) -> Path:
-    return out / "batch-seconds.json" if out.is_dir() else out.with_name(out.name + ".seconds.json")
+def seconds_file(out: str) -> str:
+    """Where an output's seconds are kept: beside it (a folder's: inside it)."""
+    return store.join(out, "batch-seconds.json") if store.is_dir(out) else f"{out}.seconds.json"
 
 
 def _record(result: dict) -> None:
     """Keep a finished output's seconds beside it (read back by a rerun that skips it)."""
     if result.get("status") == "ok" and not result.get("skipped") and result.get("written", True):
         try:
-            seconds_file(Path(result["path"])).write_text(json.dumps({"seconds": result["seconds"]}))
+            store.write_text(seconds_file(result["path"]), json.dumps({"seconds": result["seconds"]}))
         except OSError:
             pass  # the figure is lost, not the output
 
 
-def _recorded(out: Path, default: float) -> float:
+def _recorded(out: str, default: float) -> float:
     try:
-        return float(json.loads(seconds_file(out).read_text())["seconds"])
+        return float(json.loads(store.read_text(seconds_file(out)))["seconds"])
     except (OSError, ValueError, KeyError, TypeError):
         return default
 
@@ -62,7 +68,7 @@ def _guard(fn):
         upstream = [a for a in args if isinstance(a, dict) and a.get("status") == "failed"]
         if upstream:
             return _failed(upstream[0]["error"], started)
-        if lease is not None and not Path(lease).exists():
+        if lease is not None and not store.exists(lease):
             return _failed("cancelled: the batch that asked for it has ended", started)
         try:
             result = fn(started, *args, **kw)
@@ -70,9 +76,9 @@ def _guard(fn):
             return _failed(str(exc), started)
         except Exception as exc:  # noqa: BLE001 - one bad recording must not stop the batch
             return _failed(f"{type(exc).__name__}: {exc}", started)
-        if lease is not None and not Path(lease).exists() and result["status"] == "ok" and not result["skipped"] \
+        if lease is not None and not store.exists(lease) and result["status"] == "ok" and not result["skipped"] \
                 and result.get("written", True):
-            remove(Path(result["path"]))
+            remove(result["path"])
             return _failed("cancelled: the batch that asked for it has ended", started)
         _record(result)
         # What the query's row adds up: this task's seconds and those of the query's tasks before it.
@@ -83,39 +89,67 @@ def _guard(fn):
     return run
 
 
-def remove(path: Path) -> None:
-    import shutil
-
-    if path.is_dir():
-        shutil.rmtree(path, ignore_errors=True)
-    elif path.exists():
-        path.unlink(missing_ok=True)
+remove = store.remove
 
 
-def _cache_of(out: Path) -> Path:
-    """The route's feature cache folder (inside the output folder: a batch never writes beside its inputs)."""
+def _cache_of(out: str) -> Path:
+    """The route's feature cache folder: inside the output folder (a batch never writes beside its
+    inputs); on object storage, the worker's own temporary folder."""
+    if store.is_url(out):
+        return _scratch() / "cache"
+    out = Path(out)
     folder = out.parent if out.parent.name != "matches" else out.parent.parent
     return folder / "cache"
 
 
-def _finished(out: Path) -> bool:
-    """True when `out` is there from an earlier run (outputs are atomic: there means complete)."""
-    if out.exists():
+def _scratch() -> Path:
+    """This worker's folder for copies of inputs on object storage and outputs before they are put there."""
+    folder = Path(tempfile.gettempdir()) / f"mcaplace-batch-{os.getuid() if hasattr(os, 'getuid') else 0}"
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def _finished(out: str) -> bool:
+    """True when `out` is there from an earlier run (outputs are whole or absent: there means complete)."""
+    if store.finished(out):
         return True
-    out.parent.mkdir(parents=True, exist_ok=True)
+    if not store.is_url(out):
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
     return False
+
+
+def _input(location: str) -> Path:
+    """A local path to read `location` from (a copy of it, fetched once per worker, for a URL)."""
+    return store.local_copy(location, _scratch() / "inputs")
+
+
+@contextlib.contextmanager
+def _output(location: str):
+    """A local path for the stage to write `location` to; on object storage it is put there when the
+    stage has finished, whole (and nothing is put if it failed)."""
+    if not store.is_url(location):
+        yield Path(location)
+        return
+    folder = Path(tempfile.mkdtemp(dir=_scratch()))
+    try:
+        local = folder / store.name(location)
+        yield local
+        store.publish(local, location)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 @_guard
 def task_convert(started, source: str, out: str, options: dict) -> dict:
     from mcaplace.stages import convert
 
-    source, out = Path(source), Path(out)
-    if source_kind(source) == "mcap" and not options.get("every", 1) > 1:
+    local = _input(source)
+    if source_kind(local) == "mcap" and not options.get("every", 1) > 1:
         return _ok(source, started, skipped=True, converted=False, written=False)
     if _finished(out):
         return _ok(out, started, skipped=True, converted=True)
-    convert.main(source, out, O.build(O.ConvertOptions, options, name=source.stem, overwrite=True))
+    with _output(out) as target:
+        convert.main(local, target, O.build(O.ConvertOptions, options, name=local.stem, overwrite=True))
     return _ok(out, started, converted=True)
 
 
@@ -132,7 +166,6 @@ def _reading(cls, options: dict, recording: dict, **extra):
 def task_train(started, reference: dict, out: str, options: dict, distribute: bool) -> dict:
     from mcaplace.stages import train
 
-    out = Path(out)
     if _finished(out):
         return _ok(out, started, skipped=True)
     worker = _worker()
@@ -141,8 +174,9 @@ def task_train(started, reference: dict, out: str, options: dict, distribute: bo
     # starts it (`dask worker`, under its nanny) is a daemon process, which may not have children. Its fits
     # are tasks of the cluster (several workers) or run on the worker's own threads.
     run_here = {} if worker is None or mapper is not None else {"jobs": 1, "threads": max(1, worker.state.nthreads)}
-    train.main(reference["path"], out, _reading(O.TrainOptions, options, reference, cache_dir=_cache_of(out),
-                                                **run_here), mapper=mapper)
+    with _output(out) as target:
+        train.main(_input(reference["path"]), target, _reading(O.TrainOptions, options, reference,
+                                                               cache_dir=_cache_of(out), **run_here), mapper=mapper)
     return _ok(out, started)
 
 
@@ -173,11 +207,11 @@ def _dask_mapper():
 def task_match(started, model: dict, query: dict, reference: dict, out: str, options: dict) -> dict:
     from mcaplace.stages import match
 
-    out = Path(out)
     if _finished(out):
         return _ok(out, started, skipped=True, upstream_seconds=query.get("chain_seconds", 0.0))
-    match.main(model["path"], query["path"], out, _reading(O.MatchOptions, options, query, cache_dir=_cache_of(out),
-                                                           reference=Path(reference["path"])))
+    with _output(out) as target:
+        match.main(_input(model["path"]), _input(query["path"]), target,
+                   _reading(O.MatchOptions, options, query, cache_dir=_cache_of(out), reference=_input(reference["path"])))
     return _ok(out, started, upstream_seconds=query.get("chain_seconds", 0.0))
 
 
@@ -185,11 +219,11 @@ def task_match(started, model: dict, query: dict, reference: dict, out: str, opt
 def task_evaluate(started, matches: dict, out: str, options: dict) -> dict:
     from mcaplace.stages import evaluate
 
-    out = Path(out)
     skipped = _finished(out)
     if not skipped:
-        evaluate.main(matches["path"], out, O.build(O.EvaluateOptions, options, overwrite=True))
-    metrics = json.loads((out / "metrics.json").read_text())
+        with _output(out) as target:
+            evaluate.main(_input(matches["path"]), target, O.build(O.EvaluateOptions, options, overwrite=True))
+    metrics = json.loads(store.read_text(store.join(out, "metrics.json")))
     method, m, base = headline(metrics["methods"])  # the row's figures only: results stay small
     figures = {"level": m.get("level", "segment"), "method": method, "recall_at_1": m["recall_at_1"],
                "recall_at_100p": m["recall_at_100p"], "auc": m["auc"],

@@ -248,6 +248,43 @@ def test_real_dask_faults_a_lost_scheduler_a_silent_address_and_ctrl_c(workspace
         assert not list(out.glob(".batch-*.lease"))
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_a_worker_that_joins_late_and_a_scheduler_that_restarts(workspace):
+    """A batch started before any worker waits (within --worker-timeout) and runs once one joins; a
+    scheduler killed and started again mid-batch loses its tasks, and the batch submits what it forgot
+    again (finished outputs are skipped) and finishes every query."""
+    manifest = _many_routes(workspace, 4)
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    sched, worker = _scheduler(port), None
+    try:
+        time.sleep(2)
+        batch = _batch(manifest, workspace / "late", address, "--worker-timeout", "60")
+        time.sleep(3)  # the batch is waiting for a worker
+        worker = _workers(address, 2, workspace)
+        _, err = batch.communicate(timeout=300)
+        assert batch.returncode == 0, err
+        assert all(r["status"] == "ok" for r in pq.read_table(workspace / "late" / "summary.parquet").to_pylist())
+        out = workspace / "restarted"
+        batch = _batch(manifest, out, address, "--worker-timeout", "60")
+        deadline = time.time() + 120
+        while time.time() < deadline and not list(out.glob("*/reports/*/metrics.json")):
+            time.sleep(0.2)
+        sched.kill()
+        sched.wait(timeout=20)
+        sched = _scheduler(port)  # at the same address: the batch finds it again
+        # Workers whose scheduler went away end; their supervisor (systemd, Kubernetes) starts them again.
+        _stop(worker)
+        worker = _workers(address, 2, workspace)
+        _, err = batch.communicate(timeout=400)
+        assert batch.returncode == 0, err
+        rows = pq.read_table(out / "summary.parquet").to_pylist()
+        assert len(rows) == 4 and all(r["status"] == "ok" for r in rows), rows
+    finally:
+        _stop(*[p for p in (worker, sched) if p is not None])
+
+
 @contextlib.contextmanager
 def _cluster(cwd: Path, n: int = 2):
     """A `dask scheduler` and `dask worker --nworkers n` of their own on 127.0.0.1: (address, scheduler)."""

@@ -96,10 +96,16 @@ def run(client, tasks: list[dict], opts: O.BatchOptions, lease: Path, functions:
     limit = max(2, ROUTES_PER_WORKER * max(n_workers, 1))
     running: dict[str, dict] = {}   # route -> its futures, while any of its queries is not evaluated
     left: dict[str, int] = {}       # route -> queries not evaluated yet
-    evaluations: dict = {}          # a query's evaluate future -> (route, task)
+    evaluations: dict = {}          # a query's evaluate future -> (route, task, attempt)
+    yielded: dict[str, set] = {}    # route -> the queries whose rows are out
+    attempts: dict[str, int] = {}   # route -> times submitted
+    lost: set[str] = set()          # routes whose tasks the scheduler forgot (it restarted): to submit again
     done = as_completed()
 
     def submit(group: list[dict]) -> None:
+        route = group[0]["route"]
+        attempt = attempts[route] = attempts.get(route, 0) + 1
+        out = yielded.setdefault(route, set())
         futures = {}
         for t in group:
             deps = [futures[d] for d in t.get("deps", [])]
@@ -107,12 +113,19 @@ def run(client, tasks: list[dict], opts: O.BatchOptions, lease: Path, functions:
                 args = [deps[0], *t["args"], distribute]
             else:  # convert: its source; match: model, query, reference; evaluate: the matches
                 args = [*deps, *t["args"]]
-            futures[t["id"]] = client.submit(functions[t["fn"]], *args, key=t["id"], pure=False, lease=str(lease))
-            if t.get("summary"):
-                evaluations[futures[t["id"]]] = (t["route"], t)
+            key = t["id"] if attempt == 1 else f"{t['id']}-again{attempt}"
+            futures[t["id"]] = client.submit(functions[t["fn"]], *args, key=key, pure=False, lease=str(lease))
+            if t.get("summary") and t["id"] not in out:
+                evaluations[futures[t["id"]]] = (route, t, attempt)
                 done.add(futures[t["id"]])
-        route = group[0]["route"]
-        running[route], left[route] = futures, sum(1 for t in group if t.get("summary"))
+        running[route], left[route] = futures, sum(1 for t in group if t.get("summary") and t["id"] not in out)
+
+    def finish(route: str) -> None:
+        """The route is done: its futures go, the next route comes in."""
+        del running[route], left[route]
+        group = next(waiting, None)
+        if group is not None:
+            submit(group)
 
     for group in itertools.islice(waiting, limit):
         submit(group)
@@ -120,6 +133,20 @@ def run(client, tasks: list[dict], opts: O.BatchOptions, lease: Path, functions:
     lost_since = None
     with work_bar("batch queries", total, "query") as bar:
         while not done.is_empty() or running:
+            if lost and client.status == "running" and client.scheduler_info().get("workers"):
+                # The scheduler came back (restarted): what it forgot goes in again; finished outputs are
+                # skipped, so only the unfinished work is redone.
+                for route in sorted(lost):
+                    if attempts[route] <= RESUBMISSIONS:
+                        submit(groups[route])
+                        continue
+                    for t in groups[route]:  # given up: its queries' rows say so
+                        if t.get("summary") and t["id"] not in yielded[route]:
+                            yield row(t, {"status": "failed", "seconds": None,
+                                          "error": "the cluster lost its tasks each time it ran them"})
+                            bar.update(1)
+                    finish(route)
+                lost.clear()
             finished = done.next_batch(block=False)
             if not finished:
                 lost_since = _check_cluster(client, opts, lost_since, bar.n, total)
@@ -127,17 +154,21 @@ def run(client, tasks: list[dict], opts: O.BatchOptions, lease: Path, functions:
                 continue
             lost_since = None
             for future in finished:
-                route, t = evaluations.pop(future)
-                if future.status == "cancelled" and client.status != "running":
-                    _lost(opts, "the connection to the Dask scheduler was lost", bar.n, total)
+                route, t, attempt = evaluations.pop(future)
+                if attempt < attempts[route]:
+                    continue  # of a submission the route has been given again since
+                if future.status == "cancelled":  # the scheduler forgot it: submitted again once it is back
+                    lost.add(route)
+                    continue
                 yield row(t, _result_of(future))
+                yielded[route].add(t["id"])
                 bar.update(1)
                 left[route] -= 1
-                if left[route] == 0:  # the route is done: its futures go, the next route comes in
-                    del running[route], left[route]
-                    group = next(waiting, None)
-                    if group is not None:
-                        submit(group)
+                if left[route] == 0:
+                    finish(route)
+
+
+RESUBMISSIONS = 3  # times a route's tasks are submitted again after the scheduler forgot them
 
 
 def _result_of(future) -> dict:

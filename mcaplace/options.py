@@ -279,11 +279,17 @@ def _overwrite():
 
 # -- the stages' options -------------------------------------------------------------------------------------
 @dataclass
-class ConvertOptions(Options):
+class Topics(Options):
+    """Which channels of an MCAP input are the camera, the GPS and the odometry, and by which clock."""
+
     topic: str | None = _topic()
     gps_topic: str | None = _gps_topic()
     odometry_topic: str | None = _odometry_topic()
     time: str | None = _clock()
+
+
+@dataclass
+class ConvertOptions(Topics):
     fps: float | None = _fps()
     start_time: str | None = opt(None, "time of frame 0 with --fps: ISO 8601 or integer ns (default 0)",
                                  metavar="T", manifest=False)
@@ -304,13 +310,9 @@ FROM_CONFIG = "; default: the --config's"
 
 
 @dataclass
-class RecordingInput(Options):
+class RecordingInput(Topics):
     """How a stage reads its recording (train's reference, match's query): topics, clock, descriptors, cache."""
 
-    topic: str | None = _topic()
-    gps_topic: str | None = _gps_topic()
-    odometry_topic: str | None = _odometry_topic()
-    time: str | None = _clock()
     descriptors: Path | None = _descriptors()
     descriptor_topic: str | None = _descriptor_topic()
     descriptor_column: str | None = _descriptor_column()
@@ -419,8 +421,9 @@ def _host_check(host: str) -> str | None:
 
 
 @dataclass
-class LiveOptions(Options):
-    """`mcaplace live`: how the source plays, where its answers are served, what is recorded."""
+class LiveOptions(Topics):
+    """`mcaplace live`: how the source plays (its topics and clock, if a recording), where its answers are
+    served, what is recorded."""
 
     rate: float | str = opt(1.0, "pace of a recording, video or folder: 1 as recorded, 4 four times faster, max as "
                                  "fast as recognition goes (a camera goes at its own); a frame that falls behind "
@@ -431,10 +434,6 @@ class LiveOptions(Options):
     port: int = opt(8765, "its port (0: a free one, printed)", INT, minimum=0, maximum=65535, manifest=False)
     serve: bool = opt(True, "no WebSocket server: recognise and record only (with -o)", BOOL, manifest=False)
     reference: Path | None = _reference()
-    topic: str | None = _topic()
-    time: str | None = _clock()
-    gps_topic: str | None = _gps_topic()
-    odometry_topic: str | None = _odometry_topic()
     fps: float | None = _fps()
     motion: str | None = _motion()
     max_frames: int | None = _max_frames(manifest=False)

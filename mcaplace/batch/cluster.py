@@ -6,7 +6,6 @@ from __future__ import annotations
 import itertools
 import logging
 import time
-from pathlib import Path
 
 from mcaplace import options as O
 from mcaplace.batch.summary import row
@@ -77,12 +76,13 @@ def close(client, cluster) -> None:
 ROUTES_PER_WORKER = 2  # routes in flight per worker: enough to keep every worker busy, few enough to stay small
 
 
-def run(client, tasks: list[dict], opts: O.BatchOptions, lease: Path, functions: dict):
-    """The graph in waves (`functions`: each task kind's function, run on the workers): a few routes at a time on the cluster (ROUTES_PER_WORKER per worker); a route's
-    futures are released once its queries are evaluated, and the next route goes in. Yields each query's
-    summary row as it finishes, so that memory does not grow with the number of routes. A cluster left
-    without workers, or a lost scheduler, for `worker_timeout` seconds is an error (exit 2), after the rows
-    of what finished."""
+def run(client, tasks: list[dict], opts: O.BatchOptions, lease: str, functions: dict):
+    """The graph in waves, `functions` being each kind of task's function (run on the workers): a few
+    routes at a time on the cluster (ROUTES_PER_WORKER per worker); a route's futures are released once its
+    queries are evaluated, and the next route goes in. Yields each query's summary row as it finishes, so
+    that memory does not grow with the number of routes. What a restarted scheduler forgot is submitted
+    again (RESUBMISSIONS times at most). A cluster left without workers, or without its scheduler, for
+    `worker_timeout` seconds is an error (exit 2), after the rows of what finished."""
     from distributed import as_completed
 
     from mcaplace.progress import work_bar

@@ -20,7 +20,7 @@ import numpy as np
 
 from mcaplace.recognition import place_filter
 from mcaplace.recognisers import Fusion
-from mcaplace.recognition.results import FrameMatch, MatchResult, sequenced
+from mcaplace.recognition.results import FrameMatch, MatchResult, overlaps, sequenced
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.recogniser import OnlineEvidence, Recognition, Traverses, choose_motion
 from mcaplace.recognition.segmentation import SegmentationError, extent, segment_of_frames
@@ -71,9 +71,10 @@ def unsupported(model: PlaceModel) -> str | None:
 
 class OnlineRecogniser:
     """The place of each query frame as it arrives (`step`), by the model's place filter (the default
-    recogniser); `result()` is the MatchResult of every frame so far (what `match --online` writes)."""
+    recogniser); `result()` is the MatchResult of every frame so far (what `match --online` writes), kept
+    unless `keep` is off (a live run that records nothing: its memory then grows by a few bytes a frame)."""
 
-    def __init__(self, model: PlaceModel, motion: str | None = None, distances: bool = False):
+    def __init__(self, model: PlaceModel, motion: str | None = None, distances: bool = False, keep: bool = True):
         problem = unsupported(model)
         if problem:
             raise ValueError(problem)
@@ -97,9 +98,10 @@ class OnlineRecogniser:
         self._previous: np.ndarray | None = None
         self._fine_segment = segment_of_frames(model.arrays[-1].bounds, len(model.reference_times))
         self._rows: list[tuple] = []
+        self.keep, self.n = keep, 0
 
     def __len__(self) -> int:
-        return len(self._rows)
+        return self.n
 
     def step(self, descriptor: np.ndarray, time_ns: int, distance: float | None = None) -> FrameMatch:
         """Recognise the next query frame from its descriptor (before PCA), time (ns) and distance
@@ -123,8 +125,11 @@ class OnlineRecogniser:
         candidates = places if place >= 0 else np.full_like(places, -1)
         answer = int(self._fine_segment[place]) if place >= 0 else -1
         query_segments = self.segments.add(int(time_ns), distance)
-        agreement = sum(int(_overlap(self.model.arrays, s, int(top[0]), answer)) for s, (top, _) in enumerate(tops))
-        self._rows.append((q, place, confidence, float(values[0]), candidates, elsewhere, tops, query_segments, time_ns))
+        agreement = sum(int(overlaps(self.model.arrays, s, top[:1], np.array([answer]))[0])
+                        for s, (top, _) in enumerate(tops))
+        self.n += 1
+        if self.keep:
+            self._rows.append((q, place, confidence, float(values[0]), candidates, elsewhere, tops, query_segments))
         return FrameMatch(t, place, answer, query_segments[-1], confidence, float(values[0]), agreement, candidates,
                           elsewhere, [list(zip(map(int, top), map(float, score))) for top, score in tops],
                           query_segments)
@@ -145,11 +150,3 @@ class OnlineRecogniser:
         result = sequenced(self.model, bounds, [segments[:, s] for s in range(n_scales)], rec, Q)
         result.not_on_route, result.motion, result.online = rec.elsewhere, self.kind, True
         return result
-
-
-def _overlap(arrays, s: int, segment: int, answer: int) -> bool:
-    """Whether scale s's segment overlaps the finest reference segment `answer`."""
-    if segment < 0 or answer < 0:
-        return False
-    b, fine = arrays[s].bounds, arrays[-1].bounds
-    return max(b[segment], fine[answer]) < min(b[segment + 1], fine[answer + 1])

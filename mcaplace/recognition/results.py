@@ -92,7 +92,7 @@ def place_match(model: PlaceModel, f: FrameMatch) -> dict:
     return msg
 
 
-def _overlaps(arrays, s: int, segment: np.ndarray, answer: np.ndarray) -> np.ndarray:
+def overlaps(arrays, s: int, segment: np.ndarray, answer: np.ndarray) -> np.ndarray:
     """Whether scale s's segment overlaps the finest reference segment `answer` (elementwise)."""
     b, fine = arrays[s].bounds, arrays[-1].bounds
     ok = (segment >= 0) & (answer >= 0)
@@ -105,7 +105,7 @@ def sequenced(model, bounds, segs, rec: Recognition, Q) -> MatchResult:
     fine_r = model.arrays[-1].bounds
     n_ref = len(model.reference_times)
     answer = np.where(rec.place >= 0, segment_of_frames(fine_r, n_ref)[np.maximum(rec.place, 0)], -1)
-    agreement = sum(_overlaps(model.arrays, s, rec.scale_segments[s][:, 0], answer).astype(np.int64)
+    agreement = sum(overlaps(model.arrays, s, rec.scale_segments[s][:, 0], answer).astype(np.int64)
                     for s in range(len(model.arrays)))
     scale_candidates = [[list(zip(map(int, seg_row), map(float, score_row)))
                          for seg_row, score_row in zip(rec.scale_segments[s], rec.scale_scores[s])]

@@ -112,7 +112,7 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
           out: RecordingWriter | None = None) -> dict:
     traverse = playback.traverse
     has_distance = traverse is not None and traverse.distances is not None
-    engine = OnlineRecogniser(model, opts.motion, has_distance)
+    engine = OnlineRecogniser(model, opts.motion, has_distance, keep=out is not None)
     _warm_up(model, opts.motion, has_distance)
     kind = model.reference.get("position_kind") if model.reference_positions is not None else None
     lines_on_map = kind == "gps" and traverse is not None and traverse.position_kind == "gps" \
@@ -152,7 +152,8 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
                 if frame is None:
                     continue
                 # Behind the pace by more than a frame: its successor is due, this one is dropped.
-                period = (item.log_time - last_frame_log) / 1e9 / pace.rate if pace.rate and last_frame_log is not None else None
+                period = None if pace.rate is None or last_frame_log is None else \
+                    (item.log_time - last_frame_log) / 1e9 / pace.rate
                 last_frame_log = item.log_time
                 if period is not None and late > period:
                     dropped += 1
@@ -164,10 +165,11 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
                 msg = place_match(model, match)
                 place = msg["place_frame"]
                 answered += place >= 0
+                reference_image = refs.get(place) if refs is not None and place >= 0 else None
                 sinks.publish(channels.frame(frame.log_time, msg, len(model.scales),
-                                                query_fix=traverse.positions[i] if lines_on_map else None,
-                                                query_image=frame.image if refs is not None else None,
-                                                reference_image=refs.get(place) if refs is not None and place >= 0 else None))
+                                             query_fix=traverse.positions[i] if lines_on_map else None,
+                                             query_image=frame.image if refs is not None else None,
+                                             reference_image=reference_image))
                 if sinks.server is not None:
                     sinks.server.resend_latched()
                 latency.append(time.perf_counter() - arrived)

@@ -15,12 +15,16 @@ from pathlib import Path
 from typing import Iterator
 
 import cv2
+import numpy as np
 
 from mcaplace.errors import McaplaceError
 from mcaplace.io.content_time import exif_time, video_time
 from mcaplace.io.images import ImageDecodeError, decode_image_bytes, encode_image, sniff_format
+from mcaplace.io import foxglove as fg
+from mcaplace.io.schemas import CompressedImage, FrameTransform, LocationFix, PoseInFrame
 from mcaplace.options import ConvertOptions
-from mcaplace.tracks import TIME_KEYS, parse_start_time, read_table
+from mcaplace.tracks import (TIME_KEYS, haversine_path, parse_start_time, path_length, read_gps, read_odometry,
+                             read_table, table_interpolator, yaw_to_quaternion)
 
 logger = logging.getLogger("mcaplace")
 
@@ -216,6 +220,62 @@ class FrameClock:
         return t
 
 
+# -- odometry and GPS ------------------------------------------------------------------------------------
+class Track:
+    """Odometry or GPS rows, written at frame times (rows keyed by frame) or at their own times, and the
+    distance travelled at every frame."""
+
+    def __init__(self, kind: str, path: Path):
+        self.kind = kind
+        self.table = read_gps(path) if kind == "gps" else read_odometry(path)
+        c = self.table.columns
+        if kind == "gps":
+            cumulative = haversine_path(c["latitude"], c["longitude"])
+        else:
+            xyz = np.stack([c["x"], c["y"], c.get("z", np.zeros_like(c["x"]))], axis=1)
+            cumulative = path_length(xyz)
+        self.distance_at = table_interpolator(self.table, cumulative)
+        self.rows = {k: i for i, k in enumerate(self.table.keys)} if self.table.key_kind == "frame" else {}
+
+    def register(self, out) -> None:
+        if self.kind == "gps":
+            out.protobuf_channel("/gps", LocationFix)
+        else:
+            out.protobuf_channel("/odom/pose", PoseInFrame)
+            out.protobuf_channel("/tf", FrameTransform)
+
+    def _write_row(self, out, row: int, t: int) -> None:
+        c = self.table.columns
+        if self.kind == "gps":
+            alt = c["altitude"][row] if "altitude" in c and np.isfinite(c["altitude"][row]) else 0.0
+            out.write("/gps", t, fg.location_fix(t, c["latitude"][row], c["longitude"][row], alt))
+            return
+        xyz = (c["x"][row], c["y"][row], c["z"][row] if "z" in c else 0.0)
+        if "qw" in c:
+            quat = (c["qx"][row], c["qy"][row], c["qz"][row], c["qw"][row])
+        else:
+            quat = tuple(yaw_to_quaternion(np.array([c["yaw"][row] if "yaw" in c else 0.0]))[0])
+        out.write("/odom/pose", t, fg.pose_in_frame(t, xyz, quat))
+        out.write("/tf", t, fg.frame_transform(t, xyz, quat))
+
+    def write_frame(self, out, frame_index: int, t: int) -> None:
+        if frame_index in self.rows:
+            self._write_row(out, self.rows[frame_index], t)
+
+    def write_timed(self, out, t_first: int, t_last: int) -> None:
+        """Rows keyed by time, written at their own times (those within the recording)."""
+        if self.table.key_kind != "time":
+            return
+        for row, t in enumerate(self.table.keys):
+            if t_first <= t <= t_last:
+                self._write_row(out, row, t)
+
+
+def camera_channel(out) -> str:
+    """Register the camera channel of frames made here (a folder's, a video's, a camera's) on `out`."""
+    return out.protobuf_channel(IMAGE_TOPIC, CompressedImage)
+
+
 # -- playing a source, frame by frame (`mcaplace live`) ----------------------------------------------------
 def is_stream(source: str) -> bool:
     """A camera device number ("0") or a stream URL (rtsp://, http://, ...) that is not a file here."""
@@ -277,7 +337,6 @@ class Playback:
 
     def items(self, stop=None) -> Iterator[Played]:
         """The source's items in order; a camera's wait for its next frame ends when `stop` (an Event) is set."""
-        from mcaplace.io import foxglove as fg
         from mcaplace.io.reader import Frame
 
         if self.recording is not None:

@@ -12,73 +12,18 @@ import logging
 import os
 from pathlib import Path
 
-import numpy as np
-
 from mcaplace import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public, source_frames
 from mcaplace.io import foxglove as fg
 from mcaplace.io.names import RECORDING_META
 from mcaplace.io.reader import ODOMETER_TOPIC
-from mcaplace.io.schemas import CompressedImage, FrameTransform, LocationFix, PoseInFrame
-from mcaplace.io.sources import (IMAGE_TOPIC, FrameClock, content_start, folder_frames, mcap_frames, source_kind,
-                                 video_frames)
+from mcaplace.io.sources import (IMAGE_TOPIC, FrameClock, Track, camera_channel, content_start, folder_frames,
+                                 mcap_frames, source_kind, video_frames)
 from mcaplace.options import ConvertOptions
 from mcaplace.progress import progress
-from mcaplace.tracks import haversine_path, path_length, read_gps, read_odometry, table_interpolator, yaw_to_quaternion
 
 logger = logging.getLogger("mcaplace")
-
-
-# -- odometry and GPS ------------------------------------------------------------------------------------
-class Track:
-    """Odometry or GPS rows, written at frame times (rows keyed by frame) or at their own times, and the
-    distance travelled at every frame."""
-
-    def __init__(self, kind: str, path: Path):
-        self.kind = kind
-        self.table = read_gps(path) if kind == "gps" else read_odometry(path)
-        c = self.table.columns
-        if kind == "gps":
-            cumulative = haversine_path(c["latitude"], c["longitude"])
-        else:
-            xyz = np.stack([c["x"], c["y"], c.get("z", np.zeros_like(c["x"]))], axis=1)
-            cumulative = path_length(xyz)
-        self.distance_at = table_interpolator(self.table, cumulative)
-        self.rows = {k: i for i, k in enumerate(self.table.keys)} if self.table.key_kind == "frame" else {}
-
-    def register(self, out: RecordingWriter) -> None:
-        if self.kind == "gps":
-            out.protobuf_channel("/gps", LocationFix)
-        else:
-            out.protobuf_channel("/odom/pose", PoseInFrame)
-            out.protobuf_channel("/tf", FrameTransform)
-
-    def _write_row(self, out: RecordingWriter, row: int, t: int) -> None:
-        c = self.table.columns
-        if self.kind == "gps":
-            alt = c["altitude"][row] if "altitude" in c and np.isfinite(c["altitude"][row]) else 0.0
-            out.write("/gps", t, fg.location_fix(t, c["latitude"][row], c["longitude"][row], alt))
-            return
-        xyz = (c["x"][row], c["y"][row], c["z"][row] if "z" in c else 0.0)
-        if "qw" in c:
-            quat = (c["qx"][row], c["qy"][row], c["qz"][row], c["qw"][row])
-        else:
-            quat = tuple(yaw_to_quaternion(np.array([c["yaw"][row] if "yaw" in c else 0.0]))[0])
-        out.write("/odom/pose", t, fg.pose_in_frame(t, xyz, quat))
-        out.write("/tf", t, fg.frame_transform(t, xyz, quat))
-
-    def write_frame(self, out: RecordingWriter, frame_index: int, t: int) -> None:
-        if frame_index in self.rows:
-            self._write_row(out, self.rows[frame_index], t)
-
-    def write_timed(self, out: RecordingWriter, t_first: int, t_last: int) -> None:
-        """Rows keyed by time, written at their own times (those within the recording)."""
-        if self.table.key_kind != "time":
-            return
-        for row, t in enumerate(self.table.keys):
-            if t_first <= t <= t_last:
-                self._write_row(out, row, t)
 
 
 def _kept_aside(recording, exclude: set[str], taken: set[str], source: Path) -> dict[str, str]:
@@ -121,7 +66,7 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
         profile = recording.header()[1] if recording is not None else ""
         keep_source = profile == "ros2"
         with atomic_output(output, opts.overwrite, inputs=inputs) as tmp, RecordingWriter(tmp, profile=profile) as out:
-            out.protobuf_channel(IMAGE_TOPIC, CompressedImage)
+            camera_channel(out)
             for track in tracks:
                 track.register(out)
             if tracks:

@@ -35,9 +35,8 @@ from mcaplace.io.channels import MATCH_TOPICS, MatchChannels
 from mcaplace.io.live_server import LiveServer, Tee
 from mcaplace.io.modelfile import read_model
 from mcaplace.io.names import MATCH_META
-from mcaplace.io.schemas import CompressedImage
 from mcaplace.io.scores import attach_scores, match_metadata, score_arrays
-from mcaplace.io.sources import Pace, Playback
+from mcaplace.io.sources import Pace, Playback, camera_channel
 from mcaplace.io.traverse import ReferenceFrames, TraverseInfo
 from mcaplace.io.writer import Interleave
 from mcaplace.options import LiveOptions
@@ -134,7 +133,7 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
                 if channels is None and frame is not None:
                     # At the first frame (its size sizes the borders): the channels, the route and the log.
                     if item.written is not None:
-                        sinks.protobuf_channel(item.written[0], CompressedImage)
+                        camera_channel(sinks)
                     channels = MatchChannels(sinks, frame.image.shape[:2], kind, lines_on_map,
                                              model.reference.get("position_frame") or "odom",
                                              match_image=refs is not None)

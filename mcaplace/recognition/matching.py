@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mcaplace.determinism import blas_one_thread
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.online import OnlineRecogniser
 from mcaplace.recognition.recogniser import Traverses, filter_places, recognise
@@ -110,12 +111,13 @@ def _online(model, descriptors, times, distances, chunk: int, motion: str | None
     """Every frame through the online recogniser, in order: what `mcaplace live` answers for the same frames."""
     engine = OnlineRecogniser(model, motion, distances is not None)
     n = len(times)
-    for block in _descriptor_chunks(descriptors, chunk):
-        if len(engine) + len(block) > n:
-            raise ValueError(f"more descriptors than the {n} frame times")
-        for row in np.asarray(block):
-            i = len(engine)
-            engine.step(row, int(times[i]), None if distances is None else float(distances[i]))
+    with blas_one_thread():  # held once for the run: each step's own limit would cost a millisecond
+        for block in _descriptor_chunks(descriptors, chunk):
+            if len(engine) + len(block) > n:
+                raise ValueError(f"more descriptors than the {n} frame times")
+            for row in np.asarray(block):
+                i = len(engine)
+                engine.step(row, int(times[i]), None if distances is None else float(distances[i]))
     if len(engine) != n:
         raise ValueError(f"{len(engine)} descriptors for {n} frame times")
     return engine.result()

@@ -105,7 +105,9 @@ class OnlineRecogniser:
 
     def step(self, descriptor: np.ndarray, time_ns: int, distance: float | None = None) -> FrameMatch:
         """Recognise the next query frame from its descriptor (before PCA), time (ns) and distance
-        travelled (m, or None)."""
+        travelled (m, or None). Call it inside `determinism.blas_one_thread()`, held for the whole run: the
+        answers then do not depend on BLAS's threads, and the limit is not set again at every frame (a
+        millisecond each)."""
         q = self.model.features.transform(np.asarray(descriptor, np.float32)[None, :])[0]
         q64 = np.asarray(q, np.float64)
         if self._previous is None:

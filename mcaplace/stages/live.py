@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from mcaplace import __version__
+from mcaplace.determinism import blas_one_thread
 from mcaplace.errors import McaplaceError
 from mcaplace.features import describe
 from mcaplace.io import RecordingWriter, atomic_output, check_output, public
@@ -112,7 +113,8 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
     traverse = playback.traverse
     has_distance = traverse is not None and traverse.distances is not None
     engine = OnlineRecogniser(model, opts.motion, has_distance, keep=out is not None)
-    _warm_up(model, opts.motion, has_distance)
+    with blas_one_thread():
+        _warm_up(model, opts.motion, has_distance)
     kind = model.reference.get("position_kind") if model.reference_positions is not None else None
     lines_on_map = kind == "gps" and traverse is not None and traverse.position_kind == "gps" \
         and traverse.positions is not None
@@ -122,7 +124,8 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
     latency, seen, times, dropped, answered, last_frame_log = [], [], [], 0, 0, None
     error, interrupted = None, False
     wall = time.perf_counter()
-    with work_bar(f"live {Path(str(playback.source)).name}", opts.max_frames or playback.total or 0, "frame") as bar:
+    with work_bar(f"live {Path(str(playback.source)).name}", opts.max_frames or playback.total or 0, "frame") as bar, \
+            blas_one_thread():  # once for the run (recognition.online.OnlineRecogniser.step)
         try:
             for item in playback.items(stop):
                 late = pace.wait(item.log_time)

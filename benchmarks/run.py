@@ -664,6 +664,7 @@ def _online_cost(recs: dict, model_path: Path) -> None:
     the PCA, the SVMs' evidence and the filter's forward step (mcaplace.recognition.online), by frames."""
     from mcaplace.io.modelfile import read_model
     from mcaplace.io.traverse import load_traverse
+    from mcaplace.determinism import blas_one_thread
     from mcaplace.recognition.online import OnlineRecogniser
 
     model = read_model(model_path)
@@ -672,8 +673,9 @@ def _online_cost(recs: dict, model_path: Path) -> None:
 
     def online(m: int):
         engine = OnlineRecogniser(model)
-        for k, d in enumerate(q.descriptors[:m]):
-            engine.step(d, k * 10**9)
+        with blas_one_thread():  # held for the run, as match --online and live hold it
+            for k, d in enumerate(q.descriptors[:m]):
+                engine.step(d, k * 10**9)
 
     online(64)  # compiled
     t = time.perf_counter()

@@ -76,7 +76,7 @@ def close(client, cluster) -> None:
 ROUTES_PER_WORKER = 2  # routes in flight per worker: enough to keep every worker busy, few enough to stay small
 
 
-def run(client, tasks: list[dict], opts: O.BatchOptions, lease: str, functions: dict):
+def run(client, groups, total: int, opts: O.BatchOptions, lease: str, functions: dict):
     """The graph in waves, `functions` being each kind of task's function (run on the workers): a few
     routes at a time on the cluster (ROUTES_PER_WORKER per worker); a route's futures are released once its
     queries are evaluated, and the next route goes in. Yields each query's summary row as it finishes, so
@@ -87,10 +87,8 @@ def run(client, tasks: list[dict], opts: O.BatchOptions, lease: str, functions: 
 
     from mcaplace.progress import work_bar
 
-    groups: dict[str, list[dict]] = {}
-    for t in tasks:
-        groups.setdefault(t["route"], []).append(t)
-    waiting = iter(groups.values())
+    waiting = iter(groups)          # each route's tasks, planned as they are taken
+    submitted: dict[str, list] = {}  # route -> its tasks, while it runs (a lost route is submitted again)
     n_workers = len(client.scheduler_info().get("workers", {}))
     distribute = n_workers > 1
     limit = max(2, ROUTES_PER_WORKER * max(n_workers, 1))
@@ -104,6 +102,7 @@ def run(client, tasks: list[dict], opts: O.BatchOptions, lease: str, functions: 
 
     def submit(group: list[dict]) -> None:
         route = group[0]["route"]
+        submitted[route] = group
         attempt = attempts[route] = attempts.get(route, 0) + 1
         out = yielded.setdefault(route, set())
         futures = {}
@@ -121,15 +120,14 @@ def run(client, tasks: list[dict], opts: O.BatchOptions, lease: str, functions: 
         running[route], left[route] = futures, sum(1 for t in group if t.get("summary") and t["id"] not in out)
 
     def finish(route: str) -> None:
-        """The route is done: its futures go, the next route comes in."""
-        del running[route], left[route]
+        """The route is done: its futures and tasks go, the next route comes in."""
+        del running[route], left[route], submitted[route], yielded[route], attempts[route]
         group = next(waiting, None)
         if group is not None:
             submit(group)
 
     for group in itertools.islice(waiting, limit):
         submit(group)
-    total = sum(1 for t in tasks if t.get("summary"))
     lost_since = None
     with work_bar("batch queries", total, "query") as bar:
         while not done.is_empty() or running:
@@ -138,9 +136,9 @@ def run(client, tasks: list[dict], opts: O.BatchOptions, lease: str, functions: 
                 # skipped, so only the unfinished work is redone.
                 for route in sorted(lost):
                     if attempts[route] <= RESUBMISSIONS:
-                        submit(groups[route])
+                        submit(submitted[route])
                         continue
-                    for t in groups[route]:  # given up: its queries' rows say so
+                    for t in submitted[route]:  # given up: its queries' rows say so
                         if t.get("summary") and t["id"] not in yielded[route]:
                             yield row(t, {"status": "failed", "seconds": None,
                                           "error": "the cluster lost its tasks each time it ran them"})
@@ -155,8 +153,8 @@ def run(client, tasks: list[dict], opts: O.BatchOptions, lease: str, functions: 
             lost_since = None
             for future in finished:
                 route, t, attempt = evaluations.pop(future)
-                if attempt < attempts[route]:
-                    continue  # of a submission the route has been given again since
+                if route not in attempts or attempt < attempts[route]:
+                    continue  # of a submission the route has been given again since (or a finished route)
                 if future.status == "cancelled":  # the scheduler forgot it: submitted again once it is back
                     lost.add(route)
                     continue

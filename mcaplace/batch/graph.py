@@ -46,9 +46,15 @@ def _pick(options: dict, cls) -> dict:
 
 
 def plan(routes: list[Route], out_dir) -> list[dict]:
-    """Every task with its output path (named by content hashes) and dependencies, in graph order."""
-    tasks = []
-    fp_cache: dict[str, str] = {}
+    """Every task of every route, in graph order (`plan_routes`, whole)."""
+    return [t for group in plan_routes(routes, out_dir) for t in group]
+
+
+def plan_routes(routes: list[Route], out_dir):
+    """Each route's tasks with their output paths (named by content hashes) and dependencies, a route at a
+    time as they are asked for: a batch of 10,000 routes neither hashes them all before the first runs nor
+    holds all their tasks."""
+    fp_cache: dict[str, str] = {}  # a reference shared by several routes is hashed once
 
     def fp(p: Path | str) -> str:
         p = str(p)
@@ -57,6 +63,7 @@ def plan(routes: list[Route], out_dir) -> list[dict]:
         return fp_cache[p]
 
     for route in routes:
+        tasks = []
         conv = _pick(route.options, O.ConvertOptions)
         for v in ("gps", "odometry"):
             if v in conv:
@@ -93,4 +100,4 @@ def plan(routes: list[Route], out_dir) -> list[dict]:
             tasks.append({"id": f"evaluate-{route.name}-{stem}-{e_key}", "fn": "evaluate", "deps": [m_id],
                           "args": [inside(out_dir, route.name, "reports", f"{stem}-{e_key}"), route.options],
                           "query": str(query), "route": route.name, "summary": True})
-    return tasks
+        yield tasks

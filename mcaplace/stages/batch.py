@@ -17,7 +17,7 @@ from pathlib import Path
 
 from mcaplace import options as O
 from mcaplace.batch.cluster import close, client_for, run
-from mcaplace.batch.graph import plan
+from mcaplace.batch.graph import plan_routes
 from mcaplace.batch.manifest import load_manifest
 from mcaplace.batch.summary import SummaryWriter, format_summary
 from mcaplace.errors import McaplaceError
@@ -51,19 +51,20 @@ def main(manifest: str | os.PathLike, out_dir: str | os.PathLike, opts: O.BatchO
         _outside_inputs(out_dir, [Path(manifest)] + [p for r in routes for p in (r.reference, *r.queries)
                                                      if isinstance(p, Path)])
         out_dir.mkdir(parents=True, exist_ok=True)
-    tasks = plan(routes, out_dir)
     if opts.overwrite:  # recompute everything: remove the outputs this manifest names (all inside out_dir)
-        for t in tasks:
-            target = t["args"][1] if t["fn"] == "convert" else t["args"][0]
-            remove(seconds_file(target))
-            remove(target)
+        for group in plan_routes(routes, out_dir):
+            for t in group:
+                target = t["args"][1] if t["fn"] == "convert" else t["args"][0]
+                remove(seconds_file(target))
+                remove(target)
+    total = sum(len(r.queries) for r in routes)
     client, cluster = client_for(opts)
     started = time.perf_counter()
     lease = store.join(str(out_dir), f".batch-{os.getpid()}-{time.time_ns()}.lease")
     store.write_text(lease, str(manifest))
     summary = SummaryWriter(out_dir)
     try:
-        for row in run(client, tasks, opts, lease, FUNCTIONS):
+        for row in run(client, plan_routes(routes, out_dir), total, opts, lease, FUNCTIONS):
             summary.add(row)
     except BaseException:
         store.remove(lease)  # tasks still running remove what they write from now on

@@ -41,6 +41,7 @@ class SourceFrame:
     data: bytes           # compressed bytes to store
     format: str           # "png" or "jpeg"
     name: str | None = None
+    image: np.ndarray | None = None  # the decoded frame, where it was decoded on the way (live reuses it)
 
 
 def natural_key(name: str):
@@ -92,7 +93,7 @@ def folder_frames(folder: Path, opts: ConvertOptions, stats: dict) -> Iterator[S
                 stats["skipped"] += 1
                 continue
             raise McaplaceError(path, f"unreadable image ({exc}); pass --skip-bad to skip such files") from None
-        yield SourceFrame(index, None, data, fmt, path.name)
+        yield SourceFrame(index, None, data, fmt, path.name, image)
 
 
 def video_frames(video: Path, opts: ConvertOptions, stats: dict) -> Iterator[SourceFrame]:
@@ -119,7 +120,7 @@ def video_frames(video: Path, opts: ConvertOptions, stats: dict) -> Iterator[Sou
             if t_ns <= last_ns:
                 t_ns = int(round(index * period_ns))
             last_ns = t_ns
-            yield SourceFrame(index, t_ns, encode_image(image, fmt, opts.jpeg_quality), fmt)
+            yield SourceFrame(index, t_ns, encode_image(image, fmt, opts.jpeg_quality), fmt, image=image)
             index += 1
         if index == 0:
             raise McaplaceError(video, "video has no frames (or cannot be decoded)")
@@ -352,12 +353,8 @@ class Playback:
                 self.dropped = self._camera.dropped
         else:
             for index, source_frame in enumerate(self._frames):
-                t = self._clock.time_of(source_frame)
-                try:
-                    image = decode_image_bytes(source_frame.data)
-                except ImageDecodeError as exc:
-                    raise McaplaceError(self.path, f"frame {source_frame.index}: {exc}") from None
-                yield Played(t, Frame(index, t, image, source_frame.data, source_frame.format),
+                t = self._clock.time_of(source_frame)  # decoded once, by the reader that checked it
+                yield Played(t, Frame(index, t, source_frame.image, source_frame.data, source_frame.format),
                              written=(IMAGE_TOPIC, t, fg.compressed_image(t, source_frame.data, source_frame.format)))
 
     def close(self) -> None:

@@ -8,6 +8,7 @@ The MCAP container (attachments `model.json` and `arrays.npz`) is written and re
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,9 +60,9 @@ class PlaceModel:
     def scales(self) -> list[int]:
         return [a.n_segments for a in self.arrays]
 
-    @property
+    @functools.cached_property
     def recogniser(self) -> Recogniser:
-        """The recogniser configuration the model was trained with, typed (from its flat record)."""
+        """The recogniser configuration the model was trained with, typed (read once from its flat record)."""
         return from_params(self.params)
 
     @property

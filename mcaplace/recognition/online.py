@@ -22,7 +22,7 @@ from mcaplace.recognition import place_filter
 from mcaplace.recognisers import Fusion
 from mcaplace.recognition.results import FrameMatch, MatchResult, overlaps, sequenced
 from mcaplace.recognition.model import PlaceModel
-from mcaplace.recognition.recogniser import OnlineEvidence, Recognition, Traverses, choose_motion
+from mcaplace.recognition.recogniser import OnlineEvidence, Recognition, choose_motion
 from mcaplace.recognition.segmentation import SegmentationError, extent, segment_of_frames
 
 
@@ -80,9 +80,7 @@ class OnlineRecogniser:
             raise ValueError(problem)
         self.model, self.conf = model, model.recogniser
         conf = self.conf
-        traverses = Traverses(np.zeros(0), np.zeros(0) if distances else None, model.reference_times,
-                              model.reference_distances)
-        self.kind = choose_motion(motion or conf.filter.motion, traverses)
+        self.kind = choose_motion(motion or conf.filter.motion, distances and model.reference_distances is not None)
         ref_progress, self.scale = place_filter.visual_progress(model.reference_features)
         self.motion = place_filter.OnlineMotion(self.kind, place_filter.SPEEDS[self.kind], model.reference_times,
                                                 model.reference_distances, ref_progress)
@@ -119,9 +117,7 @@ class OnlineRecogniser:
         self.novelty.append(moved)
         t = self.motion.add(int(time_ns), distance, moved)
         column, tops = self.evidence.frame(q)
-        a, ae = self.filter.forward(*self.state, t, self.filter.observe(column))
-        self.state = (a, ae)
-        places, values, elsewhere = self.filter.answer(a, ae, t)
+        self.state, (places, values, elsewhere) = self.filter.step(self.state, t, column)
         place = int(places[0]) if elsewhere < 0.5 else -1  # "not on this route" where likelier than the route
         confidence = float(values[0]) if place >= 0 else 0.0
         candidates = places if place >= 0 else np.full_like(places, -1)

@@ -512,6 +512,12 @@ class PlaceFilter:
         ae = _observe(a, ae, cell_evidence, self._sharpness(t), self.elsewhere)
         return a, ae
 
+    def step(self, state, t: int, column: np.ndarray):
+        """Online, query frame t: the state after it (from `state`, the one after frame t - 1 or start())
+        and its answer (answer()), from its evidence column."""
+        a, ae = self.forward(*state, t, self.observe(column))
+        return (a, ae), self.answer(a, ae, t)
+
     def answer(self, a, ae, t: int) -> tuple[np.ndarray, np.ndarray, float]:
         """The k best distinct places after query frame t (reference frames, -1 padded), their posterior
         mass within the window, and the probability of elsewhere."""
@@ -525,12 +531,11 @@ class PlaceFilter:
         places = np.full((n, self.k), -1, np.int64)
         elsewhere = np.zeros(n)
         if online:
-            a, ae = self.start()
+            state = self.start()
             for lo in range(0, n, block):
                 cols = np.asarray(evidence(lo, min(n, lo + block)), np.float64)
                 for j in range(cols.shape[1]):
-                    a, ae = self.forward(a, ae, lo + j, self.observe(cols[:, j]))
-                    places[lo + j], posterior[lo + j], elsewhere[lo + j] = self.answer(a, ae, lo + j)
+                    state, (places[lo + j], posterior[lo + j], elsewhere[lo + j]) = self.step(state, lo + j, cols[:, j])
         else:
             self._smooth(evidence, n, block, posterior, places, elsewhere)
         # "Not on this route" where that is likelier than being anywhere on it.

@@ -189,10 +189,9 @@ class Traverses:
     reference_distances: np.ndarray | None
 
 
-def choose_motion(wanted: str, traverses: Traverses) -> str:
-    """`auto`: distance where both traverses have one (stops and speed changes then cost nothing), else
+def choose_motion(wanted: str, both: bool) -> str:
+    """`auto`: distance where `both` traverses have one (stops and speed changes then cost nothing), else
     frames (the images' own change tells a stop from a move, whatever the frame rate)."""
-    both = traverses.query_distances is not None and traverses.reference_distances is not None
     if wanted == "auto":
         return "distance" if both else "frames"
     if wanted == "distance" and not both:
@@ -205,7 +204,8 @@ def filter_places(arrays: list[SVMArray], reference: np.ndarray, Q: np.ndarray, 
                   traverses: Traverses, motion: str | None = None, block: int | None = None) -> Recognition:
     """Places for every query frame by the place filter, smoothed over the whole query (forward-backward;
     online, frame by frame: mcaplace.recognition.online)."""
-    kind = choose_motion(motion or conf.filter.motion, traverses)
+    kind = choose_motion(motion or conf.filter.motion,
+                         traverses.query_distances is not None and traverses.reference_distances is not None)
     evidence = FusedEvidence(arrays, reference, Q, conf.sequence, block)
     ref_progress, _ = place_filter.visual_progress(reference)
     progress, _ = place_filter.visual_progress(Q)

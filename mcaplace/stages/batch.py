@@ -40,6 +40,17 @@ def _outside_inputs(out_dir: Path, inputs: list[Path]) -> None:
             raise McaplaceError(out_dir, f"the output folder holds the input {path}: choose another")
 
 
+def _removed_first(groups):
+    """--overwrite: each route's outputs (all inside the output folder) removed as the route is planned, so
+    that everything is recomputed."""
+    for group in groups:
+        for t in group:
+            target = t["args"][1] if t["fn"] == "convert" else t["args"][0]
+            remove(seconds_file(target))
+            remove(target)
+        yield group
+
+
 def main(manifest: str | os.PathLike, out_dir: str | os.PathLike, opts: O.BatchOptions | None = None) -> list[dict]:
     """Run the manifest into `out_dir` (a folder, or a store's URL such as s3://bucket/prefix)."""
     opts = opts or O.BatchOptions()
@@ -51,12 +62,9 @@ def main(manifest: str | os.PathLike, out_dir: str | os.PathLike, opts: O.BatchO
         _outside_inputs(out_dir, [Path(manifest)] + [p for r in routes for p in (r.reference, *r.queries)
                                                      if isinstance(p, Path)])
         out_dir.mkdir(parents=True, exist_ok=True)
-    if opts.overwrite:  # recompute everything: remove the outputs this manifest names (all inside out_dir)
-        for group in plan_routes(routes, out_dir):
-            for t in group:
-                target = t["args"][1] if t["fn"] == "convert" else t["args"][0]
-                remove(seconds_file(target))
-                remove(target)
+    groups = plan_routes(routes, out_dir)
+    if opts.overwrite:
+        groups = _removed_first(groups)
     total = sum(len(r.queries) for r in routes)
     client, cluster = client_for(opts)
     started = time.perf_counter()
@@ -64,7 +72,7 @@ def main(manifest: str | os.PathLike, out_dir: str | os.PathLike, opts: O.BatchO
     store.write_text(lease, str(manifest))
     summary = SummaryWriter(out_dir)
     try:
-        for row in run(client, plan_routes(routes, out_dir), total, opts, lease, FUNCTIONS):
+        for row in run(client, groups, total, opts, lease, FUNCTIONS):
             summary.add(row)
     except BaseException:
         store.remove(lease)  # tasks still running remove what they write from now on

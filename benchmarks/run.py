@@ -319,7 +319,8 @@ def _fleet_manifest(tmp: Path, n: int, frames: int = 20) -> Path:
     links), the default recogniser: the batch's own cost is what is measured, not recognition."""
     data = tmp / "fleet-data"
     summer, winter = (sorted((SAMPLE / s).glob("*.png")) for s in ("summer", "winter"))
-    text = "[defaults]\nfps = 1\ntolerance = 2\nbaselines = false\n"
+    # No pictures (a fleet's setting, `pictures = false`): they are work per query, not the batch's.
+    text = "[defaults]\nfps = 1\ntolerance = 2\nbaselines = false\npictures = false\n"
     for k in range(n):
         for season, files in (("summer", summer), ("winter", winter)):
             folder = data / f"{season}{k}"
@@ -334,7 +335,7 @@ def _fleet_manifest(tmp: Path, n: int, frames: int = 20) -> Path:
     return manifest
 
 
-def bench_fleet(tmp: Path, quick: bool) -> None:
+def bench_fleet(tmp: Path, quick: bool, routes: tuple[int, ...] | None = None) -> None:
     """`mcaplace batch` at fleet size on a cluster of 2 workers (a scheduler and workers of their own, so
     that the submitting process is measured alone): its peak memory at 100 and 1,000 routes (it must not
     grow with the routes; target < 1 GB at 10,000), routes per minute, and its overhead per route (a rerun
@@ -351,7 +352,7 @@ def bench_fleet(tmp: Path, quick: bool) -> None:
                                 "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         rows = []
-        for n in ((100, 300) if quick else (100, 1000)):
+        for n in routes or ((100, 300) if quick else (100, 1000)):
             manifest = _fleet_manifest(tmp, n)
             cmd = [PY, "-m", "mcaplace", "batch", str(manifest), "-o", str(tmp / f"fleet-out-{n}"), "--scheduler",
                    address, "-q"]
@@ -889,6 +890,8 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="smaller sizes; bundled sample only")
     ap.add_argument("--only", choices=("convert", "features", "svm", "agreement", "batch", "long", "accuracy", "speeds",
                                        "pipeline", "live", "fleet"), help="run one group")
+    ap.add_argument("--routes", type=lambda t: tuple(int(x) for x in t.split(",")), metavar="N,N,...",
+                    help="fleet: the batch sizes to measure (default 100,1000; --quick 100,300), e.g. 100,10000")
     args = ap.parse_args()
     from mcaplace.progress import set_quiet
     set_quiet(True)
@@ -917,7 +920,7 @@ def main() -> int:
         if args.only in (None, "live"):
             bench_live(tmp, args.quick)
         if args.only in (None, "fleet"):
-            bench_fleet(tmp, args.quick)
+            bench_fleet(tmp, args.quick, args.routes)
     return 0
 
 

@@ -46,9 +46,7 @@ def _output_file(text: str) -> Path:
 
 def _location(text: str):
     """A folder, or a store's URL (s3://bucket/prefix), kept as given."""
-    from mcaplace.io.store import is_url
-
-    return text if is_url(text) else Path(text)
+    return text if O.is_url(text) else Path(text)
 
 
 def _common(p: argparse.ArgumentParser, writes: bool = True) -> None:
@@ -200,13 +198,12 @@ def _cmd_batch(args) -> int:
     opts = O.from_args(O.BatchOptions, args)
     from mcaplace.stages import batch
 
-    rows = batch.main(args.manifest, args.output, opts)
-    print(batch.format_summary(rows))
-    print(f"wrote {str(args.output).rstrip('/')}/summary.parquet")
-    failed = [r for r in rows if r["status"] != "ok"]
-    if failed:
-        print(f"mcaplace: error: {len(failed)} of {len(rows)} queries failed (see the table and summary.parquet)",
-              file=sys.stderr)
+    summary = batch.main(args.manifest, args.output, opts)
+    print(batch.format_summary(summary))
+    print(f"wrote {summary.location}")
+    if summary.failed:
+        print(f"mcaplace: error: {summary.failed} of {summary.queries} queries failed (see the table and "
+              "summary.parquet)", file=sys.stderr)
         return 2
     return 0
 

@@ -231,6 +231,13 @@ def _descriptor_column():
 STEM = "{stem}"
 
 
+def is_url(location) -> bool:
+    """True for a URL of a store other than the local file system (s3://bucket/key, gs://..., ...): a
+    batch's inputs, outputs and the files its options name may live there (mcaplace.io.store)."""
+    text = str(location)
+    return "://" in text and not text.startswith("file://")
+
+
 def stem_of(source: str | os.PathLike) -> str:
     """A recording's name as {stem} in descriptor paths: its file name without the extension (a folder's:
     its name)."""
@@ -246,9 +253,13 @@ def shared_table_problem(pattern: str | os.PathLike | None, what: str) -> str | 
             "becomes each recording's name")
 
 
-def table_for(pattern: str | os.PathLike | None, source: str | os.PathLike) -> Path | None:
-    """The descriptor table `pattern` names for the recording `source` ({stem} replaced by its name)."""
-    return None if pattern is None else Path(str(pattern).replace(STEM, stem_of(source)))
+def table_for(pattern: str | os.PathLike | None, source: str | os.PathLike) -> Path | str | None:
+    """The descriptor table `pattern` names for the recording `source` ({stem} replaced by its name; a
+    store's URL stays one)."""
+    if pattern is None:
+        return None
+    table = str(pattern).replace(STEM, stem_of(source))
+    return table if is_url(table) else Path(table)
 
 
 def _fps():
@@ -458,6 +469,9 @@ class EvaluateOptions(Options):
     seq_length: int | None = opt(None, "sequence length in frames of the SeqSLAM-style baseline (default: the "
                                        "recogniser's, else 20)", INT, minimum=1, maximum=10000)
     baselines: bool = opt(True, "skip the nearest-neighbour and SeqSLAM-style baselines (on: they are evaluated)", BOOL)
+    pictures: bool = opt(True, "draw no pictures (PR curves, answers along the route, score matrices): the "
+                               "figures and tables only, about 0.7 s less a query, for large batches (on: drawn)",
+                         BOOL)
     self_contained: bool = opt(False, "report.mcap carries the matches too (the query's frames and the match "
                                       "streams), so that it opens alone in any viewer (off: it carries only what "
                                       "evaluation adds; open it together with matches.mcap)", BOOL)
@@ -558,10 +572,12 @@ def _resolved(f: dataclasses.Field, path: Path) -> Path:
 
 def manifest_value(f: dataclasses.Field, value, base: Path):
     """A manifest (TOML) value as the option's value: lists of scales as tuples, paths resolved against
-    the manifest's folder. Raises OptionError on a value of the wrong kind."""
+    the manifest's folder (a store's URL kept as it is). Raises OptionError on a value of the wrong kind."""
     kind = f.metadata["kind"]
     if kind in (SCALES, SIZES) and isinstance(value, list):
         value = tuple(value)
+    elif is_url(value) and (kind is PATH or f.name == "ground_truth"):
+        pass  # a file on object storage, kept as its URL (fetched by the worker that reads it)
     elif kind is PATH and isinstance(value, str):
         value = _resolved(f, base / value)
     elif f.name == "ground_truth" and isinstance(value, str) and value not in ("index", "position"):

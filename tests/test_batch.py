@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
 import signal
@@ -404,6 +405,37 @@ def test_advice_names_the_manifest_key():
     assert "pass --overwrite" in _failed("x.mcap: output exists (pass --overwrite to replace it)", 0.0)["error"]
 
 
+def test_the_summary_at_fleet_size_stays_small_and_readable(tmp_path):
+    """Rows stream to summary.parquet; what is kept for the printed table is bounded: beyond TABLE_ROWS
+    queries, the failures and the weakest queries, weakest first, with the totals."""
+    from mcaplace.batch.summary import SUMMARY_COLUMNS, SummaryWriter, format_summary
+
+    summary = SummaryWriter(tmp_path)
+    rng = np.random.default_rng(0)
+    recalls = rng.uniform(0.3, 1.0, 3000)
+    for k, recall in enumerate(recalls):
+        row = {name: None for name, _ in SUMMARY_COLUMNS}
+        failed = k in (7, 2500)
+        row.update(route=f"r{k}", query=f"/data/q{k}.mcap", status="failed" if failed else "ok",
+                   error="bad frame" if failed else "", level="frame", method="mcaplace", seconds=1.0,
+                   done_before=k < 1000, recall_at_1=None if failed else float(recall))
+        summary.add(row)
+    assert len(summary.shown) == SummaryWriter.TABLE_ROWS
+    summary.close()
+    assert pq.read_table(tmp_path / "summary.parquet").num_rows == 3000
+    text = format_summary(summary)
+    lines = text.splitlines()
+    assert lines[0].startswith("the 40 weakest of 3000 queries") and "summary.parquet" in lines[0]
+    assert [r["route"] for r in summary.rows[:2]] == ["r7", "r2500"]  # failures first, in the order they came
+    shown = [r["recall_at_1"] for r in summary.rows[2:]]
+    answered = np.delete(recalls, [7, 2500])
+    assert shown == sorted(shown) and np.allclose(shown, np.sort(answered)[:38])
+    assert "1000 of 3000 queries done before" in text
+    assert f"3000 queries: 2998 ok, 2 failed; R@1 median {np.median(answered):.3f}" in text
+    assert "(1) r7 / q7.mcap: bad frame" in text and "(2) r2500 / q2500.mcap: bad frame" in text
+    assert len(lines) < 50
+
+
 S3_MANIFEST = """
 [defaults]
 fps = 1
@@ -414,6 +446,8 @@ baselines = false
 name = "bucket-route"
 reference = "s3://fleet/data/summer"
 queries = ["s3://fleet/data/win*"]
+gps = "s3://fleet/data/gps.csv"
+ground_truth = "s3://fleet/data/truth.csv"
 """
 
 
@@ -436,6 +470,9 @@ def s3(tmp_path, monkeypatch):
     for season in ("summer", "winter"):
         for f in sorted((SAMPLE / season).glob("*.png"))[:60]:
             fs.put_file(str(f), f"fleet/data/{season}/{f.name}")
+    fs.put_file(str(SAMPLE / "gps.csv"), "fleet/data/gps.csv")
+    # The truth as a table: query frame i is reference frame i, for the first 50 query frames only.
+    fs.pipe_file("fleet/data/truth.csv", ("query,reference\n" + "".join(f"{i},{i}\n" for i in range(50))).encode())
     (tmp_path / "s3.toml").write_text(S3_MANIFEST)
     yield fs, tmp_path / "s3.toml"
     server.stop()
@@ -460,6 +497,13 @@ def test_inputs_and_outputs_on_object_storage(s3, tmp_path, run_cli):
     rows = pq.read_table(io.BytesIO(fs.cat_file("fleet/out/summary.parquet"))).to_pylist()
     assert len(rows) == 1 and rows[0]["status"] == "ok" and rows[0]["recall_at_1"] > 0.5
     assert rows[0]["query"] == "s3://fleet/data/winter" and rows[0]["report"].startswith("s3://fleet/out/")
+    # The GPS and the truth table named by URLs were read from the bucket.
+    metrics = json.loads(fs.cat_file(report[0]))
+    assert metrics["ground_truth"]["queries_with_truth"] == 50, metrics["ground_truth"]
+    from mcap.reader import make_reader
+    matches = next(o for o in objects if "/matches/" in o and o.endswith(".mcap"))
+    topics = {c.topic for c in make_reader(io.BytesIO(fs.cat_file(matches))).get_summary().channels.values()}
+    assert "/mcaplace/reference/route" in topics  # drawn from the reference's GPS
     times = {o: fs.info(o)["LastModified"] for o in objects if not o.endswith("summary.parquet")}
     r = run_cli("batch", manifest, "-o", "s3://fleet/out", "--workers", "1", "-q")
     assert r.code == 0 and "1 of 1 queries done before" in r.out, r.out + r.err
@@ -469,3 +513,7 @@ def test_inputs_and_outputs_on_object_storage(s3, tmp_path, run_cli):
     # An input that is not there: said before anything runs.
     manifest.write_text(S3_MANIFEST.replace("s3://fleet/data/summer", "s3://fleet/data/autumn"))
     assert_bad_input(run_cli("batch", manifest, "-o", "s3://fleet/out2"), "s3.toml", "autumn")
+    # A GPS file that is not there fails the route's rows, each saying which object.
+    manifest.write_text(S3_MANIFEST.replace("data/gps.csv", "data/lost.csv"))
+    r = run_cli("batch", manifest, "-o", "s3://fleet/out3", "--workers", "1", "-q")
+    assert r.code == 2 and "s3://fleet/data/lost.csv: no such file or object" in r.out, r.out + r.err

@@ -222,3 +222,20 @@ def test_skipped_frames_keep_their_index(tmp_path, run_cli):
     assert m["recall_at_1"] > 0.85, m
     table = pq.read_table(out / "report" / "per_query.parquet").to_pydict()
     assert len(table["frame_index"]) == 299
+
+
+def test_no_pictures_gives_the_same_figures_without_pngs(tmp_path, run_cli, sample_trained):
+    """--no-pictures (a large batch's `pictures = false`): the same metrics and tables, no PNG, and
+    report.mcap without the picture channels."""
+    _, matches = sample_trained
+    with_, without = tmp_path / "with", tmp_path / "without"
+    for out, extra in ((with_, ()), (without, ("--no-pictures",))):
+        r = run_cli("evaluate", matches, "-o", out, "--level", "segment", "-q", *extra)
+        assert r.code == 0, r.err
+    assert (with_ / "metrics.json").read_text() == (without / "metrics.json").read_text()
+    assert pq.read_table(with_ / "per_query.parquet").equals(pq.read_table(without / "per_query.parquet"))
+    assert {p.name for p in with_.glob("*.png")} >= {"pr_curves.png", "ground_truth.png", "score_matrix_40.png"}
+    assert not list(without.glob("*.png"))
+    with open_recording(with_ / "report.mcap") as a, open_recording(without / "report.mcap") as b:
+        pictures = {t for t in a.topics() if t.startswith("/mcaplace/report/")}
+        assert pictures and set(b.topics()) == set(a.topics()) - pictures

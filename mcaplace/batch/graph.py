@@ -4,6 +4,7 @@ redoes what changed; no output path leaves the output folder."""
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -54,13 +55,12 @@ def plan_routes(routes: list[Route], out_dir):
     """Each route's tasks with their output paths (named by content hashes) and dependencies, a route at a
     time as they are asked for: a batch of 10,000 routes neither hashes them all before the first runs nor
     holds all their tasks."""
-    fp_cache: dict[str, str] = {}  # a reference shared by several routes is hashed once
+    # A reference or a GPS file shared by several routes is hashed once (the last few thousand kept, so
+    # that the cache does not grow with the routes).
+    hashed = functools.lru_cache(maxsize=4096)(store.fingerprint)
 
     def fp(p: Path | str) -> str:
-        p = str(p)
-        if p not in fp_cache:
-            fp_cache[p] = store.fingerprint(p)
-        return fp_cache[p]
+        return hashed(str(p))
 
     for route in routes:
         tasks = []

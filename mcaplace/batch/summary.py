@@ -3,8 +3,11 @@ summary.parquet as the rows come, and the printed table."""
 
 from __future__ import annotations
 
+import heapq
 import os
+from array import array
 from pathlib import Path
+from statistics import median
 
 SUMMARY_COLUMNS = (("route", "string"), ("query", "string"), ("status", "string"), ("error", "string"),
                    ("level", "string"), ("method", "string"), ("recall_at_1", "float64"), ("recall_at_100p", "float64"),
@@ -32,9 +35,12 @@ def row(t: dict, r: dict) -> dict:
 
 class SummaryWriter:
     """summary.parquet written as the rows come (a row group per ROWS_PER_GROUP rows, then renamed into
-    place when the batch ends, finished or not); `rows` keeps them for the printed table (small dicts)."""
+    place when the batch ends, finished or not), and what the printed table needs, bounded whatever the
+    number of queries: the counts, each answered query's R@1 (a float), and the rows shown (every row up
+    to TABLE_ROWS; beyond, the failures and the weakest queries)."""
 
     ROWS_PER_GROUP = 512
+    TABLE_ROWS = 40
 
     def __init__(self, out_dir):
         import tempfile
@@ -50,14 +56,34 @@ class SummaryWriter:
         self.tmp = here / f".summary.parquet.{os.getpid()}.{id(self)}.tmp"
         self.schema = pa.schema([(name, getattr(pa, kind)()) for name, kind in SUMMARY_COLUMNS])
         self.writer = pq.ParquetWriter(self.tmp, self.schema)
-        self.rows: list[dict] = []
+        self.queries = self.failed = self.done_before = 0
+        self.recalls = array("d")   # each answered query's R@1
+        self.shown: list = []       # a heap of (weakness, order, row) for the printed table
         self._pending: list[dict] = []
 
     def add(self, row: dict) -> None:
-        self.rows.append(row)
+        self.queries += 1
+        self.failed += row["status"] != "ok"
+        self.done_before += bool(row.get("done_before"))
+        if row["recall_at_1"] is not None:
+            self.recalls.append(row["recall_at_1"])
+        # The weakest rows stay: failures first, then the lowest R@1 (order breaks ties: the first come).
+        weakness = (row["status"] != "ok", -(row["recall_at_1"] if row["recall_at_1"] is not None else 0.0))
+        entry = (weakness, -self.queries, row)
+        if len(self.shown) < self.TABLE_ROWS:
+            heapq.heappush(self.shown, entry)
+        elif entry[:2] > self.shown[0][:2]:
+            heapq.heapreplace(self.shown, entry)
         self._pending.append(row)
         if len(self._pending) >= self.ROWS_PER_GROUP:
             self._flush()
+
+    @property
+    def rows(self) -> list[dict]:
+        """The rows the table shows: all of them in the order they came, or the weakest, weakest first."""
+        if self.queries <= self.TABLE_ROWS:
+            return [row for *_, row in sorted(self.shown, key=lambda e: -e[1])]
+        return [row for *_, row in sorted(self.shown, reverse=True)]
 
     def _flush(self) -> None:
         import pyarrow as pa
@@ -81,9 +107,11 @@ class SummaryWriter:
             os.replace(self.tmp, self.location)
 
 
-def format_summary(rows: list[dict]) -> str:
-    """The printed table, one row per query, and below it each failure's message (so that the table stays
-    readable at hundreds of routes) and how many queries an earlier run had finished."""
+def format_summary(summary: SummaryWriter) -> str:
+    """The printed table, one row per query (beyond TABLE_ROWS queries: the failures and the weakest, the
+    rest being in summary.parquet), and below it each failure's message (so that the table stays readable
+    at hundreds of routes), how many queries an earlier run had finished, and the totals."""
+    rows = summary.rows
     # The figures are the threshold sweep over the confidence, at the evaluation's level (in its column).
     head = ("route", "query", "status", "level", "method", "R@1", "R@100P", "AUC", "SeqSLAM R@1", "SeqSLAM AUC", "s")
     body, notes = [], []
@@ -99,7 +127,14 @@ def format_summary(rows: list[dict]) -> str:
                      f(r["seqslam_auc"]), f"{r['seconds']:.1f}" if r["seconds"] is not None else "-"))
     widths = [max(len(str(x[i])) for x in [head, *body]) for i in range(len(head))]
     lines = ["  ".join(str(c).ljust(w) for c, w in zip(row, widths)).rstrip() for row in [head, *body]]
-    before = sum(1 for r in rows if r.get("done_before"))
-    if before:
-        lines.append(f"{before} of {len(rows)} queries done before, skipped (--overwrite recomputes them)")
+    n = summary.queries
+    if n > len(rows):
+        lines.insert(0, f"the {len(rows)} weakest of {n} queries (failures first, then the lowest R@1); every "
+                        f"query is in {summary.location}")
+    if summary.done_before:
+        lines.append(f"{summary.done_before} of {n} queries done before, skipped (--overwrite recomputes them)")
+    if n > len(rows) or summary.failed:
+        lines.append(f"{n} queries: {n - summary.failed} ok, {summary.failed} failed"
+                     + (f"; R@1 median {median(summary.recalls):.3f}, lowest {min(summary.recalls):.3f}"
+                        if summary.recalls else ""))
     return "\n".join(lines + notes)

@@ -18,15 +18,10 @@ import tempfile
 from pathlib import Path
 
 from mcaplace.errors import McaplaceError
+from mcaplace.options import is_url  # declared with the options, which may name files on a store
 from mcaplace.io.digest import feed
 
 COMPLETE = "_COMPLETE"  # the last object of a folder written to object storage
-
-
-def is_url(location) -> bool:
-    """True for a URL of a store other than the local file system."""
-    text = str(location)
-    return "://" in text and not text.startswith("file://")
 
 
 def _fs(location: str):
@@ -154,6 +149,8 @@ def local_copy(location: str, cache: Path) -> Path:
     if target.exists():
         return target
     fs, path = _fs(location)
+    if not fs.exists(path):
+        raise McaplaceError(location, "no such file or object")
     target.parent.mkdir(parents=True, exist_ok=True)
     partial = Path(tempfile.mkdtemp(dir=target.parent))
     got = partial / name(location)

@@ -51,8 +51,10 @@ def _removed_first(groups):
         yield group
 
 
-def main(manifest: str | os.PathLike, out_dir: str | os.PathLike, opts: O.BatchOptions | None = None) -> list[dict]:
-    """Run the manifest into `out_dir` (a folder, or a store's URL such as s3://bucket/prefix)."""
+def main(manifest: str | os.PathLike, out_dir: str | os.PathLike,
+         opts: O.BatchOptions | None = None) -> SummaryWriter:
+    """Run the manifest into `out_dir` (a folder, or a store's URL such as s3://bucket/prefix); the summary
+    (its counts and the rows the printed table shows; every row is in summary.parquet)."""
     opts = opts or O.BatchOptions()
     out_dir = str(out_dir) if store.is_url(out_dir) else Path(out_dir)
     routes = load_manifest(manifest)
@@ -82,7 +84,6 @@ def main(manifest: str | os.PathLike, out_dir: str | os.PathLike, opts: O.BatchO
         store.remove(lease)
         close(client, cluster)
     summary.close()
-    rows = summary.rows
-    before = sum(r["done_before"] for r in rows)
-    logger.info("batch finished in %.1f s: %d queries, %d done before", time.perf_counter() - started, len(rows), before)
-    return rows
+    logger.info("batch finished in %.1f s: %d queries, %d done before", time.perf_counter() - started,
+                summary.queries, summary.done_before)
+    return summary

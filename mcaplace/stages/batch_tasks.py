@@ -123,6 +123,13 @@ def _input(location: str) -> Path:
     return store.local_copy(location, _scratch() / "inputs")
 
 
+def _local_files(options: dict, cls) -> dict:
+    """The options of stage `cls`, each file they name on object storage (GPS, odometry, ground truth,
+    descriptor tables) replaced by this worker's copy of it."""
+    names = {f.name for f in O.declared(cls)}
+    return {k: str(_input(v)) if isinstance(v, str) and O.is_url(v) else v for k, v in options.items() if k in names}
+
+
 @contextlib.contextmanager
 def _output(location: str):
     """A local path for the stage to write `location` to; on object storage it is put there when the
@@ -143,7 +150,7 @@ def _output(location: str):
 def task_convert(started, source: str, out: str, options: dict) -> dict:
     from mcaplace.stages import convert
 
-    local = _input(source)
+    local, options = _input(source), _local_files(options, O.ConvertOptions)
     if source_kind(local) == "mcap" and not options.get("every", 1) > 1:
         return _ok(source, started, skipped=True, converted=False, written=False)
     if _finished(out):
@@ -159,7 +166,7 @@ def _reading(cls, options: dict, recording: dict, **extra):
     (an MCAP file or bag folder) needs --topic."""
     if recording.get("converted"):
         options = {k: v for k, v in options.items() if k != "topic"}
-    return O.build(cls, options, overwrite=True, **extra)
+    return O.build(cls, _local_files(options, cls), overwrite=True, **extra)
 
 
 @_guard
@@ -222,7 +229,8 @@ def task_evaluate(started, matches: dict, out: str, options: dict) -> dict:
     skipped = _finished(out)
     if not skipped:
         with _output(out) as target:
-            evaluate.main(_input(matches["path"]), target, O.build(O.EvaluateOptions, options, overwrite=True))
+            evaluate.main(_input(matches["path"]), target,
+                          O.build(O.EvaluateOptions, _local_files(options, O.EvaluateOptions), overwrite=True))
     metrics = json.loads(store.read_text(store.join(out, "metrics.json")))
     method, m, base = headline(metrics["methods"])  # the row's figures only: results stay small
     figures = {"level": m.get("level", "segment"), "method": method, "recall_at_1": m["recall_at_1"],

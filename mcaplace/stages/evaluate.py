@@ -37,17 +37,7 @@ def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateO
     z, meta = load_scores(matches)
     ev = evaluate_arrays(z, opts, public(matches), meta)
     _warn_below_baseline(ev.report, matches)
-    title = f"{matches.stem}: {meta.get('features')} features, scales {ev.scales}, {ev.unit} level"
-    pictures = {"pr_curves": plots.pr_curves(ev.curves, title),
-                "ground_truth": plots.ground_truth_plot(ev.along_route, ev.unit,
-                                                        f"answers along the route ({ev.unit}s)")}
-    for sc in z.scales:
-        if sc.P is not None:
-            pictures[f"score_matrix_{sc.segments}"] = plots.score_matrix(sc.P, sc.segments)
-    # report.mcap's pictures are drawn for its Image panels: the recogniser alone, fonts that read there.
-    short = f"{meta.get('features')} features, {ev.unit} level"
-    in_panels = {**pictures, "pr_curves": plots.pr_curves(ev.curves, f"precision-recall, {short}", panel=True),
-                 "ground_truth": plots.ground_truth_plot(ev.along_route, ev.unit, "answers along the route", panel=True)}
+    pictures, in_panels = _pictures(z, ev, matches, meta) if opts.pictures else ({}, {})
     with atomic_output(out_dir, opts.overwrite, directory=True, inputs=inputs) as tmp:
         (tmp / "metrics.json").write_text(json.dumps(ev.report, indent=2, sort_keys=True) + "\n")
         _tables(tmp, z, ev)
@@ -55,6 +45,22 @@ def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateO
             (tmp / f"{name}.png").write_bytes(png)
         _report_mcap(tmp / "report.mcap", matches, in_panels, ev, z, opts.self_contained)
     return ev.report
+
+
+def _pictures(z: Scores, ev: Evaluation, matches: Path, meta: dict) -> tuple[dict, dict]:
+    """The report folder's PNGs, and report.mcap's (drawn for its Image panels: the recogniser alone, fonts
+    that read there)."""
+    title = f"{matches.stem}: {meta.get('features')} features, scales {ev.scales}, {ev.unit} level"
+    pictures = {"pr_curves": plots.pr_curves(ev.curves, title),
+                "ground_truth": plots.ground_truth_plot(ev.along_route, ev.unit,
+                                                        f"answers along the route ({ev.unit}s)")}
+    for sc in z.scales:
+        if sc.P is not None:
+            pictures[f"score_matrix_{sc.segments}"] = plots.score_matrix(sc.P, sc.segments)
+    short = f"{meta.get('features')} features, {ev.unit} level"
+    in_panels = {**pictures, "pr_curves": plots.pr_curves(ev.curves, f"precision-recall, {short}", panel=True),
+                 "ground_truth": plots.ground_truth_plot(ev.along_route, ev.unit, "answers along the route", panel=True)}
+    return pictures, in_panels
 
 
 def _warn_below_baseline(report: dict, matches: Path) -> None:

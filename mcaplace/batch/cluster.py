@@ -112,7 +112,9 @@ def run(client, groups, total: int, opts: O.BatchOptions, lease: str, functions:
                 args = [deps[0], *t["args"], distribute]
             else:  # convert: its source; match: model, query, reference; evaluate: the matches
                 args = [*deps, *t["args"]]
-            key = t["id"] if attempt == 1 else f"{t['id']}-again{attempt}"
+            # The key's first part is the task's kind, which Dask takes as its prefix: the scheduler learns
+            # each kind's duration and keeps four prefixes, not four per route.
+            key = (t["fn"], t["id"]) if attempt == 1 else (t["fn"], t["id"], attempt)
             futures[t["id"]] = client.submit(functions[t["fn"]], *args, key=key, pure=False, lease=str(lease))
             if t.get("summary") and t["id"] not in out:
                 evaluations[futures[t["id"]]] = (route, t, attempt)

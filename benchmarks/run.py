@@ -414,6 +414,14 @@ def bench_long(tmp: Path, quick: bool) -> None:
         mem = peak_rss_mb([PY, "-m", "mcaplace", "match", str(models[train_sizes[0]]), str(recs[n]), "-o",
                            str(tmp / f"match{n}.mcap"), "-q"])
         report(f"long recording: match {n} query frames, peak memory", f"{mem:.0f} MB")
+    # A live run that serves and records nothing holds what it held after its first frames (the source's
+    # own index, 8 bytes or so a frame, aside): what it grows by a frame, between the two sizes.
+    live = {n: peak_rss_mb([PY, "-m", "mcaplace", "live", str(models[train_sizes[0]]), str(recs[n]), "--rate", "max",
+                            "--port", "0", "-q"]) for n in sizes}
+    grow = (live[sizes[1]] - live[sizes[0]]) * 2**20 / (sizes[1] - sizes[0])
+    report(f"long recording: live, serving only, {sizes[0]} vs {sizes[1]} frames, peak memory",
+           f"{live[sizes[0]]:.0f} vs {live[sizes[1]]:.0f} MB = {grow:.0f} bytes a frame",
+           check(grow < 64) + " (< 64 bytes a frame)")
 
 
 # -- accuracy and the whole run (issues #13 and #14) -----------------------------------------------------------

@@ -242,3 +242,40 @@ def test_a_real_foxglove_viewer_shows_a_live_run(tmp_path, run_cli, sample_defau
     shown = _what_panels_show(next(shots.glob("*-layout.png")), json.loads(layout.read_text()))
     assert shown["Image!camera"][0] > 15 and shown["Image!match"][0] > 15, shown  # the live camera, the place
     assert shown["map!route"][2] > 200, shown  # the reference route and the lines to the recognised place
+
+
+def test_a_long_live_run_holds_memory_that_does_not_grow(sample_default):
+    """Online, only the last two frames' motion and novelty are held, and latencies go to a fixed
+    histogram: a robot that serves for days holds what it held after a minute."""
+    from mcaplace.determinism import blas_one_thread
+    from mcaplace.io.modelfile import read_model
+    from mcaplace.recognition.online import OnlineRecogniser
+    from mcaplace.recognition.place_filter import Recent
+    from mcaplace.stages.live import Latencies
+
+    model = read_model(sample_default[0])
+    engine = OnlineRecogniser(model, keep=False)
+    rng = np.random.default_rng(1)
+    dim = model.features.pca.components_.shape[1]  # the descriptor's, before PCA
+    with blas_one_thread():
+        for k in range(400):
+            engine.step(rng.standard_normal(dim), k * 10**9)
+    for seq in (engine.motion.progress, engine.motion.still, engine.motion.dwell, engine.novelty):
+        assert len(seq) == 400 and len(seq._last) == 2
+    assert not engine._rows
+    recent = Recent()
+    for v in range(5):
+        recent.append(v)
+    assert (recent[4], recent[3], recent[-1]) == (4, 3, 4)
+    with pytest.raises(IndexError):
+        recent[2]
+    # The latency histogram's percentiles are the exact ones within a bin (10 us).
+    seconds = rng.gamma(2.0, 0.002, 5000)
+    latency = Latencies()
+    for s in seconds:
+        latency.add(float(s))
+    figures = latency.figures()
+    for p in (50, 90, 99):
+        exact = np.percentile(seconds, p, method="inverted_cdf") * 1000
+        assert abs(figures[f"latency_p{p}_ms"] - exact) <= 0.011, (p, figures, exact)
+    assert figures["latency_max_ms"] == round(seconds.max() * 1000, 3) and Latencies().figures() == {}

@@ -69,10 +69,36 @@ def unsupported(model: PlaceModel) -> str | None:
             "(a model trained with the default --config and --decision)")
 
 
+class Columns:
+    """Rows of fixed-shape values (each frame's answer) kept as numpy columns that grow a block at a time:
+    about the values' own bytes a frame, not a Python object per value."""
+
+    BLOCK = 4096
+
+    def __init__(self):
+        self.n = 0
+        self._blocks: dict[str, list[np.ndarray]] = {}
+
+    def append(self, **values) -> None:
+        i = self.n % self.BLOCK
+        for name, value in values.items():
+            if i == 0:
+                value = np.asarray(value)
+                self._blocks.setdefault(name, []).append(np.empty((self.BLOCK, *value.shape), value.dtype))
+            self._blocks[name][-1][i] = value
+        self.n += 1
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return np.concatenate(self._blocks[name])[:self.n]
+
+
 class OnlineRecogniser:
     """The place of each query frame as it arrives (`step`), by the model's place filter (the default
     recogniser); `result()` is the MatchResult of every frame so far (what `match --online` writes), kept
-    unless `keep` is off (a live run that records nothing: its memory then grows by a few bytes a frame)."""
+    unless `keep` is off (a live run that records nothing: its memory then does not grow with the frames)."""
 
     def __init__(self, model: PlaceModel, motion: str | None = None, distances: bool = False, keep: bool = True):
         problem = unsupported(model)
@@ -89,13 +115,13 @@ class OnlineRecogniser:
                                                conf.sequence.candidates, conf.sequence.margin_window)
         # A frame that did not change (a stop, a repeated frame) says nothing new: its evidence counts for
         # what changed. Online, the query's own scale of change is not known yet: the reference's stands in.
-        self.novelty: list[float] = []
+        self.novelty = place_filter.Recent()
         self.filter.novelty = self.novelty
         self.state = self.filter.start()
         self.segments = OnlineSegments(model, distances)
         self._previous: np.ndarray | None = None
         self._fine_segment = segment_of_frames(model.arrays[-1].bounds, len(model.reference_times))
-        self._rows: list[tuple] = []
+        self._rows = Columns()
         self.keep, self.n = keep, 0
 
     def __len__(self) -> int:
@@ -127,7 +153,10 @@ class OnlineRecogniser:
                         for s, (top, _) in enumerate(tops))
         self.n += 1
         if self.keep:
-            self._rows.append((q, place, confidence, float(values[0]), candidates, elsewhere, tops, query_segments))
+            self._rows.append(q=q, place=place, confidence=confidence, score=values[0], candidates=candidates,
+                              elsewhere=elsewhere, segments=np.asarray(query_segments, np.int64),
+                              **{f"top{s}": top for s, (top, _) in enumerate(tops)},
+                              **{f"top_score{s}": score for s, (_, score) in enumerate(tops)})
         return FrameMatch(t, place, answer, query_segments[-1], confidence, float(values[0]), agreement, candidates,
                           elsewhere, [list(zip(map(int, top), map(float, score))) for top, score in tops],
                           query_segments)
@@ -136,15 +165,17 @@ class OnlineRecogniser:
         """Every frame so far as one MatchResult (online), as `match` writes it."""
         rows = self._rows
         n, n_scales = len(rows), len(self.model.arrays)
-        Q = np.array([r[0] for r in rows], np.float32).reshape(n, self.model.features.n_features)
-        segments = np.array([r[7] for r in rows], np.int64).reshape(n, n_scales)
+        if n == 0:
+            raise ValueError("no frame recognised yet")
+        Q = rows["q"].astype(np.float32)
+        segments = rows["segments"]
         bounds = [np.concatenate([[0], np.flatnonzero(np.diff(segments[:, s])) + 1, [n]]).astype(np.int64)
                   for s in range(n_scales)]
-        rec = Recognition(np.array([r[1] for r in rows], np.int64), np.array([r[2] for r in rows]),
-                          np.array([r[3] for r in rows]), np.array([r[4] for r in rows], np.int64).reshape(n, -1),
-                          [np.array([r[6][s][0] for r in rows], np.int64).reshape(n, -1) for s in range(n_scales)],
-                          [np.array([r[6][s][1] for r in rows]).reshape(n, -1) for s in range(n_scales)],
-                          np.array([r[5] for r in rows]), self.kind)
+        rec = Recognition(rows["place"].astype(np.int64), rows["confidence"].astype(np.float64),
+                          rows["score"].astype(np.float64), rows["candidates"].astype(np.int64),
+                          [rows[f"top{s}"].astype(np.int64) for s in range(n_scales)],
+                          [rows[f"top_score{s}"].astype(np.float64) for s in range(n_scales)],
+                          rows["elsewhere"].astype(np.float64), self.kind)
         result = sequenced(self.model, bounds, [segments[:, s] for s in range(n_scales)], rec, Q)
         result.not_on_route, result.motion, result.online = rec.elsewhere, self.kind, True
         return result

@@ -37,6 +37,7 @@ probability of being on the route), and "elsewhere" (place -1) where that is lik
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass
 
@@ -164,19 +165,40 @@ def motion(kind: str, speeds, query_times: np.ndarray, reference_times: np.ndarr
                   np.asarray(speeds, np.float64), dwell)
 
 
+class Recent:
+    """A sequence that grows by one entry a frame, of which only the last `keep` are held, read by their
+    index since the first (an online step reads frame t and t - 1): a run of days holds a few numbers."""
+
+    def __init__(self, keep: int = 2):
+        self._last: collections.deque = collections.deque(maxlen=keep)
+        self.n = 0
+
+    def append(self, value) -> None:
+        self._last.append(value)
+        self.n += 1
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, t: int):
+        i = (t if t >= 0 else t + self.n) - (self.n - len(self._last))
+        if not 0 <= i < len(self._last):
+            raise IndexError(f"frame {t} is no longer held (the last {len(self._last)} of {self.n} are)")
+        return self._last[i]
+
+
 class OnlineMotion:
     """The motion of a query that arrives frame by frame (`add`), on the same grid as `motion`'s, with the
     same steps; a frame without a distance holds the last one (the future is not known). PlaceFilter reads
-    it as a Motion: progress, still and dwell grow by one entry per frame."""
+    it as a Motion: progress, still and dwell grow by one entry per frame, of which the last two are held
+    (`Recent`)."""
 
     def __init__(self, kind: str, speeds, reference_times: np.ndarray, reference_distances: np.ndarray | None = None,
                  reference_progress: np.ndarray | None = None):
         self.kind, self.speeds = kind, np.asarray(speeds, np.float64)
         self.cells, self.reference_still, self.unit = reference_grid(kind, reference_times, reference_distances,
                                                                      reference_progress)
-        self.progress: list[float] = []
-        self.still: list[bool] = []
-        self.dwell: list[int] = []
+        self.progress, self.still, self.dwell = Recent(), Recent(), Recent()
         self._time = self._distance = None
 
     @property

@@ -19,10 +19,12 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import logging
+import math
 import os
 import signal
 import threading
 import time
+from array import array
 from pathlib import Path
 
 import numpy as np
@@ -121,7 +123,10 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
     channels = None
     stop = sinks.stop
     pace = Pace("max" if playback.live else opts.rate, stop)
-    latency, seen, times, dropped, answered, last_frame_log = [], [], [], 0, 0, None
+    latency = Latencies()
+    # The frames recognised, kept only to record them (-o): a run that serves alone holds no list that grows.
+    seen, times = (array("q"), array("q")) if out is not None else (None, None)
+    n_seen, dropped, answered, last_frame_log = 0, 0, 0, None
     error, interrupted = None, False
     wall = time.perf_counter()
     with work_bar(f"live {Path(str(playback.source)).name}", opts.max_frames or playback.total or 0, "frame") as bar, \
@@ -174,33 +179,33 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
                                              reference_image=reference_image))
                 if sinks.server is not None:
                     sinks.server.resend_latched()
-                latency.append(time.perf_counter() - arrived)
-                seen.append(i)
-                times.append(frame.log_time)
+                latency.add(time.perf_counter() - arrived)
+                n_seen, last_time = n_seen + 1, frame.log_time
+                if seen is not None:
+                    seen.append(i)
+                    times.append(frame.log_time)
                 bar.update(1)
-                if opts.max_frames is not None and len(seen) >= opts.max_frames:
+                if opts.max_frames is not None and n_seen >= opts.max_frames:
                     break
         except McaplaceError as exc:  # the source broke: what was seen is kept
             error = str(exc)
     dropped += playback.dropped
     seconds = time.perf_counter() - wall
-    ms = np.asarray(latency) * 1000
-    figures = ({f"latency_p{p}_ms": round(float(np.percentile(ms, p)), 3) for p in (50, 90, 99)} if len(ms) else {})
+    figures = latency.figures()
     summary = {"query": str(public(playback.path)) if playback.path else str(playback.source),
-               "model": str(public(model_path)), "frames": len(seen), "answered": answered,
-               "no_coherent_match": len(seen) - answered, "scales": model.scales,
+               "model": str(public(model_path)), "frames": n_seen, "answered": answered,
+               "no_coherent_match": n_seen - answered, "scales": model.scales,
                "config": model.params.get("config", "paper"), "motion": engine.kind, "online": True, "dropped": dropped,
                "rate": str(opts.rate) if not playback.live else "camera", "seconds": round(seconds, 3),
-               "frames_per_second": round(len(seen) / seconds, 2) if seconds > 0 else 0.0, **figures,
-               **({"latency_max_ms": round(float(ms.max()), 3)} if len(ms) else {}),
+               "frames_per_second": round(n_seen / seconds, 2) if seconds > 0 else 0.0, **figures,
                "interrupted": interrupted, "error": error}
-    line = (f"{len(seen)} frames recognised ({answered} with a place), {dropped} dropped behind the pace; latency "
+    line = (f"{n_seen} frames recognised ({answered} with a place), {dropped} dropped behind the pace; latency "
             + (f"median {figures['latency_p50_ms']:.1f} ms, p90 {figures['latency_p90_ms']:.1f}, p99 "
-               f"{figures['latency_p99_ms']:.1f}, max {summary['latency_max_ms']:.1f}" if len(ms) else "-")
+               f"{figures['latency_p99_ms']:.1f}, max {figures['latency_max_ms']:.1f}" if figures else "-")
             + f"; {summary['frames_per_second']:.1f} frames/s" + (" (interrupted)" if interrupted else ""))
     logger.info("%s", line)
     if channels is not None:
-        sinks.publish([channels.log(times[-1] if times else t0, line)])
+        sinks.publish([channels.log(last_time if n_seen else t0, line)])
     if out is not None:
         if sinks.merge is not None:
             sinks.merge.close()
@@ -215,6 +220,33 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
         out.add_metadata(MATCH_META, match_metadata(model, played if seen else _seen_traverse(playback, [], []),
                                                     {**summary, "live": True}))
     return summary
+
+
+class Latencies:
+    """Each frame's latency as a histogram of 10 µs bins up to 1 s (the maximum exact): its percentiles
+    within 10 µs, in a fixed 400 kB however long the run."""
+
+    BIN, BINS = 1e-5, 100_000
+
+    def __init__(self):
+        self.counts = np.zeros(self.BINS + 1, np.int32)  # the last bin: 1 s or more
+        self.n, self.max = 0, 0.0
+
+    def add(self, seconds: float) -> None:
+        self.counts[min(int(seconds / self.BIN), self.BINS)] += 1
+        self.n, self.max = self.n + 1, max(self.max, seconds)
+
+    def figures(self) -> dict:
+        """p50, p90, p99 and the maximum in ms (a bin's middle; nothing when no frame was recognised)."""
+        if not self.n:
+            return {}
+        cumulative = np.cumsum(self.counts)
+        out = {}
+        for p in (50, 90, 99):
+            b = int(np.searchsorted(cumulative, math.ceil(p / 100 * self.n)))
+            out[f"latency_p{p}_ms"] = round(min((b + 0.5) * self.BIN, self.max) * 1000, 3)
+        out["latency_max_ms"] = round(self.max * 1000, 3)
+        return out
 
 
 def _warm_up(model, motion: str | None, has_distance: bool) -> None:

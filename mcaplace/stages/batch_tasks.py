@@ -126,8 +126,11 @@ def _input(location: str) -> Path:
 def _local_files(options: dict, cls) -> dict:
     """The options of stage `cls`, each file they name on object storage (GPS, odometry, ground truth,
     descriptor tables) replaced by this worker's copy of it."""
-    names = {f.name for f in O.declared(cls)}
-    return {k: str(_input(v)) if isinstance(v, str) and O.is_url(v) else v for k, v in options.items() if k in names}
+    kinds = {f.name: f.metadata["kind"] for f in O.declared(cls)}
+    local = {k: _input(v) for k, v in options.items() if k in kinds and isinstance(v, str) and O.is_url(v)}
+    # A path option takes the path; ground_truth, a word or a file, its text.
+    local = {k: p if kinds[k] is O.PATH else str(p) for k, p in local.items()}
+    return {k: local.get(k, v) for k, v in options.items() if k in kinds}
 
 
 @contextlib.contextmanager
@@ -150,13 +153,14 @@ def _output(location: str):
 def task_convert(started, source: str, out: str, options: dict) -> dict:
     from mcaplace.stages import convert
 
-    local, options = _input(source), _local_files(options, O.ConvertOptions)
+    local = _input(source)
     if source_kind(local) == "mcap" and not options.get("every", 1) > 1:
         return _ok(source, started, skipped=True, converted=False, written=False)
     if _finished(out):
         return _ok(out, started, skipped=True, converted=True)
     with _output(out) as target:
-        convert.main(local, target, O.build(O.ConvertOptions, options, name=local.stem, overwrite=True))
+        convert.main(local, target, O.build(O.ConvertOptions, _local_files(options, O.ConvertOptions),
+                                            name=local.stem, overwrite=True))
     return _ok(out, started, converted=True)
 
 

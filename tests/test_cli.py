@@ -128,7 +128,7 @@ def test_batch_checks_the_reference_before_any_cluster_starts(tmp_path, run_cli)
 
 
 # -- 4. an interrupt to the main process alone ends the workers ----------------------------------------------
-@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), pytest.param(signal.SIGTERM, 143, marks=pytest.mark.slow)])
 def test_interrupting_train_ends_its_workers(tmp_path, sample_summer, sig, code):
     out = tmp_path / "m.mcap"
     proc = subprocess.Popen([PY, "-m", "mcaplace", "train", str(sample_summer), "-o", str(out), "--jobs", "2",
@@ -362,6 +362,7 @@ def test_bad_option_values_are_one_line_with_exit_2(tmp_path, run_cli, sample_su
     assert not (tmp_path / "out.mcap").exists()
 
 
+@pytest.mark.slow  # end to end, over 4 s: run by .ci/run (python -m pytest -m slow)
 def test_ground_truth_tables_are_checked(tmp_path, run_cli, sample_trained):
     _, matches = sample_trained
     bad = tmp_path / "ab.csv"

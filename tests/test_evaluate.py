@@ -186,6 +186,7 @@ def test_layout_names_only_topics_the_tool_writes(tmp_path, run_cli):
     assert (report / "metrics.json").is_file()
 
 
+@pytest.mark.slow  # end to end, over 3 s: run by .ci/run (python -m pytest -m slow)
 def test_run_from_image_folders_and_bad_ground_truth(tmp_path, run_cli):
     out = tmp_path / "run"
     r = run_cli("run", SAMPLE / "summer", SAMPLE / "winter", "-o", out, "--fps", "1", "--gps", SAMPLE / "gps.csv",
@@ -224,17 +225,17 @@ def test_skipped_frames_keep_their_index(tmp_path, run_cli):
     assert len(table["frame_index"]) == 299
 
 
-def test_no_pictures_gives_the_same_figures_without_pngs(tmp_path, run_cli, sample_trained):
+def test_no_pictures_gives_the_same_figures_without_pngs(tmp_path, run_cli, sample_default):
     """--no-pictures (a large batch's `pictures = false`): the same metrics and tables, no PNG, and
     report.mcap without the picture channels."""
-    _, matches = sample_trained
+    _, matches = sample_default
     with_, without = tmp_path / "with", tmp_path / "without"
     for out, extra in ((with_, ()), (without, ("--no-pictures",))):
-        r = run_cli("evaluate", matches, "-o", out, "--level", "segment", "-q", *extra)
+        r = run_cli("evaluate", matches, "-o", out, "--no-baselines", "-q", *extra)
         assert r.code == 0, r.err
     assert (with_ / "metrics.json").read_text() == (without / "metrics.json").read_text()
     assert pq.read_table(with_ / "per_query.parquet").equals(pq.read_table(without / "per_query.parquet"))
-    assert {p.name for p in with_.glob("*.png")} >= {"pr_curves.png", "ground_truth.png", "score_matrix_40.png"}
+    assert {p.name for p in with_.glob("*.png")} == {"pr_curves.png", "ground_truth.png"}
     assert not list(without.glob("*.png"))
     with open_recording(with_ / "report.mcap") as a, open_recording(without / "report.mcap") as b:
         pictures = {t for t in a.topics() if t.startswith("/mcaplace/report/")}

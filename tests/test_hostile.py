@@ -80,6 +80,7 @@ def _crafted_model(model: Path, dst: Path, change) -> Path:
 
 
 # -- 5. outputs inside inputs, 6. special files -----------------------------------------------------------------
+@pytest.mark.slow  # end to end, near 3 s: run by .ci/run (python -m pytest -m slow)
 def test_an_output_inside_the_folder_being_read(folder, tmp_path):
     before = sorted(p.name for p in folder.iterdir())
     refused(mcaplace("convert", folder, "-o", folder / "out.mcap"), "inside the input folder")
@@ -181,6 +182,7 @@ def test_a_newline_in_a_file_name_stays_one_line(tmp_path):
 
 
 # -- 7. a training worker killed while the main process lives ---------------------------------------------------
+@pytest.mark.slow  # end to end, over 4 s: run by .ci/run (python -m pytest -m slow)
 def test_a_killed_training_worker_is_noticed(sample_summer, tmp_path):
     out = tmp_path / "m.mcap"
     # The paper's grid search on 300 frames: seconds of work, time enough to kill a worker midway.
@@ -431,6 +433,7 @@ def test_a_ground_truth_index_of_ten_to_the_thirty(tmp_path):
         read_truth_table(truth)
 
 
+@pytest.mark.slow  # end to end, near 3 s: run by .ci/run (python -m pytest -m slow)
 def test_every_frame_at_one_log_time(recording, folder, tmp_path):
     """A recording (written by another tool) whose frames all share one log time."""
     from mcap.reader import make_reader

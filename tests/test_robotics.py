@@ -243,6 +243,7 @@ def _same_model(a: Path, b: Path) -> None:
     assert np.allclose(x.reference_features, y.reference_features, atol=1e-5)
 
 
+@pytest.mark.slow  # end to end, over 4 s: run by .ci/run (python -m pytest -m slow)
 def test_descriptors_from_a_json_channel_give_the_same_model(tmp_path, run_cli, sample_summer):
     t = _gist(sample_summer)
     # A script that described each frame and wrote the result 7 ms after it, with the frame's time inside.
@@ -360,6 +361,7 @@ def test_descriptors_from_a_protobuf_channel(tmp_path, run_cli, sample_summer):
     _same_model(own, given)
 
 
+@pytest.mark.slow  # end to end, over 4 s: run by .ci/run (python -m pytest -m slow)
 def test_run_with_a_descriptor_table_per_recording(tmp_path, run_cli, sample_summer, sample_winter):
     for rec, name in ((sample_summer, "summer"), (sample_winter, "winter")):
         _gist_table(rec, tmp_path / f"{name}.parquet")

@@ -301,6 +301,7 @@ def test_a_missing_input_is_reported_before_the_heavy_imports(tmp_path, argv):
     assert "nope" in r.stderr and "no such file or folder" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow  # end to end, over 4 s: run by .ci/run (python -m pytest -m slow)
 def test_two_runs_into_one_folder(tmp_path):
     """Issue #20: two `run`s started together into one output folder: one lands, the other exits 2 with
     "output exists", and nothing half-written is left beside them."""

@@ -322,7 +322,7 @@ def test_manifest_errors_name_the_line(tmp_path, run_cli):
 
 
 def test_paths_stay_inside_the_output_folder(tmp_path):
-    from mcaplace.batch.graph import inside, plan
+    from mcaplace.batch.graph import inside, plan_routes
     from mcaplace.errors import McaplaceError
 
     (tmp_path / "ref.mcap").write_bytes(b"")
@@ -331,7 +331,7 @@ def test_paths_stay_inside_the_output_folder(tmp_path):
     routes = load_manifest(tmp_path / "m.toml")
     out = tmp_path / "out"
     out.mkdir()
-    for t in plan(routes, out):
+    for t in (t for group in plan_routes(routes, out) for t in group):
         for a in t["args"]:
             if isinstance(a, str) and a.startswith(str(tmp_path)) and ("/out/" in a):
                 assert Path(a).resolve().is_relative_to(out.resolve())

@@ -46,11 +46,6 @@ def _pick(options: dict, cls) -> dict:
     return {k: v for k, v in options.items() if k in names}
 
 
-def plan(routes: list[Route], out_dir) -> list[dict]:
-    """Every task of every route, in graph order (`plan_routes`, whole)."""
-    return [t for group in plan_routes(routes, out_dir) for t in group]
-
-
 def plan_routes(routes: list[Route], out_dir):
     """Each route's tasks with their output paths (named by content hashes) and dependencies, a route at a
     time as they are asked for: a batch of 10,000 routes neither hashes them all before the first runs nor

@@ -140,7 +140,8 @@ def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts:
     jobs = cores() if opts.jobs == 0 else opts.jobs
     threads = opts.threads or max(1, cores() // jobs)
     kw = dict(n_negatives=negatives, Cs=Cs, gammas=gammas, folds=opts.folds, seed=opts.seed,
-              exclude_neighbours=not opts.include_neighbours, threads=threads, exclusion=svm.exclusion)
+              exclude_neighbours=not opts.include_neighbours, threads=threads, exclusion=svm.exclusion,
+              share=svm.share)
     tasks = [(si, S, b, i, kw) for si, (S, b) in enumerate(zip(scales, bounds)) for i in range(S)]
     results: dict[tuple[int, int], object] = {}
     if mapper is not None:
@@ -277,6 +278,15 @@ class PlaceRecognizer:
                     X.shape[1], conf["name"], opts.config, ", ".join(map(str, scales)), by,
                     ", ".join(per), "frame each: one SVM per reference frame" if per == ["1"] else "frames each")
         arrays = fit_arrays(X, scales, bounds, opts, recogniser.svm, mapper)
+        statistics = index = None
+        if getattr(recogniser, "decide", "") == "hypotheses":
+            # What the hypothesis filter reads of the model: each SVM's statistics, and the candidate index.
+            from mcaplace.recognition.candidates import CandidateIndex
+            from mcaplace.recognition.evidence import svm_statistics
+
+            with blas_one_thread():
+                statistics = [svm_statistics(a, X, opts.seed, recogniser.svm.exclusion) for a in arrays]
+            index = CandidateIndex.build(X, opts.seed).to_arrays()
         # The model's record: the recogniser (flat, as every version wrote it), how it was trained, and
         # every option that decides the model.
         params = {"config": opts.config, "segment_by": by, "seed": opts.seed, "folds": opts.folds,
@@ -285,7 +295,7 @@ class PlaceRecognizer:
                   "options": {k: list(v) if isinstance(v, tuple) else v for k, v in self.get_params().items()
                               if k not in _NOT_RECORDED}}
         self.model_ = PlaceModel(conf, params, info, features, arrays, times, distances, X,
-                                 None if positions is None else np.asarray(positions, np.float64))
+                                 None if positions is None else np.asarray(positions, np.float64), statistics, index)
         return self
 
     # -- recognising ----------------------------------------------------------------------------------------

@@ -9,7 +9,7 @@ configuration that made a model is stored in the model, and a query is described
 
 from __future__ import annotations
 
-from mcaplace.recognisers import FilterConf, Fusion, Recogniser, Scales, SequenceConf, SVMConf, Verification
+from mcaplace.recognisers import FilterConf, Fusion, Recogniser, Scales, SequenceConf, SVMConf, TrackConf, Verification
 
 FEATURES: dict[str, dict] = {
     # Paper section 3.5: PCA of 64x48 histogram-equalised pixels, 38 components (90 % of the variance).
@@ -34,8 +34,10 @@ RECOGNISERS: dict[str, Recogniser] = {
     # summer -> winter at its own pace, 1.5x, 0.67x and a mixed profile with stops (README); or, with
     # --decision lines, the straight-line sequence search of 20 frames. Every query frame gets a place or
     # "not on this route".
-    "default": Fusion(Scales(sizes=(1,)), SVMConf(grid="fixed", C=1.0, gamma=2.0 ** -5, negatives=29, exclusion=10),
-                      SequenceConf(), FilterConf(), decide="filter", query_cut="size"),
+    "default": Fusion(Scales(sizes=(1,)), SVMConf(grid="fixed", C=1.0, gamma=2.0 ** -5, negatives=29, exclusion=10,
+                                                 share=64),
+                      SequenceConf(), FilterConf(sharpness=0.3), decide="hypotheses", query_cut="size",
+                      track=TrackConf()),
     # The paper (Chen et al., ICRA 2014; docs/method.md steps 1-7): 15, 40 and 85 segments per traverse, C and
     # gamma by 5-fold cross-validation over the paper's grid, 9 negative segments, logistic firing scores,
     # the query cut into as many segments as the reference, and multi-scale verification (an answer only

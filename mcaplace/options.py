@@ -374,11 +374,14 @@ class TrainOptions(RecordingInput):
                                  "(coarse), or fixed (C = 1, gamma = 2^-5; the default)", choices=("paper", "coarse", "fixed"))
     firing: str | None = opt(None, "paper: the firing score from the mean decision value, logistic (default) or each "
                                    "SVM's Platt sigmoid", choices=("logistic", "platt"))
-    decision: str | None = opt(None, "default recogniser: how the evidence becomes a place: filter (the place filter, "
-                                     "at any speed, with stops, online or smoothed, \"not on this route\") or lines (the "
-                                     "straight-line sequence search of 0.4, for traverses at one pace)" + FROM_CONFIG,
-                               choices=("filter", "lines"))
-    sequence_length: int | None = opt(None, "default recogniser: frames in the sequence search (default 20; longer "
+    decision: str | None = opt(None, "default recogniser: how the evidence becomes a place: hypotheses (candidate "
+                                     "places from a nearest-neighbour index followed as a bounded set of hypotheses, "
+                                     "either way along the route, at any speed, with stops, online or smoothed, \"not on "
+                                     "this route\"; cost independent of the route's length), filter (0.5's dense place "
+                                     "filter over every reference frame, forward only) or lines (the straight-line "
+                                     "sequence search of 0.4, for traverses at one pace)" + FROM_CONFIG,
+                               choices=("hypotheses", "filter", "lines"))
+    sequence_length: int | None = opt(None, "--decision lines: frames in the sequence search (default 20; longer "
                                             "is surer, but places need that many frames)", INT, minimum=1, maximum=1000)
     # numpy's seeds are 32-bit; more processes than this are more than any machine runs usefully.
     seed: int = opt(0, "seed of the negative segments' draw and of the PCA", INT, minimum=0, maximum=2**32 - 1)
@@ -400,6 +403,9 @@ class TrainOptions(RecordingInput):
             if getattr(self, name) is not None and not fusing:
                 raise OptionError(name, f"applies to the default recogniser, not to --config {self.config} (whose "
                                         "places come from the multi-scale verification)")
+        if self.sequence_length is not None and fusing and self.decision != "lines":
+            raise OptionError("sequence_length", "applies to --decision lines (the straight-line sequence search); "
+                                                 "the hypotheses and the place filter follow sequences of any length")
         if self.firing is not None and fusing:
             raise OptionError("firing", f"applies to --config paper (firing scores of the multi-scale verification); "
                                         f"the {self.config} recogniser compares standardised SVM decisions instead")

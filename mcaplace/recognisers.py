@@ -13,6 +13,7 @@ a model records the result as flat JSON (`to_params`, the keys mcaplace 0.4 wrot
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Union
 
@@ -54,6 +55,7 @@ class SVMConf:
     negatives: Union[int, str] = 29      # or "all"
     exclusion: int = 10                  # frames either side of a segment that are never its negatives
     firing: str = "logistic"
+    share: int = 1                       # consecutive segments that draw their negatives together
 
     def __post_init__(self):
         _check(self.grid in GRIDS, f"svm.grid {self.grid!r} is not one of {', '.join(GRIDS)}")
@@ -62,6 +64,7 @@ class SVMConf:
         _check(self.negatives == "all" or (isinstance(self.negatives, int) and self.negatives >= 1),
                "svm.negatives must be a positive count or \"all\"")
         _check(self.exclusion >= 0, "svm.exclusion must be 0 or more")
+        _check(isinstance(self.share, int) and self.share >= 1, "svm.share must be a positive count")
 
 
 @dataclass(frozen=True)
@@ -110,6 +113,41 @@ class FilterConf:
         return (self.speed_change, self.speed_jump, self.position_noise, self.relocalise, self.leave, self.join)
 
 
+def _geometric(slowest: float, fastest: float, ratio: float) -> tuple[float, ...]:
+    """Speeds `ratio` apart, 1.0 among them, from `slowest` or below to `fastest` or above."""
+    below = math.ceil(math.log(1.0 / slowest, ratio) - 1e-9)
+    above = math.ceil(math.log(fastest, ratio) - 1e-9)
+    return tuple(round(ratio ** k, 4) for k in range(-below, above + 1))
+
+
+@dataclass(frozen=True)
+class TrackConf:
+    """The hypothesis filter's structure and evidence (mcaplace.recognition.tracker); its probabilities are
+    the recogniser's FilterConf. Speeds are relative (the query's progress per reference progress), each in
+    both directions: by frames or time from a third to 2.3 times the reference's pace, 15 % apart (a speed
+    between two of them drifts by at most 7 %, which the position noise absorbs); by distance the odometer's
+    scale error."""
+
+    frame_speeds: tuple[float, ...] = _geometric(0.33, 2.3, 1.15)
+    distance_speeds: tuple[float, ...] = (0.8, 0.9, 1.0, 1.1, 1.25)
+    cells: int = 64            # the reference frames a window spans: a hypothesis and the places around it
+    windows: int = 16          # windows held at most: the cost of a frame, whatever the route's length
+    candidates: int = 32       # candidate places looked up in the index per frame
+    spawn: int = 8             # new windows per frame at most, at the best candidates no window covers
+    keep_over: float = 10.0    # a window is dropped when its best state is not this many times the pool's
+    adapt_frames: float = 30.0  # the reference's feature moments count as this many query frames
+    svm_weight: float = 0.5    # the SVMs' evidence relative to the feature distances'
+    contrast_window: int = 10  # frames of the distances' local contrast
+
+    def __post_init__(self):
+        _check(all(v > 0 for v in self.frame_speeds + self.distance_speeds) and self.frame_speeds
+               and self.distance_speeds, "track: speeds must be positive")
+        _check(self.cells >= 4 and self.windows >= 1 and self.candidates >= 1 and self.spawn >= 0,
+               "track: cells, windows and candidates must be positive")
+        _check(self.keep_over >= 0 and self.adapt_frames >= 0 and self.svm_weight >= 0 and self.contrast_window >= 1,
+               "track: keep_over, adapt_frames and svm_weight must be 0 or more")
+
+
 @dataclass(frozen=True)
 class Verification:
     """The paper's decision rule: the query cut into as many segments as the reference (`query_cut`
@@ -130,8 +168,10 @@ class Verification:
 
 @dataclass(frozen=True)
 class Fusion:
-    """The default decision rule: the fused evidence of every query frame, then the place filter
-    (`decide` "filter") or the straight-line sequence search ("sequence")."""
+    """The default decision rule: the fused evidence of the query frames, then the hypothesis filter
+    (`decide` "hypotheses": candidate places followed either way, any length of route), the dense place
+    filter of mcaplace 0.5 ("filter": every reference frame, forward only) or the straight-line sequence
+    search ("sequence")."""
 
     scales: Scales
     svm: SVMConf
@@ -140,14 +180,18 @@ class Fusion:
     decide: str = "filter"
     query_cut: str = "size"
     in_segment: str = "offset"
+    track: TrackConf = TrackConf()
 
     def __post_init__(self):
-        _check(self.decide in ("filter", "sequence"), "decide must be filter or sequence")
+        _check(self.decide in DECIDE, f"decide must be one of {', '.join(DECIDE)}")
         _check(self.query_cut in ("count", "size"), "query_cut must be count or size")
 
 
 Recogniser = Union[Verification, Fusion]
-DECISIONS = {"filter": "filter", "lines": "sequence"}  # --decision's words -> the rule's
+DECIDE = ("hypotheses", "filter", "sequence")
+DECISIONS = {"hypotheses": "hypotheses", "filter": "filter", "lines": "sequence"}  # --decision's words -> the rule's
+# The dense filter's probabilities (0.5's, measured with it): what --decision filter uses whatever the config.
+DENSE = FilterConf()
 
 
 def from_options(base: Recogniser, opts) -> Recogniser:
@@ -167,6 +211,8 @@ def from_options(base: Recogniser, opts) -> Recogniser:
             changes["sequence"] = dataclasses.replace(base.sequence, length=opts.sequence_length)
         if opts.decision is not None:
             changes["decide"] = DECISIONS[opts.decision]
+            if changes["decide"] == "filter":
+                changes["filter"] = DENSE
     return dataclasses.replace(base, **changes)
 
 
@@ -174,12 +220,15 @@ def to_params(conf: Recogniser) -> dict:
     """The flat record a model keeps (the keys of mcaplace 0.4's models, which still load)."""
     svm = conf.svm
     out = {"grid": svm.grid, "firing": svm.firing, "negatives": svm.negatives, "exclusion": svm.exclusion,
+           **({"share": svm.share} if svm.share > 1 else {}),
            "query_cut": conf.query_cut, "decide": conf.decide, "in_segment": conf.in_segment}
     if svm.grid == "fixed":
         out["C"], out["gamma"] = svm.C, svm.gamma
     if isinstance(conf, Fusion):
         out["sequence"] = _plain(conf.sequence)
         out["filter"] = _plain(conf.filter)
+        if conf.decide == "hypotheses":
+            out["track"] = _plain(conf.track)
     if conf.scales.counts:
         out["counts"] = list(conf.scales.counts)
     else:
@@ -192,7 +241,8 @@ def from_params(params: dict) -> Recogniser:
     try:
         svm = SVMConf(grid=params.get("grid", "paper"), C=float(params.get("C", 1.0)),
                       gamma=float(params.get("gamma", 2.0 ** -5)), negatives=params.get("negatives", 9),
-                      exclusion=int(params.get("exclusion", 0)), firing=params.get("firing", "logistic"))
+                      exclusion=int(params.get("exclusion", 0)), firing=params.get("firing", "logistic"),
+                      share=int(params.get("share", 1)))
         sizes = params.get("sizes")
         scales = Scales(sizes=tuple(sizes)) if sizes else Scales(counts=tuple(params.get("counts")
                                                                              or params.get("scales") or ()))
@@ -204,7 +254,9 @@ def from_params(params: dict) -> Recogniser:
         sequence = SequenceConf(**{k: tuple(v) if k == "velocities" else v for k, v in seq.items()
                                    if k in SequenceConf.__dataclass_fields__})
         filt = FilterConf(**{k: v for k, v in params.get("filter", {}).items() if k in FilterConf.__dataclass_fields__})
-        return Fusion(scales, svm, sequence, filt, decide=decide, **common)
+        track = TrackConf(**{k: tuple(v) if k.endswith("speeds") else v for k, v in params.get("track", {}).items()
+                             if k in TrackConf.__dataclass_fields__})
+        return Fusion(scales, svm, sequence, filt, decide=decide, track=track, **common)
     except (TypeError, AttributeError) as exc:
         raise ConfError(f"recogniser parameters are not a configuration ({exc})") from None
 

@@ -234,7 +234,8 @@ def test_no_pictures_gives_the_same_figures_without_pngs(tmp_path, run_cli, samp
         r = run_cli("evaluate", matches, "-o", out, "--no-baselines", "-q", *extra)
         assert r.code == 0, r.err
     assert (with_ / "metrics.json").read_text() == (without / "metrics.json").read_text()
-    assert pq.read_table(with_ / "per_query.parquet").equals(pq.read_table(without / "per_query.parquet"))
+    # Byte for byte: a frame with no place has NaN errors, and NaN equals nothing in Table.equals.
+    assert (with_ / "per_query.parquet").read_bytes() == (without / "per_query.parquet").read_bytes()
     assert {p.name for p in with_.glob("*.png")} == {"pr_curves.png", "ground_truth.png"}
     assert not list(without.glob("*.png"))
     with open_recording(with_ / "report.mcap") as a, open_recording(without / "report.mcap") as b:

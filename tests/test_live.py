@@ -161,7 +161,8 @@ def test_live_from_a_folder_and_from_a_stream(tmp_path, run_cli, sample_default)
     got = _messages(tmp_path / "folder.mcap")
     places = [json.loads(d)["place_frame"] for _, d in got[MATCH_TOPIC]]
     assert len(places) == 40 and len(got["/camera/image/compressed"]) == 40
-    assert np.mean(np.abs(np.array(places[10:]) - np.arange(10, 40)) <= 2) >= 0.8
+    # (The sample's summer frames 0-15 are black: "not on this route" until the route can be seen.)
+    assert np.mean(np.abs(np.array(places[20:]) - np.arange(20, 40)) <= 2) >= 0.9
     # A stream (here a video given as a URL): frames as they come, the reader keeping the latest only.
     video = tmp_path / "clip.avi"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 32))
@@ -251,6 +252,7 @@ def test_a_long_live_run_holds_memory_that_does_not_grow(sample_default):
     from mcaplace.io.modelfile import read_model
     from mcaplace.recognition.online import OnlineRecogniser
     from mcaplace.recognition.place_filter import Recent
+    from mcaplace.recognition.tracker import PAST
     from mcaplace.stages.live import Latencies
 
     model = read_model(sample_default[0])
@@ -260,8 +262,10 @@ def test_a_long_live_run_holds_memory_that_does_not_grow(sample_default):
     with blas_one_thread():
         for k in range(400):
             engine.step(rng.standard_normal(dim), k * 10**9)
-    for seq in (engine.motion.progress, engine.motion.still, engine.motion.dwell, engine.novelty):
+    motion = engine.engine.pass_.motion  # the hypothesis filter's: its past frames are a ring of PAST
+    for seq in (motion.progress, motion.still, motion.dwell):
         assert len(seq) == 400 and len(seq._last) == 2
+    assert engine.engine.pass_.past_q.shape[0] == PAST
     assert not engine._rows
     recent = Recent()
     for v in range(5):

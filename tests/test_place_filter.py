@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from mcaplace.confs import RECOGNISERS
+from mcaplace.recognisers import DENSE
 from mcaplace.recognition.place_filter import SPEEDS, PlaceFilter, motion, visual_progress
 
-SETTINGS = RECOGNISERS["default"].filter
+SETTINGS = DENSE  # the dense place filter of 0.5 (--decision filter)
 
 
 def _evidence(truth: np.ndarray, n_ref: int, strength: float, seed: int = 0) -> np.ndarray:

@@ -329,7 +329,7 @@ def test_a_model_stores_each_reference_feature_once_and_reads_format_2(tmp_path,
     with open_recording(model_path) as rec:
         att = {a.name: a.data for a in rec.attachments()}
     desc, arrays = json.loads(att["model.json"]), read_npz(att["arrays.npz"], 1 << 30)
-    assert desc["format_version"] == 3 and not any(k.endswith("support_vectors") for k in arrays)
+    assert desc["format_version"] == 4 and not any(k.endswith("support_vectors") for k in arrays)
     model = read_model(model_path)
     for a in model.arrays:  # rebuilt from the reference features of the support frames
         assert np.array_equal(a.support_vectors, model.reference_features[a.support_frames])
@@ -381,7 +381,7 @@ def test_the_configuration_is_recorded_and_followed(sample_default, trained):
     from mcaplace.confs import RECOGNISERS
 
     model = read_model(sample_default[0])
-    assert model.params["config"] == "default" and model.params["decide"] == "filter"
+    assert model.params["config"] == "default" and model.params["decide"] == "hypotheses"
     assert model.recogniser == RECOGNISERS["default"]  # recorded flat, read back typed
     assert model.params["grid"] == "fixed" and set(np.concatenate([a.gamma for a in model.arrays])) == {2.0 ** -5}
     assert [a.n_segments for a in model.arrays] == [300]  # one exemplar SVM per frame

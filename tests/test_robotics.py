@@ -400,7 +400,10 @@ def test_locate_prints_places(tmp_path, run_cli, sample_default):
     assert r.code == 0, r.err
     rows = json.loads(r.out)
     assert len(rows) == 40 and {"place_frame", "time", "latitude", "longitude", "confidence"} <= set(rows[0])
-    assert np.mean([abs(row["place_frame"] - (100 + k)) <= 2 for k, row in enumerate(rows)]) >= 0.9
+    # Online, as a robot gets it: from no statistics of this query, right within 10 frames and after.
+    right = np.array([abs(row["place_frame"] - (100 + k)) <= 2 for k, row in enumerate(rows)])
+    assert right[:11].any() and right[10:].mean() >= 0.95, right
+    assert all(row["latitude"] is None for row, ok in zip(rows, right) if row["place_frame"] < 0)
     table = run_cli("locate", model, clip / "0120.png").out
     assert "place_frame" in table.splitlines()[0] and "0120.png" in table
     assert_bad_input(run_cli("locate", model, tmp_path / "nothing.png"), "nothing.png")
@@ -428,7 +431,8 @@ def test_images_of_another_place_are_not_on_the_route(sample_default):
     assert ((online.not_on_route >= 0) & (online.not_on_route <= 1)).all() and (online.confidence[online.frame < 0] == 0).all()
     for on in (False, True):
         places = recognizer.match(winter, online=on)
-        assert (places.frame < 0).mean() < 0.02 and np.mean(np.abs(places.frame - np.arange(300)) <= 2) > 0.9
+        # (The sample's first summer frames are black: "not on this route" is a fair answer there.)
+        assert (places.frame[20:] < 0).mean() < 0.02 and np.mean(np.abs(places.frame - np.arange(300)) <= 2) > 0.9
 
 
 def test_the_recognizer_keeps_its_options_as_an_estimator_does(tmp_path):

@@ -317,7 +317,8 @@ def test_the_report_explains_each_answer(demo_run):
                 assert feature["geometry"]["type"] == "LineString" and len(feature["geometry"]["coordinates"]) == 2
     assert sum(len(v) for k, v in lines.items() if k.startswith("/mcaplace/evaluation/")) == \
         sum(e["place_frame"] >= 0 for e in ev.values())
-    assert len(lines["/mcaplace/match/place_line"]) == 300  # in matches.mcap too (neutral), carried here
+    # In matches.mcap too (neutral), carried here: one per frame with a place.
+    assert len(lines["/mcaplace/match/place_line"]) == sum(e["place_frame"] >= 0 for e in ev.values()) > 250
     # The side-by-side image framed by outcome, inside its own border; the verdict at the start of the file.
     assert len(borders) == 300 and all(max(p.y for p in b.points[0].points) < 96 for b in borders)
     assert any(t == t0 and "R@1" in text and "correct" in text for t, text in logs)

@@ -1,18 +1,29 @@
-"""A traverse driven at another speed: the frames of a folder chosen as a vehicle at another pace would have
-passed them, with the ground truth and the positions of the chosen frames.
+"""A traverse driven another way: the frames of a folder chosen as a vehicle would have passed them at
+another pace, backwards, turning round, over part of the route or with a detour to another place, with the
+ground truth and the positions of the chosen frames.
 
     python tools/speed_variant.py winter/ winter-1.5x/ --factor 1.5            # every 1.5th frame
     python tools/speed_variant.py winter/ winter-slow/ --factor 0.67           # frames repeated
     python tools/speed_variant.py winter/ winter-mixed/ --profile --seed 0     # 0-2x in stretches, stops
+    python tools/speed_variant.py winter/ winter-back/ --reverse               # the route driven backwards
+    python tools/speed_variant.py winter/ w-turn/ --clip 1000:1200 --turn 1199 # forward, then back again
+    python tools/speed_variant.py winter/ w-clip/ --clip 1700:150              # 150 frames from frame 1700
+    python tools/speed_variant.py winter/ w-det/ --clip 0:2000 --detour 1000:other/:3000:300  # 300 frames elsewhere
     python tools/speed_variant.py winter/ w/ --factor 1.5 --gps route.csv      # + gps.csv of the chosen frames
 
-A factor f takes source frames floor(0, f, 2f, ...): above 1 frames are skipped, below 1 repeated. The
-profile drives stretches of 20 to 120 frames, each at a speed drawn from 0.3x to 2x or, one stretch in
-five, stopped (the same frame again), from `--seed`. The target folder gets the chosen images (numbered in
-order), `truth.csv` (columns query,reference: the source frame each one shows, for `evaluate
---ground-truth truth.csv`), and with `--gps` or `--odometry` a table of the chosen frames' rows keyed by
-the new frame index (`gps.csv`, `odometry.csv`, for `convert --gps` / `--odometry`). Those keep the
-source's positions, so that a stop stays at one place and the distance travelled follows the speed.
+The choice is made in this order: the pace (`--factor` f takes source frames floor(0, f, 2f, ...): above 1
+frames are skipped, below 1 repeated; `--profile` drives stretches of 20 to 120 frames, each at a speed drawn
+from 0.3x to 2x or, one stretch in five, stopped, from `--seed`), then `--clip START:LENGTH` (of the paced
+frames), `--reverse`, `--turn AT` (after the chosen frame AT, the same frames again backwards: the vehicle
+turns round and drives back) and `--detour AT:FOLDER:START:LENGTH` (after the chosen frame AT, LENGTH frames
+of another folder from its frame START: a place the route never passes).
+
+The target folder gets the chosen images (numbered in order), `truth.csv` (columns query,reference: the
+source frame each one shows, for `evaluate --ground-truth truth.csv`; a detour's frames have no row: they are
+on no place of the route), `offroute.csv` (the detour's query frames, where there is one), and with `--gps`
+or `--odometry` a table of the chosen frames' rows keyed by the new frame index (`gps.csv`, `odometry.csv`,
+for `convert --gps` / `--odometry`; `--detour-gps` gives the detour folder's). Those keep the source's
+positions, so that a stop stays at one place and the distance travelled follows the frames.
 """
 
 from __future__ import annotations
@@ -21,6 +32,7 @@ import argparse
 import csv
 import shutil
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +65,43 @@ def profile(n: int, seed: int = 0, shortest: int = 20, longest: int = 120, faste
     return np.asarray(picked, np.int64)
 
 
+def clip(picked: np.ndarray, start: int, length: int) -> np.ndarray:
+    if start < 0 or length < 1 or start >= len(picked):
+        raise ValueError(f"a clip of {length} frames from frame {start}: there are {len(picked)}")
+    return picked[start:start + length]
+
+
+def turn(picked: np.ndarray, at: int) -> np.ndarray:
+    """Forward to the chosen frame `at`, then the same frames backwards (turning round there)."""
+    if not 0 <= at < len(picked):
+        raise ValueError(f"--turn {at}: the traverse has {len(picked)} frames")
+    return np.concatenate([picked[:at + 1], picked[:at][::-1]])
+
+
+@dataclass(frozen=True)
+class Detour:
+    """LENGTH frames of another folder from its frame START, after the chosen frame AT."""
+
+    at: int
+    folder: Path
+    start: int
+    length: int
+
+    @classmethod
+    def parse(cls, text: str) -> "Detour":
+        parts = text.split(":")
+        try:
+            if len(parts) < 4:
+                raise ValueError
+            return cls(int(parts[0]), Path(":".join(parts[1:-2])), int(parts[-2]), int(parts[-1]))
+        except ValueError:
+            raise ValueError(f"--detour {text!r}: expected AT:FOLDER:START:LENGTH") from None
+
+
+def _images(folder: Path) -> list[Path]:
+    return sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGES)
+
+
 def _rows(table: Path) -> tuple[list[str], dict[int, list[str]], int]:
     """A CSV's header, its rows by frame index, and the index column."""
     with open(table, newline="") as f:
@@ -65,59 +114,104 @@ def _rows(table: Path) -> tuple[list[str], dict[int, list[str]], int]:
         return header, {int(row[key]): row for row in reader if row}, key
 
 
-def write_variant(source: Path, target: Path, picked: np.ndarray, tables: dict[str, Path] | None = None) -> int:
+def write_variant(source: Path, target: Path, picked: np.ndarray, tables: dict[str, Path] | None = None,
+                  detour: Detour | None = None, detour_tables: dict[str, Path] | None = None) -> int:
     """Write the chosen frames of `source` (name order) into the new folder `target`, with truth.csv and the
-    chosen rows of each table (name -> CSV keyed by frame_index); returns how many frames."""
-    files = sorted(p for p in Path(source).iterdir() if p.suffix.lower() in IMAGES)
+    chosen rows of each table (name -> CSV keyed by frame_index), a detour's frames after the chosen frame
+    `detour.at` (with offroute.csv, and their rows of `detour_tables`); returns how many frames."""
+    files = _images(source)
     if not files:
         raise ValueError(f"{source}: no images")
     picked = np.asarray(picked, np.int64)
     if picked.size == 0 or picked.max() >= len(files):
         raise ValueError(f"{source}: {len(files)} images; the choice needs frames up to {int(picked.max(initial=0))}")
+    # Each new frame: (folder's files, frame index, whether it is the route's own).
+    order = [(files, int(j), True) for j in picked]
+    if detour is not None:
+        other = _images(detour.folder)
+        if not other:
+            raise ValueError(f"{detour.folder}: no images")
+        if not 0 <= detour.at < len(order) or detour.start < 0 or detour.start + detour.length > len(other):
+            raise ValueError(f"--detour: after frame {detour.at} of {len(order)}, frames {detour.start}.."
+                             f"{detour.start + detour.length - 1} of {detour.folder}'s {len(other)}")
+        order = (order[:detour.at + 1] + [(other, detour.start + k, False) for k in range(detour.length)]
+                 + order[detour.at + 1:])
     target = Path(target)
     target.mkdir(parents=True)
-    width = max(4, len(str(len(picked))))
-    for i, j in enumerate(picked):
-        shutil.copyfile(files[j], target / f"{i:0{width}d}{files[j].suffix.lower()}")
+    width = max(4, len(str(len(order))))
+    for i, (folder, j, _) in enumerate(order):
+        shutil.copyfile(folder[j], target / f"{i:0{width}d}{folder[j].suffix.lower()}")
     with open(target / "truth.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["query", "reference"])
-        w.writerows([i, int(j)] for i, j in enumerate(picked))
+        w.writerows([i, j] for i, (_, j, own) in enumerate(order) if own)
+    if detour is not None:
+        with open(target / "offroute.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["query"])
+            w.writerows([i] for i, (_, _, own) in enumerate(order) if not own)
     for name, table in (tables or {}).items():
         header, rows, key = _rows(table)
+        other_rows = _rows(detour_tables[name])[1] if detour_tables and name in detour_tables else {}
         with open(target / f"{name}.csv", "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(header)
-            for i, j in enumerate(picked):
-                if int(j) in rows:
-                    row = list(rows[int(j)])
+            for i, (_, j, own) in enumerate(order):
+                row = (rows if own else other_rows).get(j)
+                if row is not None:
+                    row = list(row)
                     row[key] = str(i)
                     w.writerow(row)
-    return len(picked)
+    return len(order)
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("source", type=Path, help="a folder of images, one frame each, in name order")
     ap.add_argument("target", type=Path, help="the new folder to write (must not exist)")
-    how = ap.add_mutually_exclusive_group(required=True)
+    how = ap.add_mutually_exclusive_group()
     how.add_argument("--factor", type=float, help="a constant speed: source frames per new frame")
     how.add_argument("--profile", action="store_true", help="a random profile of speeds 0.3-2x with stops")
     ap.add_argument("--seed", type=int, default=0, help="seed of the profile (default 0)")
+    ap.add_argument("--clip", metavar="START:LENGTH", help="only LENGTH frames from frame START (of the paced frames)")
+    ap.add_argument("--reverse", action="store_true", help="the frames backwards: the route driven the other way")
+    ap.add_argument("--turn", type=int, metavar="AT", help="after the chosen frame AT, the same frames backwards")
+    ap.add_argument("--detour", metavar="AT:FOLDER:START:LENGTH",
+                    help="after the chosen frame AT, LENGTH frames of FOLDER from its frame START")
     ap.add_argument("--gps", type=Path, help="CSV keyed by frame_index: its rows of the chosen frames -> gps.csv")
     ap.add_argument("--odometry", type=Path, help="CSV keyed by frame_index -> odometry.csv")
+    ap.add_argument("--detour-gps", type=Path, help="the detour folder's GPS CSV (keyed by its frame_index)")
     args = ap.parse_args()
     try:
-        n = len([p for p in args.source.iterdir() if p.suffix.lower() in IMAGES]) if args.source.is_dir() else 0
+        n = len(_images(args.source)) if args.source.is_dir() else 0
         if n == 0:
             raise ValueError(f"{args.source}: not a folder of images")
-        picked = constant(n, args.factor) if args.factor is not None else profile(n, args.seed)
+        if args.factor is not None:
+            picked = constant(n, args.factor)
+        elif args.profile:
+            picked = profile(n, args.seed)
+        else:
+            picked = np.arange(n)
+        if args.clip:
+            start, _, length = args.clip.partition(":")
+            try:
+                picked = clip(picked, int(start), int(length))
+            except ValueError as exc:
+                raise ValueError(f"--clip {args.clip!r}: {exc}" if ":" in args.clip else
+                                 f"--clip {args.clip!r}: expected START:LENGTH") from None
+        if args.reverse:
+            picked = picked[::-1]
+        if args.turn is not None:
+            picked = turn(picked, args.turn)
+        detour = Detour.parse(args.detour) if args.detour else None
         tables = {k: v for k, v in (("gps", args.gps), ("odometry", args.odometry)) if v is not None}
-        count = write_variant(args.source, args.target, picked, tables)
+        detour_tables = {"gps": args.detour_gps} if args.detour_gps else None
+        count = write_variant(args.source, args.target, picked, tables, detour, detour_tables)
     except (ValueError, OSError) as exc:
         print(f"speed_variant: error: {exc}", file=sys.stderr)
         return 2
-    print(f"{args.target}: {count} frames from {n} (truth.csv{''.join(f', {k}.csv' for k in tables)})")
+    print(f"{args.target}: {count} frames from {n} (truth.csv{', offroute.csv' if args.detour else ''}"
+          f"{''.join(f', {k}.csv' for k in tables)})")
     return 0
 
 

@@ -17,7 +17,8 @@ import numpy as np
 from mcaplace.determinism import blas_one_thread
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.online import OnlineRecogniser
-from mcaplace.recognition.recogniser import Traverses, filter_places, recognise
+from mcaplace.recognition.recogniser import Traverses, choose_motion, filter_places, recognise
+from mcaplace.recognition.tracker import Tracker, recognition
 from mcaplace.recognition.results import MatchResult, sequenced
 from mcaplace.recognition.segmentation import extent, segment_bounds, segment_of_frames
 from mcaplace.recognition.svm_array import firing_scores, recognition_distribution, squared_distances
@@ -97,14 +98,17 @@ def match_traverse(model: PlaceModel, descriptors, times: np.ndarray, distances:
     Q = np.concatenate(features) if features else np.empty((0, model.features.n_features), np.float32)
     if verifying:
         return _verified(model, bounds, segs, sums, Q, firing or recogniser.svm.firing)
-    if recogniser.decide == "filter":
+    if recogniser.decide == "hypotheses":
+        kind = choose_motion(motion or recogniser.filter.motion,
+                             distances is not None and model.reference_distances is not None)
+        with blas_one_thread():
+            rec = recognition(Tracker(model, kind).smoothed(Q, times, distances), kind)
+    elif recogniser.decide == "filter":
         traverses = Traverses(times, distances, model.reference_times, model.reference_distances)
         rec = filter_places(model.arrays, model.reference_features, Q, recogniser, traverses, motion)
     else:
         rec = recognise(model.arrays, model.reference_features, Q, recogniser)
-    result = sequenced(model, bounds, segs, rec, Q)
-    result.not_on_route, result.motion = rec.elsewhere, rec.motion
-    return result
+    return sequenced(model, bounds, segs, rec, Q)
 
 
 def _online(model, descriptors, times, distances, chunk: int, motion: str | None) -> MatchResult:

@@ -18,11 +18,12 @@ from mcaplace.recognisers import ConfError, Recogniser, from_params
 from mcaplace.recognition.svm_array import SVMArray
 
 FORMAT = "mcaplace.model"
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 MAX_SIDE = 4096  # a preprocessed frame's side (the paper's is 64 x 48)
 # 1: mcaplace 0.1-0.2 (no separation, fire_rate); 2: 0.3-0.4 (support vectors stored, a copy of reference
-# features); 3: support vectors are the reference features of their support frames, rebuilt on loading.
-READABLE_VERSIONS = (1, 2, 3)
+# features); 3: support vectors are the reference features of their support frames, rebuilt on loading;
+# 4: 0.6, a model of the hypothesis filter also holds each SVM's statistics and the candidate index.
+READABLE_VERSIONS = (1, 2, 3, 4)
 MAX_ARRAY_BYTES = 2 << 30  # a model array larger than 2 GiB is refused as implausible
 
 
@@ -36,6 +37,8 @@ _SCALE_FIELDS = {  # name -> dtype; shapes are checked from the counts in the de
     "platt_a": "float64", "platt_b": "float64", "separation": "float64", "fire_rate": "float64",
 }
 _ADDED_IN = {"separation": 2, "fire_rate": 2}  # per-scale arrays newer than format 1
+# The hypothesis filter's: each SVM's decisions over reference frames away from it (mean, spread).
+_STATISTICS = {"svm_mean": "float64", "svm_spread": "float64"}
 _DROPPED_IN = {"support_vectors": 3}  # per-scale arrays later formats rebuild instead of storing
 
 
@@ -55,6 +58,8 @@ class PlaceModel:
     reference_distances: np.ndarray | None
     reference_features: np.ndarray   # (N, k) float32 scaled features of every reference frame (baselines)
     reference_positions: np.ndarray | None = None  # (N, 2) lat/lon or (N, 3) x/y/z (pose ground truth)
+    statistics: list[tuple[np.ndarray, np.ndarray]] | None = None  # hypotheses: per scale each SVM's mean, spread
+    index_arrays: dict[str, np.ndarray] | None = None  # hypotheses: the candidate index (candidates.to_arrays)
 
     @property
     def scales(self) -> list[int]:
@@ -64,6 +69,21 @@ class PlaceModel:
     def recogniser(self) -> Recogniser:
         """The recogniser configuration the model was trained with, typed (read once from its flat record)."""
         return from_params(self.params)
+
+    @functools.cached_property
+    def candidate_index(self):
+        """The nearest-neighbour index of the reference (mcaplace.recognition.candidates), rebuilt from the
+        stored arrays (built anew for a model that has none)."""
+        from mcaplace.recognition.candidates import CandidateIndex
+
+        if self.index_arrays is None:
+            return CandidateIndex.build(self.reference_features, int(self.params.get("seed", 0)))
+        return CandidateIndex.from_arrays(self.reference_features, self.index_arrays)
+
+    @property
+    def tracks(self) -> bool:
+        """Whether the recogniser is the hypothesis filter (which needs the statistics and the index)."""
+        return getattr(self.recogniser, "decide", "") == "hypotheses"
 
     @property
     def by_sign(self) -> bool:
@@ -95,6 +115,11 @@ class PlaceModel:
                 raise RuntimeError(f"scale {s}: support vectors are not the reference features of their frames")
             for name, dtype in _scale_fields(FORMAT_VERSION).items():
                 arrays[f"scale{s}_{name}"] = np.asarray(getattr(a, name)).astype(dtype)
+            if self.statistics is not None:
+                arrays[f"scale{s}_svm_mean"], arrays[f"scale{s}_svm_spread"] = (
+                    np.asarray(v, np.float64) for v in self.statistics[s])
+        if self.index_arrays is not None:
+            arrays.update({k: np.asarray(v) for k, v in self.index_arrays.items()})
         description = {
             "format": FORMAT, "format_version": FORMAT_VERSION, "conf": self.conf, "params": self.params,
             "reference": self.reference, "scales": self.scales, "n_features": self.features.n_features,
@@ -118,9 +143,13 @@ class PlaceModel:
             if "support_vectors" not in fields:
                 fields["support_vectors"] = arrays["reference_features"][fields["support_frames"]]
             scale_arrays.append(SVMArray(**fields))
+        statistics = index = None
+        if f"scale0_svm_mean" in arrays:
+            statistics = [(arrays[f"scale{s}_svm_mean"], arrays[f"scale{s}_svm_spread"]) for s in range(len(scale_arrays))]
+            index = {k: arrays[k] for k in ("index_centroids", "index_lists")}
         return cls(conf, description["params"], description["reference"], features, scale_arrays,
                    arrays["reference_times"], arrays.get("reference_distances"), arrays["reference_features"],
-                   arrays.get("reference_positions"))
+                   arrays.get("reference_positions"), statistics, index)
 
 
 def _fail(problem: str):
@@ -167,12 +196,27 @@ def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
         if cols not in (2, 3):
             _fail("model reference positions must have 2 or 3 columns")
         expected["reference_positions"] = ("float64", [n_ref, cols])
+    try:
+        tracks = from_params(d["params"]).decide == "hypotheses"
+    except ConfError as exc:
+        _fail(f"model {exc}")
+    if tracks and version < 4:
+        _fail(f"model format {version} cannot hold the hypothesis filter's statistics")
     for s, (S, nsv) in enumerate(zip(scales, n_sv)):
         shapes = {"bounds": [S + 1], "support_vectors": [nsv, k], "support_frames": [nsv], "sv_offsets": [S + 1],
                   "dual": [nsv], "intercept": [S], "gamma": [S], "C": [S], "cv_accuracy": [S],
                   "platt_a": [S], "platt_b": [S], "separation": [S], "fire_rate": [S]}
         for name, dtype in _scale_fields(version).items():
             expected[f"scale{s}_{name}"] = (dtype, shapes[name])
+        if tracks:
+            for name, dtype in _STATISTICS.items():
+                expected[f"scale{s}_{name}"] = (dtype, [S])
+    if tracks:
+        from mcaplace.recognition.candidates import lists_for
+
+        nlist = lists_for(n_ref)
+        expected["index_centroids"] = ("float32", [nlist, k])
+        expected["index_lists"] = ("int64", [n_ref if nlist else 0])
     if set(declared) != set(expected) or set(arrays) != set(expected):
         extra = sorted((set(arrays) | set(declared)) ^ set(expected))
         _fail(f"model arrays do not match its description: {', '.join(extra[:5])}")
@@ -184,10 +228,15 @@ def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
             _fail(f"model array {name} is implausibly large ({a.nbytes} bytes)")
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             _fail(f"model array {name} holds NaN or infinite values")
-    try:
-        from_params(d["params"])
-    except ConfError as exc:
-        _fail(f"model {exc}")
+    if tracks:
+        from mcaplace.recognition.candidates import check_arrays
+
+        problem = check_arrays(n_ref, k, arrays)
+        if problem:
+            _fail(f"model {problem}")
+        for s in range(len(scales)):
+            if np.any(arrays[f"scale{s}_svm_spread"] <= 0):
+                _fail(f"model scale {s}: SVM statistics with a spread that is not positive")
     if np.any(arrays["scale_width"] <= 0):
         _fail("model scaling has non-positive widths")
     for s, (S, nsv) in enumerate(zip(scales, n_sv)):

@@ -24,6 +24,7 @@ from mcaplace.recognition.results import FrameMatch, MatchResult, overlaps, sequ
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.recogniser import OnlineEvidence, Recognition, choose_motion
 from mcaplace.recognition.segmentation import SegmentationError, extent, segment_of_frames
+from mcaplace.recognition.tracker import Answer, Tracker
 
 
 class OnlineSegments:
@@ -62,7 +63,7 @@ class OnlineSegments:
 def unsupported(model: PlaceModel) -> str | None:
     """Why the model cannot answer online, or None: only the place filter answers frame by frame."""
     conf = model.recogniser
-    if isinstance(conf, Fusion) and conf.decide == "filter":
+    if isinstance(conf, Fusion) and conf.decide in ("filter", "hypotheses"):
         return None
     rule = "the paper's multi-scale verification" if conf.decide == "verify" else "the line search (--decision lines)"
     return (f"answers by {rule}, which needs the whole query; online recognition needs the place filter "
@@ -95,20 +96,14 @@ class Columns:
         return np.concatenate(self._blocks[name])[:self.n]
 
 
-class OnlineRecogniser:
-    """The place of each query frame as it arrives (`step`), by the model's place filter (the default
-    recogniser); `result()` is the MatchResult of every frame so far (what `match --online` writes), kept
-    unless `keep` is off (a live run that records nothing: its memory then does not grow with the frames)."""
+class DenseOnline:
+    """The dense place filter of mcaplace 0.5 (`--decision filter`), frame by frame: every reference frame's
+    evidence, each SVM standardised by its decisions on the query's frames so far."""
 
-    def __init__(self, model: PlaceModel, motion: str | None = None, distances: bool = False, keep: bool = True):
-        problem = unsupported(model)
-        if problem:
-            raise ValueError(problem)
-        self.model, self.conf = model, model.recogniser
-        conf = self.conf
-        self.kind = choose_motion(motion or conf.filter.motion, distances and model.reference_distances is not None)
+    def __init__(self, model: PlaceModel, kind: str):
+        conf = model.recogniser
         ref_progress, self.scale = place_filter.visual_progress(model.reference_features)
-        self.motion = place_filter.OnlineMotion(self.kind, place_filter.SPEEDS[self.kind], model.reference_times,
+        self.motion = place_filter.OnlineMotion(kind, place_filter.SPEEDS[kind], model.reference_times,
                                                 model.reference_distances, ref_progress)
         self.evidence = OnlineEvidence(model.arrays, model.reference_features, conf.sequence)
         self.filter = place_filter.PlaceFilter(len(model.reference_times), self.motion, conf.filter,
@@ -118,8 +113,38 @@ class OnlineRecogniser:
         self.novelty = place_filter.Recent()
         self.filter.novelty = self.novelty
         self.state = self.filter.start()
-        self.segments = OnlineSegments(model, distances)
         self._previous: np.ndarray | None = None
+
+    def step(self, q: np.ndarray, time_ns: int, distance: float | None) -> Answer:
+        q64 = np.asarray(q, np.float64)
+        if self._previous is None:
+            moved = 1.0
+        else:
+            change = float(np.linalg.norm(q64 - self._previous))
+            moved = float(change >= place_filter.STILL * max(self.scale, 1e-12))
+        self._previous = q64
+        self.novelty.append(moved)
+        t = self.motion.add(int(time_ns), distance, moved)
+        column, tops = self.evidence.frame(q)
+        self.state, (places, values, elsewhere) = self.filter.step(self.state, t, column)
+        return Answer(places, values, elsewhere, 1 if places[0] >= 0 else 0, self.filter.n_ref, tops)
+
+
+class OnlineRecogniser:
+    """The place of each query frame as it arrives (`step`), by the model's hypothesis filter (the default
+    recogniser) or its dense place filter; `result()` is the MatchResult of every frame so far (what `match
+    --online` writes), kept unless `keep` is off (a live run that records nothing: its memory then does not
+    grow with the frames)."""
+
+    def __init__(self, model: PlaceModel, motion: str | None = None, distances: bool = False, keep: bool = True):
+        problem = unsupported(model)
+        if problem:
+            raise ValueError(problem)
+        self.model, self.conf = model, model.recogniser
+        conf = self.conf
+        self.kind = choose_motion(motion or conf.filter.motion, distances and model.reference_distances is not None)
+        self.engine = Tracker(model, self.kind).online() if model.tracks else DenseOnline(model, self.kind)
+        self.segments = OnlineSegments(model, distances)
         self._fine_segment = segment_of_frames(model.arrays[-1].bounds, len(model.reference_times))
         self._rows = Columns()
         self.keep, self.n = keep, 0
@@ -133,17 +158,9 @@ class OnlineRecogniser:
         answers then do not depend on BLAS's threads, and the limit is not set again at every frame (a
         millisecond each)."""
         q = self.model.features.transform(np.asarray(descriptor, np.float32)[None, :])[0]
-        q64 = np.asarray(q, np.float64)
-        if self._previous is None:
-            moved = 1.0
-        else:
-            change = float(np.linalg.norm(q64 - self._previous))
-            moved = float(change >= place_filter.STILL * max(self.scale, 1e-12))
-        self._previous = q64
-        self.novelty.append(moved)
-        t = self.motion.add(int(time_ns), distance, moved)
-        column, tops = self.evidence.frame(q)
-        self.state, (places, values, elsewhere) = self.filter.step(self.state, t, column)
+        a = self.engine.step(q, int(time_ns), distance)
+        places, values, elsewhere, tops = a.places, a.values, a.elsewhere, a.tops
+        t = self.n
         place = int(places[0]) if elsewhere < 0.5 else -1  # "not on this route" where likelier than the route
         confidence = float(values[0]) if place >= 0 else 0.0
         candidates = places if place >= 0 else np.full_like(places, -1)
@@ -152,14 +169,16 @@ class OnlineRecogniser:
         agreement = sum(int(overlaps(self.model.arrays, s, top[:1], np.array([answer]))[0])
                         for s, (top, _) in enumerate(tops))
         self.n += 1
+        direction = a.direction if place >= 0 else 0
         if self.keep:
             self._rows.append(q=q, place=place, confidence=confidence, score=values[0], candidates=candidates,
                               elsewhere=elsewhere, segments=np.asarray(query_segments, np.int64),
+                              direction=direction, held=a.held,
                               **{f"top{s}": top for s, (top, _) in enumerate(tops)},
                               **{f"top_score{s}": score for s, (_, score) in enumerate(tops)})
         return FrameMatch(t, place, answer, query_segments[-1], confidence, float(values[0]), agreement, candidates,
                           elsewhere, [list(zip(map(int, top), map(float, score))) for top, score in tops],
-                          query_segments)
+                          query_segments, direction, a.held)
 
     def result(self) -> MatchResult:
         """Every frame so far as one MatchResult (online), as `match` writes it."""
@@ -175,7 +194,8 @@ class OnlineRecogniser:
                           rows["score"].astype(np.float64), rows["candidates"].astype(np.int64),
                           [rows[f"top{s}"].astype(np.int64) for s in range(n_scales)],
                           [rows[f"top_score{s}"].astype(np.float64) for s in range(n_scales)],
-                          rows["elsewhere"].astype(np.float64), self.kind)
+                          rows["elsewhere"].astype(np.float64), self.kind, rows["direction"].astype(np.int64),
+                          rows["held"].astype(np.int64))
         result = sequenced(self.model, bounds, [segments[:, s] for s in range(n_scales)], rec, Q)
-        result.not_on_route, result.motion, result.online = rec.elsewhere, self.kind, True
+        result.online = True
         return result

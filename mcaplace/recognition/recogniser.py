@@ -48,6 +48,8 @@ class Recognition:
     scale_scores: list[np.ndarray] = field(default_factory=list)    # per scale (n, 5): their standardised decisions
     elsewhere: np.ndarray | None = None  # (n,) the filter's probability of "not on this route"
     motion: str = ""                     # the filter's motion: distance, time or frames
+    direction: np.ndarray | None = None  # (n,) int64 the filters' direction of travel at the place (1, -1; 0 none)
+    held: np.ndarray | None = None       # (n,) int64 the filters' place hypotheses held
 
 
 class _Decisions:
@@ -217,4 +219,5 @@ def filter_places(arrays: list[SVMArray], reference: np.ndarray, Q: np.ndarray, 
     out = pf.run(evidence, evidence.n, False, novelty=progress)
     places = np.where(out.place[:, None] >= 0, out.places, -1)
     return Recognition(out.place, out.confidence, out.posterior[:, 0].copy(), places, evidence.scale_segments,
-                       evidence.scale_scores, out.elsewhere, kind)
+                       evidence.scale_scores, out.elsewhere, kind, (out.place >= 0).astype(np.int64),
+                       np.full(len(out.place), evidence.n_ref, np.int64))

@@ -31,6 +31,8 @@ class MatchResult:
     not_on_route: np.ndarray | None = None  # filter: (n,) probability that the frame's place is not on the route
     motion: str = ""                        # filter: distance, time or frames
     online: bool = False                    # filter: each answer from that frame and the ones before it
+    direction: np.ndarray | None = None     # filters: (n,) int64 direction of travel at the place (1, -1; 0 none)
+    held: np.ndarray | None = None          # filters: (n,) int64 place hypotheses held
 
     @property
     def coherent(self) -> np.ndarray:
@@ -43,7 +45,9 @@ class MatchResult:
                           float(self.confidence[i]), float(self.score[i]), int(self.agreement[i]),
                           None if self.hypotheses else self.candidates[i],
                           None if self.not_on_route is None else float(self.not_on_route[i]),
-                          [cands[i] for cands in self.scale_candidates], [int(qs[i]) for qs in query_segments])
+                          [cands[i] for cands in self.scale_candidates], [int(qs[i]) for qs in query_segments],
+                          None if self.direction is None else int(self.direction[i]),
+                          None if self.held is None else int(self.held[i]))
 
 
 @dataclass
@@ -61,6 +65,8 @@ class FrameMatch:
     not_on_route: float | None        # the place filter's probability of "not on this route"
     scale_candidates: list[list[tuple[int, float]]]  # per scale: [(segment, score)] best first
     query_segments: list[int]         # per scale: the query segment of the frame
+    direction: int | None = None      # the filters: direction of travel at the place (1, -1; 0 none)
+    held: int | None = None           # the filters: place hypotheses held
 
 
 def place_match(model: PlaceModel, f: FrameMatch) -> dict:
@@ -72,6 +78,8 @@ def place_match(model: PlaceModel, f: FrameMatch) -> dict:
            "place_time_ns": int(model.reference_times[place]) if place >= 0 else 0,
            "confidence": round(f.confidence, 9), "score": round(f.score, 9),
            **({"not_on_route": round(f.not_on_route, 9)} if f.not_on_route is not None else {}),
+           **({"direction": f.direction} if f.direction is not None else {}),
+           **({"hypotheses": f.held} if f.held is not None else {}),
            **({"place_candidates": [int(c) for c in f.candidates]} if f.candidates is not None else {}),
            "scales_in_agreement": f.agreement, "answer_first_frame": -1, "answer_last_frame": -1,
            "answer_start_time_ns": 0, "answer_end_time_ns": 0,
@@ -111,4 +119,5 @@ def sequenced(model, bounds, segs, rec: Recognition, Q) -> MatchResult:
                          for seg_row, score_row in zip(rec.scale_segments[s], rec.scale_scores[s])]
                         for s in range(len(model.arrays))]
     return MatchResult(bounds, segs[-1], Q, rec.place, rec.confidence, answer.astype(np.int64), rec.score,
-                       np.asarray(agreement, np.int64), rec.candidates, scale_candidates)
+                       np.asarray(agreement, np.int64), rec.candidates, scale_candidates, not_on_route=rec.elsewhere,
+                       motion=rec.motion, direction=rec.direction, held=rec.held)

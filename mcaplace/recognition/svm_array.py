@@ -146,19 +146,36 @@ def heldout_decisions(K: np.ndarray, y: np.ndarray, C: float, folds: int, tol: f
 
 
 def training_set(bounds: np.ndarray, segment: int, n_negatives: int | None, seed: int, scale_id: int,
-                 exclude_neighbours: bool = True, exclusion: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                 exclude_neighbours: bool = True, exclusion: int = 0, share: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """The reference frames of one segment's SVM and their labels: +1.0 for the segment's own frames,
     -1.0 for the frames of the N negative segments (drawn independently of the order or process). With
     `exclusion` > 0, no negative segment comes within that many frames of the segment (the same place,
     seen a moment earlier or later, is no counter-example); else only the immediate neighbours are kept
-    out (`exclude_neighbours`, the paper's setting)."""
-    rng = np.random.default_rng([seed, scale_id, segment])
+    out (`exclude_neighbours`, the paper's setting). With `share` > 1, the segments of each block of
+    `share` consecutive ones draw their negatives together, away from the whole block: an SVM of the block
+    is still its own, but their support vectors are mostly the same frames, so that scoring a stretch of the
+    route costs a stretch's distances (mcaplace.recognition.evidence)."""
+    n_segments = len(bounds) - 1
+    share = min(share, max(1, n_segments // 8))  # a short route: a block must leave most segments outside it
+    if share > 1:
+        block = segment // share
+        rng = np.random.default_rng([seed, scale_id, block, share])
+        members = np.arange(block * share, min((block + 1) * share, n_segments))
+        first, last = bounds[members[0]], bounds[members[-1] + 1] - 1
+    else:
+        rng = np.random.default_rng([seed, scale_id, segment])
+        members = np.array([segment])
+        first, last = bounds[segment], bounds[segment + 1] - 1
     allowed = None
     if exclusion > 0:
-        first, last = bounds[segment], bounds[segment + 1] - 1
         gap = np.maximum(bounds[:-1] - last, first - (bounds[1:] - 1))
         allowed = gap > exclusion
-    negatives = negative_segments(segment, len(bounds) - 1, n_negatives, rng, exclude_neighbours, allowed)
+    elif share > 1:
+        allowed = np.ones(n_segments, bool)
+        allowed[max(members[0] - int(exclude_neighbours), 0):members[-1] + 1 + int(exclude_neighbours)] = False
+    negatives = negative_segments(int(members[0]) if share > 1 else segment, n_segments, n_negatives, rng,
+                                  exclude_neighbours, allowed)
+    negatives = negatives[(negatives < members[0]) | (negatives > members[-1])]
     pos = np.arange(bounds[segment], bounds[segment + 1])
     neg = np.concatenate([np.arange(bounds[k], bounds[k + 1]) for k in negatives])
     return np.concatenate([pos, neg]), np.concatenate([np.ones(len(pos)), -np.ones(len(neg))])
@@ -193,11 +210,11 @@ class TrainedSVM:
 @one_blas_thread
 def train_segment_svm(X: np.ndarray, bounds: np.ndarray, segment: int, n_negatives: int | None, Cs, gammas,
                       folds: int, seed: int, scale_id: int, exclude_neighbours: bool = True,
-                      tol: float = 1e-3, threads: int = 1, exclusion: int = 0) -> TrainedSVM:
+                      tol: float = 1e-3, threads: int = 1, exclusion: int = 0, share: int = 1) -> TrainedSVM:
     """Train the SVM of one reference segment: positives its frames, negatives N other segments' frames.
     With one C and one gamma, they are used as they are: no cross-validation (cv_accuracy -1) and no
     Platt sigmoid (an exemplar SVM of one frame could not be cross-validated anyway)."""
-    frames, y = training_set(bounds, segment, n_negatives, seed, scale_id, exclude_neighbours, exclusion)
+    frames, y = training_set(bounds, segment, n_negatives, seed, scale_id, exclude_neighbours, exclusion, share)
     Xs = X[frames].astype(np.float64)
     Cs, gammas = np.atleast_1d(np.asarray(Cs, np.float64)), np.atleast_1d(np.asarray(gammas, np.float64))
     fixed = len(Cs) == 1 and len(gammas) == 1

@@ -60,9 +60,9 @@ def main(model_path: str | os.PathLike, inputs: list[str | os.PathLike]) -> list
                 row["not_on_route"] = round(float(places.not_on_route[k]), 6)
             row["time"] = (dt.datetime.fromtimestamp(row["time_ns"] / 1e9, dt.timezone.utc).isoformat(timespec="milliseconds")
                            if place >= 0 else "")
-            if places.position is not None and place >= 0:
+            if places.position is not None:  # every row has the same keys: null where there is no place
                 keys = ("latitude", "longitude") if model.reference.get("position_kind") == "gps" else ("x", "y", "z")
-                row.update({key: round(float(v), 7) for key, v in zip(keys, places.position[k])})
+                row.update({key: round(float(v), 7) if place >= 0 else None for key, v in zip(keys, places.position[k])})
             rows.append(row)
     return rows
 
@@ -74,7 +74,8 @@ def format_table(rows: list[dict]) -> str:
     def cell(row: dict, key: str) -> str:
         if key == "place_frame" and row[key] < 0:
             return "not on this route" if "not_on_route" in row else "no coherent match"
-        return str(row.get(key, ""))
+        value = row.get(key)
+        return "" if value is None else str(value)
 
     table = [keys] + [[cell(r, k) for k in keys] for r in rows]
     widths = [max(len(row[i]) for row in table) for i in range(len(keys))]

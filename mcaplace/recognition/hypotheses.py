@@ -1,0 +1,721 @@
+"""The hypothesis filter: the place filter over a bounded set of place hypotheses, in either direction along
+the route, fed by candidate places. numpy and numba only.
+
+The model is the place filter's (mcaplace.recognition.place_filter): a hidden Markov model over (place,
+speed) on the reference's grid of cells, plus "elsewhere" (not on this route), driven by how far the query
+moved and observing each place's evidence. What differs is how much of it is held:
+
+- **Hypotheses are windows.** A window is a dense block of `cells` consecutive cells times every speed; at
+  most `windows` of them are held, wherever the probability is. A cell outside every window holds the
+  *pool*'s density (the probability of being on the route at a place nobody follows, spread evenly), so
+  that the cost of a step is the windows', whatever the route's length.
+- **Speeds are signed.** Half the speeds drive the route forward, half backward: a query driving the route
+  backwards, or turning round (a speed jump), is followed like any other.
+- **Candidates relocalise.** Each frame, the candidate places of a nearest-neighbour index (mcaplace.
+  recognition.candidates) that no window covers start windows of their own, holding the pool's density:
+  a query that starts anywhere, or comes back to the route, is found without a warm-up.
+- **The route ends.** A hypothesis driven past either end of the route leaves it ("elsewhere"), rather
+  than piling up on the last place.
+
+Each step: `predict` (speeds mix, places move by each speed's shift, spread to their neighbours, leave or
+relocalise), `spawn` at the candidates, the caller computes each held cell's likelihood, then `observe`,
+which also normalises, re-centres each window on its mass, folds overlapping windows together and drops
+those no likelier than the pool. The answer of a frame is `summary` of the held probability over reference
+frames. Batch (smoothed) answers combine the forward pass with a second pass over the reversed query
+(`combine`: the two-filter smoother; the reversed chain is the same chain with the speeds negated).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from mcaplace.recognition.smo import JIT
+
+# Pools: the held arrays of the route's probability outside every window (U) and of elsewhere (E).
+U, E = 0, 1
+# A window's cells below this share of its likeliest cell's probability return to the pool: a sure
+# hypothesis costs the few cells it is sure of, an unsure one its whole window.
+SPAN = 1e-4
+SPAWN = 2  # cells either side of a candidate that a new window holds
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The reference's cells (mcaplace.recognition.place_filter.reference_grid): each cell's frames
+    lo..hi-1, which cells are frames where the reference stood still, and the moving cells in order (to
+    skip the still ones)."""
+
+    lo: np.ndarray        # (n_cells,) int64
+    hi: np.ndarray        # (n_cells,) int64
+    still: np.ndarray     # (n_cells,) bool
+    moving: np.ndarray    # (n_moving,) int64 cells where the reference moved, in order
+    moving_le: np.ndarray  # (n_cells,) int64 index in `moving` of the last moving cell at or before each cell
+    moving_ge: np.ndarray  # (n_cells,) int64 index in `moving` of the first moving cell at or after each cell
+    cell_of: np.ndarray   # (n_ref,) int64 the cell of each reference frame
+    still_before: np.ndarray  # (n_cells + 1,) int64 still cells before each cell
+
+    @property
+    def n_cells(self) -> int:
+        return len(self.lo)
+
+    @classmethod
+    def of(cls, cells: np.ndarray, still: np.ndarray) -> "Grid":
+        """From the cell of each reference frame (non-decreasing from 0) and the still cells."""
+        cells = np.asarray(cells, np.int64)
+        n_ref, n_cells = len(cells), int(cells[-1]) + 1
+        want = np.arange(n_cells)
+        lo, hi = np.searchsorted(cells, want, "left"), np.searchsorted(cells, want, "right")
+        # A cell no frame fell in (the reference jumped a distance or a time) sees its nearest frame.
+        empty = lo == hi
+        after, before = np.minimum(lo, n_ref - 1), np.maximum(lo - 1, 0)
+        nearest = np.where(np.abs(cells[before] - want) <= np.abs(cells[after] - want), before, after)
+        lo, hi = np.where(empty, nearest, lo), np.where(empty, nearest + 1, hi)
+        still = np.asarray(still, bool)
+        moving = np.flatnonzero(~still).astype(np.int64)
+        count = np.cumsum(~still)
+        return cls(lo.astype(np.int64), hi.astype(np.int64), still, moving, (count - 1).astype(np.int64),
+                   np.concatenate([[0], count[:-1]]).astype(np.int64), cells,
+                   np.concatenate([[0], np.cumsum(still)]).astype(np.int64))
+
+
+def ladder(speeds) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Signed speeds from positive ones (backward first, then forward, each ascending in size from the
+    middle), and each speed's range of neighbours (its own direction's)."""
+    pos = np.sort(np.asarray(speeds, np.float64))
+    k = len(pos)
+    signed = np.concatenate([-pos[::-1], pos])
+    first = np.r_[np.zeros(k, np.int64), np.full(k, k, np.int64)]
+    last = np.r_[np.full(k, k - 1, np.int64), np.full(k, 2 * k - 1, np.int64)]
+    return signed, first, last
+
+
+@njit(**JIT)
+def _predict(a, start, alive, span, still_cells, still_before, moving, moving_le, moving_ge, shifts, query_still,
+             first, last, prior, p, keep):
+    """Every held window one step forward, in place. p = (speed_change, speed_jump, position_noise, skip).
+    Each window holds probability only on its span of cells (span[k] = first, end): after the step, the
+    span is the cells holding at least SPAN of its likeliest cell's (the rest goes to the pool), so that a
+    sure hypothesis costs the few cells it is sure of. Returns (probability driven past the route's ends,
+    probability moved out of the windows or their spans)."""
+    N, n_v, W = a.shape
+    n_cells = still_cells.shape[0]
+    n_moving = moving.shape[0]
+    change, jump, noise, skip = p[0], p[1], p[2], p[3]
+    centre = (1.0 - 2.0 * noise) * keep
+    side = noise * keep
+    gone = 0.0
+    out = 0.0
+    total = np.empty(W)
+    total2 = np.empty(W + 2)
+    row = np.zeros(W)
+    B = np.zeros((n_v, W + 2))  # the moved and spread state, one cell of margin either side
+    forward_from = n_v // 2
+    for k in range(N):
+        if not alive[k]:
+            continue
+        s0 = start[k]
+        A = a[k]
+        c_lo, c_hi = span[k, 0], span[k, 1]
+        for c in range(c_lo, c_hi):
+            t = 0.0
+            for v in range(n_v):
+                t += A[v, c]
+            total[c] = t
+        jlo, jhi = W + 2, -1  # the cells of B this window writes
+        for v in range(n_v):
+            # Speeds persist, move to a neighbour of the same direction, or jump to any (turning round too).
+            has_up = v + 1 <= last[v]
+            has_down = v - 1 >= first[v]
+            stay = 1.0 - jump - (change if has_up else 0.0) - (change if has_down else 0.0)
+            jv = jump * prior[v]
+            for c in range(c_lo, c_hi):
+                m = stay * A[v, c] + jv * total[c]
+                if has_down:
+                    m += change * A[v - 1, c]
+                if has_up:
+                    m += change * A[v + 1, c]
+                row[c] = m
+            s = shifts[v]
+            ahead = v >= forward_from
+            Bv = B[v]
+            # The usual case: the query moved, and no end of the route nor any frame where the reference
+            # stood still is within the shift's reach: every place moves by s, then spreads.
+            lo_reach, hi_reach = s0 + min(s, 0) - 1, s0 + W + max(s, 0) + 1
+            if (not query_still and lo_reach >= 0 and hi_reach <= n_cells
+                    and still_before[hi_reach] == still_before[lo_reach]):
+                for c in range(c_lo, c_hi):
+                    m = row[c]
+                    j = c + s + 1
+                    if j < 1 or j > W:
+                        out += keep * m
+                    else:
+                        Bv[j - 1] += side * m
+                        Bv[j] += centre * m
+                        Bv[j + 1] += side * m
+                if c_hi > c_lo:
+                    jlo = max(min(jlo, c_lo + s), 0)
+                    jhi = min(max(jhi, c_hi - 1 + s + 2), W + 1)
+                continue
+            for c in range(c_lo, c_hi):
+                m = row[c]
+                if m == 0.0:
+                    continue
+                g = s0 + c
+                t1 = g
+                t2 = g
+                w2 = 0.0
+                if query_still:
+                    # The query stood still: the place holds, or passes a frame where the reference stood
+                    # still too (both stopped at one place; the reference's stop may start a frame later).
+                    if ahead:
+                        if g + 1 < n_cells and (still_cells[g + 1] or (g + 2 < n_cells and still_cells[g + 2])):
+                            t1 = g + 1
+                    elif g - 1 >= 0 and (still_cells[g] or still_cells[g - 1]):
+                        t1 = g - 1
+                else:
+                    t1 = g + s
+                    # Where the reference stood still within the shift, the query may pass those frames
+                    # too (it stopped where the query did not): the evidence decides, by `skip`.
+                    if n_moving > 0:
+                        if s >= 1:
+                            past = moving[min(moving_le[g] + s, n_moving - 1)]
+                            if past > t1:
+                                t2 = past
+                                w2 = skip
+                        elif s <= -1:
+                            past = moving[max(moving_ge[g] + s, 0)]
+                            if past < t1:
+                                t2 = past
+                                w2 = skip
+                for q in range(2):
+                    t = t1 if q == 0 else t2
+                    w = (1.0 - w2) if q == 0 else w2
+                    if w == 0.0:
+                        continue
+                    if t < 0 or t >= n_cells:
+                        gone += w * m  # driven past an end of the route: no longer on it
+                        continue
+                    x = w * m
+                    j = t - s0 + 1  # in B, with its margin
+                    if j < 1 or j > W:
+                        out += keep * x  # it and its spread leave the window
+                        continue
+                    jlo = min(jlo, j - 1)
+                    jhi = max(jhi, j + 1)
+                    # Position noise to each neighbour, reflecting at the route's ends.
+                    if t == 0:
+                        Bv[j] += centre * x + side * x
+                        Bv[j + 1] += side * x
+                    elif t == n_cells - 1:
+                        Bv[j] += centre * x + side * x
+                        Bv[j - 1] += side * x
+                    else:
+                        Bv[j - 1] += side * x
+                        Bv[j] += centre * x
+                        Bv[j + 1] += side * x
+        # The new span: the cells holding at least SPAN of the likeliest cell's probability (B is zero
+        # outside jlo..jhi, the cells this window wrote).
+        peak = 0.0
+        for c in range(jlo, jhi + 1):
+            t = 0.0
+            for v in range(n_v):
+                t += B[v, c]
+            total2[c] = t
+            peak = max(peak, t)
+        first_c, last_c = W, -1
+        for c in range(max(jlo, 1), min(jhi, W) + 1):
+            if total2[c] >= SPAN * peak and total2[c] > 0.0:
+                first_c = min(first_c, c - 1)
+                last_c = c - 1
+        for c in range(c_lo, c_hi):
+            for v in range(n_v):
+                A[v, c] = 0.0
+        for c in range(jlo, jhi + 1):
+            inside = first_c <= c - 1 <= last_c
+            if inside:
+                for v in range(n_v):
+                    A[v, c - 1] = B[v, c]
+            else:
+                out += total2[c]
+            for v in range(n_v):
+                B[v, c] = 0.0
+        span[k, 0], span[k, 1] = (first_c, last_c + 1) if last_c >= 0 else (0, 0)
+    return gone, out
+
+
+@njit(**JIT)
+def _spawn(a, start, alive, age, span, candidates, boost, limit, density, n_cells):
+    """Windows centred on the candidate cells that no held window covers (in order, at most `limit`, while a
+    slot is free), each holding the pool's `density`, times exp(boost[i, v]) at the candidate's own cell
+    (what the frames before said of each speed's way there). Returns the probability taken from the pool."""
+    N, n_v, W = a.shape
+    taken = 0.0
+    made = 0
+    for i in range(candidates.shape[0]):
+        if made >= limit:
+            break
+        c = candidates[i]
+        if c < 0 or c >= n_cells:
+            continue
+        covered = False
+        free = -1
+        for k in range(N):
+            if alive[k]:
+                if start[k] <= c < start[k] + W:
+                    covered = True
+                    break
+            elif free < 0:
+                free = k
+        if covered:
+            continue
+        if free < 0:
+            break
+        s0 = c - W // 2
+        s0 = max(min(s0, n_cells - W), 0) if n_cells >= W else s0
+        start[free] = s0
+        alive[free] = True
+        age[free] = 0
+        # The candidate says where, within a few cells, not how fast: its cells at every speed hold the
+        # pool's density; the window's span then grows with the speeds' spread.
+        j0, j1 = max(c - SPAWN - s0, 0), min(c + SPAWN + 1 - s0, W)
+        span[free, 0], span[free, 1] = j0, j1
+        for v in range(n_v):
+            for j in range(W):
+                g = s0 + j
+                a[free, v, j] = density if (j0 <= j < j1 and 0 <= g < n_cells) else 0.0
+            a[free, v, c - s0] *= math.exp(min(boost[i, v], 30.0))
+            for j in range(j0, j1):
+                taken += a[free, v, j]
+        made += 1
+    return taken
+
+
+@njit(**JIT)
+def _observe(a, start, alive, span, like, n_cells):
+    """Multiply each held cell by its likelihood (like: (N, W)). Returns the windows' new total."""
+    N, n_v, W = a.shape
+    total = 0.0
+    for k in range(N):
+        if not alive[k]:
+            continue
+        for j in range(span[k, 0], span[k, 1]):
+            g = start[k] + j
+            L = like[k, j] if 0 <= g < n_cells else 0.0
+            for v in range(n_v):
+                a[k, v, j] *= L
+                total += a[k, v, j]
+    return total
+
+
+@njit(**JIT)
+def _tidy(a, start, alive, age, span, density, n_cells, keep_over, floor):
+    """After an observation (normalised): re-centre each window on its mass (the cells it leaves return to
+    the pool), fold windows less than half a window apart into the likelier one, and drop the windows whose
+    best state is not `keep_over` times the pool's density (after 3 frames) or below `floor` of the likeliest
+    window. Returns the probability returned to the pool."""
+    N, n_v, W = a.shape
+    back = 0.0
+    profile = np.empty(W)
+    shifted = np.empty((n_v, W))
+    mass = np.zeros(N)
+    for k in range(N):
+        if not alive[k]:
+            continue
+        total = 0.0
+        centre = 0.0
+        for j in range(span[k, 0], span[k, 1]):
+            t = 0.0
+            for v in range(n_v):
+                t += a[k, v, j]
+            total += t
+            centre += j * t
+        if total > 0.0:
+            shift = int(round(centre / total - (W - 1) / 2.0))
+            s_new = start[k] + shift
+            if n_cells >= W:
+                s_new = max(min(s_new, n_cells - W), 0)
+            shift = s_new - start[k]
+            if abs(shift) >= max(1, W // 8):
+                for v in range(n_v):
+                    for j in range(W):
+                        src = j + shift
+                        shifted[v, j] = a[k, v, src] if 0 <= src < W else 0.0
+                    for j in range(W):
+                        if not (0 <= j - shift < W):
+                            back += a[k, v, j]
+                a[k] = shifted
+                start[k] = s_new
+                span[k, 0] = max(span[k, 0] - shift, 0)
+                span[k, 1] = min(span[k, 1] - shift, W)
+                if span[k, 1] <= span[k, 0]:
+                    span[k, 0], span[k, 1] = 0, 0
+        mass[k] = total
+    # Fold overlapping windows into the likelier one (the states they share add up; the rest returns).
+    for k in range(N):
+        if not alive[k]:
+            continue
+        for m in range(N):
+            if m == k or not alive[m] or mass[m] > mass[k] or (mass[m] == mass[k] and m < k):
+                continue
+            d = start[m] - start[k]
+            if abs(d) >= W // 2:
+                continue
+            for v in range(n_v):
+                for j in range(span[m, 0], span[m, 1]):
+                    jk = j + d
+                    if 0 <= jk < W:
+                        a[k, v, jk] += a[m, v, j]
+                    else:
+                        back += a[m, v, j]
+                    a[m, v, j] = 0.0
+            lo_m, hi_m = max(span[m, 0] + d, 0), min(span[m, 1] + d, W)
+            if hi_m > lo_m:
+                if span[k, 1] > span[k, 0]:
+                    span[k, 0], span[k, 1] = min(span[k, 0], lo_m), max(span[k, 1], hi_m)
+                else:
+                    span[k, 0], span[k, 1] = lo_m, hi_m
+            mass[k] += mass[m]
+            mass[m] = 0.0
+            alive[m] = False
+    top = 0.0
+    for k in range(N):
+        if alive[k]:
+            top = max(top, mass[k])
+    for k in range(N):
+        if not alive[k]:
+            continue
+        age[k] += 1
+        best = 0.0
+        for v in range(n_v):
+            for j in range(span[k, 0], span[k, 1]):
+                best = max(best, a[k, v, j])
+        if mass[k] < floor * top or (age[k] > 3 and best < keep_over * density):
+            back += mass[k]
+            alive[k] = False
+            for v in range(n_v):
+                for j in range(span[k, 0], span[k, 1]):
+                    a[k, v, j] = 0.0
+    return back
+
+
+@njit(**JIT)
+def _held(a, start, alive, span, n_cells, cells, forward, backward):
+    """The held probability on cells (unsorted, repeated where windows overlap), in either direction of
+    travel. Returns how many entries."""
+    N, n_v, W = a.shape
+    half = n_v // 2
+    n = 0
+    for k in range(N):
+        if not alive[k]:
+            continue
+        for j in range(span[k, 0], span[k, 1]):
+            g = start[k] + j
+            if g < 0 or g >= n_cells:
+                continue
+            f = 0.0
+            b = 0.0
+            for v in range(half):
+                b += a[k, v, j]
+            for v in range(half, n_v):
+                f += a[k, v, j]
+            if f + b <= 0.0:
+                continue
+            cells[n] = g
+            forward[n] = f
+            backward[n] = b
+            n += 1
+    return n
+
+
+@njit(**JIT)
+def _merge(keys, forward, backward, n):
+    """Sort the first n entries by key and add up those of the same key, in place. Returns how many remain."""
+    if n == 0:
+        return 0
+    order = np.argsort(keys[:n], kind="mergesort")
+    k2, f2, b2 = keys[:n][order], forward[:n][order], backward[:n][order]
+    m = 0
+    keys[0], forward[0], backward[0] = k2[0], f2[0], b2[0]
+    for i in range(1, n):
+        if k2[i] == keys[m]:
+            forward[m] += f2[i]
+            backward[m] += b2[i]
+        else:
+            m += 1
+            keys[m], forward[m], backward[m] = k2[i], f2[i], b2[i]
+    return m + 1
+
+
+@njit(**JIT)
+def summary(frames, mass, k, window, distinct):
+    """The k best distinct places of a probability over sorted distinct `frames` (-1 padded), each the
+    likeliest frame left once better ones and their `distinct` neighbours are taken, with its probability
+    within +-window frames."""
+    n = frames.shape[0]
+    places = np.full(k, -1, np.int64)
+    values = np.zeros(k)
+    taken = np.zeros(n, np.bool_)
+    for rank in range(k):
+        b = -1
+        top = -1.0
+        for i in range(n):
+            if not taken[i] and mass[i] > top:
+                b, top = i, mass[i]
+        if b < 0:
+            break
+        places[rank] = frames[b]
+        total = 0.0
+        for i in range(n):
+            d = frames[i] - frames[b]
+            if -window <= d <= window:
+                total += mass[i]
+            if -distinct <= d <= distinct:
+                taken[i] = True
+        values[rank] = total
+    return places, values
+
+
+@njit(**JIT)
+def covered(start, alive, span, n_cells):
+    """How many of the route's cells the windows' spans hold (their union: spans may overlap, and windows
+    may reach past the route's ends)."""
+    N = start.shape[0]
+    lo = np.empty(N, np.int64)
+    hi = np.empty(N, np.int64)
+    m = 0
+    for k in range(N):
+        if alive[k] and span[k, 1] > span[k, 0]:
+            a, b = max(start[k] + span[k, 0], 0), min(start[k] + span[k, 1], n_cells)
+            if b > a:
+                lo[m], hi[m] = a, b
+                m += 1
+    order = np.argsort(lo[:m])
+    total, end = 0, -1
+    for i in range(m):
+        a, b = lo[order[i]], hi[order[i]]
+        if b <= end:
+            continue
+        total += b - max(a, end)
+        end = b
+    return total
+
+
+@njit(**JIT)
+def density(start, alive, span, n_v, n_cells, pools):
+    """The pool's probability per (cell, speed) state outside the windows."""
+    return pools[U] / (n_v * max(n_cells - covered(start, alive, span, n_cells), 1))
+
+
+@njit(**JIT)
+def advance(a, start, alive, span, pools, still, still_before, moving, moving_le, moving_ge, shifts, query_still,
+            first, last, prior, rates, moved):
+    """From the frame before to this one: `shifts` cells for each speed, whether the query stood still, and
+    how far it moved (`moved`, at most 1: a query that did not move keeps its state). rates = (speed_change,
+    speed_jump, position_noise, skip, leave, relocalise, join), per frame moved."""
+    moved = min(max(moved, 0.0), 1.0)
+    leave, reloc, join = rates[4] * moved, rates[5] * moved, rates[6] * moved
+    keep = 1.0 - leave - reloc
+    route = pools[U]
+    N, n_v, W = a.shape
+    for k in range(N):
+        if alive[k]:
+            for v in range(n_v):
+                for j in range(span[k, 0], span[k, 1]):
+                    route += a[k, v, j]
+    p = np.array([rates[0] * moved, rates[1] * moved, rates[2] * moved, rates[3]])
+    gone, out = _predict(a, start, alive, span, still, still_before, moving, moving_le, moving_ge, shifts,
+                         query_still, first, last, prior, p, keep)
+    elsewhere = pools[E]
+    pools[E] = elsewhere * (1.0 - join) + leave * route + gone
+    pools[U] = pools[U] * keep + out + reloc * route + join * elsewhere
+
+
+@njit(**JIT)
+def spawn(a, start, alive, age, span, pools, candidates, boost, limit, n_cells):
+    """Windows at the candidate cells (best first) that no window covers, holding the pool's density (times
+    exp(boost) at each candidate's cell, by speed)."""
+    N, n_v, W = a.shape
+    taken = _spawn(a, start, alive, age, span, candidates, boost, limit, density(start, alive, span, n_v, n_cells, pools),
+                   n_cells)
+    pools[U] = max(pools[U] - taken, 0.0)
+
+
+@njit(**JIT)
+def observe(a, start, alive, age, span, pools, like, pool_like, elsewhere_like, n_cells, keep_over, floor):
+    """This frame's likelihoods: of each held cell ((windows, cells)), of the route outside the windows (the
+    mean over its places), and of elsewhere; then normalise and tidy the windows. False if nothing is left."""
+    N, n_v, W = a.shape
+    held = _observe(a, start, alive, span, like, n_cells)
+    pools[U] *= pool_like
+    pools[E] *= elsewhere_like
+    total = held + pools[U] + pools[E]
+    if not (total > 0.0 and total < np.inf):
+        return False
+    for k in range(N):
+        if alive[k]:
+            for v in range(n_v):
+                for j in range(span[k, 0], span[k, 1]):
+                    a[k, v, j] /= total
+    pools[U] /= total
+    pools[E] /= total
+    pools[U] += _tidy(a, start, alive, age, span, density(start, alive, span, n_v, n_cells, pools), n_cells, keep_over, floor)
+    return True
+
+
+@njit(**JIT)
+def held(a, start, alive, span, n_cells, cells, forward, backward):
+    """The held probability over cells (sorted distinct, into the buffers), by direction. Returns how many."""
+    return _merge(cells, forward, backward, _held(a, start, alive, span, n_cells, cells, forward, backward))
+
+
+@njit(**JIT)
+def top(cells, forward, backward, n, m):
+    """Keep the m likeliest of the n cells (in place, still sorted). Returns how many remain."""
+    if n <= m:
+        return n
+    mass = forward[:n] + backward[:n]
+    threshold = np.sort(mass)[n - m]
+    j = 0
+    for i in range(n):
+        if mass[i] >= threshold and j < m:
+            cells[j], forward[j], backward[j] = cells[i], forward[i], backward[i]
+            j += 1
+    return j
+
+
+@njit(**JIT)
+def answer(cells, forward, backward, n, lo, hi, dwell, k, window, distinct):
+    """A frame's k best distinct places (reference frames), their probability within +-window frames, and the
+    direction of travel at the best (1 forward, -1 backward, 0 none). A cell of several frames (the reference
+    stood still there) is at the frame `dwell` frames into it in the direction of travel (a query that stopped
+    there too has been there `dwell` frames); cells that see one frame add up on it."""
+    frames = np.empty(2 * n, np.int64)
+    fw = np.zeros(2 * n)
+    bw = np.zeros(2 * n)
+    for i in range(n):
+        c = cells[i]
+        step = min(dwell, hi[c] - lo[c] - 1)
+        frames[2 * i] = lo[c] + step
+        fw[2 * i] = forward[i]
+        frames[2 * i + 1] = hi[c] - 1 - step
+        bw[2 * i + 1] = backward[i]
+    m = _merge(frames, fw, bw, 2 * n)
+    total = fw[:m] + bw[:m]
+    places, values = summary(frames[:m], total, k, window, distinct)
+    direction = 0
+    if places[0] >= 0:
+        f = 0.0
+        b = 0.0
+        for i in range(m):
+            if abs(frames[i] - places[0]) <= window:
+                f += fw[i]
+                b += bw[i]
+        direction = 1 if f >= b else -1
+    return places, values, direction
+
+
+@njit(**JIT)
+def combine(fc, ff, fb, fn, f_density, f_elsewhere, bc, bf, bb, bn, b_density, b_elsewhere, n_cells,
+            stationary_elsewhere, cells, forward, backward):
+    """The smoothed probability of one frame (the two-filter smoother): the forward pass's filtered
+    probability times the reversed pass's prediction of it (before it saw the frame), over the chain's
+    stationary probability, into the buffers. The reversed pass drives the other way: its forward is this
+    pass's backward. Returns (how many cells, the probability of none of them: elsewhere, or a place of the
+    route that neither pass follows)."""
+    per_state = (1.0 - stationary_elsewhere) / max(2 * n_cells, 1)
+    i = 0
+    j = 0
+    m = 0
+    total = 0.0
+    while i < fn or j < bn:
+        if j >= bn or (i < fn and fc[i] < bc[j]):
+            c, f_fw, f_bw, b_fw, b_bw = fc[i], ff[i] + f_density, fb[i] + f_density, b_density, b_density
+            i += 1
+        elif i >= fn or bc[j] < fc[i]:
+            c, f_fw, f_bw, b_fw, b_bw = bc[j], f_density, f_density, bb[j] + b_density, bf[j] + b_density
+            j += 1
+        else:
+            c, f_fw, f_bw, b_fw, b_bw = fc[i], ff[i] + f_density, fb[i] + f_density, bb[j] + b_density, bf[j] + b_density
+            i += 1
+            j += 1
+        cells[m] = c
+        forward[m] = f_fw * b_fw / per_state
+        backward[m] = f_bw * b_bw / per_state
+        total += forward[m] + backward[m]
+        m += 1
+    rest = max(n_cells - m, 0) * 2 * f_density * b_density / per_state
+    elsewhere = f_elsewhere * b_elsewhere / max(stationary_elsewhere, 1e-300)
+    total += rest + elsewhere
+    for q in range(m):
+        forward[q] /= total
+        backward[q] /= total
+    return m, (elsewhere + rest) / total
+
+
+class HypothesisFilter:
+    """The filter over one pass of a query, frame by frame: `predict(...)`, `spawn(candidates)`, the caller's
+    likelihood of every held cell (`start`, `alive`: the windows), `observe(like, ...)`, then `held()`."""
+
+    def __init__(self, grid: Grid, speeds, conf, cells: int, windows: int, spawn: int, keep_over: float):
+        self.grid = grid
+        self.speeds, self.first, self.last = ladder(speeds)
+        self.n_v = len(self.speeds)
+        self.prior = np.full(self.n_v, 1.0 / self.n_v)
+        self.rates = np.array([conf.speed_change, conf.speed_jump, conf.position_noise, conf.skip, conf.leave,
+                               conf.relocalise, conf.join], np.float64)
+        W = min(int(cells), max(grid.n_cells, 1))
+        self.a = np.zeros((int(windows), self.n_v, W))
+        self.start = np.zeros(int(windows), np.int64)
+        self.alive = np.zeros(int(windows), np.bool_)
+        self.age = np.zeros(int(windows), np.int64)
+        self.span = np.zeros((int(windows), 2), np.int64)  # each window's cells holding probability: first, end
+        self.pools = np.array([conf.on_route, 1.0 - conf.on_route])
+        self.spawn_limit, self.keep_over = int(spawn), float(keep_over)
+        # What `held` writes: the held cells and their probability by direction.
+        self.cells = np.empty(int(windows) * W, np.int64)
+        self.forward = np.empty(int(windows) * W)
+        self.backward = np.empty(int(windows) * W)
+        self.dwell = 0  # frames the query has stood still (where a cell holds several frames: which of them)
+
+    @property
+    def width(self) -> int:
+        return self.a.shape[2]
+
+    def density(self) -> float:
+        """The pool's probability per (cell, speed) state outside the windows."""
+        return float(density(self.start, self.alive, self.span, self.n_v, self.grid.n_cells, self.pools))
+
+    def predict(self, shifts: np.ndarray, query_still: bool, moved: float) -> None:
+        g = self.grid
+        advance(self.a, self.start, self.alive, self.span, self.pools, g.still, g.still_before, g.moving, g.moving_le,
+                g.moving_ge, np.asarray(shifts, np.int64), bool(query_still), self.first, self.last, self.prior,
+                self.rates, float(moved))
+
+    def spawn(self, candidates: np.ndarray, boost: np.ndarray | None = None) -> None:
+        candidates = np.asarray(candidates, np.int64)
+        if boost is None:
+            boost = np.zeros((len(candidates), self.n_v))
+        spawn(self.a, self.start, self.alive, self.age, self.span, self.pools, candidates, boost, self.spawn_limit,
+              self.grid.n_cells)
+
+    def observe(self, like: np.ndarray, pool_like: float, elsewhere_like: float) -> None:
+        if not observe(self.a, self.start, self.alive, self.age, self.span, self.pools, like, float(pool_like),
+                       float(elsewhere_like), self.grid.n_cells, self.keep_over, FLOOR):
+            raise FloatingPointError("the hypotheses lost all probability")
+
+    def held(self) -> int:
+        """How many cells `cells`, `forward` and `backward` hold (sorted distinct)."""
+        return int(held(self.a, self.start, self.alive, self.span, self.grid.n_cells, self.cells, self.forward,
+                        self.backward))
+
+    def answer(self, k: int, window: int, distinct: int) -> tuple[np.ndarray, np.ndarray, int]:
+        n = self.held()
+        return answer(self.cells, self.forward, self.backward, n, self.grid.lo, self.grid.hi, self.dwell, k, window,
+                      distinct)
+
+
+FLOOR = 1e-9  # a window below this share of the likeliest window's probability is dropped

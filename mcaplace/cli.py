@@ -120,7 +120,7 @@ def _cmd_match(args) -> int:
 
     summary = match.main(args.model, args.query, args.output, opts)
     print(f"{args.output}: {summary['answered']} of {summary['frames']} query frames have a place"
-          + (f" ({summary['no_coherent_match']} no coherent match)" if summary["no_coherent_match"] else ""))
+          + (f" ({summary['no_coherent_match']} {summary['unanswered']})" if summary["no_coherent_match"] else ""))
     return 0
 
 

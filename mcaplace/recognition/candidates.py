@@ -84,6 +84,13 @@ class CandidateIndex:
             faiss.omp_set_num_threads(threads)
         return cls(X, km.centroids, lists[:, 0].astype(np.int64))
 
+    def describe(self) -> str:
+        """Which index this is, for the log."""
+        if len(self.centroids) == 0:
+            return f"FAISS exact search (IndexFlatIP) over {self.n} frames"
+        return (f"FAISS inverted file (IndexIVFFlat) over {self.n} frames, {len(self.centroids)} lists, "
+                f"{self.index.nprobe} searched")
+
     def to_arrays(self) -> dict[str, np.ndarray]:
         return {"index_centroids": self.centroids, "index_lists": self.lists}
 

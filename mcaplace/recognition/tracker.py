@@ -296,6 +296,13 @@ class OnlineTrack:
         return self.pass_.answer()
 
 
+def describe(model) -> str:
+    """The engine's parts, for the log: the candidate source and the filter."""
+    t = model.recogniser.track
+    return (f"candidates: {model.candidate_index.describe()}, {t.candidates} a frame; hypothesis filter: up to "
+            f"{t.windows} windows of {t.cells} frames, both directions")
+
+
 def recognition(answers: list[Answer], kind: str) -> Recognition:
     """Every frame's answer as the Recognition matching writes ("not on this route", -1, where elsewhere is
     likelier than the route)."""

@@ -40,6 +40,7 @@ from mcaplace.io.modelfile import read_model
 from mcaplace.io.names import MATCH_META
 from mcaplace.io.scores import attach_scores, match_metadata, score_arrays
 from mcaplace.io.sources import Pace, Playback, camera_channel
+from mcaplace.recognition.tracker import describe as engine_parts
 from mcaplace.io.traverse import ReferenceFrames, TraverseInfo
 from mcaplace.io.writer import Interleave
 from mcaplace.options import LiveOptions
@@ -151,7 +152,8 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
                                       latched=True)
                     sinks.publish([channels.log(t0, f"mcaplace {__version__} live: model {model_path.name} (scales "
                                                     f"{model.scales}, {model.conf['name']}), source {playback.source}, "
-                                                    f"online, place filter by {engine.kind}")])
+                                                    f"online, place filter by {engine.kind}"
+                                                    + (f"; {engine_parts(model)}" if model.tracks else ""))])
                 if item.copied is not None and item.copied[1].topic not in MATCH_TOPICS:
                     sinks.copy(*item.copied)  # (a recording that holds match streams already: replaced)
                 elif item.written is not None:

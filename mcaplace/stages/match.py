@@ -97,6 +97,7 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
                "answered": answered, "no_coherent_match": len(traverse.times) - answered,
                "finest_segments": len(result.query_bounds[-1]) - 1, "scales": model.scales,
                "config": model.params.get("config", "paper"),
+               "unanswered": NOT_ON_ROUTE if result.not_on_route is not None else "no coherent match",
                **({"motion": result.motion, "online": result.online} if result.motion else {})}
     query_segments = [segment_of_frames(qb, len(traverse.times)) for qb in result.query_bounds]
     kind = model.reference.get("position_kind") if model.reference_positions is not None else None
@@ -108,7 +109,7 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
                                  match_image=refs is not None)
         fine_q = result.query_bounds[-1]
         t0 = int(traverse.times[0])
-        none = NOT_ON_ROUTE if result.not_on_route is not None else "no coherent match"
+        none = summary["unanswered"]
         # The query's frames are decoded again (from a second reader) for the match image rather than kept
         # from the feature pass: memory stays bounded on long recordings.
         frames = images.iter_frames(traverse.image_topic) if refs is not None else None
@@ -147,4 +148,7 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
     how = f", place filter by {result.motion}, {'online' if result.online else 'smoothed'}" if result.motion else ""
     logger.info("%s: %d of %d query frames have a place (%s recogniser%s)", public(output), answered,
                 len(traverse.times), summary["config"], how)
+    if model.tracks:
+        from mcaplace.recognition.tracker import describe as engine_parts
+        logger.info("%s: %s", public(output), engine_parts(model))
     return summary

@@ -1,0 +1,156 @@
+"""The default recogniser's hypothesis filter on queries unlike the reference, made from the bundled sample:
+driven backwards, turning round, a clip from mid-route, a detour to a place the route never shows. The dense
+place filter of 0.5 finds nothing driven backwards (R@1 0.000); these hold the mechanisms, the full figures
+are the benchmark's (`benchmarks/run.py --only variants`)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import SAMPLE
+
+VISIBLE = 20  # the sample's summer frames 0-15 are black: nothing can be recognised there
+
+
+def _frames(season: str) -> list[np.ndarray]:
+    return [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in sorted((SAMPLE / season).glob("*.png"))]
+
+
+def _another_place(n: int) -> list[np.ndarray]:
+    """A place no Nordland route shows: a smooth random texture passing sideways."""
+    rng = np.random.default_rng(3)
+    wall = cv2.GaussianBlur(rng.random((64, 4 * n + 64)).astype(np.float32), (0, 0), 3)
+    wall = (255 * (wall - wall.min()) / np.ptp(wall)).astype(np.uint8)
+    return [cv2.resize(wall[:, 4 * k:4 * k + 64], (64, 32)) for k in range(n)]
+
+
+@pytest.fixture(scope="module")
+def recognizer(sample_default):
+    from mcaplace.api import PlaceRecognizer
+
+    return PlaceRecognizer.load(sample_default[0])
+
+
+@pytest.fixture(scope="module")
+def winter():
+    return _frames("winter")
+
+
+def _query(winter, truth: np.ndarray) -> list[np.ndarray]:
+    other = iter(_another_place(int((truth < 0).sum())))
+    return [winter[t] if t >= 0 else next(other) for t in truth]
+
+
+def _right(places, truth: np.ndarray) -> np.ndarray:
+    return (places.frame >= 0) & (np.abs(places.frame - truth) <= 2)
+
+
+def test_a_query_driven_backwards_is_followed_backwards(recognizer, winter):
+    truth = np.arange(299, -1, -1)
+    seen = truth >= VISIBLE
+    for online, floor in ((False, 0.95), (True, 0.85)):
+        places = recognizer.match(_query(winter, truth), online=online)
+        right = _right(places, truth)
+        assert right[seen].mean() >= floor, (online, right[seen].mean())
+        assert (places.result.direction[right] == -1).all()  # backward along the reference
+
+
+def test_a_query_that_turns_round_is_followed_both_ways(recognizer, winter):
+    truth = np.concatenate([np.arange(50, 200), np.arange(199, 49, -1)])
+    smoothed, online = recognizer.match(_query(winter, truth)), recognizer.match(_query(winter, truth), online=True)
+    for half in (slice(0, 150), slice(150, 300)):
+        assert _right(smoothed, truth)[half].mean() >= 0.95
+        assert _right(online, truth)[half][30:].mean() >= 0.75  # after the turn has been seen
+    d = smoothed.result.direction
+    assert (d[10:140] == 1).all() and (d[160:290] == -1).all()
+
+
+def test_a_clip_from_mid_route_is_found_without_a_warm_up(recognizer, winter):
+    truth = np.arange(100, 200)
+    smoothed, online = recognizer.match(_query(winter, truth)), recognizer.match(_query(winter, truth), online=True)
+    assert _right(smoothed, truth).mean() >= 0.98
+    right = _right(online, truth)
+    # 0.5's filter, started at the route's first place, needed the query's statistics and a long run-in.
+    assert right[:15].any() and right[20:].mean() >= 0.95, np.flatnonzero(right)[:5]
+
+
+def test_a_detour_is_not_on_the_route_and_the_route_is_found_again(recognizer, winter):
+    truth = np.concatenate([np.arange(40, 150), np.full(60, -1), np.arange(150, 300)])
+    off = np.flatnonzero(truth < 0)
+    for online in (False, True):
+        places = recognizer.match(_query(winter, truth), online=online)
+        f = places.frame
+        # Found out within `late` frames of leaving (online, the filter carries on along the route until
+        # the detour's evidence outweighs its confidence: about 30 frames here, the issue's target is 10).
+        late = 40 if online else 15
+        assert (f[off[late:-10]] < 0).all(), (online, f[off])
+        assert places.not_on_route[off[late:-10]].min() > 0.5
+        # Found again (online, 40 frames after rejoining here, where a clip's first answer takes as long:
+        # the target is 10), and kept.
+        back = _right(places, truth)[off[-1] + 1:]
+        assert back[:45].any() and back[45:].mean() >= 0.9, (online, np.flatnonzero(back)[:5])
+
+
+def test_a_model_with_damaged_statistics_or_index_is_refused(tmp_path, sample_default, sample_winter, run_cli):
+    """What the hypothesis filter reads of a model (each SVM's statistics, the candidate index) is checked
+    on load: NaN, the wrong size, lists naming no centroid, or missing are refused (exit 2, one line)."""
+    import json
+
+    from conftest import assert_bad_input
+    from mcaplace.io import open_recording
+    from mcaplace.io.arrays import npz_bytes, read_npz
+    from mcaplace.io.writer import RecordingWriter, dumps
+
+    with open_recording(sample_default[0]) as rec:
+        att = {a.name: a.data for a in rec.attachments()}
+    desc, arrays = json.loads(att["model.json"]), read_npz(att["arrays.npz"], 1 << 30)
+    spread = arrays["scale0_svm_spread"]
+
+    def described(a):
+        return {**desc, "arrays": {k: {"dtype": str(v.dtype), "shape": list(v.shape)} for k, v in sorted(a.items())}}
+
+    cases = {
+        "nan": {**arrays, "scale0_svm_mean": np.full_like(spread, np.nan)},
+        "short": {**arrays, "scale0_svm_spread": spread[:-1]},
+        "negative": {**arrays, "scale0_svm_spread": -spread},
+        "index": {**arrays, "index_centroids": np.zeros((4, arrays["index_centroids"].shape[1]), np.float32)},
+        "missing": {k: v for k, v in arrays.items() if k != "scale0_svm_mean"},
+    }
+    words = {"nan": "NaN", "short": "scale0_svm_spread", "negative": "spread", "index": "index_centroids",
+             "missing": "scale0_svm_mean"}
+    for name, a in cases.items():
+        p = tmp_path / f"{name}.mcap"
+        with RecordingWriter(p) as w:
+            w.attach("model.json", "application/json", dumps(described(a)))
+            w.attach("arrays.npz", "application/x-npz", npz_bytes(a))
+        assert_bad_input(run_cli("match", p, sample_winter, "-o", tmp_path / "o.mcap"), f"{name}.mcap", words[name])
+    assert not (tmp_path / "o.mcap").exists()
+
+
+def test_a_model_of_0_5_still_matches_with_its_dense_filter(tmp_path, sample_default, sample_winter, run_cli):
+    """A default model of mcaplace 0.5 (format 3: no statistics, no index, decide = filter) loads and runs
+    the dense place filter it was trained for."""
+    import json
+
+    from mcaplace.io import open_recording
+    from mcaplace.io.arrays import npz_bytes, read_npz
+    from mcaplace.io.writer import RecordingWriter, dumps
+
+    with open_recording(sample_default[0]) as rec:
+        att = {a.name: a.data for a in rec.attachments()}
+    desc, arrays = json.loads(att["model.json"]), read_npz(att["arrays.npz"], 1 << 30)
+    old = {k: v for k, v in arrays.items() if not (k.startswith("index_") or k.endswith(("svm_mean", "svm_spread")))}
+    params = {k: v for k, v in desc["params"].items() if not k.startswith("track") and k != "share"}
+    old_desc = {**desc, "format_version": 3, "params": {**params, "decide": "filter"},
+                "arrays": {k: {"dtype": str(v.dtype), "shape": list(v.shape)} for k, v in sorted(old.items())}}
+    p = tmp_path / "v3.mcap"
+    with RecordingWriter(p) as w:
+        w.attach("model.json", "application/json", dumps(old_desc))
+        w.attach("arrays.npz", "application/x-npz", npz_bytes(old))
+    r = run_cli("match", p, sample_winter, "-o", tmp_path / "m.mcap", "-q")
+    assert r.code == 0, r.err
+    with open_recording(tmp_path / "m.mcap") as rec:
+        places = np.array([json.loads(m.data)["place_frame"] for _, _, m in rec.iter_messages(["/mcaplace/match"])])
+    assert np.mean(np.abs(places - np.arange(300)) <= 2) > 0.9

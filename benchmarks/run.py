@@ -620,6 +620,160 @@ def bench_speeds(tmp: Path, quick: bool) -> None:
     _off_route(tmp, recs)
 
 
+
+def _answers(report_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Each query frame's place and confidence, as evaluated (per_query.parquet)."""
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(report_dir / "per_query.parquet").to_pydict()
+    return np.asarray(t["mcaplace_place"], np.int64), np.asarray(t["mcaplace_confidence"], np.float64)
+
+
+def _variant(tmp: Path, name: str, source: Path, picked: np.ndarray, detour=None) -> dict[str, Path]:
+    """A winter variant made by tools/speed_variant.py, as recordings by frames and with GPS."""
+    from mcaplace.stages import convert
+    from speed_variant import write_variant
+
+    gps = NORDLAND / "gps" / "route_approx.csv"
+    folder = tmp / f"variant-{name}"
+    if not folder.is_dir():
+        write_variant(source, folder, picked, {"gps": gps}, detour, {"gps": gps} if detour else None)
+    recs = {"frames": tmp / f"variant-{name}.mcap", "gps": tmp / f"variant-{name}-gps.mcap", "folder": folder}
+    if not recs["frames"].exists():
+        convert.main(folder, recs["frames"], convert.ConvertOptions(fps=1, name=f"winter-{name}"))
+        convert.main(folder, recs["gps"], convert.ConvertOptions(fps=1, gps=folder / "gps.csv", name=f"winter-{name}"))
+    return recs
+
+
+def _engines(tmp: Path, reference: Path, stem: str) -> dict[str, Path]:
+    """The default recogniser (hypothesis filter) and 0.5's dense place filter, trained on `reference`."""
+    from mcaplace.options import TrainOptions
+    from mcaplace.stages import train
+
+    models = {"hypotheses": tmp / f"{stem}-default.mcap", "dense filter (0.5)": tmp / f"{stem}-dense.mcap"}
+    for engine, path in models.items():
+        if not path.exists():
+            extra = {} if engine == "hypotheses" else {"decision": "filter"}
+            train.main(reference, path, TrainOptions(jobs=0, overwrite=True, **extra))
+    return models
+
+
+def bench_variants(tmp: Path, quick: bool) -> None:
+    """Queries unlike the reference (issue #32), full Nordland summer -> winter: driven backwards, turning
+    round mid-way, clips from mid-route, a detour to a stretch the model never saw; the hypothesis filter
+    (default) beside 0.5's dense filter and the SeqSLAM-style baseline, batch (smoothed) and online, by frames
+    and by GPS; R@1 / R@100P at +-2 frames / by place (+-2 frames or within 50 m along the route)."""
+    if not NORDLAND.is_dir():
+        report("variants", "skipped: ../shared Nordland data not present")
+        return
+    from speed_variant import Detour, turn
+
+    recs = _nordland_recordings(tmp)
+    n = len(list((NORDLAND / "winter").glob("*.png")))
+    models = _engines(tmp, recs["summer"], "summer")
+    print("  (each figure: +-2 frames of the true frame / +-2 frames or within 50 m of it along the route)", flush=True)
+    full = np.arange(n)
+    variants = {"as recorded": full, "reversed": full[::-1], f"turning round at {n // 2}": turn(full, n // 2)}
+    if quick:
+        variants = dict(list(variants.items())[1:2])
+    for label, picked in variants.items():
+        v = _variant(tmp, label.split()[0], NORDLAND / "winter", picked)
+        truths = {"index": v["folder"] / "truth.csv", "place": _same_place(v["folder"] / "truth.csv", v["folder"] / "truth-place.csv")}
+        seq = None
+        for engine, model in models.items():
+            for sensor in ("frames", "gps"):
+                for online in (False, True):
+                    m = _variant_figures(model, v[sensor], truths, tmp, online, f"{label.split()[0]}-{engine[:5]}-{sensor}",
+                                         baselines=seq is None)
+                    seq = seq or m
+                    how = f"{'online' if online else 'smoothed'}, by {'GPS' if sensor == 'gps' else 'frames'}"
+                    extra = ""
+                    if label.startswith("turning"):
+                        place, _ = _answers(tmp / f"{label.split()[0]}-{engine[:5]}-{sensor}-{'online' if online else 'batch'}-index-report")
+                        truth = picked
+                        halves = [np.mean(np.abs(place[h] - truth[h]) <= 2) for h in (slice(0, n // 2), slice(n // 2, None))]
+                        extra = f", halves R@1 {halves[0]:.3f} / {halves[1]:.3f}"
+                    target = ""
+                    if engine == "hypotheses" and not label.startswith("as"):
+                        r1 = m["place"]["mcaplace"]["recall_at_1"]
+                        target = check(r1 >= (0.90 if online else 0.95)) + " (by place)"
+                    if engine == "hypotheses" and label.startswith("as") and sensor == "frames":
+                        f = m["index"]["mcaplace"]
+                        target = check(f["recall_at_1"] >= 0.95 and f["recall_at_100p"] >= 0.85) if online else \
+                            check(f["recall_at_1"] >= 0.965 and f["recall_at_100p"] >= 0.886)
+                    report(f"winter {label}: {engine}, {how}", _pair(m, "mcaplace") + extra,
+                           target + f" ({1000 * m['match_seconds'] / len(picked):.1f} ms/frame)")
+        report(f"winter {label}: SeqSLAM-style baseline", _pair(seq, "seqslam"))
+    _clips(tmp, models, n, quick)
+    _detour(tmp, quick)
+
+
+def _first_right(place: np.ndarray, truth: np.ndarray) -> int:
+    right = np.flatnonzero((place >= 0) & (np.abs(place - truth) <= 2))
+    return int(right[0]) if len(right) else -1
+
+
+def _clips(tmp: Path, models: dict, n: int, quick: bool) -> None:
+    """Clips of 150 frames from along the route: online R@1 beside smoothed, and the first right answer."""
+    starts = (600, 1800, 3000) if not quick else (1800,)
+    for engine, model in models.items():
+        rows = {False: [], True: []}
+        for start in starts:
+            picked = np.arange(start, start + 150)
+            v = _variant(tmp, f"clip{start}", NORDLAND / "winter", picked)
+            truths = {"index": v["folder"] / "truth.csv"}
+            for online in (False, True):
+                name = f"clip{start}-{engine[:5]}"
+                m = _variant_figures(model, v["frames"], truths, tmp, online, name)
+                place, _ = _answers(tmp / f"{name}-{'online' if online else 'batch'}-index-report")
+                rows[online].append((m["index"]["mcaplace"]["recall_at_1"], _first_right(place, picked)))
+        smooth, online = np.mean([r for r, _ in rows[False]]), np.mean([r for r, _ in rows[True]])
+        firsts = [f for _, f in rows[True]]
+        verdict = check(online >= smooth - 0.05 and max(firsts) <= 10) if engine == "hypotheses" else ""
+        report(f"clips of 150 frames from {', '.join(map(str, starts))}: {engine}, by frames",
+               f"R@1 smoothed {smooth:.3f}, online {online:.3f}; first right online at {firsts}", verdict)
+
+
+def _detour(tmp: Path, quick: bool) -> None:
+    """300 frames of a stretch the model never saw, in the middle of a query: the model is summer 0-2875,
+    the query winter 1000-2199 with winter 3000-3299 after its 600th frame."""
+    from speed_variant import Detour
+
+    gps = NORDLAND / "gps" / "route_approx.csv"
+    part = tmp / "summer-part"
+    if not part.is_dir():
+        from speed_variant import write_variant
+        write_variant(NORDLAND / "summer", part, np.arange(2876), {"gps": gps})
+    from mcaplace.stages import convert
+    part_rec = tmp / "summer-part.mcap"
+    if not part_rec.exists():
+        convert.main(part, part_rec, convert.ConvertOptions(fps=1, gps=part / "gps.csv", name="summer-part"))
+    models = _engines(tmp, part_rec, "part")
+    picked = np.arange(1000, 2200)
+    v = _variant(tmp, "detour", NORDLAND / "winter", picked, Detour(599, NORDLAND / "winter", 3000, 300))
+    off = np.loadtxt(v["folder"] / "offroute.csv", delimiter=",", skiprows=1, dtype=np.int64)
+    truth = np.full(len(picked) + len(off), -1)
+    rows = np.loadtxt(v["folder"] / "truth.csv", delimiter=",", skiprows=1, dtype=np.int64)
+    truth[rows[:, 0]] = rows[:, 1]
+    truths = {"index": v["folder"] / "truth.csv"}
+    for engine, model in models.items():
+        for sensor in (("frames",) if quick else ("frames", "gps")):
+            for online in (False, True):
+                name = f"detour-{engine[:5]}-{sensor}"
+                m = _variant_figures(model, v[sensor], truths, tmp, online, name)
+                place, confidence = _answers(tmp / f"{name}-{'online' if online else 'batch'}-index-report")
+                share = float(np.mean(place[off] < 0))
+                out = np.flatnonzero(place[off] < 0)
+                found = int(out[0]) if len(out) else -1
+                before = float(confidence[off[:max(found, 0)]].max(initial=0.0))
+                after = off[-1] + 1
+                back = _first_right(place[after:], truth[after:])
+                target = check(share >= 0.95 and 0 <= found <= 10 and before <= 0.5 and 0 <= back <= 10) \
+                    if engine == "hypotheses" else ""
+                report(f"detour of 300 frames: {engine}, {'online' if online else 'smoothed'}, by {sensor}",
+                       f"{share:.3f} not on route, out after {found}, max conf before {before:.2f}, back after {back}",
+                       target + f"; on-route R@1 {m['index']['mcaplace']['recall_at_1']:.3f}")
+
 def _pair(figures: dict, method: str) -> str:
     a, b = figures["index"][method], figures["place"][method]
     return f"R@1 {a['recall_at_1']:.3f}/{b['recall_at_1']:.3f}, R@100P {a['recall_at_100p']:.3f}/{b['recall_at_100p']:.3f}"
@@ -897,7 +1051,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="smaller sizes; bundled sample only")
     ap.add_argument("--only", choices=("convert", "features", "svm", "agreement", "batch", "long", "accuracy", "speeds",
-                                       "pipeline", "live", "fleet"), help="run one group")
+                                       "variants", "pipeline", "live", "fleet"), help="run one group")
     ap.add_argument("--routes", type=lambda t: tuple(int(x) for x in t.split(",")), metavar="N,N,...",
                     help="fleet: the batch sizes to measure (default 100,1000; --quick 100,300), e.g. 100,10000")
     args = ap.parse_args()
@@ -923,6 +1077,8 @@ def main() -> int:
             bench_accuracy(tmp, args.quick)
         if args.only in (None, "speeds"):
             bench_speeds(tmp, args.quick)
+        if args.only in (None, "variants"):
+            bench_variants(tmp, args.quick)
         if args.only in (None, "pipeline"):
             bench_pipeline(tmp, args.quick)
         if args.only in (None, "live"):

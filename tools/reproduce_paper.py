@@ -37,16 +37,16 @@ from mcaplace.io.scores import score_arrays  # noqa: E402
 COMBINATIONS = [(15, 85), (40, 85), (15, 40, 85), (30, 120), (40, 120), (15, 40, 120)]
 
 
-KEPT = "## At any speed"  # written from benchmarks/run.py --only speeds, not by this script
+KEPT = "## At any speed"  # from here to the curves: written from benchmarks/run.py (--only speeds, variants)
 
 
 def _keep_section(text: str, old: Path) -> str:
-    """The new results with the old file's KEPT section (to the next heading) put back before the curves."""
+    """The new results with the old file's KEPT sections (to the curves) put back before the curves."""
     if not old.exists() or KEPT not in old.read_text():
         return text
     before = old.read_text()
     start = before.index(KEPT)
-    end = before.find("\n## ", start + len(KEPT))
+    end = before.find("\n## PR curves", start + len(KEPT))
     section = before[start:] if end < 0 else before[start:end + 1]
     at = text.find("## PR curves")
     return text + "\n" + section if at < 0 else text[:at] + section + text[at:]

@@ -63,3 +63,53 @@ def test_speed_variant_writes_frames_truth_and_positions(tmp_path):
     bad = subprocess.run([sys.executable, str(TOOLS / "speed_variant.py"), str(source), str(out), "--factor", "2"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
+
+
+def _run_tool(name: str, *args) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(TOOLS / name), *map(str, args)], capture_output=True, text=True,
+                          timeout=60)
+
+
+def _truth(folder: Path) -> np.ndarray:
+    return np.loadtxt(folder / "truth.csv", delimiter=",", skiprows=1, dtype=int).reshape(-1, 2)
+
+
+def test_speed_variant_reverses_turns_clips_and_detours(tmp_path):
+    """Queries unlike the reference (issue #32): backwards, turning round, a clip, a detour to another
+    folder's frames (no truth for them, listed in offroute.csv)."""
+    source = _winter(tmp_path, 12)
+    other = tmp_path / "other"
+    other.mkdir()
+    for p in sorted((SAMPLE / "summer").glob("*.png"))[200:210]:
+        (other / p.name).write_bytes(p.read_bytes())
+    cases = {"back": (["--factor", "1", "--reverse"], list(range(11, -1, -1))),
+             "turn": (["--factor", "1", "--turn", "5"], [0, 1, 2, 3, 4, 5, 4, 3, 2, 1, 0]),
+             "clip": (["--factor", "1", "--clip", "3:4"], [3, 4, 5, 6])}
+    for name, (args, want) in cases.items():
+        r = _run_tool("speed_variant.py", source, tmp_path / name, *args)
+        assert r.returncode == 0, r.stderr
+        truth = _truth(tmp_path / name)
+        assert truth[:, 1].tolist() == want and truth[:, 0].tolist() == list(range(len(want)))
+    r = _run_tool("speed_variant.py", source, tmp_path / "detour", "--factor", "1", "--detour", f"3:{other}:2:5")
+    assert r.returncode == 0, r.stderr
+    truth = _truth(tmp_path / "detour")
+    assert truth[:, 0].tolist() == [0, 1, 2, 3] + list(range(9, 17)) and truth[:, 1].tolist() == list(range(12))
+    off = np.loadtxt(tmp_path / "detour" / "offroute.csv", delimiter=",", skiprows=1, dtype=int).tolist()
+    assert off == [4, 5, 6, 7, 8]
+    frames = sorted((tmp_path / "detour").glob("*.png"))
+    assert frames[4].read_bytes() == sorted(other.glob("*.png"))[2].read_bytes()
+    bad = _run_tool("speed_variant.py", source, tmp_path / "bad", "--factor", "1", "--detour", "3:nowhere")
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and not (tmp_path / "bad").exists()
+
+
+def test_long_route_copies_differ_and_name_their_source_frames(tmp_path):
+    source = _winter(tmp_path, 20)
+    r = _run_tool("long_route.py", source, tmp_path / "long", "--copies", "3", "--seed", "1")
+    assert r.returncode == 0, r.stderr
+    rows = np.loadtxt(tmp_path / "long" / "frames.csv", delimiter=",", skiprows=1, dtype=int).reshape(-1, 3)
+    frames = sorted((tmp_path / "long").glob("*.png"))
+    assert len(frames) == len(rows) and 48 <= len(rows) <= 60  # up to 8 % of each copy dropped
+    assert rows[:, 0].tolist() == list(range(len(rows))) and set(rows[:, 1]) == {0, 1, 2}
+    first = cv2.imread(str(frames[0]), cv2.IMREAD_GRAYSCALE)
+    again = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f, (_, _, j) in zip(frames, rows) if j == rows[0, 2]][1:]
+    assert again and all(img.shape == first.shape and not np.array_equal(img, first) for img in again)

@@ -107,16 +107,3 @@ class CandidateIndex:
             ids = np.pad(ids, ((0, 0), (0, k - ids.shape[1])), constant_values=-1)
         return ids.astype(np.int64)
 
-
-def check_arrays(n_ref: int, k: int, arrays: dict[str, np.ndarray]) -> str | None:
-    """What is wrong with a model's stored index (None: nothing): its shapes, and lists that do not name
-    one of its centroids."""
-    c, lists = arrays.get("index_centroids"), arrays.get("index_lists")
-    if c is None or lists is None:
-        return "no candidate index"
-    want = lists_for(n_ref)
-    if c.shape != (want, k) or lists.shape != ((n_ref,) if want else (0,)):
-        return f"candidate index of shape {list(c.shape)} / {list(lists.shape)}, expected [{want}, {k}] / [{n_ref if want else 0}]"
-    if want and (lists.min() < 0 or lists.max() >= want):
-        return "candidate index lists out of range"
-    return None

@@ -362,12 +362,10 @@ class SparseEvidence:
         """The mean likelihood of the route's places (over its fixed sample)."""
         return float(pool_likelihood(self.q, self.qq, self.X, self.xsq, self.sample, sharpness, *self.args()))
 
-    def at(self, frames: np.ndarray) -> np.ndarray:
-        """e(q, r) of the given reference frames (for tests)."""
-        frames = np.asarray(frames, np.int64)
-        for r in frames:
-            _run(self.q, self.qq, self.X, self.xsq, int(r), int(r) + 1, *self.args())
-        return self.e_val[frames].copy()
+    def standardise_by(self, statistics: "Moments") -> None:
+        """Each SVM's mean and spread from now on (in place: the kernels hold these arrays)."""
+        self.mean[:] = statistics.mean
+        self.spread[:] = statistics.spread
 
     def decisions(self, lo: int = 0, hi: int | None = None) -> np.ndarray:
         """The decisions for the frame of SVMs lo .. hi - 1 (every scale's, concatenated; default all)."""
@@ -389,31 +387,50 @@ class SparseEvidence:
                 for s in range(len(self.top_seg))]
 
 
-class QueryStatistics:
-    """Each SVM's statistics over the query's frames, with the model's as a prior worth `prior_frames`
-    frames: an SVM that fires for every frame of this query says nothing of it (a texture that resembles a
-    stretch of the route everywhere is not that stretch). Online, the frames so far, each SVM over those it
-    was evaluated on (`add` a slice of SVMs a frame); in batch, a sample of the whole query."""
+class Moments:
+    """Running mean and spread of each of a set of values, with a prior mean and spread worth `prior`
+    observations each: a few observations move them a little, many decide them."""
 
-    def __init__(self, statistics: list[tuple[np.ndarray, np.ndarray]], prior_frames: float):
-        self.mean = np.concatenate([m for m, _ in statistics]).astype(np.float64)
-        self.spread = np.concatenate([s for _, s in statistics]).astype(np.float64)
-        self.k0 = float(prior_frames)
-        self.s1 = self.k0 * self.mean
-        self.s2 = self.k0 * (self.spread ** 2 + self.mean ** 2)
-        self.n = np.full(len(self.mean), self.k0)
+    def __init__(self, mean: np.ndarray, spread: np.ndarray, prior: float):
+        mean, spread = np.asarray(mean, np.float64), np.asarray(spread, np.float64)
+        self.s1 = prior * mean
+        self.s2 = prior * (spread ** 2 + mean ** 2)
+        self.n = np.full(len(mean), float(prior))
 
     def __len__(self) -> int:
-        return len(self.mean)
+        return len(self.n)
 
-    def add(self, d: np.ndarray, lo: int = 0) -> None:
-        """One more query frame's decisions of SVMs lo .. lo + len(d) - 1."""
-        part = slice(lo, lo + len(d))
-        self.s1[part] += d
-        self.s2[part] += d * d
+    def add(self, x: np.ndarray, lo: int = 0) -> None:
+        """One more observation of values lo .. lo + len(x) - 1."""
+        part = slice(lo, lo + len(x))
+        self.s1[part] += x
+        self.s2[part] += x * x
         self.n[part] += 1.0
 
-    def into(self, ev: SparseEvidence) -> None:
-        """The statistics so far, as the evidence's (in place)."""
-        np.divide(self.s1, self.n, out=ev.mean)
-        np.sqrt(np.maximum(self.s2 / self.n - ev.mean ** 2, 1e-18), out=ev.spread)
+    def add_rows(self, X: np.ndarray) -> None:
+        """One more observation of every value per row of X."""
+        self.s1 += X.sum(axis=0)
+        self.s2 += (X * X).sum(axis=0)
+        self.n += len(X)
+
+    @property
+    def mean(self) -> np.ndarray:
+        return self.s1 / self.n
+
+    @property
+    def variance(self) -> np.ndarray:
+        return self.s2 / self.n - self.mean ** 2
+
+    @property
+    def spread(self) -> np.ndarray:
+        return np.sqrt(np.maximum(self.variance, 1e-18))
+
+
+def query_statistics(statistics: list[tuple[np.ndarray, np.ndarray]], prior_frames: float) -> Moments:
+    """Each SVM's statistics over the query's frames (every scale's SVMs, concatenated), with the model's as
+    a prior worth `prior_frames` frames: an SVM that fires for every frame of this query says nothing of it
+    (a texture that resembles a stretch of the route everywhere is not that stretch). Online, the frames so
+    far, each SVM over those it was evaluated on (`add` a slice of SVMs a frame); in batch, a sample of the
+    whole query. `SparseEvidence.standardise_by` reads them."""
+    return Moments(np.concatenate([m for m, _ in statistics]), np.concatenate([s for _, s in statistics]),
+                   prior_frames)

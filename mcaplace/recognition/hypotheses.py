@@ -679,15 +679,16 @@ class HypothesisFilter:
         self.cells = np.empty(int(windows) * W, np.int64)
         self.forward = np.empty(int(windows) * W)
         self.backward = np.empty(int(windows) * W)
+        self.n_held = 0  # entries `held` wrote last
         self.dwell = 0  # frames the query has stood still (where a cell holds several frames: which of them)
-
-    @property
-    def width(self) -> int:
-        return self.a.shape[2]
 
     def density(self) -> float:
         """The pool's probability per (cell, speed) state outside the windows."""
         return float(density(self.start, self.alive, self.span, self.n_v, self.grid.n_cells, self.pools))
+
+    def direction_density(self) -> float:
+        """The pool's probability per cell and direction of travel (what `combine` takes)."""
+        return self.density() * self.n_v / 2
 
     def predict(self, shifts: np.ndarray, query_still: bool, moved: float) -> None:
         g = self.grid
@@ -695,12 +696,10 @@ class HypothesisFilter:
                 g.moving_ge, np.asarray(shifts, np.int64), bool(query_still), self.first, self.last, self.prior,
                 self.rates, float(moved))
 
-    def spawn(self, candidates: np.ndarray, boost: np.ndarray | None = None) -> None:
-        candidates = np.asarray(candidates, np.int64)
-        if boost is None:
-            boost = np.zeros((len(candidates), self.n_v))
-        spawn(self.a, self.start, self.alive, self.age, self.span, self.pools, candidates, boost, self.spawn_limit,
-              self.grid.n_cells)
+    def spawn(self, candidates: np.ndarray, boost: np.ndarray) -> None:
+        """Windows at the candidate cells, with each candidate's boost by speed ((n, speeds))."""
+        spawn(self.a, self.start, self.alive, self.age, self.span, self.pools, np.asarray(candidates, np.int64), boost,
+              self.spawn_limit, self.grid.n_cells)
 
     def observe(self, like: np.ndarray, pool_like: float, elsewhere_like: float) -> None:
         if not observe(self.a, self.start, self.alive, self.age, self.span, self.pools, like, float(pool_like),
@@ -708,14 +707,16 @@ class HypothesisFilter:
             raise FloatingPointError("the hypotheses lost all probability")
 
     def held(self) -> int:
-        """How many cells `cells`, `forward` and `backward` hold (sorted distinct)."""
-        return int(held(self.a, self.start, self.alive, self.span, self.grid.n_cells, self.cells, self.forward,
-                        self.backward))
+        """The held probability by cell into `cells`, `forward` and `backward` (sorted distinct); how many
+        (also kept as `n_held`)."""
+        self.n_held = int(held(self.a, self.start, self.alive, self.span, self.grid.n_cells, self.cells, self.forward,
+                               self.backward))
+        return self.n_held
 
     def answer(self, k: int, window: int, distinct: int) -> tuple[np.ndarray, np.ndarray, int]:
-        n = self.held()
-        return answer(self.cells, self.forward, self.backward, n, self.grid.lo, self.grid.hi, self.dwell, k, window,
-                      distinct)
+        """The k best distinct places of what `held` last wrote, their probability, the direction."""
+        return answer(self.cells, self.forward, self.backward, self.n_held, self.grid.lo, self.grid.hi, self.dwell,
+                      k, window, distinct)
 
 
 FLOOR = 1e-9  # a window below this share of the likeliest window's probability is dropped

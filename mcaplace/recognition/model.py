@@ -73,11 +73,9 @@ class PlaceModel:
     @functools.cached_property
     def candidate_index(self):
         """The nearest-neighbour index of the reference (mcaplace.recognition.candidates), rebuilt from the
-        stored arrays (built anew for a model that has none)."""
+        stored arrays (a model of the hypothesis filter always has them: `_check`)."""
         from mcaplace.recognition.candidates import CandidateIndex
 
-        if self.index_arrays is None:
-            return CandidateIndex.build(self.reference_features, int(self.params.get("seed", 0)))
         return CandidateIndex.from_arrays(self.reference_features, self.index_arrays)
 
     @property
@@ -228,12 +226,10 @@ def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
             _fail(f"model array {name} is implausibly large ({a.nbytes} bytes)")
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             _fail(f"model array {name} holds NaN or infinite values")
-    if tracks:
-        from mcaplace.recognition.candidates import check_arrays
-
-        problem = check_arrays(n_ref, k, arrays)
-        if problem:
-            _fail(f"model {problem}")
+    if tracks:  # (their shapes are checked above with every array's)
+        lists = arrays["index_lists"]
+        if len(lists) and (lists.min() < 0 or lists.max() >= len(arrays["index_centroids"])):
+            _fail("model candidate index lists name no centroid")
         for s in range(len(scales)):
             if np.any(arrays[f"scale{s}_svm_spread"] <= 0):
                 _fail(f"model scale {s}: SVM statistics with a spread that is not positive")

@@ -102,7 +102,7 @@ class DenseOnline:
 
     def __init__(self, model: PlaceModel, kind: str):
         conf = model.recogniser
-        ref_progress, self.scale = place_filter.visual_progress(model.reference_features)
+        ref_progress, scale = place_filter.visual_progress(model.reference_features)
         self.motion = place_filter.OnlineMotion(kind, place_filter.SPEEDS[kind], model.reference_times,
                                                 model.reference_distances, ref_progress)
         self.evidence = OnlineEvidence(model.arrays, model.reference_features, conf.sequence)
@@ -113,16 +113,10 @@ class DenseOnline:
         self.novelty = place_filter.Recent()
         self.filter.novelty = self.novelty
         self.state = self.filter.start()
-        self._previous: np.ndarray | None = None
+        self.moved = place_filter.Moved(scale)
 
     def step(self, q: np.ndarray, time_ns: int, distance: float | None) -> Answer:
-        q64 = np.asarray(q, np.float64)
-        if self._previous is None:
-            moved = 1.0
-        else:
-            change = float(np.linalg.norm(q64 - self._previous))
-            moved = float(change >= place_filter.STILL * max(self.scale, 1e-12))
-        self._previous = q64
+        moved = self.moved(q)
         self.novelty.append(moved)
         t = self.motion.add(int(time_ns), distance, moved)
         column, tops = self.evidence.frame(q)

@@ -77,6 +77,21 @@ def visual_progress(features: np.ndarray, scale: float | None = None) -> tuple[n
     return np.concatenate([[1.0], moved]), scale
 
 
+class Moved:
+    """`visual_progress` a frame at a time (online): 1.0 where the frame changed from the one before as a
+    moving frame does (the first frame moved), else 0.0, on the reference's scale of change."""
+
+    def __init__(self, scale: float):
+        self.threshold = STILL * max(scale, 1e-12)
+        self._previous: np.ndarray | None = None
+
+    def __call__(self, q: np.ndarray) -> float:
+        q = np.asarray(q, np.float64)
+        moved = 1.0 if self._previous is None else float(np.linalg.norm(q - self._previous) >= self.threshold)
+        self._previous = q
+        return moved
+
+
 @dataclass(frozen=True)
 class Motion:
     """How the place moves: `kind`; the reference's cell of each frame (`cells`, (n_ref,), non-decreasing

@@ -157,15 +157,10 @@ def training_set(bounds: np.ndarray, segment: int, n_negatives: int | None, seed
     route costs a stretch's distances (mcaplace.recognition.evidence)."""
     n_segments = len(bounds) - 1
     share = min(share, max(1, n_segments // 8))  # a short route: a block must leave most segments outside it
-    if share > 1:
-        block = segment // share
-        rng = np.random.default_rng([seed, scale_id, block, share])
-        members = np.arange(block * share, min((block + 1) * share, n_segments))
-        first, last = bounds[members[0]], bounds[members[-1] + 1] - 1
-    else:
-        rng = np.random.default_rng([seed, scale_id, segment])
-        members = np.array([segment])
-        first, last = bounds[segment], bounds[segment + 1] - 1
+    block = segment // share
+    members = np.arange(block * share, min((block + 1) * share, n_segments))  # share 1: the segment alone
+    rng = np.random.default_rng([seed, scale_id, segment] if share == 1 else [seed, scale_id, block, share])
+    first, last = bounds[members[0]], bounds[members[-1] + 1] - 1
     allowed = None
     if exclusion > 0:
         gap = np.maximum(bounds[:-1] - last, first - (bounds[1:] - 1))
@@ -173,8 +168,7 @@ def training_set(bounds: np.ndarray, segment: int, n_negatives: int | None, seed
     elif share > 1:
         allowed = np.ones(n_segments, bool)
         allowed[max(members[0] - int(exclude_neighbours), 0):members[-1] + 1 + int(exclude_neighbours)] = False
-    negatives = negative_segments(int(members[0]) if share > 1 else segment, n_segments, n_negatives, rng,
-                                  exclude_neighbours, allowed)
+    negatives = negative_segments(int(members[0]), n_segments, n_negatives, rng, exclude_neighbours, allowed)
     negatives = negatives[(negatives < members[0]) | (negatives > members[-1])]
     pos = np.arange(bounds[segment], bounds[segment + 1])
     neg = np.concatenate([np.arange(bounds[k], bounds[k + 1]) for k in negatives])

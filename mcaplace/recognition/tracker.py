@@ -25,7 +25,7 @@ import numpy as np
 
 from mcaplace.recognition import evidence, hypotheses, place_filter
 from mcaplace.recognition.candidates import CandidateIndex
-from mcaplace.recognition.evidence import QueryStatistics, SparseEvidence
+from mcaplace.recognition.evidence import Moments, SparseEvidence, query_statistics
 from mcaplace.recognition.hypotheses import Grid, HypothesisFilter
 from mcaplace.recognition.recogniser import Recognition
 
@@ -40,28 +40,25 @@ class Adaptation:
 
     def __init__(self, mean: np.ndarray, spread: np.ndarray, prior_frames: float):
         self.mean, self.spread = np.asarray(mean, np.float64), np.asarray(spread, np.float64)
-        self.k0 = float(prior_frames)
-        self.s1 = self.k0 * self.mean
-        self.s2 = self.k0 * (self.spread ** 2 + self.mean ** 2)
-        self.n = self.k0
+        self.prior = float(prior_frames)
+        self.query = Moments(self.mean, self.spread, self.prior)
 
     def step(self, q: np.ndarray) -> np.ndarray:
         """One more frame (online): adapted by the moments of the frames so far, this one included."""
         q = np.asarray(q, np.float64)
-        self.s1 = self.s1 + q
-        self.s2 = self.s2 + q * q
-        self.n += 1.0
-        return self._apply(q[None, :], self.s1 / self.n, self.s2 / self.n)[0]
+        self.query.add(q)
+        return self._apply(q[None, :], self.query)[0]
 
     def whole(self, Q: np.ndarray) -> np.ndarray:
         """Every frame of a whole query, by the whole query's moments (batch)."""
         Q = np.asarray(Q, np.float64)
-        n = self.k0 + len(Q)
-        return self._apply(Q, (self.s1 + Q.sum(0)) / n, (self.s2 + (Q * Q).sum(0)) / n)
+        query = Moments(self.mean, self.spread, self.prior)
+        query.add_rows(Q)
+        return self._apply(Q, query)
 
-    def _apply(self, Q, m1, m2):
-        sd = np.sqrt(np.maximum(m2 - m1 * m1, 1e-12))
-        return (Q - m1[None, :]) / sd[None, :] * self.spread[None, :] + self.mean[None, :]
+    def _apply(self, Q: np.ndarray, query: Moments) -> np.ndarray:
+        sd = np.sqrt(np.maximum(query.variance, 1e-12))
+        return (Q - query.mean[None, :]) / sd[None, :] * self.spread[None, :] + self.mean[None, :]
 
 
 @dataclass
@@ -107,9 +104,9 @@ class Parts:
         return SparseEvidence(m.arrays, m.reference_features, m.statistics, self.track.contrast_window,
                               self.track.svm_weight, self.seed, m.recogniser.svm.share)
 
-    def query_statistics(self, Qa: np.ndarray) -> QueryStatistics:
+    def query_statistics(self, Qa: np.ndarray) -> Moments:
         """Each SVM's statistics over a sample of a whole query's frames (batch)."""
-        stats = QueryStatistics(self.model.statistics, self.track.adapt_frames)
+        stats = query_statistics(self.model.statistics, self.track.adapt_frames)
         ev = self.evidence()
         for j in np.unique(np.linspace(0, len(Qa) - 1, min(len(Qa), QUERY_SAMPLE)).astype(np.int64)):
             ev.frame(Qa[j])
@@ -126,7 +123,7 @@ class Pass:
     (online): each frame adds the decisions of a slice of the SVMs, in turn, as many as STATS_BUDGET
     affords, so that a long route's statistics cost a frame what a short route's do."""
 
-    def __init__(self, parts: Parts, statistics: QueryStatistics | None = None):
+    def __init__(self, parts: Parts, statistics: Moments | None = None):
         self.parts = p = parts
         t = p.track
         self.filter = HypothesisFilter(p.grid, p.speeds, p.filter, p.window_cells, t.windows, t.spawn, t.keep_over)
@@ -134,16 +131,14 @@ class Pass:
                                                 p.ref_progress)
         self.evidence = p.evidence()
         self.learning = statistics is None
-        self.statistics = statistics or QueryStatistics(p.model.statistics, t.adapt_frames)
-        self.statistics.into(self.evidence)
+        self.statistics = statistics or query_statistics(p.model.statistics, t.adapt_frames)
+        self.evidence.standardise_by(self.statistics)
         n_svm = len(self.statistics)
         self.slice = max(1, min(n_svm, int(n_svm * STATS_BUDGET / max(self.evidence.decisions_cost, 1))))
         self._next_svm = 0
         self.like = np.zeros(self.filter.a.shape[::2])  # (windows, cells)
         self.speeds = self.filter.speeds
-        self._previous: np.ndarray | None = None
-        self.n = 0            # cells held after the last frame (in filter.cells, .forward, .backward)
-        self.density = 0.0    # the pool's probability per cell and direction after it
+        self.moved = place_filter.Moved(p.scale)
         self.predicted = (0, 0.0, 0.0)  # with keep_prediction: cells, density, elsewhere before the frame was seen
         # The last PAST frames (a ring): features, distances' mean and spread over the pool's sample,
         # sharpness and progress, for the candidates' trajectory boost.
@@ -154,23 +149,13 @@ class Pass:
         self.n_past = 0
         self._boost = np.zeros((p.track.candidates, len(self.speeds)))
 
-    def moved(self, qa: np.ndarray) -> float:
-        """Whether the frame changed from the one before as a moving frame does (1) or not (0)."""
-        if self._previous is None:
-            moved = 1.0
-        else:
-            change = float(np.linalg.norm(qa - self._previous))
-            moved = float(change >= place_filter.STILL * max(self.parts.scale, 1e-12))
-        self._previous = qa
-        return moved
-
     def step(self, qa: np.ndarray, time_ns: int, distance: float | None, candidates: np.ndarray,
              keep=None) -> None:
         """The next frame: its adapted features, time, distance travelled or None, and candidate frames. With
         `keep` (three buffers: cells, forward, backward), the likeliest cells held before the frame was seen
         go there (`predicted`)."""
         f, p, ev = self.filter, self.parts, self.evidence
-        novelty = self.moved(qa)
+        novelty = self.moved(qa)  # (the adapted features' change, on the reference's scale)
         t = self.motion.add(int(time_ns), distance, novelty)
         f.dwell = int(self.motion.dwell[t])
         now = self.motion.progress[t]
@@ -185,32 +170,25 @@ class Pass:
             lo = self._next_svm
             hi = min(lo + self.slice, len(self.statistics))
             self.statistics.add(ev.decisions(lo, hi), lo)
-            self.statistics.into(ev)
+            ev.standardise_by(self.statistics)
             self._next_svm = hi % len(self.statistics)
         g = p.grid
         if t > 0:
-            hypotheses.advance(f.a, f.start, f.alive, f.span, f.pools, g.still, g.still_before, g.moving, g.moving_le,
-                               g.moving_ge, shifts, bool(self.motion.still[t]), f.first, f.last, f.prior, f.rates,
-                               min(1.0, float(now - before)))
+            f.predict(shifts, bool(self.motion.still[t]), min(1.0, float(now - before)))
         boost = self._boost[:len(candidates)]
         evidence.trajectory_boost(candidates, g.lo, g.n_cells, ev.X, ev.xsq, self.past_q, self.past_qq, self.past_mean,
                                   self.past_spread, self.past_sharp, self.past_progress, min(self.n_past, PAST), now,
                                   self.speeds, boost)
-        hypotheses.spawn(f.a, f.start, f.alive, f.age, f.span, f.pools, candidates, boost, f.spawn_limit, g.n_cells)
+        f.spawn(candidates, boost)
         if keep is not None:
-            n = hypotheses.held(f.a, f.start, f.alive, f.span, g.n_cells, f.cells, f.forward, f.backward)
-            n = hypotheses.top(f.cells, f.forward, f.backward, n, KEEP)
+            n = hypotheses.top(f.cells, f.forward, f.backward, f.held(), KEEP)
             for buffer, values in zip(keep, (f.cells, f.forward, f.backward)):
                 buffer[:n] = values[:n]
-            self.predicted = (n, f.density() * f.n_v / 2, float(f.pools[1]))
-        pool = evidence.pool_likelihood(ev.q, ev.qq, ev.X, ev.xsq, ev.sample, sharp, *ev.args())
-        evidence.cell_likelihood(ev.q, ev.qq, ev.X, ev.xsq, f.start, f.alive, f.span, g.lo, g.hi, g.n_cells, sharp,
-                                 self.like, *ev.args())
-        if not hypotheses.observe(f.a, f.start, f.alive, f.age, f.span, f.pools, self.like, pool, math.exp(sharp * p.level),
-                                  g.n_cells, f.keep_over, hypotheses.FLOOR):
-            raise FloatingPointError("the hypotheses lost all probability")
-        self.n = hypotheses.held(f.a, f.start, f.alive, f.span, g.n_cells, f.cells, f.forward, f.backward)
-        self.density = f.density() * f.n_v / 2
+            self.predicted = (n, f.direction_density(), float(f.pools[hypotheses.E]))
+        pool = ev.pool(sharp)
+        ev.cells(f.start, f.alive, f.span, g.lo, g.hi, sharp, self.like)
+        f.observe(self.like, pool, math.exp(sharp * p.level))
+        f.held()
         k = self.n_past % PAST
         d = ev.d_val[ev.sample]
         self.past_q[k], self.past_qq[k] = ev.q, ev.qq
@@ -227,8 +205,7 @@ class Pass:
     def answer(self) -> Answer:
         """The answer of the last frame, from what this pass holds (online)."""
         p, f = self.parts, self.filter
-        places, values, direction = hypotheses.answer(f.cells, f.forward, f.backward, self.n, p.grid.lo, p.grid.hi,
-                                                      f.dwell, p.k, p.filter.window, p.distinct)
+        places, values, direction = f.answer(p.k, p.filter.window, p.distinct)
         return Answer(places, values, self.elsewhere, direction, int(f.alive.sum()), self.evidence.best_segments())
 
 
@@ -269,7 +246,8 @@ class Tracker:
         out = []
         for j in range(n):
             ahead.step(Qa[j], int(times[j]), None if distances is None else float(distances[j]), cands[j])
-            m, elsewhere = hypotheses.combine(f.cells, f.forward, f.backward, ahead.n, ahead.density, float(f.pools[1]),
+            m, elsewhere = hypotheses.combine(f.cells, f.forward, f.backward, f.n_held, f.direction_density(),
+                                              float(f.pools[hypotheses.E]),
                                               kept_cells[j], kept_forward[j], kept_backward[j], int(kept[j, 0]),
                                               kept[j, 1], kept[j, 2], p.grid.n_cells, pi_e, cells, forward, backward)
             places, values, direction = hypotheses.answer(cells, forward, backward, m, p.grid.lo, p.grid.hi, f.dwell,

@@ -774,6 +774,109 @@ def _detour(tmp: Path, quick: bool) -> None:
                        f"{share:.3f} not on route, out after {found}, max conf before {before:.2f}, back after {back}",
                        target + f"; on-route R@1 {m['index']['mcaplace']['recall_at_1']:.3f}")
 
+
+def _timed_peak(cmd: list[str]) -> tuple[float, float]:
+    """Wall seconds and peak memory (MB) of a command."""
+    t = time.perf_counter()
+    mem = peak_rss_mb(cmd)
+    return time.perf_counter() - t, mem
+
+
+def _long_pair(tmp: Path, copies: int) -> tuple[Path, Path, Path]:
+    """Summer and winter repeated `copies` times by tools/long_route.py (each copy changed), as recordings at
+    10 frames a second, and the winter's truth against the summer (every copy's frame of the place)."""
+    from mcaplace.stages import convert
+
+    recs = []
+    for season, seed in (("summer", 1), ("winter", 2)):
+        folder = tmp / f"long-{season}-{copies}"
+        if not folder.is_dir():
+            extra = ["--truth", str(tmp / f"long-truth-{copies}.csv"), "--of", str(tmp / f"long-summer-{copies}")] \
+                if season == "winter" else []
+            subprocess.run([PY, str(ROOT / "tools" / "long_route.py"), str(NORDLAND / season), str(folder), "--copies",
+                            str(copies), "--seed", str(seed), *extra], check=True, capture_output=True)
+        rec = tmp / f"long-{season}-{copies}.mcap"
+        if not rec.exists():
+            convert.main(folder, rec, convert.ConvertOptions(fps=10, name=f"{season}-x{copies}"))
+        recs.append(rec)
+    return recs[0], recs[1], tmp / f"long-truth-{copies}.csv"
+
+
+def bench_scale(tmp: Path, quick: bool) -> None:
+    """Issue #32's scale: `train` and `match` (wall time, peak memory) with n reference and n query frames,
+    the routes made by tools/long_route.py (Nordland repeated with per-copy changes of brightness, contrast,
+    crop and dropped frames), the growth exponent of `match`, beside 0.5's dense filter where it can run;
+    `evaluate` at the longest; online recognition per frame against a long synthetic route."""
+    if not NORDLAND.is_dir():
+        report("scale", "skipped: ../shared Nordland data not present")
+        return
+    import math
+
+    sizes = (1, 3) if quick else (1, 3, 11)
+    match_s: dict[str, dict[int, tuple[int, float]]] = {"hypotheses": {}, "dense filter (0.5)": {}}
+    for copies in sizes:
+        summer, winter, truth = _long_pair(tmp, copies)
+        n = sum(1 for _ in (tmp / f"long-summer-{copies}").glob("*.png"))
+        m = sum(1 for _ in (tmp / f"long-winter-{copies}").glob("*.png"))
+        for engine, extra in (("hypotheses", []), ("dense filter (0.5)", ["--decision", "filter"])):
+            if engine != "hypotheses" and copies > 3:
+                report(f"scale {n} x {m}: {engine}", "skipped: its cost grows with n x m (69 s, 879 MB at 10,000 in "
+                                                      "0.5); see the exponent below")
+                continue
+            model, out = tmp / f"long-model-{engine[:5]}-{copies}.mcap", tmp / f"long-match-{engine[:5]}-{copies}.mcap"
+            t_train, mem_train = _timed_peak([PY, "-m", "mcaplace", "train", str(summer), "-o", str(model), "-q",
+                                              "--overwrite", *extra])
+            t_match, mem_match = _timed_peak([PY, "-m", "mcaplace", "match", str(model), str(winter), "-o", str(out),
+                                              "-q", "--overwrite"])
+            match_s[engine][copies] = (m, t_match)
+            big = engine == "hypotheses" and copies == sizes[-1] and not quick
+            verdict = check(t_train <= 60 and t_match <= 60 and max(mem_train, mem_match) <= 2048) + \
+                " (<= 60 s each, <= 2 GB)" if big else ""
+            report(f"scale {n} x {m}: {engine}, train / match",
+                   f"{t_train:.1f} s, {mem_train:.0f} MB / {t_match:.1f} s, {mem_match:.0f} MB", verdict)
+        if copies == sizes[-1]:
+            t_eval, mem_eval = _timed_peak([PY, "-m", "mcaplace", "evaluate", str(tmp / f"long-match-hypot-{copies}.mcap"),
+                                            "-o", str(tmp / f"long-report-{copies}"), "--ground-truth", str(truth),
+                                            "--no-baselines", "--no-pictures", "-q", "--overwrite"])
+            report(f"scale {m} query frames: evaluate (baselines skipped: quadratic)",
+                   f"{t_eval:.1f} s, {mem_eval:.0f} MB", check(t_eval <= 30) + " (<= 30 s)" if not quick else "")
+    for engine, runs in match_s.items():
+        if len(runs) >= 2:
+            (a, ta), (b, tb) = runs[min(runs)], runs[max(runs)]
+            k = math.log(tb / ta) / math.log(b / a)
+            report(f"scale: growth exponent of match, {engine}, {a} -> {b} frames", f"{k:.2f}",
+                   check(k <= 1.2) + " (<= 1.2)" if engine == "hypotheses" and not quick else "")
+    _online_at_length(100_000 if not quick else 20_000)
+
+
+def _online_at_length(n: int) -> None:
+    """Online recognition per frame (median, features excluded) against n synthetic reference frames: a
+    smooth random walk in descriptor space, its query the same walk with noise."""
+    from mcaplace.api import PlaceRecognizer
+    from mcaplace.determinism import blas_one_thread
+    from mcaplace.recognition.online import OnlineRecogniser
+
+    rng = np.random.default_rng(0)
+    walk = np.cumsum(rng.standard_normal((n, 64)).astype(np.float32), axis=0) * 0.05
+    walk += np.sin(np.arange(n)[:, None] / 50.0 + rng.random(64)[None, :] * 6.28).astype(np.float32)
+    t = time.perf_counter()
+    model = PlaceRecognizer().fit(descriptors=walk).model_
+    fit = time.perf_counter() - t
+    engine = OnlineRecogniser(model, keep=False)
+    start = n // 3
+    query = walk[start:start + 600] + 0.05 * rng.standard_normal((600, 64)).astype(np.float32)
+    times = []
+    with blas_one_thread():
+        for k, q in enumerate(query):
+            t = time.perf_counter()
+            engine.step(q, k * 10**8)
+            times.append(time.perf_counter() - t)
+    ms = 1000 * float(np.median(times[100:]))
+    report(f"scale: online recognition per frame, {n} reference frames (synthetic)",
+           f"{ms:.2f} ms median (train {fit:.0f} s)", check(ms <= 5) + " (<= 5 ms)")
+    report("scale: online recognition, 1,000,000 reference frames", "not measured: training a million SVMs takes "
+           "about half an hour here")
+
 def _pair(figures: dict, method: str) -> str:
     a, b = figures["index"][method], figures["place"][method]
     return f"R@1 {a['recall_at_1']:.3f}/{b['recall_at_1']:.3f}, R@100P {a['recall_at_100p']:.3f}/{b['recall_at_100p']:.3f}"
@@ -1051,7 +1154,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="smaller sizes; bundled sample only")
     ap.add_argument("--only", choices=("convert", "features", "svm", "agreement", "batch", "long", "accuracy", "speeds",
-                                       "variants", "pipeline", "live", "fleet"), help="run one group")
+                                       "variants", "scale", "pipeline", "live", "fleet"), help="run one group")
     ap.add_argument("--routes", type=lambda t: tuple(int(x) for x in t.split(",")), metavar="N,N,...",
                     help="fleet: the batch sizes to measure (default 100,1000; --quick 100,300), e.g. 100,10000")
     args = ap.parse_args()
@@ -1079,6 +1182,8 @@ def main() -> int:
             bench_speeds(tmp, args.quick)
         if args.only in (None, "variants"):
             bench_variants(tmp, args.quick)
+        if args.only in (None, "scale"):
+            bench_scale(tmp, args.quick)
         if args.only in (None, "pipeline"):
             bench_pipeline(tmp, args.quick)
         if args.only in (None, "live"):

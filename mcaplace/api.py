@@ -144,6 +144,9 @@ def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts:
               share=svm.share)
     tasks = [(si, S, b, i, kw) for si, (S, b) in enumerate(zip(scales, bounds)) for i in range(S)]
     results: dict[tuple[int, int], object] = {}
+    if not smo.compiled():
+        logger.info("compiling the SVM solver for this machine (once; about 20 s, then cached)")
+        smo.ensure_compiled()
     if mapper is not None:
         for si, i, svm in mapper(fit_svm, X, tasks):
             results[si, i] = svm
@@ -155,8 +158,6 @@ def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts:
             # Many small fits (exemplar SVMs): hand them out in chunks, so that the pool's traffic stays small.
             fits = process_map(_fit_one, tasks, jobs, initializer=_init_worker, initargs=(X,),
                                chunksize=max(1, min(64, len(tasks) // (8 * jobs))))
-        if not smo.compiled():
-            logger.info("compiling the SVM solver for this machine (once; about 20 s, then cached)")
         with work_bar("train SVMs", len(tasks), "SVM") as bar:
             for si, i, svm in fits:
                 results[si, i] = svm

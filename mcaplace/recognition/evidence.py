@@ -37,6 +37,7 @@ from mcaplace.recognition.svm_array import SVMArray
 TOP = 5          # each scale's best segments kept per frame, for the match messages
 Z_MAX = 8.0      # an SVM's standardised decision is clipped here
 STAT_SAMPLE = 256  # reference frames each SVM's statistics are taken over
+STAT_BLOCK = 16    # of them at a time
 POOL_RUNS, POOL_RUN = 8, 4  # the pool's sample: runs of consecutive frames (they share their distances)
 
 
@@ -47,7 +48,8 @@ def svm_statistics(array: SVMArray, X: np.ndarray, seed: int, exclusion: int) ->
     n = len(X)
     rng = np.random.default_rng([seed, 7, n])
     sample = np.sort(rng.choice(n, size=min(n, STAT_SAMPLE), replace=False))
-    d = array.decision(X[sample])                                     # (M, S)
+    # (M, S), a few frames at a time: a frame's kernel row spans every support vector of the route.
+    d = np.concatenate([array.decision(X[sample[i:i + STAT_BLOCK]]) for i in range(0, len(sample), STAT_BLOCK)])
     first, last = array.bounds[:-1], array.bounds[1:] - 1
     away = (sample[:, None] < first[None, :] - exclusion) | (sample[:, None] > last[None, :] + exclusion)
     count = away.sum(axis=0)

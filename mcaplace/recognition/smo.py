@@ -363,6 +363,20 @@ def compiled() -> bool:
         return True
 
 
+def ensure_compiled() -> None:
+    """Compile and cache the solver in a child process if it is not cached yet, so that every process,
+    this one included, then runs the cached machine code: code compiled in a process differs from the same
+    code loaded from the cache in its last bits (fastmath reductions), and a model trained while the first
+    process compiled would not be the model every later run trains from the same inputs."""
+    if not JIT["cache"] or compiled():
+        return
+    import subprocess
+    import sys
+
+    subprocess.run([sys.executable, "-c", "from mcaplace.recognition.svm_array import warm_up; warm_up()"],
+                   check=False, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
 def fit(K: np.ndarray, y: np.ndarray, C: float, eps: float = 1e-3):
     """C-SVC on a precomputed kernel K with labels y in {+1, -1}, from zero as libsvm starts.
 

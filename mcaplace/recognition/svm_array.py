@@ -201,6 +201,16 @@ class TrainedSVM:
     fire_rate: float = float("nan")   # share of its own frames with a positive decision (0: never fires)
 
 
+def warm_up() -> None:
+    """Every path of the solver once on a tiny problem (fixed C and gamma; a grid with cross-validation and
+    Platt's sigmoid), as training calls it: what smo.ensure_compiled compiles and caches."""
+    rng = np.random.default_rng(0)
+    X = rng.standard_normal((40, 3)).astype(np.float32)
+    bounds = np.arange(0, 41, 4)
+    train_segment_svm(X, bounds, 0, 3, [1.0], [0.5], 2, 0, 0)
+    train_segment_svm(X, bounds, 0, 3, [0.5, 1.0], [0.25, 0.5], 2, 0, 0)
+
+
 @one_blas_thread
 def train_segment_svm(X: np.ndarray, bounds: np.ndarray, segment: int, n_negatives: int | None, Cs, gammas,
                       folds: int, seed: int, scale_id: int, exclude_neighbours: bool = True,

@@ -14,6 +14,10 @@ import threading
 from threadpoolctl import threadpool_limits
 
 _state = threading.local()
+# threadpoolctl is not thread-safe: two threads setting or restoring limits at once can leave either with
+# the other's (a live server's thread beside a training in the same process made the PCA differ in its
+# last bits). Each thread sets its own limit, one at a time.
+_lock = threading.Lock()
 
 
 @contextlib.contextmanager
@@ -24,8 +28,13 @@ def blas_one_thread():
         if depth:
             yield
         else:
-            with threadpool_limits(limits=1, user_api="blas"):
+            with _lock:
+                limit = threadpool_limits(limits=1, user_api="blas")
+            try:
                 yield
+            finally:
+                with _lock:
+                    limit.restore_original_limits()
     finally:
         _state.depth = depth
 

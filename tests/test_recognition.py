@@ -438,3 +438,31 @@ def test_a_clip_at_another_speed_is_cut_by_the_reference_segment_size(tmp_path, 
         for truth in (["--ground-truth", table, "--tolerance", "2"], ["--ground-truth", "position", "--metres", "300"]):
             r = run_cli("evaluate", out, "-o", tmp_path / f"{config}-{truth[1].__class__.__name__}-{len(truth)}", *truth, "-q")
             assert r.code == 0, r.err
+
+
+def test_a_thread_setting_blas_limits_does_not_change_another_threads_results():
+    """A live server's thread and a training in one process both limit BLAS to one thread: the training's
+    PCA must be the same bits whatever the other thread does meanwhile (threadpoolctl is not thread-safe)."""
+    import threading
+    import time
+
+    from mcaplace.determinism import blas_one_thread
+    from mcaplace.features import FeatureModel, get_conf
+
+    D = np.random.default_rng(0).standard_normal((800, 3072)).astype(np.float32)
+    alone = FeatureModel(get_conf("pca"), 0).fit(D).pca.components_
+    stop = threading.Event()
+
+    def other():
+        while not stop.is_set():
+            with blas_one_thread():
+                time.sleep(0.002)
+
+    thread = threading.Thread(target=other)
+    thread.start()
+    try:
+        fits = [FeatureModel(get_conf("pca"), 0).fit(D).pca.components_ for _ in range(12)]
+    finally:
+        stop.set()
+        thread.join()
+    assert all(np.array_equal(f, alone) for f in fits)

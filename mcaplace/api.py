@@ -286,7 +286,8 @@ class PlaceRecognizer:
             from mcaplace.recognition.evidence import svm_statistics
 
             with blas_one_thread():
-                statistics = [svm_statistics(a, X, opts.seed, recogniser.svm.exclusion) for a in arrays]
+                statistics = [svm_statistics(a, X, opts.seed, recogniser.svm.exclusion, recogniser.svm.share)
+                              for a in arrays]
             index = CandidateIndex.build(X, opts.seed).to_arrays()
         # The model's record: the recogniser (flat, as every version wrote it), how it was trained, and
         # every option that decides the model.

@@ -37,26 +37,30 @@ from mcaplace.recognition.svm_array import SVMArray
 TOP = 5          # each scale's best segments kept per frame, for the match messages
 Z_MAX = 8.0      # an SVM's standardised decision is clipped here
 STAT_SAMPLE = 256  # reference frames each SVM's statistics are taken over
-STAT_BLOCK = 16    # of them at a time
 POOL_RUNS, POOL_RUN = 8, 4  # the pool's sample: runs of consecutive frames (they share their distances)
 
 
-def svm_statistics(array: SVMArray, X: np.ndarray, seed: int, exclusion: int) -> tuple[np.ndarray, np.ndarray]:
+def svm_statistics(array: SVMArray, X: np.ndarray, seed: int, exclusion: int,
+                   share: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Each SVM's mean and spread of decisions over a sample of reference frames, leaving out the frames
     within `exclusion` of its segment (the same place): what makes its decisions comparable with other SVMs'
-    for a query of any length, the first frame included."""
-    n = len(X)
+    for a query of any length, the first frame included. A frame at a time, by the kernels that score a
+    query (`SparseEvidence.decisions`): memory stays that of one frame's decisions, whatever the route."""
+    n, S = len(X), array.n_segments
     rng = np.random.default_rng([seed, 7, n])
     sample = np.sort(rng.choice(n, size=min(n, STAT_SAMPLE), replace=False))
-    # (M, S), a few frames at a time: a frame's kernel row spans every support vector of the route.
-    d = np.concatenate([array.decision(X[sample[i:i + STAT_BLOCK]]) for i in range(0, len(sample), STAT_BLOCK)])
+    ev = SparseEvidence([array], X, [(np.zeros(S), np.ones(S))], 1, 0.0, seed, share)
     first, last = array.bounds[:-1], array.bounds[1:] - 1
-    away = (sample[:, None] < first[None, :] - exclusion) | (sample[:, None] > last[None, :] + exclusion)
-    count = away.sum(axis=0)
-    weights = np.where(count[None, :] > 0, away, True).astype(np.float64)  # a tiny route: every frame
-    total = weights.sum(axis=0)
-    mean = (weights * d).sum(axis=0) / total
-    spread = np.sqrt(np.maximum((weights * (d - mean) ** 2).sum(axis=0) / total, 0.0))
+    sums = np.zeros((2, 3, S))  # (frames away from the segment, every frame) x (count, sum, sum of squares)
+    for j in sample:
+        ev.frame(X[j])
+        d = ev.decisions()
+        away = (j < first - exclusion) | (j > last + exclusion)
+        sums[0] += (away, np.where(away, d, 0.0), np.where(away, d * d, 0.0))
+        sums[1] += (np.ones(S), d, d * d)
+    count, total, squares = np.where(sums[0, 0] > 0, sums[0], sums[1])  # a tiny route: every frame
+    mean = total / count
+    spread = np.sqrt(np.maximum(squares / count - mean ** 2, 0.0))
     # An SVM that barely varies over the reference (a very small gamma) is measured in its scale's usual
     # spread, not its own: else any change of a query frame would count as many spreads.
     floor = max(0.1 * float(np.median(spread)), 1e-9)

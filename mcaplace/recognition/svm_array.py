@@ -33,20 +33,26 @@ def squared_distances(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 
 def negative_segments(segment: int, n_segments: int, n_negatives: int | None, rng: np.random.Generator,
-                      exclude_neighbours: bool = True, allowed: np.ndarray | None = None) -> np.ndarray:
+                      exclude_neighbours: bool = True, excluded: tuple[int, int] | None = None) -> np.ndarray:
     """The N other segments whose frames are the negatives of `segment` (None: all others): any but the
-    segment and (with `exclude_neighbours`) its immediate neighbours, or those `allowed` (a mask)."""
-    k = np.arange(n_segments)
-    if allowed is not None:
-        others = k[np.asarray(allowed, bool) & (k != segment)]
-    else:
-        others = k[(k != segment) & ~(exclude_neighbours & (np.abs(k - segment) == 1))]
-    if not len(others):  # tiny scales: neighbours are all there is
-        others = k[k != segment]
-    others = others.astype(np.int64)
-    if n_negatives is None or n_negatives >= len(others):
-        return others
-    return np.sort(rng.choice(others, size=n_negatives, replace=False))
+    segment and (with `exclude_neighbours`) its immediate neighbours, or any outside the `excluded` range
+    of segments (first, last; it holds the segment). The draw costs the negatives, not the segments: a
+    route of a million segments draws each one's in microseconds."""
+    if excluded is None:
+        near = int(exclude_neighbours)
+        excluded = (segment - near, segment + near)
+    lo, hi = max(int(excluded[0]), 0), min(int(excluded[1]), n_segments - 1)
+    if n_segments - (hi - lo + 1) <= 0:  # tiny scales: neighbours are all there is
+        lo = hi = segment
+    others = n_segments - (hi - lo + 1)
+
+    def segments(positions: np.ndarray) -> np.ndarray:  # a position among the others -> its segment
+        positions = np.asarray(positions, np.int64)
+        return np.where(positions < lo, positions, positions + (hi - lo + 1))
+
+    if n_negatives is None or n_negatives >= others:
+        return segments(np.arange(others))
+    return np.sort(segments(rng.choice(others, size=n_negatives, replace=False)))
 
 
 def cv_folds(y: np.ndarray, folds: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -161,15 +167,14 @@ def training_set(bounds: np.ndarray, segment: int, n_negatives: int | None, seed
     members = np.arange(block * share, min((block + 1) * share, n_segments))  # share 1: the segment alone
     rng = np.random.default_rng([seed, scale_id, segment] if share == 1 else [seed, scale_id, block, share])
     first, last = bounds[members[0]], bounds[members[-1] + 1] - 1
-    allowed = None
-    if exclusion > 0:
-        gap = np.maximum(bounds[:-1] - last, first - (bounds[1:] - 1))
-        allowed = gap > exclusion
-    elif share > 1:
-        allowed = np.ones(n_segments, bool)
-        allowed[max(members[0] - int(exclude_neighbours), 0):members[-1] + 1 + int(exclude_neighbours)] = False
-    negatives = negative_segments(int(members[0]), n_segments, n_negatives, rng, exclude_neighbours, allowed)
-    negatives = negatives[(negatives < members[0]) | (negatives > members[-1])]
+    # The segments that are never negatives: a contiguous range (bounds increase), found by bisection.
+    if exclusion > 0:  # those with a frame within `exclusion` of the segment (or block)
+        excluded = (int(np.searchsorted(bounds[1:] - 1, first - exclusion, side="left")),
+                    int(np.searchsorted(bounds[:-1], last + exclusion, side="right")) - 1)
+    else:  # the segment (or block) and, with exclude_neighbours, the one either side
+        near = int(exclude_neighbours)
+        excluded = (int(members[0]) - near, int(members[-1]) + near)
+    negatives = negative_segments(int(members[0]), n_segments, n_negatives, rng, exclude_neighbours, excluded)
     pos = np.arange(bounds[segment], bounds[segment + 1])
     neg = np.concatenate([np.arange(bounds[k], bounds[k + 1]) for k in negatives])
     return np.concatenate([pos, neg]), np.concatenate([np.ones(len(pos)), -np.ones(len(neg))])

@@ -846,10 +846,11 @@ def bench_scale(tmp: Path, quick: bool) -> None:
             k = math.log(tb / ta) / math.log(b / a)
             report(f"scale: growth exponent of match, {engine}, {a} -> {b} frames", f"{k:.2f}",
                    check(k <= 1.2) + " (<= 1.2)" if engine == "hypotheses" and not quick else "")
-    _online_at_length(100_000 if not quick else 20_000)
+    for n, target in (((20_000, 5.0),) if quick else ((100_000, 5.0), (1_000_000, 10.0))):
+        _online_at_length(n, target)
 
 
-def _online_at_length(n: int) -> None:
+def _online_at_length(n: int, target: float) -> None:
     """Online recognition per frame (median, features excluded) against n synthetic reference frames: a
     smooth random walk in descriptor space, its query the same walk with noise."""
     from mcaplace.api import PlaceRecognizer
@@ -873,9 +874,7 @@ def _online_at_length(n: int) -> None:
             times.append(time.perf_counter() - t)
     ms = 1000 * float(np.median(times[100:]))
     report(f"scale: online recognition per frame, {n} reference frames (synthetic)",
-           f"{ms:.2f} ms median (train {fit:.0f} s)", check(ms <= 5) + " (<= 5 ms)")
-    report("scale: online recognition, 1,000,000 reference frames", "not measured: training a million SVMs takes "
-           "about half an hour here")
+           f"{ms:.2f} ms median (train {fit:.0f} s)", check(ms <= target) + f" (<= {target:g} ms)")
 
 def _pair(figures: dict, method: str) -> str:
     a, b = figures["index"][method], figures["place"][method]

@@ -157,10 +157,11 @@ def run(client, groups, total: int, opts: O.BatchOptions, lease: str, functions:
                 route, t, attempt = evaluations.pop(future)
                 if route not in attempts or attempt < attempts[route]:
                     continue  # of a submission the route has been given again since (or a finished route)
-                if future.status == "cancelled":  # the scheduler forgot it: submitted again once it is back
+                result = _result_of(future)
+                if result is None:  # forgotten, or its result went with its worker: again once it is back
                     lost.add(route)
                     continue
-                yield row(t, _result_of(future))
+                yield row(t, result)
                 yielded[route].add(t["id"])
                 bar.update(1)
                 left[route] -= 1
@@ -171,12 +172,18 @@ def run(client, groups, total: int, opts: O.BatchOptions, lease: str, functions:
 RESUBMISSIONS = 3  # times a route's tasks are submitted again after the scheduler forgot them
 
 
-def _result_of(future) -> dict:
+def _result_of(future) -> dict | None:
     """A task's result; a task that never finished (its worker died each time, the scheduler gave it up) as
-    a failed one."""
+    a failed one; None where the cluster lost it: the scheduler forgot it (cancelled), or the result could
+    not be fetched because the worker holding it went away (a closed connection: CommClosedError is an
+    OSError), so that it is submitted again."""
+    if future.status == "cancelled":
+        return None
     try:
         return future.result()
-    except Exception as exc:  # noqa: BLE001 - KilledWorker, CancelledError, a lost connection
+    except OSError:
+        return None
+    except Exception as exc:  # noqa: BLE001 - KilledWorker, CancelledError
         return {"status": "failed", "error": f"the cluster could not run it ({type(exc).__name__}: {exc})",
                 "seconds": None}
 

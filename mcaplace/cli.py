@@ -134,9 +134,11 @@ def _cmd_evaluate(args) -> int:
     print(format_table(report))
     print(ground_truth_line(report))
     print(f"wrote {args.output}/ ({', '.join(sorted(p.name for p in args.output.iterdir()))})")
-    if not opts.self_contained:
-        print(f"to view: open {args.matches} and {args.output / 'report.mcap'} together in Foxglove (one "
-              f"timeline), or evaluate with --self-contained for a report.mcap that opens alone")
+    shown = f"{args.output / 'report.mcap'}" if opts.self_contained else \
+        f"{args.matches} and {args.output / 'report.mcap'} together (one timeline; --self-contained: one file that opens alone)"
+    print(f"to view: open {shown} in Foxglove, with the layout of `mcaplace layout {args.output / 'report.mcap'}"
+          f"{'' if opts.self_contained else ' ' + str(args.matches)} -o layout.json`"
+          f"{'' if opts.reference else '; --reference REFERENCE.mcap adds the true place image beside each answer'}")
     return 0
 
 
@@ -261,7 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
     O.add_arguments(p, O.ConvertOptions, "conversion of inputs that are not MCAP", only=RUN_CONVERT)
     O.add_arguments(p, O.TrainOptions, "training (and the query's reading: topics, clock, descriptors)")
     O.add_arguments(p, O.Recognising, "recognition")
-    O.add_arguments(p, O.EvaluateOptions, "evaluation")
+    O.add_arguments(p, O.EvaluateOptions, "evaluation", skip=("overwrite", "reference"))  # run's reference is its own
     _common(p)
 
     p = _command(sub, "locate", "where a few images were taken: the recognised place and confidence of each",

@@ -279,9 +279,8 @@ def _motion():
                choices=("auto", "distance", "time", "frames"))
 
 
-def _reference():
-    return opt(None, "the reference recording, for the side-by-side match image (checked against the model's "
-                     "content hash)", PATH, manifest=False)
+def _reference(what: str = "the side-by-side match image (checked against the model's content hash)"):
+    return opt(None, f"the reference recording, for {what}", PATH, manifest=False)
 
 
 def _overwrite():
@@ -481,6 +480,8 @@ class EvaluateOptions(Options):
     self_contained: bool = opt(False, "report.mcap carries the matches too (the query's frames and the match "
                                       "streams), so that it opens alone in any viewer (off: it carries only what "
                                       "evaluation adds; open it together with matches.mcap)", BOOL)
+    reference: Path | None = _reference("the true place's image beside each answer in report.mcap (checked "
+                                        "against the matches' reference)")
     overwrite: bool = _overwrite()
 
     @property

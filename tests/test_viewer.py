@@ -195,6 +195,81 @@ def test_the_demo_opens_in_a_real_foxglove_viewer_and_every_panel_shows_somethin
                 assert spread > 5, (name, panel, spread)  # lines or text
 
 
+def _colour_pixels(png: Path, layout: dict, panel: str, hex_colour: str, centre: float = 1.0, skip_left: int = 0) -> int:
+    """How many pixels of a panel of the screenshot (its middle `centre` share each way, less `skip_left`
+    pixels of legend) have this colour's hue, saturated: Studio draws a series' line darker or lighter than
+    its legend's swatch, never in another hue."""
+    import cv2
+
+    im = cv2.imread(str(png))
+    h, w = im.shape[:2]
+    x0, y0, x1, y1 = _panel_boxes(layout["layout"], (0.2215 * w, 0, w, 0.928 * h), {})[panel]
+    y0, x0 = y0 + 28, x0 + skip_left  # the panel's title bar; the legend
+    cx, cy, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) * centre / 2, (y1 - y0) * centre / 2
+    c = cv2.cvtColor(im[int(cy - hh):int(cy + hh), int(cx - hw):int(cx + hw)], cv2.COLOR_BGR2HSV).astype(int)
+    rgb = np.uint8([[[int(hex_colour[5:7], 16), int(hex_colour[3:5], 16), int(hex_colour[1:3], 16)]]])
+    hue = int(cv2.cvtColor(rgb, cv2.COLOR_BGR2HSV)[0, 0, 0])
+    near = np.minimum(np.abs(c[..., 0] - hue), 180 - np.abs(c[..., 0] - hue)) <= 8
+    return int((near & (c[..., 1] > 100) & (c[..., 2] > 60)).sum())
+
+
+def test_the_verdicts_are_coloured_by_the_state_panel_as_everywhere_else():
+    """Studio's State Transitions panel colours a string by string-hash modulo its 29 colours (grey, then
+    its 7 line colours and their three tetrad turns): each verdict's words must land on its own colour."""
+    from mcaplace.io.channels import VERDICTS
+
+    def string_hash(text: str) -> int:  # the npm package string-hash, as Studio 1.48 bundles it
+        h = 5381
+        for ch in reversed(text):
+            h = ((h * 33) ^ ord(ch)) & 0xFFFFFFFF
+        return h
+
+    palette = {0: "grey", 22: "green", 18: "red", 13: "pink", 19: "orange"}
+    want = {"tp": "green", "fp": "red", "fp_unsure": "pink", "no_match": "orange", "no_coherent": "orange",
+            "no_truth": "grey"}
+    assert {k: palette.get(string_hash(v) % 29) for k, v in VERDICTS.items()} == want
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+@pytest.mark.skipif(not RENDER.is_file(), reason="../shared/tools/foxglove-view not present")
+def test_a_wrong_answer_is_explained_in_the_real_viewer(tmp_path, run_cli):
+    """At the first wrong answer of the paper's method on the sample (most answers wrong: the lines part),
+    in Studio 1.48: every plotted series draws (its own colour in its plot), the verdict reads whole, the
+    true place's image is beside the answer, and the map shows lines at the query's fix (it follows it)."""
+    from mcaplace.io.layouts import BLUE, GREEN, RED, hex_colour
+    from mcaplace.io.channels import ROUTE_COLOUR
+
+    sample = Path(__file__).parent / "data" / "nordland"
+    out = tmp_path / "paper"
+    r = run_cli("run", sample / "summer", sample / "winter", "-o", out, "--config", "paper", "--scales", "10,20,40",
+                "--fps", "1", "--gps", sample / "gps.csv", "--self-contained", "-q")
+    assert r.code == 0, r.err
+    report = out / "report" / "report.mcap"
+    with open_recording(report) as rec:
+        first_wrong = int(rec.metadata()["mcaplace.report"]["first_wrong_time_ns"])
+    assert first_wrong >= 0
+    when = f"1970-01-01T00:00:{first_wrong / 1e9:09.6f}Z" if first_wrong < 60e9 else \
+        f"1970-01-01T00:{int(first_wrong // 60e9):02d}:{first_wrong / 1e9 % 60:09.6f}Z"
+    shots = tmp_path / "shots"
+    layout_file = out / "mcaplace-layout.json"
+    run = subprocess.run(["bash", str(RENDER), str(report), str(layout_file), str(shots)],
+                         env={**os.environ, "STRICT": "1", "TIME": when}, capture_output=True, text=True, timeout=800)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    layout = json.loads(layout_file.read_text())
+    png = shots / "report-layout.png"
+    text = json.loads((shots / "report-summary.json").read_text())["page_text_after_load"]
+    assert "WRONG" in text and ("unsure" in text or "WRONG\nunsure" not in text), text[:3000]
+    for panel, colour, least in (("Plot!place", BLUE, 150), ("Plot!place", GREEN, 150), ("Plot!error", RED, 100),
+                                 ("Plot!confidence", BLUE, 100)):
+        assert _colour_pixels(png, layout, panel, colour, skip_left=200) >= least, (panel, colour)
+    assert _colour_pixels(png, layout, "Image!truth", "#ffffff") > 0 or \
+        _what_panels_show(png, layout)["Image!truth"][0] > 15  # the true place's frame, not an empty panel
+    # Following the query: lines (the route, the answer's) pass near the middle of the map.
+    near = sum(_colour_pixels(png, layout, "map!route", c, centre=0.4) for c in (hex_colour(ROUTE_COLOUR), GREEN, RED))
+    assert near > 20, near
+
+
 # -- real times where the source has them -------------------------------------------------------------------
 def _exif_jpeg(path: Path, when: str, offset: str | None = None) -> None:
     from PIL import Image
@@ -275,15 +350,30 @@ def test_each_kind_of_file_has_a_layout_naming_its_own_topics(demo_run, tmp_path
         layout = json.loads((demo_run / name).read_text())
         assert {k.split("!")[0] for k in _panels(layout)} == kind_panels, name
     report = _panels(shipped)
-    assert report["Indicator!verdict"]["path"] == "/mcaplace/evaluation.outcome"
-    assert {r["rawValue"] for r in report["Indicator!verdict"]["rules"]} == {"tp", "fp", "no_match"}
+    from mcaplace.io.channels import VERDICTS, VERDICT_WORDS
+    assert report["Indicator!verdict"]["path"] == "/mcaplace/evaluation.verdict"
+    assert {r["rawValue"]: r["label"] for r in report["Indicator!verdict"]["rules"]} == \
+        {VERDICTS[k]: VERDICT_WORDS[k] for k in VERDICTS}
+    # Every line of an Indicator's words fits its panel (Studio 1.48 draws one large font, no wrapping).
+    assert max(len(line) for w in VERDICT_WORDS.values() for line in w.split("\n")) <= 7
     assert report["Image!pr"]["imageMode"]["imageTopic"] in report_topics  # the PR picture has a panel
-    assert report["map!route"]["zoomLevel"] >= 8 and abs(report["map!route"]["center"]["lat"] - 65) < 1  # the route
-    # A query whose camera has another topic: the camera panel names it.
+    assert report["Image!truth"]["imageMode"]["imageTopic"] in report_topics  # the true place beside the answer
+    assert "Image!camera" not in report  # the query is the match image's left half: not shown twice
+    # The map follows the query's GPS at street level; the plots run against time (Studio draws "now").
+    assert report["map!route"]["followTopic"] == "/gps" and report["map!route"]["zoomLevel"] >= 14
+    assert abs(report["map!route"]["center"]["lat"] - 65) < 1
+    plots = [v for k, v in report.items() if k.startswith("Plot!")]
+    assert plots and all(p["xAxisVal"] == "timestamp" for p in plots)
+    # The truth line is a field of its own (Studio 1.48 draws nothing for a filtered path such as
+    # /mcaplace/match{frame_index>=0}.frame_index), and the threshold a reference line.
+    paths = {q["value"] for p in plots for q in p["paths"]}
+    assert "/mcaplace/evaluation.true_frame" in paths and "0.5" in paths and not any("{" in q for q in paths)
+    # A query whose camera has another topic, without the match image: the camera panel names it.
     odd = tmp_path / "odd.mcap"
     from mcaplace.io.writer import RecordingWriter
     with open_recording(demo_run / "matches.mcap") as rec, RecordingWriter(odd) as out:
-        out.copy_channels(rec, rename={"/camera/image/compressed": "/front/image_raw/compressed"})
+        out.copy_channels(rec, exclude={"/mcaplace/match/image"},
+                          rename={"/camera/image/compressed": "/front/image_raw/compressed"})
         out.copy_records(rec)
     assert _panels(layout_for([odd]))["Image!camera"]["imageMode"]["imageTopic"] == "/front/image_raw/compressed"
     # The command writes one for any files mcaplace wrote, and refuses others.
@@ -322,6 +412,35 @@ def test_the_report_explains_each_answer(demo_run):
     # The side-by-side image framed by outcome, inside its own border; the verdict at the start of the file.
     assert len(borders) == 300 and all(max(p.y for p in b.points[0].points) < 96 for b in borders)
     assert any(t == t0 and "R@1" in text and "correct" in text for t, text in logs)
+
+
+def test_the_report_says_where_the_answer_should_have_been(demo_run):
+    """Each frame's evaluation names the true reference frame, the error in frames and metres, the verdict
+    in words (a wrong answer split by its confidence) and the distance travelled; the true place's image
+    is beside the answer's (issue #33)."""
+    from mcaplace.io.channels import UNSURE, VERDICTS
+    from mcaplace.tracks import haversine
+
+    with open_recording(demo_run / "report" / "report.mcap") as rec:
+        ev = [json.loads(m.data) for _, _, m in rec.iter_messages(["/mcaplace/evaluation"])]
+        truth_images = sum(1 for _ in rec.iter_messages(["/mcaplace/evaluation/truth_image"]))
+    gps = np.loadtxt(Path(__file__).parent / "data" / "nordland" / "gps.csv", delimiter=",", skiprows=1, usecols=(1, 2))
+    assert truth_images == len(ev) == 300
+    words = {"tp": {VERDICTS["tp"]}, "fp": {VERDICTS["fp"], VERDICTS["fp_unsure"]}, "no_match": {VERDICTS["no_match"]}}
+    travelled = [e["travelled_m"] for e in ev]
+    assert travelled[0] == 0 and np.all(np.diff(travelled) >= 0) and travelled[-1] > 1000
+    for e in ev:
+        assert e["verdict"] in words[e["outcome"]]
+        if e["outcome"] == "fp":
+            assert (e["verdict"] == VERDICTS["fp_unsure"]) == (e["confidence"] < UNSURE)
+        # Index truth with +-2 frames: the true frame is the query's own, within the tolerance.
+        assert abs(e["true_frame"] - e["frame_index"]) <= 2
+        if e["place_frame"] >= 0:
+            assert e["true_frame"] == e["place_frame"] - e["error_frames"]
+            p, t = gps[e["place_frame"]], gps[e["true_frame"]]
+            assert e["error_m"] == pytest.approx(float(haversine(p[0], p[1], t[0], t[1])), abs=0.01)
+        else:
+            assert "error_m" not in e and "error_frames" not in e
 
 
 def test_every_file_is_in_log_time_order(demo_run):

@@ -25,7 +25,7 @@ from mcaplace.options import EvaluateOptions
 from mcaplace.recognition.matching import frames_in_segments
 from mcaplace.recognition.segmentation import segment_of_frames
 from mcaplace.recognition.verification import single_scale, top_k
-from mcaplace.tracks import MAX_FRAME_INDEX, csv_rows
+from mcaplace.tracks import MAX_FRAME_INDEX, csv_rows, haversine
 
 logger = logging.getLogger("mcaplace")
 OUTCOMES = ("tp", "fp", "no_match", "no_truth")  # correct, wrong place, no answer, no ground truth
@@ -218,6 +218,46 @@ def evaluate_arrays(z: Scores | dict[str, np.ndarray], opts: EvaluateOptions, so
         logger.warning("%s: the ground truth (%s) covers %d of %d query %ss; the figures describe only those",
                        source, opts.ground_truth, gt["queries_with_truth"], gt["queries"], ev.unit)
     return ev
+
+
+def true_frames(ev: Evaluation) -> np.ndarray:
+    """Per query frame (frame level), the true reference frame the answer is judged against: the one nearest
+    the answer (its error), else the middle of the truth; -1 where the frame has no truth."""
+    out = np.full(len(ev.place), -1, np.int64)
+    for i, truth in enumerate(ev.table["truth"]):  # the true reference frames (ev.truth: their segments)
+        if np.isfinite(ev.error[i]) and ev.place[i] >= 0:
+            out[i] = int(ev.place[i] - ev.error[i])
+        elif len(truth):
+            out[i] = int(truth[len(truth) // 2])
+    return out
+
+
+def place_error_metres(z: Scores, place: np.ndarray, true: np.ndarray) -> np.ndarray | None:
+    """How far each answer's place is from the true place, in metres: along the reference's odometry where it
+    has one, else between their GPS fixes or poses (NaN where either is missing); None without either."""
+    ok = (place >= 0) & (true >= 0)
+    p, t = np.where(ok, place, 0), np.where(ok, true, 0)
+    if z.reference_distances is not None:
+        d = np.abs(z.reference_distances[p] - z.reference_distances[t])
+    elif z.reference_positions is not None and z.position_kind == "gps":
+        r = z.reference_positions
+        d = haversine(r[p, 0], r[p, 1], r[t, 0], r[t, 1])
+    elif z.reference_positions is not None:
+        d = np.linalg.norm(z.reference_positions[p] - z.reference_positions[t], axis=1)
+    else:
+        return None
+    return np.where(ok, d, np.nan)
+
+
+def travelled_metres(z: Scores) -> np.ndarray | None:
+    """The query's distance travelled at each frame, from its odometry or its GPS track; None without."""
+    if z.query_distances is not None:
+        return np.asarray(z.query_distances, np.float64) - float(z.query_distances[0])
+    if z.query_positions is not None and z.position_kind == "gps":
+        q = np.asarray(z.query_positions, np.float64)
+        step = haversine(q[:-1, 0], q[:-1, 1], q[1:, 0], q[1:, 1])
+        return np.concatenate([[0.0], np.cumsum(np.where(np.isfinite(step), step, 0.0))])
+    return None
 
 
 def _frame_level(z: Scores, opts: EvaluateOptions, source: Path, table, length: int) -> Evaluation:

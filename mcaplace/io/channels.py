@@ -41,11 +41,35 @@ ROUTE_COLOUR = (0.2, 0.7, 0.7)        # teal: the reference route
 ROUTE_POINTS = 2000                   # the route's line through at most this many of its fixes
 OUTCOME_COLOURS = {"tp": CORRECT_COLOUR, "fp": WRONG_COLOUR, "no_match": NO_MATCH_COLOUR, "no_truth": NO_TRUTH_COLOUR}
 OUTCOME_TEXT = {"tp": "correct", "fp": "wrong place", "no_match": "no coherent match", "no_truth": "no ground truth"}
+NO_COHERENT_MATCH = OUTCOME_TEXT["no_match"]  # the paper's words for no answer (its verification)
+UNSURE = 0.5  # a wrong answer below this confidence is "unsure": the recogniser said it might be wrong
+
+# Each frame's verdict (mcaplace.Evaluation.verdict): the outcome in words, a wrong answer split by its
+# confidence. The words are chosen so that Studio's State Transitions panel, which colours a string by its
+# hash (string-hash modulo its 29 colours), draws them in the outcome's own colour: green, red, pink (a wrong
+# answer the recogniser doubted), orange and grey; tests/test_viewer.py checks the hashes.
+VERDICTS = {"tp": "correct place", "fp": "wrong place - certain", "fp_unsure": "wrong place, uncertain",
+            "no_match": "not on route", "no_coherent": "scales disagree", "no_truth": "no truth here"}
+VERDICT_COLOURS = {"tp": CORRECT_COLOUR, "fp": WRONG_COLOUR, "fp_unsure": (0.95, 0.6, 0.7),
+                   "no_match": NO_MATCH_COLOUR, "no_coherent": NO_MATCH_COLOUR, "no_truth": NO_TRUTH_COLOUR}
+# The Indicator's words: Studio draws them in one large font without wrapping, a line break where the label
+# has one; at most 7 letters a line fit its panel (the top of the layout's right column) at 1280 px.
+VERDICT_WORDS = {"tp": "CORRECT", "fp": "WRONG", "fp_unsure": "WRONG\nunsure", "no_match": "NOT ON\nROUTE",
+                 "no_coherent": "NO\nMATCH", "no_truth": "NO\nTRUTH"}
+
+
+def verdict_of(outcome: str, confidence: float, verification: bool = False) -> str:
+    """The key of VERDICTS for an outcome, the answer's confidence and whether the paper's verification
+    decided (no answer there: its scales disagree, "no coherent match"; else "not on this route")."""
+    if outcome == "no_match" and verification:
+        return "no_coherent"
+    return "fp_unsure" if outcome == "fp" and confidence < UNSURE else outcome
 
 # The channels `evaluate` adds in report.mcap.
 EVALUATION_TOPIC = "/mcaplace/evaluation"
 EVALUATION_ANNOTATIONS_TOPIC = "/mcaplace/evaluation/annotations"
 EVALUATION_MATCH_ANNOTATIONS_TOPIC = "/mcaplace/evaluation/match_annotations"  # on /mcaplace/match/image
+TRUTH_IMAGE_TOPIC = "/mcaplace/evaluation/truth_image"  # the true place's reference frame, beside the answer's
 # One line topic per outcome: viewers that ignore a GeoJSON feature's own style (Studio 1.48) colour by topic.
 EVALUATION_LINE_TOPICS = {"tp": "/mcaplace/evaluation/place_line/correct", "fp": "/mcaplace/evaluation/place_line/wrong",
                           "no_truth": "/mcaplace/evaluation/place_line/no_truth"}
@@ -83,12 +107,12 @@ def panel_image(image: np.ndarray) -> np.ndarray:
 def _labelled(image: np.ndarray, label: str, colour: tuple[int, int, int]) -> np.ndarray:
     image = image.copy()
     cv2.rectangle(image, (0, 0), (image.shape[1], 22), (0, 0, 0), -1)
-    cv2.putText(image, label, (4, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_AA)
+    cv2.putText(image, label, (8, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_AA)  # clear of the border
     return image
 
 
 def side_by_side(query: np.ndarray, reference: np.ndarray | None, q_label: str, r_label: str,
-                 border: tuple[float, float, float], empty: str = "no coherent match") -> np.ndarray:
+                 border: tuple[float, float, float], empty: str = NO_COHERENT_MATCH) -> np.ndarray:
     """The query frame (left) beside the recognised reference frame (right), framed in the outcome colour."""
     left = _labelled(panel_image(query), q_label, (255, 255, 255))
     if reference is None:
@@ -157,7 +181,7 @@ class MatchChannels:
         colour = ANSWER_COLOUR if place >= 0 else NO_MATCH_COLOUR
         lines = ([f"place: reference frame {place}", f"confidence {msg['confidence']:.3f}"] if place >= 0
                  else [NOT_ON_ROUTE, f"probability {msg['not_on_route']:.3f}"] if "not_on_route" in msg
-                 else ["no coherent match", f"scales in agreement {msg['scales_in_agreement']}/{n_scales}"])
+                 else [NO_COHERENT_MATCH, f"scales in agreement {msg['scales_in_agreement']}/{n_scales}"])
         items = [(MATCH_TOPIC, t, msg), (ANNOTATIONS_TOPIC, t, outcome_annotations(t, self.image_size, lines, colour))]
         if place >= 0 and self.kind == "gps":
             items.append((LOCATION_TOPIC, t, fg.location_fix(t, msg["place_latitude"], msg["place_longitude"],
@@ -182,9 +206,11 @@ class ReportChannels:
     from the query's fix to the recognised place, the pictures and the verdict in the log."""
 
     def __init__(self, out, level: str, method: str, image_size: tuple[int, int],
-                 match_size: tuple[int, int] | None, lines_on_map: bool, pictures: list[str]):
+                 match_size: tuple[int, int] | None, lines_on_map: bool, pictures: list[str], truth_images: bool = False):
         self.image_size, self.match_size, self.lines_on_map = image_size, match_size, lines_on_map
         out.json_channel(EVALUATION_TOPIC, "mcaplace.Evaluation", {"level": level, "method": method})
+        if truth_images:
+            out.protobuf_channel(TRUTH_IMAGE_TOPIC, CompressedImage)
         out.protobuf_channel(EVALUATION_ANNOTATIONS_TOPIC, ImageAnnotations)
         if match_size is not None:
             out.protobuf_channel(EVALUATION_MATCH_ANNOTATIONS_TOPIC, ImageAnnotations)
@@ -200,6 +226,24 @@ class ReportChannels:
     @staticmethod
     def picture(t: int, name: str, png: bytes):
         return REPORT_IMAGE_PREFIX + name, t, fg.compressed_image(t, png, "png", name)
+
+    @staticmethod
+    def truth_image(t: int, msg: dict, reference: np.ndarray | None):
+        """The true place's reference frame (`reference`; None where the frame has no truth), labelled with
+        the answer's error, framed in the verdict's colour: what the answer should have been."""
+        key = next(k for k, v in VERDICTS.items() if v == msg["verdict"])
+        bgr = tuple(int(255 * c) for c in VERDICT_COLOURS[key][::-1])
+        if reference is None:
+            image = np.zeros((PANEL_HEIGHT, 2 * PANEL_HEIGHT, 3), np.uint8)
+            cv2.putText(image, "no ground truth", (8, PANEL_HEIGHT // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.45, bgr, 1,
+                        cv2.LINE_AA)
+        else:
+            error = "" if "error_frames" not in msg else f" (off {msg['error_frames']:+d}" + (
+                f", {msg['error_m']:.0f} m)" if "error_m" in msg else ")")
+            image = _labelled(reference, f"true {msg['true_frame']}{error}", (255, 255, 255))
+        cv2.rectangle(image, (1, 1), (image.shape[1] - 2, image.shape[0] - 2), bgr, 3)
+        return TRUTH_IMAGE_TOPIC, int(t), fg.compressed_image(int(t), encode_image(image, "jpeg", MATCH_IMAGE_QUALITY),
+                                                             "jpeg", "truth")
 
     def frame(self, t: int, msg: dict, lines: list[str], match: dict, query_fix=None):
         """`msg` the mcaplace.Evaluation message, `lines` the border's text, `match` the frame's match message."""

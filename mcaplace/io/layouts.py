@@ -1,11 +1,12 @@
 """Foxglove layouts for the files mcaplace writes, each naming the files' own topics.
 
 One layout per kind of file: a model (its segments along the route and the raw messages), matches (the
-query camera with its borders, the query beside the recognised reference frame, the map, the plots, the
-match messages and the log) and a report opened with its matches (the same, with the verdict: an
-Indicator of each frame's outcome, the outcomes along the whole route, the outcome-coloured map lines and
-the report's pictures). The camera panel names the query's own image topic (a ROS 2 bag's, say), and the
-map is centred and zoomed on the route.
+query beside the recognised reference frame, or the query camera where there is no such image; the map;
+plots of the recognised frame and of the confidence against time, with the playhead at "now"; the match
+messages and the log) and a report opened with its matches (the same, with why: the true place's image
+beside the answer, the verdict in words and colour, the verdicts along the whole route, the error in
+frames and metres, the evaluation's message and the PR picture). The map follows the query's own GPS at
+street level where it has one (else shows the whole route).
 
 Panel configurations follow Foxglove Studio 1.48 (and later versions, which read the same keys).
 """
@@ -23,7 +24,7 @@ from mcaplace.io.channels import (ANNOTATIONS_TOPIC, ANSWER_COLOUR, CORRECT_COLO
                                   EVALUATION_LINE_TOPICS, EVALUATION_MATCH_ANNOTATIONS_TOPIC, EVALUATION_TOPIC,
                                   IMAGE_TOPIC, LOCATION_TOPIC, LOG_TOPIC, MATCH_TOPIC, NO_MATCH_COLOUR,
                                   NO_TRUTH_COLOUR, PLACE_LINE_TOPIC, REPORT_IMAGE_PREFIX, ROUTE_COLOUR, ROUTE_TOPIC,
-                                  WRONG_COLOUR)
+                                  TRUTH_IMAGE_TOPIC, UNSURE, VERDICT_COLOURS, VERDICT_WORDS, VERDICTS, WRONG_COLOUR)
 from mcaplace.io.foxglove import hex_colour
 from mcaplace.io.images import IMAGE_SCHEMAS
 from mcaplace.io.modelfile import SEGMENTS_TOPIC
@@ -53,24 +54,35 @@ def _image(topic: str, annotations: list[str] = ()) -> dict:
                                             if annotations else {})}}
 
 
-def _plot(title: str, paths: list[tuple[str, str]], x_path: str | None = None, y_range=None) -> dict:
+def _plot(title: str, paths: list[tuple[str, str, str]], x_path: str | None = None, y_range=None) -> dict:
+    """A plot of (path, label, colour) series. Against time by default: Studio draws the playhead there (a
+    grey bar at "now") and keeps every time plot in step; a number as the path is a reference line."""
     conf = {"title": title,
-            "paths": [{"value": v, "enabled": True, "timestampMethod": "receiveTime", "label": label} for v, label in paths],
-            "showXAxisLabels": True, "showYAxisLabels": True, "showLegend": True, "legendDisplay": "floating",
-            "showPlotValuesInLegend": False, "isSynced": True, "sidebarDimension": 240,
+            "paths": [{"value": v, "enabled": True, "timestampMethod": "receiveTime", "label": label, "color": colour}
+                      for v, label, colour in paths],
+            "showXAxisLabels": True, "showYAxisLabels": True, "showLegend": True, "legendDisplay": "left",
+            "showPlotValuesInLegend": True, "isSynced": True, "sidebarDimension": 190,
             "xAxisVal": "custom" if x_path else "timestamp"}
-    if x_path:  # the query frame, not the time, along the x-axis: answers read as a line against frames
+    if x_path:
         conf["xAxisPath"] = {"value": x_path, "enabled": True}
     if y_range:
         conf["minYValue"], conf["maxYValue"] = y_range
     return conf
 
 
-def _map(topics: set[str], colours: dict[str, str], disabled: list[str], view: dict | None) -> dict:
+def _map(topics: set[str], colours: dict[str, str], disabled: list[str], view: dict | None,
+         follow: str | None) -> dict:
+    """The map: following the query's own fix at street level where it has one (errors of tens of metres
+    are tens of pixels), else showing the whole route."""
     conf = {"layers": {}, "topicColors": {t: c for t, c in colours.items() if t in topics},
-            "disabledTopics": [t for t in disabled if t in topics], "followTopic": ""}
+            "disabledTopics": [t for t in disabled if t in topics], "followTopic": follow or "", "layer": "map"}
     conf.update(view or {"zoomLevel": 10})
+    if follow:
+        conf["zoomLevel"] = FOLLOW_ZOOM
     return conf
+
+
+FOLLOW_ZOOM = 15  # Leaflet zoom while following the query: about 2-5 m a pixel at any latitude up to 70 degrees
 
 
 def _split(direction: str, first, second, percent: float) -> dict:
@@ -92,63 +104,76 @@ def map_view(lat_lon: np.ndarray, width_px: int = 480, height_px: int = 300) -> 
             "zoomLevel": int(max(1, min(18, math.floor(zoom))))}
 
 
-def layout(kind: str, topics: set[str], camera: str | None, view: dict | None = None) -> dict:
-    """The layout of one kind of file (KINDS) with these topics; `camera` is the query's image topic."""
+def _raw(topic: str) -> dict:
+    return {"topicPath": topic, "diffTopicPath": "", "diffMethod": "custom", "diffEnabled": False,
+            "showFullMessageForDiff": False}
+
+
+def layout(kind: str, topics: set[str], camera: str | None, view: dict | None = None, track: str | None = None) -> dict:
+    """The layout of one kind of file (KINDS) with these topics; `camera` is the query's image topic, `track`
+    its GPS topic (the map follows it)."""
     if kind not in KINDS:
         raise ValueError(f"layout kind must be one of {', '.join(KINDS)}, not {kind!r}")
     panels: dict[str, dict] = {}
     if kind == "model":
         panels["Plot!svms"] = _plot("each SVM by its segment's first reference frame", [
-            (f"{SEGMENTS_TOPIC}.separation", "separation: share of (own, other) frame pairs ranked right (0.5: chance)"),
-            (f"{SEGMENTS_TOPIC}.trivial", "trivial (1: the SVM says nothing of its place)")],
+            (f"{SEGMENTS_TOPIC}.separation", "separation: share of (own, other) frame pairs ranked right (0.5: chance)", BLUE),
+            (f"{SEGMENTS_TOPIC}.trivial", "trivial (1: the SVM says nothing of its place)", ORANGE)],
             x_path=f"{SEGMENTS_TOPIC}.first_frame", y_range=(-0.05, 1.05))
-        panels["RawMessages!segments"] = {"topicPath": SEGMENTS_TOPIC, "diffTopicPath": "", "diffMethod": "custom",
-                                          "diffEnabled": False, "showFullMessageForDiff": False}
+        panels["RawMessages!segments"] = _raw(SEGMENTS_TOPIC)
         return _wrap(panels, _split("column", "Plot!svms", "RawMessages!segments", 55))
     report = kind == "report"
-    panels["Image!camera"] = _image(camera or "/camera/image/compressed",
-                                    [ANNOTATIONS_TOPIC] + ([EVALUATION_ANNOTATIONS_TOPIC] if report else []))
-    panels["Image!match"] = _image(IMAGE_TOPIC, [EVALUATION_MATCH_ANNOTATIONS_TOPIC] if report else [])
-    panels["Plot!place"] = _plot("recognised reference frame by query frame", [
-        (f"{MATCH_TOPIC}.place_frame", "recognised reference frame (-1: none)"),
-        # The same field as the x-axis, by another path: Studio 1.48 live doubles the x-values of a series
-        # whose path is the x-axis path's (seen on a live connection), a filter that keeps all makes it another.
-        (f"{MATCH_TOPIC}{{frame_index>=0}}.frame_index", "query frame (the true place where the traverses are aligned)")],
-        x_path=f"{MATCH_TOPIC}.frame_index")
-    panels["Plot!confidence"] = _plot("how sure, by query frame", [
-        (f"{MATCH_TOPIC}.confidence", "confidence of the place"),
-        (f"{MATCH_TOPIC}.not_on_route", "probability of not on this route (no place at 0.5 and above)")],
-        x_path=f"{MATCH_TOPIC}.frame_index", y_range=(0, 1))
-    panels["map!route"] = _map(topics, {ROUTE_TOPIC: hex_colour(ROUTE_COLOUR), "/gps": TRACK, LOCATION_TOPIC: PLACE,
-                                        PLACE_LINE_TOPIC: BLUE,
+    truth = report and TRUTH_IMAGE_TOPIC in topics
+    # The query's frame is the left half of the match image: a camera panel beside it would show it twice.
+    if IMAGE_TOPIC in topics:
+        panels["Image!match"] = _image(IMAGE_TOPIC, [EVALUATION_MATCH_ANNOTATIONS_TOPIC] if report else [])
+        first = "Image!match"
+    else:
+        panels["Image!camera"] = _image(camera or "/camera/image/compressed",
+                                        [ANNOTATIONS_TOPIC] + ([EVALUATION_ANNOTATIONS_TOPIC] if report else []))
+        first = "Image!camera"
+    if truth:
+        panels["Image!truth"] = _image(TRUTH_IMAGE_TOPIC)
+    # Where the traverses are aligned (the demo's), the query frame is the true place; a report says it.
+    true_place = ((f"{EVALUATION_TOPIC}.true_frame", "true", GREEN) if report
+                  else (f"{MATCH_TOPIC}.frame_index", "query frame (true where aligned)", GREY))
+    panels["Plot!place"] = _plot("reference frame: recognised (-1: none) and true", [
+        (f"{MATCH_TOPIC}.place_frame", "recognised", BLUE), true_place])
+    panels["Plot!confidence"] = _plot("how sure: confidence; probability of not on this route (no place above 0.5; a wrong answer below 0.5 is unsure)", [
+        (f"{MATCH_TOPIC}.confidence", "confidence", BLUE),
+        (f"{MATCH_TOPIC}.not_on_route", "not on route", ORANGE),
+        (str(UNSURE), "threshold", GREY)], y_range=(0, 1))
+    panels["map!route"] = _map(topics, {ROUTE_TOPIC: hex_colour(ROUTE_COLOUR), "/gps": TRACK, track or "/gps": TRACK,
+                                        LOCATION_TOPIC: PLACE, PLACE_LINE_TOPIC: BLUE,
                                         EVALUATION_LINE_TOPICS["tp"]: GREEN,
                                         EVALUATION_LINE_TOPICS["fp"]: RED,
                                         EVALUATION_LINE_TOPICS["no_truth"]: GREY},
-                               [PLACE_LINE_TOPIC] if report else [], view)
-    panels["RawMessages!match"] = {"topicPath": MATCH_TOPIC, "diffTopicPath": "", "diffMethod": "custom",
-                                   "diffEnabled": False, "showFullMessageForDiff": False}
+                               [PLACE_LINE_TOPIC] if report else [], view, track if track in topics else None)
     panels["RosOut!log"] = {"searchTerms": [], "minLogLevel": 1, "topicToRender": LOG_TOPIC}
-    text = _split("row", "RawMessages!match", "RosOut!log", 50)
-    plots = _split("row", "Plot!place", "Plot!confidence", 50)
+    plots = _split("column", "Plot!place", "Plot!confidence", 50)
     if not report:
-        left = _split("column", _split("row", "Image!camera", "Image!match", 40), plots, 45)
-        right = _split("column", "map!route", text, 55)
+        panels["RawMessages!match"] = _raw(MATCH_TOPIC)
+        left = _split("column", first, plots, 40)
+        right = _split("column", "map!route", _split("column", "RawMessages!match", "RosOut!log", 60), 50)
         return _wrap(panels, _split("row", left, right, 62))
-    panels["Indicator!verdict"] = {"path": f"{EVALUATION_TOPIC}.outcome", "style": "background",
-                                   "fallbackColor": GREY, "fallbackLabel": "NO GROUND TRUTH",
-                                   "rules": [{"operator": "=", "rawValue": "tp", "color": GREEN, "label": "CORRECT"},
-                                             {"operator": "=", "rawValue": "fp", "color": RED, "label": "WRONG PLACE"},
-                                             {"operator": "=", "rawValue": "no_match", "color": ORANGE,
-                                              "label": "NO ANSWER"}]}
-    panels["StateTransitions!outcome"] = {"paths": [{"value": f"{EVALUATION_TOPIC}.outcome",
-                                                     "timestampMethod": "receiveTime",
-                                                     "label": "outcome (tp correct, fp wrong, no_match no answer)"}],
+    panels["Indicator!verdict"] = {"path": f"{EVALUATION_TOPIC}.verdict", "style": "background",
+                                   "fallbackColor": GREY, "fallbackLabel": "",
+                                   "rules": [{"operator": "=", "rawValue": VERDICTS[k], "color": hex_colour(VERDICT_COLOURS[k]),
+                                              "label": VERDICT_WORDS[k]} for k in VERDICTS]}
+    panels["StateTransitions!outcome"] = {"paths": [{"value": f"{EVALUATION_TOPIC}.verdict",
+                                                     "timestampMethod": "receiveTime", "label": "verdict"}],
                                           "isSynced": True}
-    panels["Image!truth"] = _image(REPORT_IMAGE_PREFIX + "ground_truth")
+    panels["Plot!error"] = _plot("how far off: the answer from the true place, in frames and metres", [
+        (f"{EVALUATION_TOPIC}.error_frames", "frames", RED),
+        (f"{EVALUATION_TOPIC}.error_m", "metres", ORANGE)])
+    # What the evaluation says of this frame: verdict, error in frames and metres, confidence, travelled.
+    panels["RawMessages!evaluation"] = _raw(EVALUATION_TOPIC)
     panels["Image!pr"] = _image(REPORT_IMAGE_PREFIX + "pr_curves")
-    images = _split("row", "Image!camera", _split("row", "Image!match", "Indicator!verdict", 72), 32)
-    left = _split("column", images, _split("column", plots, "StateTransitions!outcome", 72), 40)
-    right = _split("column", "map!route", _split("column", _split("row", "Image!truth", "Image!pr", 50), text, 55), 40)
+    images = _split("row", first, "Image!truth", 58) if truth else first
+    plots = _split("column", _split("column", "Plot!place", "Plot!error", 50), "Plot!confidence", 64)
+    left = _split("column", _split("column", images, "StateTransitions!outcome", 78), plots, 34)
+    text = _split("row", "RawMessages!evaluation", _split("column", "Image!pr", "RosOut!log", 50), 45)
+    right = _split("column", "Indicator!verdict", _split("column", "map!route", text, 55), 16)
     return _wrap(panels, _split("row", left, right, 62))
 
 
@@ -167,7 +192,7 @@ def _kind_of(metadata: dict) -> str | None:
 def layout_for(paths: list[Path]) -> dict:
     """The layout for these files opened together (matches.mcap and report.mcap, say): the kind of the
     most telling one, their topics, the query's camera topic and a view of the route's GPS."""
-    kinds, topics, camera, fixes = [], set(), None, []
+    kinds, topics, camera, track, fixes = [], set(), None, None, []
     for path in paths:
         with open_recording(path) as rec:
             kind = _kind_of(rec.metadata())
@@ -178,13 +203,15 @@ def layout_for(paths: list[Path]) -> dict:
             topics |= {c.topic for c in channels}
             camera = camera or next((c.topic for c in channels if c.schema_name in IMAGE_SCHEMAS
                                      and not c.topic.startswith("/mcaplace/")), None)
+            track = track or next((c.topic for c in channels if c.schema_name == "foxglove.LocationFix"
+                                   and not c.topic.startswith("/mcaplace/")), None)
             # The view holds the query's track and the whole reference route, where every recognised place
             # lies (a wrong one may be far off): from the matches' own arrays, not by reading every message.
             z = scores_of(rec) if not fixes else None
             if z is not None:
                 fixes += [z[k] for k in ("query_positions", "reference_positions") if k in z and z[k].shape[1] == 2]
     kind = max(kinds, key=KINDS.index)
-    return layout(kind, topics, camera, map_view(np.concatenate(fixes).astype(np.float64)) if fixes else None)
+    return layout(kind, topics, camera, map_view(np.concatenate(fixes).astype(np.float64)) if fixes else None, track)
 
 
 def write_layout(data: dict, path: Path) -> None:

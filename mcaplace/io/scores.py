@@ -73,6 +73,7 @@ def match_metadata(model, traverse, summary: dict) -> dict[str, str]:
     return {**{k: str(v) for k, v in summary.items() if v is not None},
             "features": model.conf["name"], "segment_by": model.params["segment_by"],
             "reference_name": model.reference["name"], "reference_hash": model.reference["content_hash"],
+            "reference_image_topic": model.reference.get("image_topic") or "",
             "query_hash": traverse.content_hash, "tool_version": __version__,
             "position_kind": traverse.position_kind or "",
             **{f"query_{k}": v for k, v in (traverse.sources or {}).items()}}

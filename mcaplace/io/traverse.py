@@ -379,15 +379,21 @@ class ReferenceFrames:
     a live run), read once and kept compressed (as stored where that is small, else as a JPEG at the
     panel's height): memory is kilobytes a place."""
 
-    def __init__(self, path: Path, model, wanted: set[int] | None = None):
-        if content_hash(path) != model.reference["content_hash"]:
-            raise McaplaceError(path, "is not the recording this model was trained on (content hash differs)")
+    def __init__(self, path: Path, expected_hash: str, image_topic: str | None, wanted: set[int] | None = None,
+                 what: str = "the recording this model was trained on"):
+        if content_hash(path) != expected_hash:
+            raise McaplaceError(path, f"is not {what} (content hash differs)")
         self._bytes: dict[int, bytes] = {}
         with open_recording(path) as rec:
-            for frame in rec.iter_frames(model.reference.get("image_topic")):
+            for frame in rec.iter_frames(image_topic):
                 if wanted is None or frame.index in wanted:
                     small = frame.data is not None and len(frame.data) <= 32 << 10
                     self._bytes[frame.index] = frame.data if small else encode_image(panel_image(frame.image), "jpeg", 90)
+
+    @classmethod
+    def of_model(cls, path: Path, model, wanted: set[int] | None = None) -> "ReferenceFrames":
+        """The frames of a model's reference recording."""
+        return cls(path, model.reference["content_hash"], model.reference.get("image_topic"), wanted)
 
     def get(self, index: int) -> np.ndarray | None:
         data = self._bytes.get(index)

@@ -17,13 +17,16 @@ import pyarrow.parquet as pq
 
 from mcaplace import __version__
 from mcaplace.evaluate import plots
-from mcaplace.evaluate.evaluation import Evaluation, evaluate_arrays, first_wrong, headline
+from mcaplace.evaluate.evaluation import (Evaluation, evaluate_arrays, first_wrong, headline, place_error_metres,
+                                         travelled_metres, true_frames)
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
-from mcaplace.io.channels import IMAGE_TOPIC, MATCH_TOPIC, NOT_ON_ROUTE, OUTCOME_TEXT, ReportChannels
+from mcaplace.io.channels import (IMAGE_TOPIC, MATCH_TOPIC, NOT_ON_ROUTE, OUTCOME_TEXT, VERDICTS, ReportChannels,
+                                  verdict_of)
 from mcaplace.io.digest import content_hash
 from mcaplace.io.names import REPORT_META
 from mcaplace.evaluate.scores import Scores
 from mcaplace.io.scores import load_scores
+from mcaplace.io.traverse import ReferenceFrames
 from mcaplace.options import EvaluateOptions
 
 logger = logging.getLogger("mcaplace")
@@ -32,10 +35,16 @@ logger = logging.getLogger("mcaplace")
 def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateOptions | None = None) -> dict:
     opts = opts or EvaluateOptions()
     matches, out_dir = Path(matches), Path(out_dir)
-    inputs = (matches, opts.truth_file)
+    inputs = (matches, opts.truth_file, opts.reference)
     check_output(out_dir, opts.overwrite, inputs, directory=True)
     z, meta = load_scores(matches)
     ev = evaluate_arrays(z, opts, public(matches), meta)
+    truth_frames = true_frames(ev) if ev.unit == "frame" else None
+    refs = None
+    if opts.reference is not None and truth_frames is not None:
+        refs = ReferenceFrames(Path(opts.reference), meta.get("reference_hash", ""),
+                               meta.get("reference_image_topic") or None, set(truth_frames[truth_frames >= 0].tolist()),
+                               what=f"the reference of {public(matches)}")
     _warn_below_baseline(ev.report, matches)
     pictures, in_panels = _pictures(z, ev, matches, meta) if opts.pictures else ({}, {})
     with atomic_output(out_dir, opts.overwrite, directory=True, inputs=inputs) as tmp:
@@ -43,7 +52,7 @@ def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateO
         _tables(tmp, z, ev)
         for name, png in pictures.items():
             (tmp / f"{name}.png").write_bytes(png)
-        _report_mcap(tmp / "report.mcap", matches, in_panels, ev, z, opts.self_contained)
+        _report_mcap(tmp / "report.mcap", matches, in_panels, ev, z, opts.self_contained, truth_frames, refs)
     return ev.report
 
 
@@ -101,7 +110,7 @@ def _tables(folder: Path, z: Scores, ev: Evaluation) -> None:
 
 
 def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Evaluation, z: Scores,
-                 self_contained: bool) -> None:
+                 self_contained: bool, truth_frames: np.ndarray | None, refs: ReferenceFrames | None) -> None:
     """What evaluation adds to the matches, for Foxglove: the pictures and per-frame correctness
     (mcaplace.Evaluation, and a border on the query image: green correct, red wrong, orange no coherent
     match, grey no truth). It is opened together with matches.mcap (one timeline), and names that file
@@ -120,9 +129,14 @@ def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Eval
                       if IMAGE_TOPIC in rec.topics() else None)
         messages = {m["frame_index"]: m for m in (json.loads(msg.data) for _, _, msg in rec.iter_messages([MATCH_TOPIC]))}
         query_fixes = z.query_positions if z.position_kind == "gps" else None  # lines on the map: lat/lon
-        channels = ReportChannels(out, ev.unit, ev.main, size, match_size, query_fixes is not None, list(pictures))
+        channels = ReportChannels(out, ev.unit, ev.main, size, match_size, query_fixes is not None, list(pictures),
+                                  truth_images=refs is not None)
         t0 = int(times[0]) if len(times) else 0
         unit = "frames" if ev.unit == "frame" else "segments"
+        metres = place_error_metres(z, ev.place, truth_frames) if truth_frames is not None else None
+        travelled = travelled_metres(z)
+        # Words for no answer: the paper's where its verification decided, else the filters' own.
+        none = OUTCOME_TEXT["no_match"] if z.decision == "verify" else NOT_ON_ROUTE
 
         def streams():
             yield channels.log(t0, headline(ev))  # the verdict first, where a viewer opens
@@ -136,10 +150,22 @@ def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Eval
                        "correct": int(outcome == "tp"), "outcome": outcome}
                 if np.isfinite(ev.error[i]):
                     msg[f"error_{unit}"] = int(ev.error[i])
-                text = (NOT_ON_ROUTE if outcome == "no_match" and ev.report.get("decision") == "filter"
-                        else OUTCOME_TEXT[outcome])
+                confidence = float(match.get("confidence", 0.0))
+                msg.update(verdict=VERDICTS[verdict_of(outcome, confidence, z.decision == "verify")],
+                           confidence=round(confidence, 6))
+                if "not_on_route" in match:
+                    msg["not_on_route"] = float(match["not_on_route"])
+                if truth_frames is not None:
+                    msg["true_frame"] = int(truth_frames[i])
+                if metres is not None and np.isfinite(metres[i]):
+                    msg["error_m"] = round(float(metres[i]), 2)
+                if travelled is not None and np.isfinite(travelled[i]):
+                    msg["travelled_m"] = round(float(travelled[i]), 2)
+                text = none if outcome == "no_match" else OUTCOME_TEXT[outcome]
                 lines = [text] + ([f"error {int(ev.error[i]):+d} {unit}"] if np.isfinite(ev.error[i]) else [])
                 yield from channels.frame(t, msg, lines, match, query_fixes[i] if query_fixes is not None else None)
+                if refs is not None:
+                    yield channels.truth_image(t, msg, refs.get(int(truth_frames[i])) if truth_frames[i] >= 0 else None)
 
         if self_contained:  # the matches with the evaluation between their messages, in log-time order
             out.copy_channels(rec, merge=streams())

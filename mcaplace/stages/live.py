@@ -87,7 +87,7 @@ def main(model_path: str | os.PathLike, source: str, output: str | os.PathLike |
     if model.conf.get("descriptor") == "given":
         raise McaplaceError(model_path, f"was trained on {model.conf['given']['name']} descriptors made elsewhere: "
                                         "live describes frames itself")
-    refs = ReferenceFrames(Path(opts.reference), model) if opts.reference is not None else None
+    refs = ReferenceFrames.of_model(Path(opts.reference), model) if opts.reference is not None else None
     with Playback(source, opts.topic, opts.time, opts.gps_topic, opts.odometry_topic, opts.fps) as playback, \
             _stopped_by_signals() as stop:
         server = LiveServer(opts.host, opts.port) if opts.serve else None

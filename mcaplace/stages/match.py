@@ -89,7 +89,7 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
         raise McaplaceError(query, f"cannot segment the query as the model's reference: {exc}") from None
     refs = None
     if opts.reference is not None:
-        refs = ReferenceFrames(Path(opts.reference), model, set(result.place_frame[result.place_frame >= 0].tolist()))
+        refs = ReferenceFrames.of_model(Path(opts.reference), model, set(result.place_frame[result.place_frame >= 0].tolist()))
     else:
         logger.info("no --reference given: %s is not written", IMAGE_TOPIC)
     answered = int(result.coherent.sum())

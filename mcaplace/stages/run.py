@@ -22,12 +22,13 @@ from mcaplace.evaluate.evaluation import format_table, ground_truth_line
 logger = logging.getLogger("mcaplace")
 
 DEMO_HINT = """
-In Foxglove you will see the verdict of the moment (CORRECT, WRONG PLACE, NO ANSWER) and the outcome of
-every frame along the route, the winter query camera framed by its outcome, the query beside the summer
-frame it was recognised as, the map with the query's track and a line from each frame to where it was
-recognised (green correct, red wrong), the recognised frame and the confidence by query frame, the
-pictures, the match message and the log, which starts with the figures. The paper's method on the same
-sample: mcaplace run {sample}/summer {sample}/winter -o paper --config paper --scales 10,20,40 --fps 1
+In Foxglove you will see the winter query beside the summer frame it was recognised as and beside the
+true place (framed in the verdict's colour), the verdict of the moment (CORRECT, WRONG, WRONG unsure, NOT
+ON ROUTE) and the verdicts along the whole route (green, red, pink, orange), the recognised and the true
+reference frame, the error in frames and metres and the confidence against time with "now" marked, the
+map following the query with a line from each frame to where it was recognised (green correct, red
+wrong), the evaluation's message, the PR curves and the log, which starts with the figures. The paper's
+method on the same sample: mcaplace run {sample}/summer {sample}/winter -o paper --config paper --scales 10,20,40 --fps 1
 """
 
 
@@ -83,7 +84,7 @@ def main(reference: str | os.PathLike, query: str | os.PathLike, out_dir: str | 
         train.main(ref, model, train_opts)
         matches = work / "matches.mcap"
         match.main(model, qry, matches, match_opts.replace(reference=ref))
-        report = evaluate.main(matches, work / "report", opts.evaluate.replace(overwrite=True))
+        report = evaluate.main(matches, work / "report", opts.evaluate.replace(overwrite=True, reference=ref))
         # One layout per kind of file, naming the files' own topics: the report (with its matches) first.
         shown = [work / "report" / "report.mcap"] + ([] if opts.evaluate.self_contained else [matches])
         for name, files in (("mcaplace-layout.json", shown), ("matches-layout.json", [matches]),

@@ -102,7 +102,7 @@ def test_a_client_sees_the_channels_and_a_late_one_gets_the_route(tmp_path, samp
     try:
         time.sleep(1.0)  # the run has started: this client is a late one
         channels, got = asyncio.run(client(3.0))
-        second, _ = asyncio.run(client(1.5))  # clients come and go
+        second, late = asyncio.run(client(1.5))  # clients come and go; this one joins once frames were shown
     finally:
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=20)
@@ -114,7 +114,16 @@ def test_a_client_sees_the_channels_and_a_late_one_gets_the_route(tmp_path, samp
     assert set(topics) == {c["topic"] for c in second.values()}
     matches = [json.loads(data) for _, data in got[MATCH_TOPIC]]
     assert len(matches) >= 20 and all("place_frame" in m and "confidence" in m for m in matches)
-    assert [m["frame_index"] for m in matches] == list(range(matches[0]["frame_index"], matches[-1]["frame_index"] + 1))
+    # Joining after the first client saw frames, a viewer gets the answers from the run's first frame (the
+    # history, then live), each once (but the one published as it subscribed, which may come twice); the
+    # log from its first line, the query's track from its start.
+    for seen in (got, late):
+        indices = sorted(json.loads(data)["frame_index"] for _, data in seen[MATCH_TOPIC])
+        assert sorted(set(indices)) == list(range(0, indices[-1] + 1)), indices[:40]
+        assert len(indices) - len(set(indices)) <= 1
+        assert any(b"live: model" in data for _, data in seen[LOG_TOPIC]), (seen is late, [d[:60] for _, d in seen[LOG_TOPIC]])
+        assert len(seen["/gps"]) >= indices[-1]
+    assert len(late[MATCH_TOPIC]) > len(matches)
     assert got[ROUTE_TOPIC] and b"LineString" in got[ROUTE_TOPIC][0][1]  # the route, though it was published before
     assert len(got["/camera/image/compressed"]) >= 20
     # Stopped by Ctrl-C: the recording is closed, valid and holds what was published.
@@ -224,8 +233,8 @@ RENDER = SHARED / "tools" / "foxglove-view" / "render.sh"
 @pytest.mark.timeout(600)
 @pytest.mark.skipif(not RENDER.exists() or shutil.which("bash") is None, reason="the shared viewer tool is absent")
 def test_a_real_foxglove_viewer_shows_a_live_run(tmp_path, run_cli, sample_default, sample_summer, sample_winter):
-    """Studio 1.48 connected to `mcaplace live` over the WebSocket (STRICT: no problem reported): the live
-    camera with its border, the match image and the map show something."""
+    """Studio 1.48 connected to `mcaplace live` over the WebSocket (STRICT: no problem reported): the match
+    image, the plots of the answers so far, the log and the map show something."""
     from test_viewer import _what_panels_show  # the file viewer's check of each panel's pixels
 
     layout = tmp_path / "layout.json"
@@ -243,7 +252,9 @@ def test_a_real_foxglove_viewer_shows_a_live_run(tmp_path, run_cli, sample_defau
     summary = json.loads(next(shots.glob("*-summary.json")).read_text())
     assert not summary["player_problems_from_console"] and not summary["boot_errors"], summary
     shown = _what_panels_show(next(shots.glob("*-layout.png")), json.loads(layout.read_text()))
-    assert shown["Image!camera"][0] > 15 and shown["Image!match"][0] > 15, shown  # the live camera, the place
+    assert shown["Image!match"][0] > 15, shown  # the live query beside its place
+    assert shown["Plot!place"][0] > 5 and shown["Plot!confidence"][0] > 5, shown  # the answers so far
+    assert "place found" in summary["page_text_after_load"] or "live: model" in summary["page_text_after_load"]
     assert shown["map!route"][2] > 200, shown  # the reference route and the lines to the recognised place
 
 

@@ -2,8 +2,12 @@
 writes them: the same topics, schemas and message bytes, so that a layout made for the files works live.
 
 Foxglove's protocol has no authentication: the server listens on 127.0.0.1 unless told otherwise. A
-client that connects late gets what is published from then on, and the messages marked `latched` (the
-reference route) once more when it subscribes to them. Clients that come and go do not disturb the
+client that connects late (or tried before the server was up, and joined when it was) gets what is
+published from then on, the messages marked `latched` (the reference route) once more when it subscribes
+to them, and the last HISTORY messages of the `history` topics (the answers, the map's lines, the log), so
+that its plots, map and log start from the beginning of the run. The protocol sends a channel's messages
+to every client subscribed to it: a viewer already watching when another joins gets the history again (its
+plots and map do not change; its log shows those lines twice). Clients that come and go do not disturb the
 publisher: each has its own bounded queue in the server, whose oldest messages are dropped for a client
 that cannot keep up.
 """
@@ -11,6 +15,8 @@ that cannot keep up.
 from __future__ import annotations
 
 import threading
+from collections import deque
+from collections.abc import Collection
 
 from google.protobuf.message import Message as ProtoMessage
 
@@ -19,13 +25,16 @@ from mcaplace.io.schemas import json_schema, protobuf_schema_data
 from mcaplace.io.writer import dumps, serialise
 
 BACKLOG = 256  # messages queued per client before its oldest are dropped (a slow client must not hold memory)
+HISTORY = 20_000  # messages of each history topic kept for late clients (about 10 MB of match messages)
+REPLAY_BURST = 64  # history messages sent per catch_up (per frame): a burst must not overflow a client's BACKLOG
 
 
 class LiveServer:
     """`protobuf_channel`, `json_channel`, `raw_channel` and `write` as a RecordingWriter's; `latch(topic,
     log_time, message)` publishes a message now and again to every client that subscribes later."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8765, name: str = "mcaplace"):
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765, name: str = "mcaplace",
+                 history: Collection[str] = ()):
         import foxglove
         from foxglove.websocket import ServerListener
 
@@ -33,7 +42,13 @@ class LiveServer:
         self.context = foxglove.Context()
         self._channels: dict[str, object] = {}
         self._latched: dict[str, tuple[int, bytes]] = {}
+        # Topics whose last messages late clients get; a schema name stands for every channel of it.
+        self._keep = frozenset(history)
+        self._history: dict[str, deque] = {}
+        self._sent: dict[str, int] = {}  # messages published per history topic
         self._resend: set[str] = set()
+        # topic -> [next message to send again, how many the new subscriber missed] (sent a burst at a time)
+        self._replay: dict[str, list[int]] = {}
         self._lock = threading.Lock()
         self.clients: set[int] = set()
         self.subscriptions = 0
@@ -47,6 +62,11 @@ class LiveServer:
                     server.subscriptions += 1
                     if channel.topic in server._latched:
                         server._resend.add(channel.topic)
+                    if channel.topic in server._history:
+                        # What was published before this moment it missed; from now on it gets them live.
+                        history = server._history[channel.topic]
+                        oldest = history[0][0] if history else 0
+                        server._replay[channel.topic] = [oldest, server._sent[channel.topic]]
 
         try:
             self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context,
@@ -68,6 +88,9 @@ class LiveServer:
     def _channel(self, topic: str, message_encoding: str, schema_name: str, schema_encoding: str, data: bytes,
                  metadata: dict | None = None) -> str:
         if topic not in self._channels:
+            if topic in self._keep or schema_name in self._keep:
+                self._history[topic] = deque(maxlen=HISTORY)
+                self._sent[topic] = 0
             fg = self._foxglove
             schema = fg.Schema(name=schema_name, encoding=schema_encoding, data=data) if schema_name else None
             self._channels[topic] = fg.Channel(topic, schema=schema, message_encoding=message_encoding,
@@ -88,30 +111,58 @@ class LiveServer:
 
     # -- messages ----------------------------------------------------------------------------------------
     def write(self, topic: str, log_time: int, message) -> None:
-        self._channels[topic].log(serialise(message), log_time=int(log_time))
+        self._log(topic, serialise(message), int(log_time))
 
     def copy(self, schema, channel, message) -> None:
         """A message of a recording being played, unchanged."""
         self.raw_channel(schema, channel)
-        self._channels[channel.topic].log(bytes(message.data), log_time=int(message.log_time))
+        self._log(channel.topic, bytes(message.data), int(message.log_time))
+
+    def _log(self, topic: str, data: bytes, log_time: int) -> None:
+        if topic not in self._history:
+            self._channels[topic].log(data, log_time=log_time)
+            return
+        # Counted before it is sent, and sent outside the lock (the server's thread takes it in on_subscribe
+        # while holding its own): a client subscribing in between gets this one live and in its history.
+        with self._lock:
+            self._history[topic].append((self._sent[topic], log_time, data))
+            self._sent[topic] += 1
+        self._channels[topic].log(data, log_time=log_time)
 
     def latch(self, topic: str, log_time: int, message) -> None:
         data = serialise(message)
         self._latched[topic] = (int(log_time), data)
         self._channels[topic].log(data, log_time=int(log_time))
 
-    def resend_latched(self) -> None:
-        """Publish again what a client subscribed to since the last call (the publisher calls it per frame)."""
+    def catch_up(self) -> None:
+        """Publish again, for the clients that subscribed since the last call, the latched messages and the
+        history (the publisher calls it per frame, on its own thread)."""
         with self._lock:
             topics, self._resend = self._resend, set()
+            burst = []
+            for topic, cursor in list(self._replay.items()):
+                history = self._history[topic]
+                start = max(cursor[0], history[0][0] if history else 0)
+                end = min(cursor[1], start + REPLAY_BURST - len(burst))
+                first = start - (history[0][0] if history else 0)
+                burst += [(topic, history[first + k][1], history[first + k][2]) for k in range(max(end - start, 0))]
+                cursor[0] = end
+                if end >= cursor[1]:
+                    del self._replay[topic]
+                if len(burst) >= REPLAY_BURST:
+                    break
         for topic in topics:
             log_time, data = self._latched[topic]
             self._channels[topic].log(data, log_time=log_time)
+        for topic, log_time, data in burst:
+            self._channels[topic].log(data, log_time=log_time)
 
     def close(self) -> None:
+        # The server first: closing a channel unadvertises it, and a viewer then wipes its panels (the map
+        # went blank when the source ended); a server that stops leaves what the viewer shows.
+        self.server.stop()
         for channel in self._channels.values():
             channel.close()
-        self.server.stop()
 
 
 class Tee:

@@ -34,7 +34,8 @@ from mcaplace.determinism import blas_one_thread
 from mcaplace.errors import McaplaceError
 from mcaplace.features import describe
 from mcaplace.io import RecordingWriter, atomic_output, check_output, public
-from mcaplace.io.channels import MATCH_TOPICS, MatchChannels
+from mcaplace.io.channels import (LOCATION_TOPIC, LOG_TOPIC, MATCH_TOPIC, MATCH_TOPICS, NO_COHERENT_MATCH, NOT_ON_ROUTE,
+                                  PLACE_LINE_TOPIC, POSE_TOPIC, MatchChannels)
 from mcaplace.io.live_server import LiveServer, Tee
 from mcaplace.io.modelfile import read_model
 from mcaplace.io.names import MATCH_META
@@ -49,6 +50,11 @@ from mcaplace.recognition.results import place_match
 from mcaplace.recognition.online import OnlineRecogniser, unsupported
 
 logger = logging.getLogger("mcaplace")
+# What a viewer that joins late gets from the start of the run (mcaplace.io.live_server): the answers (its
+# plots), the map's lines and fixes (the query's GPS track too) and the log; not the images, which are large
+# and of which only the latest is shown.
+LOG_EVERY = 100  # frames between the log's lines on how a live run stands
+LIVE_HISTORY = (MATCH_TOPIC, LOG_TOPIC, PLACE_LINE_TOPIC, LOCATION_TOPIC, POSE_TOPIC, "foxglove.LocationFix")
 
 
 @contextlib.contextmanager
@@ -90,7 +96,7 @@ def main(model_path: str | os.PathLike, source: str, output: str | os.PathLike |
     refs = ReferenceFrames.of_model(Path(opts.reference), model) if opts.reference is not None else None
     with Playback(source, opts.topic, opts.time, opts.gps_topic, opts.odometry_topic, opts.fps) as playback, \
             _stopped_by_signals() as stop:
-        server = LiveServer(opts.host, opts.port) if opts.serve else None
+        server = LiveServer(opts.host, opts.port, history=LIVE_HISTORY) if opts.serve else None
         try:
             if server is not None and on_serving is not None:
                 on_serving(server.url)
@@ -128,6 +134,8 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
     # The frames recognised, kept only to record them (-o): a run that serves alone holds no list that grows.
     seen, times = (array("q"), array("q")) if out is not None else (None, None)
     n_seen, dropped, answered, last_frame_log = 0, 0, 0, None
+    on_route = None  # whether the last answer had a place (None: no answer yet)
+    none = NO_COHERENT_MATCH if model.by_sign else NOT_ON_ROUTE
     error, interrupted = None, False
     wall = time.perf_counter()
     with work_bar(f"live {Path(str(playback.source)).name}", opts.max_frames or playback.total or 0, "frame") as bar, \
@@ -175,12 +183,22 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
                 place = msg["place_frame"]
                 answered += place >= 0
                 reference_image = refs.get(place) if refs is not None and place >= 0 else None
+                if sinks.server is not None:
+                    sinks.server.catch_up()
                 sinks.publish(channels.frame(frame.log_time, msg, len(model.scales),
                                              query_fix=traverse.positions[i] if lines_on_map else None,
                                              query_image=frame.image if refs is not None else None,
                                              reference_image=reference_image))
-                if sinks.server is not None:
-                    sinks.server.resend_latched()
+                # The log speaks as the run goes, in the recording's time: where the answer comes and goes,
+                # and every LOG_EVERY frames how it stands.
+                if (place >= 0) != on_route:
+                    on_route = place >= 0
+                    sinks.publish([channels.log(frame.log_time, f"query frame {i}: " + (
+                        f"place found: reference frame {place} (confidence {msg['confidence']:.2f})" if on_route else
+                        f"{none} (probability {msg.get('not_on_route', 1.0):.2f})"))])
+                if (n_seen + 1) % LOG_EVERY == 0:
+                    sinks.publish([channels.log(frame.log_time, f"{n_seen + 1} frames recognised, {answered} with a "
+                                                                f"place; median latency {latency.median_ms():.1f} ms")])
                 latency.add(time.perf_counter() - arrived)
                 n_seen, last_time = n_seen + 1, frame.log_time
                 if seen is not None:
@@ -237,6 +255,13 @@ class Latencies:
     def add(self, seconds: float) -> None:
         self.counts[min(int(seconds / self.BIN), self.BINS)] += 1
         self.n, self.max = self.n + 1, max(self.max, seconds)
+
+    def median_ms(self) -> float:
+        """The median so far, ms (0 before any frame)."""
+        if not self.n:
+            return 0.0
+        b = int(np.searchsorted(np.cumsum(self.counts), math.ceil(self.n / 2)))
+        return min((b + 0.5) * self.BIN, self.max) * 1000
 
     def figures(self) -> dict:
         """p50, p90, p99 and the maximum in ms (a bin's middle; nothing when no frame was recognised)."""

@@ -343,7 +343,7 @@ def test_each_kind_of_file_has_a_layout_naming_its_own_topics(demo_run, tmp_path
     # The demo's layout (its report carries the matches) is the one shipped with the tool.
     shipped = json.loads((Path(__file__).parents[1] / "tools" / "foxglove" / "mcaplace.json").read_text())
     assert json.loads((demo_run / "mcaplace-layout.json").read_text()) == shipped
-    for name, kind_panels in (("model-layout.json", {"Plot", "RawMessages"}),
+    for name, kind_panels in (("model-layout.json", {"Plot", "RawMessages", "Image", "map"}),
                               ("matches-layout.json", {"Image", "Plot", "map", "RawMessages", "RosOut"}),
                               ("mcaplace-layout.json", {"Image", "Plot", "map", "RawMessages", "RosOut", "Indicator",
                                                         "StateTransitions"})):

@@ -1,6 +1,7 @@
 """Foxglove layouts for the files mcaplace writes, each naming the files' own topics.
 
-One layout per kind of file: a model (its segments along the route and the raw messages), matches (the
+One layout per kind of file: a model (its places' images, the route on the map following the place shown,
+its SVMs' quality along the route and their raw messages), matches (the
 query beside the recognised reference frame, or the query camera where there is no such image; the map;
 plots of the recognised frame and of the confidence against time, with the playhead at "now"; the match
 messages and the log) and a report opened with its matches (the same, with why: the true place's image
@@ -27,7 +28,7 @@ from mcaplace.io.channels import (ANNOTATIONS_TOPIC, ANSWER_COLOUR, CORRECT_COLO
                                   TRUTH_IMAGE_TOPIC, UNSURE, VERDICT_COLOURS, VERDICT_WORDS, VERDICTS, WRONG_COLOUR)
 from mcaplace.io.foxglove import hex_colour
 from mcaplace.io.images import IMAGE_SCHEMAS
-from mcaplace.io.modelfile import SEGMENTS_TOPIC
+from mcaplace.io.modelfile import PLACE_IMAGE_TOPIC, PLACE_LOCATION_TOPIC, SEGMENTS_TOPIC
 from mcaplace.io.names import MATCH_META, MODEL_META, REPORT_META
 from mcaplace.io.reader import open_recording
 from mcaplace.io.scores import scores_of
@@ -116,12 +117,23 @@ def layout(kind: str, topics: set[str], camera: str | None, view: dict | None = 
         raise ValueError(f"layout kind must be one of {', '.join(KINDS)}, not {kind!r}")
     panels: dict[str, dict] = {}
     if kind == "model":
-        panels["Plot!svms"] = _plot("each SVM by its segment's first reference frame", [
-            (f"{SEGMENTS_TOPIC}.separation", "separation: share of (own, other) frame pairs ranked right (0.5: chance)", BLUE),
-            (f"{SEGMENTS_TOPIC}.trivial", "trivial (1: the SVM says nothing of its place)", ORANGE)],
-            x_path=f"{SEGMENTS_TOPIC}.first_frame", y_range=(-0.05, 1.05))
+        # The route's places as the reference drove them: the place's image, where it is on the map, its
+        # SVMs' quality against time (the playhead at the place shown) and their raw messages.
+        panels["Plot!svms"] = _plot("each place's SVM along the reference: separation (share of own-other frame "
+                                    "pairs ranked right; 0.5 chance) and trivial (1: says nothing of its place)", [
+            (f"{SEGMENTS_TOPIC}.separation", "separation", BLUE),
+            (f"{SEGMENTS_TOPIC}.trivial", "trivial", ORANGE)], y_range=(-0.05, 1.05))
         panels["RawMessages!segments"] = _raw(SEGMENTS_TOPIC)
-        return _wrap(panels, _split("column", "Plot!svms", "RawMessages!segments", 55))
+        top = "Plot!svms"
+        if PLACE_IMAGE_TOPIC in topics:
+            panels["Image!place"] = _image(PLACE_IMAGE_TOPIC)
+            top = _split("row", "Image!place", top, 40)
+        bottom = "RawMessages!segments"
+        if PLACE_LOCATION_TOPIC in topics:
+            panels["map!route"] = _map(topics, {ROUTE_TOPIC: hex_colour(ROUTE_COLOUR), PLACE_LOCATION_TOPIC: PLACE},
+                                       [], view, PLACE_LOCATION_TOPIC)
+            bottom = _split("row", "map!route", bottom, 60)
+        return _wrap(panels, _split("column", top, bottom, 50))
     report = kind == "report"
     truth = report and TRUTH_IMAGE_TOPIC in topics
     # The query's frame is the left half of the match image: a camera panel beside it would show it twice.

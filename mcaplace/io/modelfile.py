@@ -1,5 +1,8 @@
-"""The model as an MCAP file: attachments `model.json` + `arrays.npz`, metadata `mcaplace.model`, and a
-`/mcaplace/segments` channel (mcaplace.Segment) on the reference's timeline."""
+"""The model as an MCAP file: attachments `model.json` + `arrays.npz`, metadata `mcaplace.model`, and on
+the reference's timeline a `/mcaplace/segments` channel (mcaplace.Segment) and, for a viewer, the route
+(`/mcaplace/reference/route`, GPS) and up to MODEL_PLACES of its places evenly spread: their images
+(`/mcaplace/reference/image`, where the reference recording is at hand) and fixes (`/mcaplace/reference/
+location`)."""
 
 from __future__ import annotations
 
@@ -11,14 +14,25 @@ import numpy as np
 
 from mcaplace import __version__
 from mcaplace.errors import McaplaceError
+from mcaplace.io import foxglove as fg
 from mcaplace.io.arrays import npz_bytes, read_npz
+from mcaplace.io.channels import ROUTE_TOPIC, MatchChannels
 from mcaplace.io.names import MODEL_META
 from mcaplace.io.reader import open_recording
+from mcaplace.io.schemas import CompressedImage, GeoJSON, LocationFix
 from mcaplace.io.writer import RecordingWriter, dumps
 from mcaplace.recognition.model import MAX_ARRAY_BYTES, ModelFormatError, PlaceModel
 
 SEGMENTS_TOPIC = "/mcaplace/segments"
+PLACE_IMAGE_TOPIC = "/mcaplace/reference/image"
+PLACE_LOCATION_TOPIC = "/mcaplace/reference/location"
+MODEL_PLACES = 1000  # reference places a model file shows (images of a few kB each: a few MB at most)
 MAX_DESCRIPTION_BYTES = 16 << 20
+
+
+def shown_places(n: int) -> np.ndarray:
+    """The reference frames a model file shows: at most MODEL_PLACES, evenly spread, first and last included."""
+    return np.unique(np.linspace(0, n - 1, min(n, MODEL_PLACES)).round().astype(np.int64)) if n else np.zeros(0, np.int64)
 
 
 def segment_records(model: PlaceModel) -> list[tuple[int, dict]]:
@@ -46,12 +60,34 @@ def segment_records(model: PlaceModel) -> list[tuple[int, dict]]:
     return records
 
 
-def write_model(path: str | os.PathLike, model: PlaceModel) -> None:
+def write_model(path: str | os.PathLike, model: PlaceModel, images=None) -> None:
+    """The model file; `images` (io.traverse.ReferenceFrames of shown_places, or None) adds their pictures."""
     description, arrays = model.to_payload()
+    items = [(t, 0, SEGMENTS_TOPIC, record) for t, record in segment_records(model)]
+    times, positions = model.reference_times, model.reference_positions
+    gps = positions is not None and model.reference.get("position_kind") == "gps"
+    for i in shown_places(len(times)).tolist():
+        t = int(times[i])
+        if images is not None and images.encoded(i) is not None:
+            data, fmt = images.encoded(i)
+            items.append((t, 1, PLACE_IMAGE_TOPIC, fg.compressed_image(t, data, fmt, f"reference frame {i}")))
+        if gps and np.all(np.isfinite(positions[i])):
+            items.append((t, 2, PLACE_LOCATION_TOPIC, fg.location_fix(t, float(positions[i, 0]), float(positions[i, 1]),
+                                                                    frame_id=f"reference frame {i}")))
+    if gps:
+        topic, t, route = MatchChannels.route(int(times[0]), positions, model.reference["name"])
+        items.append((t, -1, topic, route))
     with RecordingWriter(path) as out:
         out.json_channel(SEGMENTS_TOPIC, "mcaplace.Segment")
-        for t, record in segment_records(model):
-            out.write(SEGMENTS_TOPIC, t, record)
+        topics = {topic for _, _, topic, _ in items}
+        if ROUTE_TOPIC in topics:
+            out.protobuf_channel(ROUTE_TOPIC, GeoJSON)
+        if PLACE_IMAGE_TOPIC in topics:
+            out.protobuf_channel(PLACE_IMAGE_TOPIC, CompressedImage)
+        if PLACE_LOCATION_TOPIC in topics:
+            out.protobuf_channel(PLACE_LOCATION_TOPIC, LocationFix)
+        for t, _, topic, message in sorted(items, key=lambda item: item[:2]):  # in log-time order
+            out.write(topic, t, message)
         out.attach("model.json", "application/json", dumps(description))
         out.attach("arrays.npz", "application/x-npz", npz_bytes(arrays))
         out.add_metadata(MODEL_META, {

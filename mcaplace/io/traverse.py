@@ -395,6 +395,11 @@ class ReferenceFrames:
         """The frames of a model's reference recording."""
         return cls(path, model.reference["content_hash"], model.reference.get("image_topic"), wanted)
 
+    def encoded(self, index: int) -> tuple[bytes, str] | None:
+        """A frame's stored bytes and their format (png or jpeg), or None."""
+        data = self._bytes.get(index)
+        return None if data is None else (data, "png" if data[:4] == b"\x89PNG" else "jpeg")
+
     def get(self, index: int) -> np.ndarray | None:
         data = self._bytes.get(index)
         return None if data is None else panel_image(decode_image_bytes(data))

@@ -16,11 +16,11 @@ from mcaplace.api import PlaceRecognizer, descriptor_conf
 from mcaplace.errors import McaplaceError
 from mcaplace.features import get_conf
 from mcaplace.io import atomic_output, check_output, public, source_frames
-from mcaplace.io.modelfile import write_model
+from mcaplace.io.modelfile import shown_places, write_model
 from mcaplace.options import TrainOptions
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.segmentation import SegmentationError
-from mcaplace.io.traverse import Traverse, given_descriptors, load_traverse, open_traverse
+from mcaplace.io.traverse import ReferenceFrames, Traverse, given_descriptors, load_traverse, open_traverse
 
 logger = logging.getLogger("mcaplace")
 
@@ -52,8 +52,11 @@ def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOpt
             traverse.position_kind, info, mapper).model
     except SegmentationError as exc:
         raise McaplaceError(reference, str(exc)) from None
+    # Pictures of the places a viewer shows (a second read of the recording, of MODEL_PLACES frames at most).
+    images = ReferenceFrames(reference, traverse.content_hash, traverse.image_topic,
+                             set(shown_places(len(traverse.times)).tolist()))
     with atomic_output(output, opts.overwrite, inputs=[reference, table]) as tmp:
-        write_model(tmp, model)
+        write_model(tmp, model, images)
     rows = model.svm_summary()
     for row in rows:
         logger.info("scale %d (segments of %g frames): %s, %d support vectors", row["segments"],

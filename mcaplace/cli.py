@@ -134,11 +134,12 @@ def _cmd_evaluate(args) -> int:
     print(format_table(report))
     print(ground_truth_line(report))
     print(f"wrote {args.output}/ ({', '.join(sorted(p.name for p in args.output.iterdir()))})")
-    shown = f"{args.output / 'report.mcap'}" if opts.self_contained else \
-        f"{args.matches} and {args.output / 'report.mcap'} together (one timeline; --self-contained: one file that opens alone)"
+    alone = opts.self_contained or opts.reference is not None  # the report then holds the answers' images
+    shown = f"{args.output / 'report.mcap'}" if alone else \
+        (f"{args.matches} and {args.output / 'report.mcap'} together (one timeline; with --reference the report "
+         f"opens alone, the query, its answer and the true place side by side)")
     print(f"to view: open {shown} in Foxglove, with the layout of `mcaplace layout {args.output / 'report.mcap'}"
-          f"{'' if opts.self_contained else ' ' + str(args.matches)} -o layout.json`"
-          f"{'' if opts.reference else '; --reference REFERENCE.mcap adds the true place image beside each answer'}")
+          f"{'' if alone else ' ' + str(args.matches)} -o layout.json`")
     return 0
 
 

@@ -235,15 +235,16 @@ def test_the_verdicts_are_coloured_by_the_state_panel_as_everywhere_else():
 @pytest.mark.skipif(not RENDER.is_file(), reason="../shared/tools/foxglove-view not present")
 def test_a_wrong_answer_is_explained_in_the_real_viewer(tmp_path, run_cli):
     """At the first wrong answer of the paper's method on the sample (most answers wrong: the lines part),
-    in Studio 1.48: every plotted series draws (its own colour in its plot), the verdict reads whole, the
-    true place's image is beside the answer, and the map shows lines at the query's fix (it follows it)."""
+    in Studio 1.48, the report alone (what `run` writes): every plotted series draws (its own colour in its
+    plot), the verdict reads whole, the true place's image is beside the answer, and the map shows lines at
+    the query's fix (it follows it)."""
     from mcaplace.io.layouts import BLUE, GREEN, RED, hex_colour
     from mcaplace.io.channels import ROUTE_COLOUR
 
     sample = Path(__file__).parent / "data" / "nordland"
     out = tmp_path / "paper"
     r = run_cli("run", sample / "summer", sample / "winter", "-o", out, "--config", "paper", "--scales", "10,20,40",
-                "--fps", "1", "--gps", sample / "gps.csv", "--self-contained", "-q")
+                "--fps", "1", "--gps", sample / "gps.csv", "-q")
     assert r.code == 0, r.err
     report = out / "report" / "report.mcap"
     with open_recording(report) as rec:
@@ -263,8 +264,7 @@ def test_a_wrong_answer_is_explained_in_the_real_viewer(tmp_path, run_cli):
     for panel, colour, least in (("Plot!place", BLUE, 150), ("Plot!place", GREEN, 150), ("Plot!error", RED, 100),
                                  ("Plot!confidence", BLUE, 100)):
         assert _colour_pixels(png, layout, panel, colour, skip_left=200) >= least, (panel, colour)
-    assert _colour_pixels(png, layout, "Image!truth", "#ffffff") > 0 or \
-        _what_panels_show(png, layout)["Image!truth"][0] > 15  # the true place's frame, not an empty panel
+    assert _what_panels_show(png, layout)["Image!answer"][0] > 15  # the query, its answer and the true place
     # Following the query: lines (the route, the answer's) pass near the middle of the map.
     near = sum(_colour_pixels(png, layout, "map!route", c, centre=0.4) for c in (hex_colour(ROUTE_COLOUR), GREEN, RED))
     assert near > 20, near
@@ -357,8 +357,13 @@ def test_each_kind_of_file_has_a_layout_naming_its_own_topics(demo_run, tmp_path
     # Every line of an Indicator's words fits its panel (Studio 1.48 draws one large font, no wrapping).
     assert max(len(line) for w in VERDICT_WORDS.values() for line in w.split("\n")) <= 7
     assert report["Image!pr"]["imageMode"]["imageTopic"] in report_topics  # the PR picture has a panel
-    assert report["Image!truth"]["imageMode"]["imageTopic"] in report_topics  # the true place beside the answer
-    assert "Image!camera" not in report  # the query is the match image's left half: not shown twice
+    # One image of the answer: the query, its answer and the true place; the query is not shown twice.
+    assert report["Image!answer"]["imageMode"]["imageTopic"] == "/mcaplace/evaluation/image" in report_topics
+    assert "Image!camera" not in report and "Image!match" not in report
+    # The report opens alone: every topic its layout names is its own.
+    named = {q["value"].split(".")[0] for p in report.values() if "paths" in p for q in p["paths"]
+             if q["value"].startswith("/")}
+    assert named <= report_topics and report["Indicator!verdict"]["path"].split(".")[0] in report_topics
     # The map follows the query's GPS at street level; the plots run against time (Studio draws "now").
     assert report["map!route"]["followTopic"] == "/gps" and report["map!route"]["zoomLevel"] >= 14
     assert abs(report["map!route"]["center"]["lat"] - 65) < 1
@@ -387,7 +392,7 @@ def test_each_kind_of_file_has_a_layout_naming_its_own_topics(demo_run, tmp_path
 
 
 def test_the_report_explains_each_answer(demo_run):
-    from mcaplace.io.schemas import GeoJSON, Log
+    from mcaplace.io.schemas import CompressedImage, GeoJSON, Log
 
     report = demo_run / "report" / "report.mcap"
     with open_recording(report) as rec:
@@ -395,7 +400,8 @@ def test_the_report_explains_each_answer(demo_run):
         lines = {c.topic: [(m.log_time, json.loads(GeoJSON.FromString(m.data).geojson)) for _, _, m in
                            rec.iter_messages([c.topic])] for c in rec.channels() if "place_line" in c.topic}
         borders = [ImageAnnotations.FromString(m.data) for _, _, m in
-                   rec.iter_messages(["/mcaplace/evaluation/match_annotations"])]
+                   rec.iter_messages(["/mcaplace/evaluation/annotations"])]
+        answers = [CompressedImage.FromString(m.data) for _, _, m in rec.iter_messages(["/mcaplace/evaluation/image"])]
         logs = [(m.log_time, Log.FromString(m.data).message) for _, _, m in rec.iter_messages(["/mcaplace/log"])]
         t0 = min(ev)
     # A line per answered frame from the query's fix to the recognised place, on its outcome's topic.
@@ -409,8 +415,12 @@ def test_the_report_explains_each_answer(demo_run):
         sum(e["place_frame"] >= 0 for e in ev.values())
     # In matches.mcap too (neutral), carried here: one per frame with a place.
     assert len(lines["/mcaplace/match/place_line"]) == sum(e["place_frame"] >= 0 for e in ev.values()) > 250
-    # The side-by-side image framed by outcome, inside its own border; the verdict at the start of the file.
-    assert len(borders) == 300 and all(max(p.y for p in b.points[0].points) < 96 for b in borders)
+    # The camera framed by outcome inside match's border, sized to it; the answer image (query, answer, true
+    # place, each at the panel's height) per frame; the verdict at the start of the file.
+    assert len(borders) == 300 and all(max(p.y for p in b.points[0].points) < 32 for b in borders)
+    import cv2
+    shapes = {cv2.imdecode(np.frombuffer(a.data, np.uint8), cv2.IMREAD_COLOR).shape for a in answers}
+    assert len(answers) == 300 and len(shapes) == 1 and next(iter(shapes))[0] == 96
     assert any(t == t0 and "R@1" in text and "correct" in text for t, text in logs)
 
 
@@ -423,7 +433,7 @@ def test_the_report_says_where_the_answer_should_have_been(demo_run):
 
     with open_recording(demo_run / "report" / "report.mcap") as rec:
         ev = [json.loads(m.data) for _, _, m in rec.iter_messages(["/mcaplace/evaluation"])]
-        truth_images = sum(1 for _ in rec.iter_messages(["/mcaplace/evaluation/truth_image"]))
+        truth_images = sum(1 for _ in rec.iter_messages(["/mcaplace/evaluation/image"]))
     gps = np.loadtxt(Path(__file__).parent / "data" / "nordland" / "gps.csv", delimiter=",", skiprows=1, usecols=(1, 2))
     assert truth_images == len(ev) == 300
     words = {"tp": {VERDICTS["tp"]}, "fp": {VERDICTS["fp"], VERDICTS["fp_unsure"]}, "no_match": {VERDICTS["no_match"]}}

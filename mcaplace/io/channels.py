@@ -69,7 +69,8 @@ def verdict_of(outcome: str, confidence: float, verification: bool = False) -> s
 EVALUATION_TOPIC = "/mcaplace/evaluation"
 EVALUATION_ANNOTATIONS_TOPIC = "/mcaplace/evaluation/annotations"
 EVALUATION_MATCH_ANNOTATIONS_TOPIC = "/mcaplace/evaluation/match_annotations"  # on /mcaplace/match/image
-TRUTH_IMAGE_TOPIC = "/mcaplace/evaluation/truth_image"  # the true place's reference frame, beside the answer's
+# The query, its answer and its true place side by side, framed in the verdict's colour (evaluate --reference).
+ANSWER_IMAGE_TOPIC = "/mcaplace/evaluation/image"
 # One line topic per outcome: viewers that ignore a GeoJSON feature's own style (Studio 1.48) colour by topic.
 EVALUATION_LINE_TOPICS = {"tp": "/mcaplace/evaluation/place_line/correct", "fp": "/mcaplace/evaluation/place_line/wrong",
                           "no_truth": "/mcaplace/evaluation/place_line/no_truth"}
@@ -206,11 +207,11 @@ class ReportChannels:
     from the query's fix to the recognised place, the pictures and the verdict in the log."""
 
     def __init__(self, out, level: str, method: str, image_size: tuple[int, int],
-                 match_size: tuple[int, int] | None, lines_on_map: bool, pictures: list[str], truth_images: bool = False):
+                 match_size: tuple[int, int] | None, lines_on_map: bool, pictures: list[str], answer_images: bool = False):
         self.image_size, self.match_size, self.lines_on_map = image_size, match_size, lines_on_map
         out.json_channel(EVALUATION_TOPIC, "mcaplace.Evaluation", {"level": level, "method": method})
-        if truth_images:
-            out.protobuf_channel(TRUTH_IMAGE_TOPIC, CompressedImage)
+        if answer_images:
+            out.protobuf_channel(ANSWER_IMAGE_TOPIC, CompressedImage)
         out.protobuf_channel(EVALUATION_ANNOTATIONS_TOPIC, ImageAnnotations)
         if match_size is not None:
             out.protobuf_channel(EVALUATION_MATCH_ANNOTATIONS_TOPIC, ImageAnnotations)
@@ -228,22 +229,33 @@ class ReportChannels:
         return REPORT_IMAGE_PREFIX + name, t, fg.compressed_image(t, png, "png", name)
 
     @staticmethod
-    def truth_image(t: int, msg: dict, reference: np.ndarray | None):
-        """The true place's reference frame (`reference`; None where the frame has no truth), labelled with
-        the answer's error, framed in the verdict's colour: what the answer should have been."""
+    def answer_image(t: int, msg: dict, query: np.ndarray, answer: np.ndarray | None, truth: np.ndarray | None,
+                     none: str):
+        """The query frame, the recognised reference frame (`answer`; None: `none`, the words for no answer)
+        and the true place's (`truth`; None where the frame has no truth), labelled with the error, framed in
+        the verdict's colour: what the answer was and what it should have been, in one image."""
         key = next(k for k, v in VERDICTS.items() if v == msg["verdict"])
         bgr = tuple(int(255 * c) for c in VERDICT_COLOURS[key][::-1])
-        if reference is None:
-            image = np.zeros((PANEL_HEIGHT, 2 * PANEL_HEIGHT, 3), np.uint8)
-            cv2.putText(image, "no ground truth", (8, PANEL_HEIGHT // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.45, bgr, 1,
-                        cv2.LINE_AA)
-        else:
-            error = "" if "error_frames" not in msg else f" (off {msg['error_frames']:+d}" + (
-                f", {msg['error_m']:.0f} m)" if "error_m" in msg else ")")
-            image = _labelled(reference, f"true {msg['true_frame']}{error}", (255, 255, 255))
+        left = _labelled(panel_image(query), f"query {msg['frame_index']}", (255, 255, 255))
+        width = left.shape[1]
+
+        def panel(image, label, empty):
+            if image is None:
+                out = np.zeros_like(left)
+                cv2.putText(out, empty, (8, PANEL_HEIGHT // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.45, bgr, 1, cv2.LINE_AA)
+                return out
+            return _labelled(cv2.resize(image, (width, PANEL_HEIGHT), interpolation=cv2.INTER_NEAREST), label,
+                             (255, 255, 255))
+
+        place = msg["place_frame"]
+        error = "" if "error_frames" not in msg else f" (off {msg['error_frames']:+d}" + (
+            f", {msg['error_m']:.0f} m)" if "error_m" in msg else ")")
+        gap = np.full((PANEL_HEIGHT, 4, 3), 255, np.uint8)
+        image = np.hstack([left, gap, panel(answer, f"answer {place} ({msg['confidence']:.2f} sure)", none), gap,
+                           panel(truth, f"true {msg.get('true_frame', -1)}{error}", "no ground truth")])
         cv2.rectangle(image, (1, 1), (image.shape[1] - 2, image.shape[0] - 2), bgr, 3)
-        return TRUTH_IMAGE_TOPIC, int(t), fg.compressed_image(int(t), encode_image(image, "jpeg", MATCH_IMAGE_QUALITY),
-                                                             "jpeg", "truth")
+        return ANSWER_IMAGE_TOPIC, int(t), fg.compressed_image(
+            int(t), encode_image(image, "jpeg", MATCH_IMAGE_QUALITY), "jpeg", "answer")
 
     def frame(self, t: int, msg: dict, lines: list[str], match: dict, query_fix=None):
         """`msg` the mcaplace.Evaluation message, `lines` the border's text, `match` the frame's match message."""

@@ -25,7 +25,7 @@ from mcaplace.io.channels import (ANNOTATIONS_TOPIC, ANSWER_COLOUR, CORRECT_COLO
                                   EVALUATION_LINE_TOPICS, EVALUATION_MATCH_ANNOTATIONS_TOPIC, EVALUATION_TOPIC,
                                   IMAGE_TOPIC, LOCATION_TOPIC, LOG_TOPIC, MATCH_TOPIC, NO_MATCH_COLOUR,
                                   NO_TRUTH_COLOUR, PLACE_LINE_TOPIC, REPORT_IMAGE_PREFIX, ROUTE_COLOUR, ROUTE_TOPIC,
-                                  TRUTH_IMAGE_TOPIC, UNSURE, VERDICT_COLOURS, VERDICT_WORDS, VERDICTS, WRONG_COLOUR)
+                                  ANSWER_IMAGE_TOPIC, UNSURE, VERDICT_COLOURS, VERDICT_WORDS, VERDICTS, WRONG_COLOUR)
 from mcaplace.io.foxglove import hex_colour
 from mcaplace.io.images import IMAGE_SCHEMAS
 from mcaplace.io.modelfile import PLACE_IMAGE_TOPIC, PLACE_LOCATION_TOPIC, SEGMENTS_TOPIC
@@ -135,25 +135,28 @@ def layout(kind: str, topics: set[str], camera: str | None, view: dict | None = 
             bottom = _split("row", "map!route", bottom, 60)
         return _wrap(panels, _split("column", top, bottom, 50))
     report = kind == "report"
-    truth = report and TRUTH_IMAGE_TOPIC in topics
-    # The query's frame is the left half of the match image: a camera panel beside it would show it twice.
-    if IMAGE_TOPIC in topics:
+    # One image of the answer: the report's own (query, answer, true place), else the match image (query,
+    # answer), else the camera (a panel beside either would show the query twice).
+    if report and ANSWER_IMAGE_TOPIC in topics:
+        panels["Image!answer"] = _image(ANSWER_IMAGE_TOPIC)
+        first = "Image!answer"
+    elif IMAGE_TOPIC in topics:
         panels["Image!match"] = _image(IMAGE_TOPIC, [EVALUATION_MATCH_ANNOTATIONS_TOPIC] if report else [])
         first = "Image!match"
     else:
         panels["Image!camera"] = _image(camera or "/camera/image/compressed",
                                         [ANNOTATIONS_TOPIC] + ([EVALUATION_ANNOTATIONS_TOPIC] if report else []))
         first = "Image!camera"
-    if truth:
-        panels["Image!truth"] = _image(TRUTH_IMAGE_TOPIC)
-    # Where the traverses are aligned (the demo's), the query frame is the true place; a report says it.
+    # A report's plots read its own messages (it opens alone); where the traverses are aligned (the demo's),
+    # the query frame stands for the true place in a matches file.
+    source = EVALUATION_TOPIC if report else MATCH_TOPIC
     true_place = ((f"{EVALUATION_TOPIC}.true_frame", "true", GREEN) if report
                   else (f"{MATCH_TOPIC}.frame_index", "query frame (true where aligned)", GREY))
     panels["Plot!place"] = _plot("reference frame: recognised (-1: none) and true", [
-        (f"{MATCH_TOPIC}.place_frame", "recognised", BLUE), true_place])
+        (f"{source}.place_frame", "recognised", BLUE), true_place])
     panels["Plot!confidence"] = _plot("how sure: confidence; probability of not on this route (no place above 0.5; a wrong answer below 0.5 is unsure)", [
-        (f"{MATCH_TOPIC}.confidence", "confidence", BLUE),
-        (f"{MATCH_TOPIC}.not_on_route", "not on route", ORANGE),
+        (f"{source}.confidence", "confidence", BLUE),
+        (f"{source}.not_on_route", "not on route", ORANGE),
         (str(UNSURE), "threshold", GREY)], y_range=(0, 1))
     panels["map!route"] = _map(topics, {ROUTE_TOPIC: hex_colour(ROUTE_COLOUR), "/gps": TRACK, track or "/gps": TRACK,
                                         LOCATION_TOPIC: PLACE, PLACE_LINE_TOPIC: BLUE,
@@ -181,9 +184,8 @@ def layout(kind: str, topics: set[str], camera: str | None, view: dict | None = 
     # What the evaluation says of this frame: verdict, error in frames and metres, confidence, travelled.
     panels["RawMessages!evaluation"] = _raw(EVALUATION_TOPIC)
     panels["Image!pr"] = _image(REPORT_IMAGE_PREFIX + "pr_curves")
-    images = _split("row", first, "Image!truth", 58) if truth else first
     plots = _split("column", _split("column", "Plot!place", "Plot!error", 50), "Plot!confidence", 64)
-    left = _split("column", _split("column", images, "StateTransitions!outcome", 78), plots, 34)
+    left = _split("column", _split("column", first, "StateTransitions!outcome", 78), plots, 34)
     text = _split("row", "RawMessages!evaluation", _split("column", "Image!pr", "RosOut!log", 50), 45)
     right = _split("column", "Indicator!verdict", _split("column", "map!route", text, 55), 16)
     return _wrap(panels, _split("row", left, right, 62))

@@ -20,8 +20,8 @@ from mcaplace.evaluate import plots
 from mcaplace.evaluate.evaluation import (Evaluation, evaluate_arrays, first_wrong, headline, place_error_metres,
                                          travelled_metres, true_frames)
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
-from mcaplace.io.channels import (IMAGE_TOPIC, MATCH_TOPIC, NOT_ON_ROUTE, OUTCOME_TEXT, VERDICTS, ReportChannels,
-                                  verdict_of)
+from mcaplace.io.channels import (IMAGE_TOPIC, MATCH_TOPIC, NOT_ON_ROUTE, OUTCOME_TEXT, ROUTE_TOPIC, VERDICTS,
+                                  ReportChannels, verdict_of)
 from mcaplace.io.digest import content_hash
 from mcaplace.io.names import REPORT_META
 from mcaplace.evaluate.scores import Scores
@@ -42,9 +42,9 @@ def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateO
     truth_frames = true_frames(ev) if ev.unit == "frame" else None
     refs = None
     if opts.reference is not None and truth_frames is not None:
+        shown = set(truth_frames[truth_frames >= 0].tolist()) | set(ev.place[ev.place >= 0].tolist())
         refs = ReferenceFrames(Path(opts.reference), meta.get("reference_hash", ""),
-                               meta.get("reference_image_topic") or None, set(truth_frames[truth_frames >= 0].tolist()),
-                               what=f"the reference of {public(matches)}")
+                               meta.get("reference_image_topic") or None, shown, what=f"the reference of {public(matches)}")
     _warn_below_baseline(ev.report, matches)
     pictures, in_panels = _pictures(z, ev, matches, meta) if opts.pictures else ({}, {})
     with atomic_output(out_dir, opts.overwrite, directory=True, inputs=inputs) as tmp:
@@ -116,7 +116,7 @@ def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Eval
     match, grey no truth). It is opened together with matches.mcap (one timeline), and names that file
     and its content hash in its metadata; self-contained, it carries the matches too (a copy as large
     as matches.mcap)."""
-    with open_recording(matches) as rec, RecordingWriter(path) as out:
+    with open_recording(matches) as rec, open_recording(matches) as images, RecordingWriter(path) as out:
         times = rec.message_times(MATCH_TOPIC)
         # Where to look first (a viewer opens at the start): the first wrong answer, else the first frame.
         wrong = first_wrong(ev)
@@ -130,13 +130,17 @@ def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Eval
         messages = {m["frame_index"]: m for m in (json.loads(msg.data) for _, _, msg in rec.iter_messages([MATCH_TOPIC]))}
         query_fixes = z.query_positions if z.position_kind == "gps" else None  # lines on the map: lat/lon
         channels = ReportChannels(out, ev.unit, ev.main, size, match_size, query_fixes is not None, list(pictures),
-                                  truth_images=refs is not None)
+                                  answer_images=refs is not None)
         t0 = int(times[0]) if len(times) else 0
         unit = "frames" if ev.unit == "frame" else "segments"
         metres = place_error_metres(z, ev.place, truth_frames) if truth_frames is not None else None
         travelled = travelled_metres(z)
         # Words for no answer: the paper's where its verification decided, else the filters' own.
         none = OUTCOME_TEXT["no_match"] if z.decision == "verify" else NOT_ON_ROUTE
+
+        # The query's frames for the answer image, from a second reader, in order: the i-th is the i-th
+        # answer's, as `match` paired them.
+        frames = images.iter_frames(topic) if refs is not None else iter(())
 
         def streams():
             yield channels.log(t0, headline(ev))  # the verdict first, where a viewer opens
@@ -164,14 +168,19 @@ def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Eval
                 text = none if outcome == "no_match" else OUTCOME_TEXT[outcome]
                 lines = [text] + ([f"error {int(ev.error[i]):+d} {unit}"] if np.isfinite(ev.error[i]) else [])
                 yield from channels.frame(t, msg, lines, match, query_fixes[i] if query_fixes is not None else None)
-                if refs is not None:
-                    yield channels.truth_image(t, msg, refs.get(int(truth_frames[i])) if truth_frames[i] >= 0 else None)
+                frame = next(frames, None)
+                if frame is not None:
+                    place, true = int(ev.place[i]), int(truth_frames[i])
+                    yield channels.answer_image(t, msg, frame.image, refs.get(place) if place >= 0 else None,
+                                                refs.get(true) if true >= 0 else None, none)
 
-        if self_contained:  # the matches with the evaluation between their messages, in log-time order
-            out.copy_channels(rec, merge=streams())
+        # Self-contained, the matches come too; otherwise what the report's own layout needs besides its own
+        # channels (the route and the query's GPS track: small), so that it opens alone with every panel drawn.
+        carried = set() if self_contained else {c.topic for c in rec.channels()
+                                                if c.topic == ROUTE_TOPIC or (c.schema_name == "foxglove.LocationFix"
+                                                                              and not c.topic.startswith("/mcaplace/"))}
+        out.copy_channels(rec, exclude=set() if self_contained else set(rec.topics()) - carried, merge=streams())
+        if self_contained:
             out.copy_records(rec)
-        else:
-            for item in streams():
-                out.write(*item)
 
 

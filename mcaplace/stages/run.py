@@ -32,14 +32,11 @@ method on the same sample: mcaplace run {sample}/summer {sample}/winter -o paper
 """
 
 
-def view_hint(out_dir: str | os.PathLike, self_contained: bool) -> str:
-    """What to open in Foxglove, and how."""
+def view_hint(out_dir: str | os.PathLike) -> str:
+    """What to open in Foxglove, and how (the report opens alone; self-contained, it carries the matches too)."""
     out = Path(out_dir)
-    files = (f"{out / 'report' / 'report.mcap'}" if self_contained else
-             f"{out / 'matches.mcap'} and {out / 'report' / 'report.mcap'} together (one timeline; or pass "
-             f"--self-contained for a report.mcap that opens alone)")
-    return (f"to view: open {files} in Foxglove (app.foxglove.dev or the desktop app: Open local file(s)), "
-            f"then Layout > Import from file: {out / 'mcaplace-layout.json'} (matches-layout.json and "
+    return (f"to view: open {out / 'report' / 'report.mcap'} in Foxglove (app.foxglove.dev or the desktop app: Open "
+            f"local file(s)), then Layout > Import from file: {out / 'mcaplace-layout.json'} (matches-layout.json and "
             f"model-layout.json are the layouts of those files alone)")
 
 
@@ -83,11 +80,12 @@ def main(reference: str | os.PathLike, query: str | os.PathLike, out_dir: str | 
         model = work / "model.mcap"
         train.main(ref, model, train_opts)
         matches = work / "matches.mcap"
-        match.main(model, qry, matches, match_opts.replace(reference=ref))
+        # The answers' images go to the report (query, answer and true place, opening alone), not also to
+        # the matches: a run writes them once.
+        match.main(model, qry, matches, match_opts)
         report = evaluate.main(matches, work / "report", opts.evaluate.replace(overwrite=True, reference=ref))
         # One layout per kind of file, naming the files' own topics: the report (with its matches) first.
-        shown = [work / "report" / "report.mcap"] + ([] if opts.evaluate.self_contained else [matches])
-        for name, files in (("mcaplace-layout.json", shown), ("matches-layout.json", [matches]),
+        for name, files in (("mcaplace-layout.json", [work / "report" / "report.mcap"]), ("matches-layout.json", [matches]),
                             ("model-layout.json", [model])):
             write_layout(layout_for(files), work / name)
     files = {"model": out_dir / "model.mcap", "matches": out_dir / "matches.mcap", "report": out_dir / "report",
@@ -116,5 +114,5 @@ def summary_text(result: dict) -> str:
     lines = [format_table(result["report"]), "", ground_truth_line(result["report"]),
              f"finished in {result['seconds']} s; wrote:"]
     lines += [f"  {name:<10} {path}" for name, path in result["files"].items()]
-    lines.append(view_hint(result["out_dir"], result.get("self_contained", False)))
+    lines.append(view_hint(result["out_dir"]))
     return "\n".join(lines)

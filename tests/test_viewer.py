@@ -94,6 +94,14 @@ def test_an_odometry_reference_gives_poses_in_its_frame(tmp_path, run_cli):
     placed = [m for m in msgs if m["place_frame"] >= 0]
     assert [p.pose.position.x for p in poses] == [m["place_x"] for m in placed]
     assert all(m["place_x"] == 2.0 * m["place_frame"] for m in placed)
+    # No GPS: the layout shows the poses in 3D (the query's and the recognised one), following the robot's
+    # frame, and the report carries them (it opens alone).
+    layout = _panels(json.loads((out / "mcaplace-layout.json").read_text()))
+    scene = layout["3D!poses"]
+    assert "map!route" not in layout and scene["followTf"] == "base_link" and scene["followMode"] == "follow-pose"
+    assert {"/mcaplace/match/pose", "/odom/pose"} <= set(scene["topics"])
+    with open_recording(out / "report" / "report.mcap") as rec:
+        assert {"/mcaplace/match/pose", "/odom/pose", "/tf"} <= set(rec.topics())
 
 
 def test_outcomes_are_borders_sized_to_the_image(demo_run):

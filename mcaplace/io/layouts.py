@@ -24,13 +24,14 @@ from mcaplace.errors import McaplaceError
 from mcaplace.io.channels import (ANNOTATIONS_TOPIC, ANSWER_COLOUR, CORRECT_COLOUR, EVALUATION_ANNOTATIONS_TOPIC,
                                   EVALUATION_LINE_TOPICS, EVALUATION_MATCH_ANNOTATIONS_TOPIC, EVALUATION_TOPIC,
                                   IMAGE_TOPIC, LOCATION_TOPIC, LOG_TOPIC, MATCH_TOPIC, NO_MATCH_COLOUR,
-                                  NO_TRUTH_COLOUR, PLACE_LINE_TOPIC, REPORT_IMAGE_PREFIX, ROUTE_COLOUR, ROUTE_TOPIC,
+                                  NO_TRUTH_COLOUR, PLACE_LINE_TOPIC, POSE_TOPIC, REPORT_IMAGE_PREFIX, ROUTE_COLOUR, ROUTE_TOPIC,
                                   ANSWER_IMAGE_TOPIC, UNSURE, VERDICT_COLOURS, VERDICT_WORDS, VERDICTS, WRONG_COLOUR)
 from mcaplace.io.foxglove import hex_colour
 from mcaplace.io.images import IMAGE_SCHEMAS
 from mcaplace.io.modelfile import PLACE_IMAGE_TOPIC, PLACE_LOCATION_TOPIC, SEGMENTS_TOPIC
 from mcaplace.io.names import MATCH_META, MODEL_META, REPORT_META
 from mcaplace.io.reader import open_recording
+from mcaplace.io.schemas import FrameTransform
 from mcaplace.io.scores import scores_of
 
 KINDS = ("model", "matches", "report")
@@ -110,9 +111,30 @@ def _raw(topic: str) -> dict:
             "showFullMessageForDiff": False}
 
 
-def layout(kind: str, topics: set[str], camera: str | None, view: dict | None = None, track: str | None = None) -> dict:
+def _scene(query_pose: str | None, follow: str | None) -> dict:
+    """A 3D panel of the query's pose (dark) and the recognised reference pose (blue), in the odometry's
+    frame, following the robot's frame (`follow`, the child frame of its /tf) where there is one."""
+    arrow = {"visible": True, "type": "arrow"}
+    # In metres, seen from 40 m; the recognised pose larger, so that it shows round the query's where they agree.
+    topics = {POSE_TOPIC: {**arrow, "color": BLUE, "arrowScale": [8, 1.6, 1.6]}}
+    if query_pose:
+        topics[query_pose] = {**arrow, "color": TRACK, "arrowScale": [6, 1, 1]}
+    conf = {k: v for k, v in _IMAGE_BASE.items() if k != "cameraState"}
+    grid = {"visible": True, "frameLocked": True, "label": "Grid (10 m)", "instanceId": "grid", "layerId": "foxglove.Grid",
+            "size": 200, "divisions": 20, "lineWidth": 1, "color": "#a0a0a0", "position": [0, 0, 0],
+            "rotation": [0, 0, 0], "order": 1}
+    conf.update(cameraState={**_IMAGE_BASE["cameraState"], "distance": 40, "phi": 40}, topics=topics,
+                layers={"grid": grid}, followMode="follow-pose" if follow else "follow-none")
+    if follow:
+        conf["followTf"] = follow
+    return conf
+
+
+def layout(kind: str, topics: set[str], camera: str | None, view: dict | None = None, track: str | None = None,
+           poses: tuple[str | None, str | None] = (None, None)) -> dict:
     """The layout of one kind of file (KINDS) with these topics; `camera` is the query's image topic, `track`
-    its GPS topic (the map follows it)."""
+    its GPS topic (the map follows it), `poses` its pose topic and the robot's frame (where the recording
+    has odometry and no GPS, a 3D panel shows its pose beside the recognised one instead of the map)."""
     if kind not in KINDS:
         raise ValueError(f"layout kind must be one of {', '.join(KINDS)}, not {kind!r}")
     panels: dict[str, dict] = {}
@@ -164,12 +186,17 @@ def layout(kind: str, topics: set[str], camera: str | None, view: dict | None = 
                                         EVALUATION_LINE_TOPICS["fp"]: RED,
                                         EVALUATION_LINE_TOPICS["no_truth"]: GREY},
                                [PLACE_LINE_TOPIC] if report else [], view, track if track in topics else None)
+    where = "map!route"
+    if POSE_TOPIC in topics and track not in topics:
+        del panels["map!route"]
+        panels["3D!poses"] = _scene(*poses)
+        where = "3D!poses"
     panels["RosOut!log"] = {"searchTerms": [], "minLogLevel": 1, "topicToRender": LOG_TOPIC}
     plots = _split("column", "Plot!place", "Plot!confidence", 50)
     if not report:
         panels["RawMessages!match"] = _raw(MATCH_TOPIC)
         left = _split("column", first, plots, 40)
-        right = _split("column", "map!route", _split("column", "RawMessages!match", "RosOut!log", 60), 50)
+        right = _split("column", where, _split("column", "RawMessages!match", "RosOut!log", 60), 50)
         return _wrap(panels, _split("row", left, right, 62))
     panels["Indicator!verdict"] = {"path": f"{EVALUATION_TOPIC}.verdict", "style": "background",
                                    "fallbackColor": GREY, "fallbackLabel": "",
@@ -187,7 +214,7 @@ def layout(kind: str, topics: set[str], camera: str | None, view: dict | None = 
     plots = _split("column", _split("column", "Plot!place", "Plot!error", 50), "Plot!confidence", 64)
     left = _split("column", _split("column", first, "StateTransitions!outcome", 78), plots, 34)
     text = _split("row", "RawMessages!evaluation", _split("column", "Image!pr", "RosOut!log", 50), 45)
-    right = _split("column", "Indicator!verdict", _split("column", "map!route", text, 55), 16)
+    right = _split("column", "Indicator!verdict", _split("column", where, text, 55), 16)
     return _wrap(panels, _split("row", left, right, 62))
 
 
@@ -207,6 +234,7 @@ def layout_for(paths: list[Path]) -> dict:
     """The layout for these files opened together (matches.mcap and report.mcap, say): the kind of the
     most telling one, their topics, the query's camera topic and a view of the route's GPS."""
     kinds, topics, camera, track, fixes = [], set(), None, None, []
+    pose, follow = None, None
     for path in paths:
         with open_recording(path) as rec:
             kind = _kind_of(rec.metadata())
@@ -219,13 +247,20 @@ def layout_for(paths: list[Path]) -> dict:
                                      and not c.topic.startswith("/mcaplace/")), None)
             track = track or next((c.topic for c in channels if c.schema_name == "foxglove.LocationFix"
                                    and not c.topic.startswith("/mcaplace/")), None)
+            pose = pose or next((c.topic for c in channels if c.schema_name == "foxglove.PoseInFrame"
+                                 and not c.topic.startswith("/mcaplace/")), None)
+            tf = next((c.topic for c in channels if c.schema_name == "foxglove.FrameTransform"), None)
+            if follow is None and tf is not None:  # the robot's frame: the child of its first transform
+                follow = next((FrameTransform.FromString(m.data).child_frame_id for _, _, m in rec.iter_messages([tf])),
+                              None)
             # The view holds the query's track and the whole reference route, where every recognised place
             # lies (a wrong one may be far off): from the matches' own arrays, not by reading every message.
             z = scores_of(rec) if not fixes else None
             if z is not None:
                 fixes += [z[k] for k in ("query_positions", "reference_positions") if k in z and z[k].shape[1] == 2]
     kind = max(kinds, key=KINDS.index)
-    return layout(kind, topics, camera, map_view(np.concatenate(fixes).astype(np.float64)) if fixes else None, track)
+    return layout(kind, topics, camera, map_view(np.concatenate(fixes).astype(np.float64)) if fixes else None, track,
+                  (pose, follow))
 
 
 def write_layout(data: dict, path: Path) -> None:

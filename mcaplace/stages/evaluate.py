@@ -20,8 +20,8 @@ from mcaplace.evaluate import plots
 from mcaplace.evaluate.evaluation import (Evaluation, evaluate_arrays, first_wrong, headline, place_error_metres,
                                          travelled_metres, true_frames)
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
-from mcaplace.io.channels import (IMAGE_TOPIC, MATCH_TOPIC, NOT_ON_ROUTE, OUTCOME_TEXT, ROUTE_TOPIC, VERDICTS,
-                                  ReportChannels, verdict_of)
+from mcaplace.io.channels import (IMAGE_TOPIC, MATCH_TOPIC, NOT_ON_ROUTE, OUTCOME_TEXT, POSE_TOPIC, ROUTE_TOPIC,
+                                  VERDICTS, ReportChannels, verdict_of)
 from mcaplace.io.digest import content_hash
 from mcaplace.io.names import REPORT_META
 from mcaplace.evaluate.scores import Scores
@@ -30,6 +30,8 @@ from mcaplace.io.traverse import ReferenceFrames
 from mcaplace.options import EvaluateOptions
 
 logger = logging.getLogger("mcaplace")
+# The query's own channels a report carries (its map or 3D view), besides the route and the recognised pose.
+CARRIED_SCHEMAS = ("foxglove.LocationFix", "foxglove.PoseInFrame", "foxglove.FrameTransform")
 
 
 def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateOptions | None = None) -> dict:
@@ -176,9 +178,8 @@ def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Eval
 
         # Self-contained, the matches come too; otherwise what the report's own layout needs besides its own
         # channels (the route and the query's GPS track: small), so that it opens alone with every panel drawn.
-        carried = set() if self_contained else {c.topic for c in rec.channels()
-                                                if c.topic == ROUTE_TOPIC or (c.schema_name == "foxglove.LocationFix"
-                                                                              and not c.topic.startswith("/mcaplace/"))}
+        carried = set() if self_contained else {c.topic for c in rec.channels() if c.topic in (ROUTE_TOPIC, POSE_TOPIC) or (
+            c.schema_name in CARRIED_SCHEMAS and not c.topic.startswith("/mcaplace/"))}
         out.copy_channels(rec, exclude=set() if self_contained else set(rec.topics()) - carried, merge=streams())
         if self_contained:
             out.copy_records(rec)

@@ -34,26 +34,23 @@ from mcaplace.determinism import blas_one_thread
 from mcaplace.errors import McaplaceError
 from mcaplace.features import describe
 from mcaplace.io import RecordingWriter, atomic_output, check_output, public
-from mcaplace.io.channels import (LOCATION_TOPIC, LOG_TOPIC, MATCH_TOPIC, MATCH_TOPICS, NO_COHERENT_MATCH, NOT_ON_ROUTE,
-                                  PLACE_LINE_TOPIC, POSE_TOPIC, MatchChannels)
+from mcaplace.io.channels import LOCATION_TOPIC, LOG_TOPIC, MATCH_TOPIC, MATCH_TOPICS, PLACE_LINE_TOPIC, POSE_TOPIC
 from mcaplace.io.live_server import LiveServer, Tee
 from mcaplace.io.modelfile import read_model
-from mcaplace.io.names import MATCH_META
-from mcaplace.io.scores import attach_scores, match_metadata, score_arrays
 from mcaplace.io.sources import Pace, Playback, camera_channel
 from mcaplace.recognition.tracker import describe as engine_parts
 from mcaplace.io.traverse import ReferenceFrames, TraverseInfo
 from mcaplace.io.writer import Interleave
 from mcaplace.options import LiveOptions
 from mcaplace.progress import work_bar
-from mcaplace.recognition.results import place_match
 from mcaplace.recognition.online import OnlineRecogniser, unsupported
+from mcaplace.stages.stream import MatchStream
 
 logger = logging.getLogger("mcaplace")
+LOG_EVERY = 100  # frames between the log's lines on how a live run stands
 # What a viewer that joins late gets from the start of the run (mcaplace.io.live_server): the answers (its
 # plots), the map's lines and fixes (the query's GPS track too) and the log; not the images, which are large
 # and of which only the latest is shown.
-LOG_EVERY = 100  # frames between the log's lines on how a live run stands
 LIVE_HISTORY = (MATCH_TOPIC, LOG_TOPIC, PLACE_LINE_TOPIC, LOCATION_TOPIC, POSE_TOPIC, "foxglove.LocationFix")
 
 
@@ -124,18 +121,15 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
     engine = OnlineRecogniser(model, opts.motion, has_distance, keep=out is not None)
     with blas_one_thread():
         _warm_up(model, opts.motion, has_distance)
-    kind = model.reference.get("position_kind") if model.reference_positions is not None else None
-    lines_on_map = kind == "gps" and traverse is not None and traverse.position_kind == "gps" \
-        and traverse.positions is not None
-    channels = None
+    stream = MatchStream(model, public(model_path), traverse, refs)
+    started = False
     stop = sinks.stop
     pace = Pace("max" if playback.live else opts.rate, stop)
     latency = Latencies()
     # The frames recognised, kept only to record them (-o): a run that serves alone holds no list that grows.
     seen, times = (array("q"), array("q")) if out is not None else (None, None)
-    n_seen, dropped, answered, last_frame_log = 0, 0, 0, None
+    n_seen, dropped, last_frame_log = 0, 0, None
     on_route = None  # whether the last answer had a place (None: no answer yet)
-    none = NO_COHERENT_MATCH if model.by_sign else NOT_ON_ROUTE
     error, interrupted = None, False
     wall = time.perf_counter()
     with work_bar(f"live {Path(str(playback.source)).name}", opts.max_frames or playback.total or 0, "frame") as bar, \
@@ -147,21 +141,17 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
                     interrupted = True
                     break
                 frame = item.frame
-                if channels is None and frame is not None:
+                if not started and frame is not None:
                     # At the first frame (its size sizes the borders): the channels, the route and the log.
                     if item.written is not None:
                         camera_channel(sinks)
-                    channels = MatchChannels(sinks, frame.image.shape[:2], kind, lines_on_map,
-                                             model.reference.get("position_frame") or "odom",
-                                             match_image=refs is not None)
-                    t0 = frame.log_time
-                    if kind == "gps":
-                        sinks.publish([channels.route(t0, model.reference_positions, model.reference["name"])],
-                                      latched=True)
-                    sinks.publish([channels.log(t0, f"mcaplace {__version__} live: model {model_path.name} (scales "
-                                                    f"{model.scales}, {model.conf['name']}), source {playback.source}, "
-                                                    f"online, place filter by {engine.kind}"
-                                                    + (f"; {engine_parts(model)}" if model.tracks else ""))])
+                    stream.register(sinks, frame.image.shape[:2])
+                    started, t0 = True, frame.log_time
+                    sinks.publish(stream.route(t0), latched=True)
+                    sinks.publish([stream.log(t0, f"mcaplace {__version__} live: model {model_path.name} (scales "
+                                                  f"{model.scales}, {model.conf['name']}), source {playback.source}, "
+                                                  f"online, place filter by {engine.kind}"
+                                                  + (f"; {engine_parts(model)}" if model.tracks else ""))])
                 if item.copied is not None and item.copied[1].topic not in MATCH_TOPICS:
                     sinks.copy(*item.copied)  # (a recording that holds match streams already: replaced)
                 elif item.written is not None:
@@ -179,26 +169,20 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
                 i = frame.index
                 distance = None if not has_distance else float(traverse.distances[i])
                 match = engine.step(describe([frame.image], model.conf)[0], frame.log_time, distance)
-                msg = place_match(model, match)
-                place = msg["place_frame"]
-                answered += place >= 0
-                reference_image = refs.get(place) if refs is not None and place >= 0 else None
                 if sinks.server is not None:
                     sinks.server.catch_up()
-                sinks.publish(channels.frame(frame.log_time, msg, len(model.scales),
-                                             query_fix=traverse.positions[i] if lines_on_map else None,
-                                             query_image=frame.image if refs is not None else None,
-                                             reference_image=reference_image))
+                sinks.publish(stream.frame(i, frame.log_time, match, frame.image))
                 # The log speaks as the run goes, in the recording's time: where the answer comes and goes,
                 # and every LOG_EVERY frames how it stands.
-                if (place >= 0) != on_route:
-                    on_route = place >= 0
-                    sinks.publish([channels.log(frame.log_time, f"query frame {i}: " + (
-                        f"place found: reference frame {place} (confidence {msg['confidence']:.2f})" if on_route else
-                        f"{none} (probability {msg.get('not_on_route', 1.0):.2f})"))])
+                if (match.place >= 0) != on_route:
+                    on_route = match.place >= 0
+                    sinks.publish([stream.log(frame.log_time, f"query frame {i}: " + (
+                        f"place found: reference frame {match.place} (confidence {match.confidence:.2f})" if on_route
+                        else f"{stream.none}" + (f" (probability {match.not_on_route:.2f})"
+                                                 if match.not_on_route is not None else "")))])
                 if (n_seen + 1) % LOG_EVERY == 0:
-                    sinks.publish([channels.log(frame.log_time, f"{n_seen + 1} frames recognised, {answered} with a "
-                                                                f"place; median latency {latency.median_ms():.1f} ms")])
+                    sinks.publish([stream.log(frame.log_time, f"{n_seen + 1} frames recognised, {stream.answered} "
+                                                              f"with a place; median latency {latency.median_ms():.1f} ms")])
                 latency.add(time.perf_counter() - arrived)
                 n_seen, last_time = n_seen + 1, frame.log_time
                 if seen is not None:
@@ -212,33 +196,27 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
     dropped += playback.dropped
     seconds = time.perf_counter() - wall
     figures = latency.figures()
-    summary = {"query": str(public(playback.path)) if playback.path else str(playback.source),
-               "model": str(public(model_path)), "frames": n_seen, "answered": answered,
-               "no_coherent_match": n_seen - answered, "scales": model.scales,
-               "config": model.params.get("config", "paper"), "motion": engine.kind, "online": True, "dropped": dropped,
-               "rate": str(opts.rate) if not playback.live else "camera", "seconds": round(seconds, 3),
-               "frames_per_second": round(n_seen / seconds, 2) if seconds > 0 else 0.0, **figures,
-               "interrupted": interrupted, "error": error}
+    answered = stream.answered
+    summary = stream.summary(public(playback.path) if playback.path else playback.source, n_seen, answered,
+                             motion=engine.kind, online=True, dropped=dropped,
+                             rate=str(opts.rate) if not playback.live else "camera", seconds=round(seconds, 3),
+                             frames_per_second=round(n_seen / seconds, 2) if seconds > 0 else 0.0, **figures,
+                             interrupted=interrupted, error=error)
     line = (f"{n_seen} frames recognised ({answered} with a place), {dropped} dropped behind the pace; latency "
             + (f"median {figures['latency_p50_ms']:.1f} ms, p90 {figures['latency_p90_ms']:.1f}, p99 "
                f"{figures['latency_p99_ms']:.1f}, max {figures['latency_max_ms']:.1f}" if figures else "-")
             + f"; {summary['frames_per_second']:.1f} frames/s" + (" (interrupted)" if interrupted else ""))
     logger.info("%s", line)
-    if channels is not None:
-        sinks.publish([channels.log(last_time if n_seen else t0, line)])
+    if started:
+        sinks.publish([stream.log(last_time if n_seen else t0, line)])
     if out is not None:
         if sinks.merge is not None:
             sinks.merge.close()
-        if seen:
-            result = engine.result()
-            played = _seen_traverse(playback, seen, times)
-            attach_scores(out, score_arrays(model, played, result))
-        if playback.recording is not None:
-            out.copy_records(playback.recording, skip_metadata={MATCH_META})
-        if seen:
+        result = engine.result() if seen else None
+        if result is not None:
             summary["finest_segments"] = len(result.query_bounds[-1]) - 1
-        out.add_metadata(MATCH_META, match_metadata(model, played if seen else _seen_traverse(playback, [], []),
-                                                    {**summary, "live": True}))
+        stream.finish(out, _seen_traverse(playback, seen or [], times or []), result, {**summary, "live": True},
+                      playback.recording)
     return summary
 
 

@@ -27,18 +27,16 @@ import numpy as np
 from mcaplace import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
-from mcaplace.io.channels import IMAGE_TOPIC, NOT_ON_ROUTE, MatchChannels
+from mcaplace.io.channels import IMAGE_TOPIC, MatchChannels
 from mcaplace.io.modelfile import read_model
-from mcaplace.io.names import MATCH_META
-from mcaplace.io.scores import attach_scores, match_metadata, score_arrays
 from mcaplace.options import MatchOptions
 from mcaplace.progress import progress
 from mcaplace.recognition.matching import match_traverse
-from mcaplace.recognition.results import place_match
 from mcaplace.recognition.online import unsupported
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.segmentation import SegmentationError, segment_of_frames
 from mcaplace.io.traverse import ReferenceFrames, descriptor_chunks, given_descriptors, open_traverse
+from mcaplace.stages.stream import MatchStream
 
 logger = logging.getLogger("mcaplace")
 
@@ -92,59 +90,44 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
         refs = ReferenceFrames.of_model(Path(opts.reference), model, set(result.place_frame[result.place_frame >= 0].tolist()))
     else:
         logger.info("no --reference given: %s is not written", IMAGE_TOPIC)
+    stream = MatchStream(model, public(model_path), traverse, refs, scores=bool(result.P))
     answered = int(result.coherent.sum())
-    summary = {"query": str(public(query)), "model": str(public(model_path)), "frames": len(traverse.times),
-               "answered": answered, "no_coherent_match": len(traverse.times) - answered,
-               "finest_segments": len(result.query_bounds[-1]) - 1, "scales": model.scales,
-               "config": model.params.get("config", "paper"),
-               "unanswered": NOT_ON_ROUTE if result.not_on_route is not None else "no coherent match",
-               **({"motion": result.motion, "online": result.online} if result.motion else {})}
+    summary = stream.summary(public(query), len(traverse.times), answered,
+                             finest_segments=len(result.query_bounds[-1]) - 1, unanswered=stream.none,
+                             **({"motion": result.motion, "online": result.online} if result.motion else {}))
     query_segments = [segment_of_frames(qb, len(traverse.times)) for qb in result.query_bounds]
-    kind = model.reference.get("position_kind") if model.reference_positions is not None else None
     with atomic_output(output, opts.overwrite, inputs=inputs) as tmp, open_recording(query) as rec, \
             open_recording(query) as images, RecordingWriter(tmp) as out:
-        lines_on_map = kind == "gps" and traverse.position_kind == "gps" and traverse.positions is not None
-        channels = MatchChannels(out, _first_image_size(rec, traverse.image_topic), kind, lines_on_map,
-                                 model.reference.get("position_frame") or "odom", scores=bool(result.P),
-                                 match_image=refs is not None)
+        stream.register(out, _first_image_size(rec, traverse.image_topic))
         fine_q = result.query_bounds[-1]
         t0 = int(traverse.times[0])
-        none = summary["unanswered"]
         # The query's frames are decoded again (from a second reader) for the match image rather than kept
         # from the feature pass: memory stays bounded on long recordings.
         frames = images.iter_frames(traverse.image_topic) if refs is not None else None
 
         def streams():
             """The match streams in log-time order, to be interleaved with the query's own messages."""
-            if kind == "gps":
-                yield channels.route(t0, model.reference_positions, model.reference["name"])
+            yield from stream.route(t0)
             # The summary where a viewer opens, not at the last instant.
-            yield channels.log(t0, f"mcaplace {__version__} match: model {model_path.name} (scales {model.scales}, "
-                                   f"{model.conf['name']}), query {query.name}, {len(traverse.times)} frames")
-            yield channels.log(t0, f"{answered} of {len(traverse.times)} query frames have a place; "
-                                   f"{summary['no_coherent_match']} {none}")
+            yield stream.log(t0, f"mcaplace {__version__} match: model {model_path.name} (scales {model.scales}, "
+                                 f"{model.conf['name']}), query {query.name}, {len(traverse.times)} frames")
+            yield stream.log(t0, f"{answered} of {len(traverse.times)} query frames have a place; "
+                                 f"{summary['no_coherent_match']} {stream.none}")
             for i, t in enumerate(progress(traverse.times.tolist(), desc=f"match {query.name}")):
                 q = int(result.frame_segment[i])
                 if result.P and i == fine_q[q]:  # a segment's distributions at its first frame
                     h = result.hypotheses[q]
-                    yield channels.scores(t, {"query_segment": q, "scales": [
+                    yield MatchChannels.scores(t, {"query_segment": q, "scales": [
                         {"segments": a.n_segments, "query_segment": ps["query_segment"],
                          "distribution": [round(float(v), 9) for v in P[:, ps["query_segment"]]]}
                         for a, ps, P in zip(model.arrays, h.per_scale, result.P)]})
-                msg = place_match(model, result.frame(i, query_segments))
-                place = msg["place_frame"]
-                yield from channels.frame(t, msg, len(model.scales),
-                                          query_fix=traverse.positions[i] if lines_on_map else None,
-                                          query_image=next(frames).image if frames is not None else None,
-                                          reference_image=refs.get(place) if refs is not None and place >= 0 else None)
+                yield from stream.frame(i, t, result.frame(i, query_segments),
+                                        next(frames).image if frames is not None else None)
 
         # One file in log-time order: the query's messages with the match streams between them (a frame's
         # match after the frame), so that readers need not seek back and strict checkers have nothing to say.
         out.copy_channels(rec, merge=streams())
-        out.copy_records(rec)
-        arrays = score_arrays(model, traverse, result)
-        attach_scores(out, arrays)
-        out.add_metadata(MATCH_META, match_metadata(model, traverse, summary))
+        stream.finish(out, traverse, result, summary, rec)
     how = f", place filter by {result.motion}, {'online' if result.online else 'smoothed'}" if result.motion else ""
     logger.info("%s: %d of %d query frames have a place (%s recogniser%s)", public(output), answered,
                 len(traverse.times), summary["config"], how)

@@ -1,3 +1,3 @@
-from mcaplace.cli import main
+from mcaplace.cli import entry
 
-raise SystemExit(main())
+entry()

@@ -194,7 +194,26 @@ def _cmd_live(args) -> int:
     summary = live.main(args.model, args.source, args.output, opts, on_serving=serving)
     print(f"{args.output or 'live'}: {summary['frames']} frames recognised ({summary['answered']} with a place), "
           f"{summary['dropped']} dropped behind the pace" + (", interrupted" if summary["interrupted"] else ""))
+    global _EXIT_AT_ONCE
+    _EXIT_AT_ONCE = True  # all is written and closed: nothing is left to tear down that a robot waits for
     return 0
+
+
+# Set by a command whose outputs are all closed when it returns and which starts no processes (live): the
+# process then ends without the interpreter's teardown of numba, FAISS and the rest, 0.3-0.8 s (seconds on
+# a busy machine) after the run's last line, so that Ctrl-C ends a live run at once.
+_EXIT_AT_ONCE = False
+
+
+def entry() -> None:
+    """The `mcaplace` command (and python -m mcaplace): main(), then exit."""
+    code = main()
+    if _EXIT_AT_ONCE:
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    raise SystemExit(code)
 
 
 def _cmd_batch(args) -> int:

@@ -131,9 +131,36 @@ def test_a_client_sees_the_channels_and_a_late_one_gets_the_route(tmp_path, samp
     assert 0 < len(recorded[MATCH_TOPIC]) < 300 and "interrupted" in out
 
 
+def _first_matches(url: str, count: int, seconds: float = 120.0) -> int:
+    """Subscribe to /mcaplace/match over the Foxglove protocol and wait for `count` answers (the event a test
+    needs, not a guessed time); how many came."""
+    import websockets
+
+    async def wait() -> int:
+        async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
+            got, deadline = 0, time.monotonic() + seconds
+            while got < count and time.monotonic() < deadline:
+                try:
+                    frame = await asyncio.wait_for(ws.recv(), 1.0)
+                except asyncio.TimeoutError:
+                    continue
+                if isinstance(frame, str):
+                    msg = json.loads(frame)
+                    if msg["op"] == "advertise":
+                        wanted = [c["id"] for c in msg["channels"] if c["topic"] == MATCH_TOPIC]
+                        if wanted:
+                            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                                {"id": cid, "channelId": cid} for cid in wanted]}))
+                elif frame[0] == 1:
+                    got += 1
+            return got
+
+    return asyncio.run(wait())
+
+
 def test_ctrl_c_ends_a_live_run_within_a_second_with_the_recording_kept(tmp_path, sample_default, sample_winter):
-    proc, _ = _start(sample_default[0], sample_winter, "--rate", "2", "-o", tmp_path / "live.mcap", cwd=tmp_path)
-    time.sleep(2.5)
+    proc, url = _start(sample_default[0], sample_winter, "--rate", "2", "-o", tmp_path / "live.mcap", cwd=tmp_path)
+    assert _first_matches(url, 2) == 2  # the run is under way: two frames are published
     sent = time.monotonic()
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=20)
@@ -144,7 +171,7 @@ def test_ctrl_c_ends_a_live_run_within_a_second_with_the_recording_kept(tmp_path
     with open_recording(tmp_path / "live.mcap") as rec:
         n = sum(1 for _ in rec.iter_messages([MATCH_TOPIC]))
         assert "scores.npz" in {a.name for a in rec.attachments()}
-    assert 1 <= n <= 10  # about 5 frames at twice their recorded pace (1 frame/s)
+    assert 2 <= n <= 10  # the two seen, and what came while the signal was on its way
     assert not [p for p in tmp_path.iterdir() if p.name != "live.mcap"]  # no temporary file left
 
 

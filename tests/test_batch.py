@@ -286,6 +286,25 @@ def test_a_worker_that_joins_late_and_a_scheduler_that_restarts(workspace):
         _stop(*[p for p in (worker, sched) if p is not None])
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_a_relative_output_folder_on_workers_started_elsewhere(workspace, tmp_path):
+    """`batch m.toml -o out --scheduler ...` from one folder, the `dask worker`s started in another: every
+    path the workers get is absolute, and every query is done (issue #35: all were cancelled)."""
+    manifest = _many_routes(workspace, 2)
+    elsewhere = tmp_path / "workers-home"
+    elsewhere.mkdir()
+    with _cluster(elsewhere) as (address, _):
+        batch = subprocess.Popen([sys.executable, "-m", "mcaplace", "batch", str(manifest), "-o", "relative-out",
+                                  "--scheduler", address, "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                 text=True, cwd=workspace)
+        _, err = batch.communicate(timeout=400)
+    assert batch.returncode == 0, err
+    rows = pq.read_table(workspace / "relative-out" / "summary.parquet").to_pylist()
+    assert len(rows) == 2 and all(r["status"] == "ok" for r in rows), rows
+    assert not list(elsewhere.rglob("*.mcap"))  # nothing of the batch was written where the workers run
+
+
 @contextlib.contextmanager
 def _cluster(cwd: Path, n: int = 2):
     """A `dask scheduler` and `dask worker --nworkers n` of their own on 127.0.0.1: (address, scheduler)."""

@@ -56,7 +56,10 @@ def main(manifest: str | os.PathLike, out_dir: str | os.PathLike,
     """Run the manifest into `out_dir` (a folder, or a store's URL such as s3://bucket/prefix); the summary
     (its counts and the rows the printed table shows; every row is in summary.parquet)."""
     opts = opts or O.BatchOptions()
-    out_dir = str(out_dir) if store.is_url(out_dir) else Path(out_dir)
+    # Every local path handed to a worker is absolute (the manifest's inputs are resolved as it is read):
+    # workers started in another folder would resolve a relative one against their own (every query was
+    # "cancelled" on a real cluster, its lease not found).
+    out_dir = str(out_dir) if store.is_url(out_dir) else Path(out_dir).absolute()
     routes = load_manifest(manifest)
     if not store.is_url(out_dir):
         if out_dir.exists() and not out_dir.is_dir():

@@ -133,7 +133,7 @@ def bench_clock(tmp: Path, quick: bool) -> None:
     from mcap_ros2.writer import Writer
 
     from mcaplace.io.traverse import open_traverse
-    from test_robotics import IMAGE_DEF
+    from plain import IMAGE_DEF
 
     bag, n = tmp / "raw.mcap", 200 if quick else 600
     image = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8).tobytes()
@@ -155,7 +155,7 @@ def bench_clock(tmp: Path, quick: bool) -> None:
 
 def bench_features(quick: bool) -> None:
     from mcaplace.features import describe, get_conf, gist
-    from test_features import _straightforward_gist
+    from plain import straightforward_gist
 
     frames = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in sorted((SAMPLE / "summer").glob("*.png"))]
     imgs = np.stack([cv2.resize(f, (64, 48)) for f in frames])
@@ -165,7 +165,7 @@ def bench_features(quick: bool) -> None:
     threads = min(4, os.cpu_count() or 1)
     many = timed(lambda: gist(batch, threads=threads), 2)
     few = batch[:60]
-    slow = timed(lambda: [_straightforward_gist(x) for x in few])
+    slow = timed(lambda: [straightforward_gist(x) for x in few])
     fps1, fps, slow_fps = len(batch) / one, len(batch) / many, len(few) / slow
     report("GIST 48x64, one process, one thread", f"{fps1:.0f} frames/s", check(fps1 >= 300))
     report(f"GIST 48x64, one process, {threads} threads", f"{fps:.0f} frames/s", check(fps >= 300))

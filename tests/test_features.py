@@ -8,8 +8,8 @@ import pytest
 
 from conftest import DATA
 from mcaplace.features import FeatureModel, PCA, Preprocess, describe, get_conf, gist
-from mcaplace.features.gist import gabor_filters, prefilter
 from mcaplace.io.traverse import load_traverse
+from plain import straightforward_gist
 
 GIST = DATA / "gist"
 
@@ -19,30 +19,13 @@ def _reference():
     return np.stack([cv2.imread(str(GIST / n), cv2.IMREAD_GRAYSCALE) for n in names]), np.load(GIST / "lmgist.npy")
 
 
-def _straightforward_gist(img: np.ndarray) -> np.ndarray:
-    """LMgist written the plain way (full ifft2 per filter, loops over blocks): the definition, for checks."""
-    x = img.astype(np.float64)
-    x = x - x.min()
-    x = 255 * x / x.max()
-    x = prefilter(x[None])[0]
-    p = np.pad(x, 32, mode="symmetric")
-    F = np.fft.fft2(p)
-    out = []
-    for g in gabor_filters(*p.shape):
-        r = np.abs(np.fft.ifft2(F * g))[32:80, 32:96]
-        for cb in range(4):
-            for rb in range(4):
-                out.append(r[rb * 12:(rb + 1) * 12, cb * 16:(cb + 1) * 16].mean())
-    return np.array(out)
-
-
 def test_gist_matches_lmgist_reference():
     images, ref = _reference()
     got = gist(images)
     assert got.shape == (12, 512) and got.dtype == np.float32
     assert np.abs(got - ref).max() < 1e-5
     assert np.abs(gist(images.astype(np.float64)) - ref).max() < 1e-5  # float input too
-    assert np.abs(_straightforward_gist(images[3]) - ref[3]).max() < 1e-5
+    assert np.abs(straightforward_gist(images[3]) - ref[3]).max() < 1e-5
 
 
 def test_gist_is_deterministic_and_batch_independent():

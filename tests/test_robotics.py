@@ -17,19 +17,7 @@ from conftest import SAMPLE, assert_bad_input
 from mcaplace.io import open_recording
 
 ROOT = Path(__file__).resolve().parents[1]
-HEADER = ("std_msgs/Header header\n")
-DEFS = ("================================================================================\nMSG: std_msgs/Header\n"
-        "builtin_interfaces/Time stamp\nstring frame_id\n"
-        "================================================================================\nMSG: builtin_interfaces/Time\n"
-        "int32 sec\nuint32 nanosec\n")
-IMAGE_DEF = HEADER + "uint32 height\nuint32 width\nstring encoding\nuint8 is_bigendian\nuint32 step\nuint8[] data\n" + DEFS
-POSE_DEF = (HEADER + "geometry_msgs/Pose pose\n" + DEFS
-            + "================================================================================\nMSG: geometry_msgs/Pose\n"
-              "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n"
-              "================================================================================\nMSG: geometry_msgs/Point\n"
-              "float64 x\nfloat64 y\nfloat64 z\n"
-              "================================================================================\nMSG: geometry_msgs/Quaternion\n"
-              "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n")
+from plain import DEFS, HEADER, IMAGE_DEF, POSE_DEF  # noqa: E402 (shared with the benchmarks)
 
 
 def _mosaic(bgr: np.ndarray) -> np.ndarray:

@@ -466,3 +466,25 @@ def test_ci_runs_the_readme_set_up_lines_in_order():
     first, second = lines[0], lines[1].removesuffix(" && python -m pytest")
     assert first in ci and second in ci and ci.index(first) < ci.index(second)
     assert "cd / && mcaplace --version" in ci
+
+
+def test_the_readme_step_by_step_pipeline_pastes(tmp_path, run_cli, monkeypatch):
+    """The README's step-by-step commands, as written (the sample's folders and GPS for summer/, winter/ and
+    route.csv), in an empty folder: each succeeds and the report they end with opens alone (issue #35)."""
+    import shlex
+
+    readme = (ROOT / "README.md").read_text()
+    block = readme.split("## The pipeline", 1)[1].split("```")[3]  # the second block: the commands
+    commands = [line.split("#", 1)[0].strip() for line in block.splitlines()]
+    commands = [c for c in commands if c.startswith("mcaplace ")]
+    assert [c.split()[1] for c in commands] == ["convert", "convert", "train", "match", "evaluate", "layout"]
+    here = {"summer/": str(SAMPLE / "summer"), "winter/": str(SAMPLE / "winter"), "route.csv": str(SAMPLE / "gps.csv")}
+    monkeypatch.chdir(tmp_path)
+    for command in commands:
+        args = [here.get(a, a) for a in shlex.split(command)[1:]]
+        r = run_cli(*args, "-q")
+        assert r.code == 0, (command, r.err)
+    layout = json.loads((tmp_path / "layout.json").read_text())
+    with open_recording(tmp_path / "report" / "report.mcap") as rec:
+        topics = set(rec.topics())
+    assert layout["configById"]["Image!answer"]["imageMode"]["imageTopic"] in topics

@@ -34,6 +34,10 @@ class _Parser(argparse.ArgumentParser):
         self._negative_number_matcher = re.compile(r"^-\d[\d,.eE+-]*$|^-\.\d+$")
 
     def error(self, message):  # usage errors: one line, exit 2, like bad input
+        # "--scales 15 40 85": the numbers after the first are left over; lists are written with commas.
+        left = message.removeprefix("unrecognized arguments: ").split() if message.startswith("unrecognized") else []
+        if left and all(re.fullmatch(r"[\d.]+", a) for a in left):
+            message += " (a list is one value, its items separated by commas: --scales 15,40,85)"
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 

@@ -94,7 +94,7 @@ def csv_rows(path: Path, empty: str) -> list[tuple[int, list[str]]]:
     """(line number, cells) of every non-blank row of a CSV (a BOM allowed); the first is the header.
     A file that cannot be read, or has no rows, is an error naming it (`empty` says what is required)."""
     if not path.is_file():
-        raise McaplaceError(path, "no such file")
+        raise McaplaceError(path, "is a folder, not a CSV file" if path.is_dir() else "no such file")
     try:
         with open(path, newline="", encoding="utf-8-sig") as f:
             rows = [(n, r) for n, r in enumerate(csv.reader(f), start=1) if any(c.strip() for c in r)]

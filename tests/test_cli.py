@@ -488,3 +488,19 @@ def test_the_readme_step_by_step_pipeline_pastes(tmp_path, run_cli, monkeypatch)
     with open_recording(tmp_path / "report" / "report.mcap") as rec:
         topics = set(rec.topics())
     assert layout["configById"]["Image!answer"]["imageMode"]["imageTopic"] in topics
+
+
+def test_messages_name_the_problem_and_the_next_step(tmp_path, run_cli, sample_default, sample_summer):
+    """Issue #35: each refusal says what is wrong and what to do instead, in one line (exit 2)."""
+    model = sample_default[0]
+    assert_bad_input(run_cli("match", model, model, "-o", tmp_path / "m.mcap"), "is a model", "recording")
+    assert_bad_input(run_cli("train", SAMPLE / "summer", "-o", tmp_path / "t.mcap"), "mcaplace convert", "mcaplace run")
+    assert_bad_input(run_cli("convert", SAMPLE / "summer", "-o", tmp_path / "c.mcap", "--gps", tmp_path),
+                     "is a folder, not a CSV")
+    assert_bad_input(run_cli("train", sample_summer, "-o", tmp_path / "s.mcap", "--scales", "15", "40", "85"),
+                     "commas", "15,40,85")
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert_bad_input(run_cli("live", model, sample_summer, "--port", port, "--rate", "max"), "--port 0")

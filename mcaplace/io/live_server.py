@@ -72,7 +72,10 @@ class LiveServer:
             self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context,
                                                 server_listener=Listener(), message_backlog_size=BACKLOG)
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types for a taken address
-            raise McaplaceError(f"{host}:{port}", f"cannot serve the Foxglove WebSocket protocol here ({exc})") from None
+            busy = "in use" in str(exc).lower()
+            raise McaplaceError(f"{host}:{port}", f"cannot serve the Foxglove WebSocket protocol here ({exc})" + (
+                "; another program serves on this port: choose another --port, or --port 0 for a free one"
+                if busy else "")) from None
         self.host = host
 
     @property

@@ -606,6 +606,8 @@ def open_recording(path: str | os.PathLike) -> Recording:
     if path.is_dir():
         splits = bag_splits(path)
         if splits is None:
-            raise McaplaceError(path, "is a folder without MCAP files (not a ROS 2 bag)")
+            raise McaplaceError(path, "is a folder without MCAP files (not a ROS 2 bag); a folder of images or a "
+                                      "video is converted first (mcaplace convert FOLDER -o FILE.mcap), or give it "
+                                      "to mcaplace run, which converts what is not MCAP")
         return BagFolder(path, splits)
     return Recording(path)

@@ -30,7 +30,7 @@ from mcaplace.io.channels import panel_image
 from mcaplace.io.descriptors import read_descriptor_channel
 from mcaplace.io.digest import content_hash
 from mcaplace.io.images import decode_image_bytes, encode_image
-from mcaplace.io.names import RECORDING_META
+from mcaplace.io.names import MODEL_META, RECORDING_META
 from mcaplace.progress import progress
 from mcaplace.resources import cache_root
 
@@ -67,6 +67,9 @@ def open_traverse(path: str | os.PathLike, topic: str | None = None, clock: str 
     `odometry_topic`, else the first such channel) of a recording; no image is decoded."""
     path = Path(path)
     with open_recording(path) as rec:
+        if MODEL_META in rec.metadata():  # said before its place images are taken for a camera
+            raise McaplaceError(path, "is a model (mcaplace train wrote it), not a recording: give the recording "
+                                      "of the traverse")
         topic = rec.image_topic(topic)
         converted = rec.metadata().get(RECORDING_META, {})  # the topics chosen at conversion, if any
         gps_topic = gps_topic or converted.get("gps_topic") or None

@@ -48,6 +48,9 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
     if kind != "mcap" and (opts.time or opts.gps_topic or opts.odometry_topic):
         raise McaplaceError(source, "--time, --gps-topic and --odometry-topic apply to MCAP inputs")
     inputs = (source, opts.timestamps, opts.gps, opts.odometry)
+    for table in inputs[1:]:  # a wrong input is said before anything about the output
+        if table is not None and Path(table).is_dir():
+            raise McaplaceError(table, "is a folder, not a CSV file")
     check_output(output, opts.overwrite, inputs)
     clock = FrameClock(kind, opts, None if opts.start_time or opts.timestamps else content_start(source, kind), source)
     tracks = [Track(k, p) for k, p in (("odometry", opts.odometry), ("gps", opts.gps)) if p is not None]

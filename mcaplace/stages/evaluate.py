@@ -80,6 +80,12 @@ def _warn_below_baseline(report: dict, matches: Path) -> None:
     ours, base = methods.get("mcaplace"), methods.get("seqslam")
     if not ours or not base or ours["recall_at_1"] >= base["recall_at_1"]:
         return
+    if report.get("recogniser") == "default":  # advice to use what is in use helps nobody: say what may be
+        logger.warning("%s: the recogniser (R@1 %.3f) is below the SeqSLAM-style baseline on the same features "
+                       "(R@1 %.3f): check that the query is of this model's route (a query of another route has "
+                       "no true place by frame index: --ground-truth position or a CSV says where it is)",
+                       public(matches), ours["recall_at_1"], base["recall_at_1"])
+        return
     logger.warning("%s: the recogniser (R@1 %.3f) is below the SeqSLAM-style baseline on the same features (R@1 "
                    "%.3f): the settings it was trained with do not suit this data; the default recogniser "
                    "(no --scales, --segment-sizes or --config) is the measured best", public(matches),

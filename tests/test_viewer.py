@@ -428,7 +428,7 @@ def test_the_report_explains_each_answer(demo_run):
     assert len(borders) == 300 and all(max(p.y for p in b.points[0].points) < 32 for b in borders)
     import cv2
     shapes = {cv2.imdecode(np.frombuffer(a.data, np.uint8), cv2.IMREAD_COLOR).shape for a in answers}
-    assert len(answers) == 300 and len(shapes) == 1 and next(iter(shapes))[0] == 96
+    assert len(answers) == 300 and len(shapes) == 1 and next(iter(shapes))[0] == 18 + 64  # caption, frames
     assert any(t == t0 and "R@1" in text and "correct" in text for t, text in logs)
 
 

@@ -27,6 +27,7 @@ MATCH_TOPICS = frozenset({MATCH_TOPIC, IMAGE_TOPIC, ANNOTATIONS_TOPIC, LOCATION_
                           SCORES_TOPIC, LOG_TOPIC, ROUTE_TOPIC})  # what MatchChannels may register
 NOT_ON_ROUTE = "not on this route"
 PANEL_HEIGHT = 96  # the side-by-side image is scaled up so that small frames and their labels are legible
+ANSWER_HEIGHT, CAPTION = 64, 18  # the report's answer image: frames, and the caption strip above each
 # JPEG quality of the side-by-side image: at 75 its labels and frames read as at 85 (looked at side by side)
 # and it is a quarter smaller; on Nordland's 64 x 32 frames it is still the largest channel of matches.mcap.
 MATCH_IMAGE_QUALITY = 75
@@ -97,11 +98,11 @@ def place_line(query_fix, msg: dict, rgb: tuple[float, float, float], label: str
                            f"query frame {msg['frame_index']}: {label} = reference frame {msg['place_frame']}")
 
 
-def panel_image(image: np.ndarray) -> np.ndarray:
+def panel_image(image: np.ndarray, height: int = PANEL_HEIGHT) -> np.ndarray:
     if image.ndim == 2:
         image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
-    scale = PANEL_HEIGHT / image.shape[0]
-    return cv2.resize(image, (max(1, int(round(image.shape[1] * scale))), PANEL_HEIGHT),
+    scale = height / image.shape[0]
+    return cv2.resize(image, (max(1, int(round(image.shape[1] * scale))), height),
                       interpolation=cv2.INTER_NEAREST if scale >= 1 else cv2.INTER_AREA)
 
 
@@ -236,23 +237,30 @@ class ReportChannels:
         the verdict's colour: what the answer was and what it should have been, in one image."""
         key = next(k for k, v in VERDICTS.items() if v == msg["verdict"])
         bgr = tuple(int(255 * c) for c in VERDICT_COLOURS[key][::-1])
-        left = _labelled(panel_image(query), f"query {msg['frame_index']}", (255, 255, 255))
-        width = left.shape[1]
+        # Frames at ANSWER_HEIGHT under a caption strip of their own (not over them): a third of the match
+        # image's pixels, so that a report of every frame stays small (the viewer scales the panel up).
+        first = panel_image(query, ANSWER_HEIGHT)
+        width = first.shape[1]
 
         def panel(image, label, empty):
+            strip = np.zeros((CAPTION, width, 3), np.uint8)
+            cv2.putText(strip, label, (4, CAPTION - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1, cv2.LINE_AA)
             if image is None:
-                out = np.zeros_like(left)
-                cv2.putText(out, empty, (8, PANEL_HEIGHT // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.45, bgr, 1, cv2.LINE_AA)
-                return out
-            return _labelled(cv2.resize(image, (width, PANEL_HEIGHT), interpolation=cv2.INTER_NEAREST), label,
-                             (255, 255, 255))
+                body = np.zeros((ANSWER_HEIGHT, width, 3), np.uint8)
+                cv2.putText(body, empty, (6, ANSWER_HEIGHT // 2 + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.4, bgr, 1, cv2.LINE_AA)
+            else:
+                body = cv2.resize(image, (width, ANSWER_HEIGHT), interpolation=cv2.INTER_AREA)
+            return np.vstack([strip, body])
 
         place = msg["place_frame"]
-        error = "" if "error_frames" not in msg else f" (off {msg['error_frames']:+d}" + (
-            f", {msg['error_m']:.0f} m)" if "error_m" in msg else ")")
-        gap = np.full((PANEL_HEIGHT, 4, 3), 255, np.uint8)
-        image = np.hstack([left, gap, panel(answer, f"answer {place} ({msg['confidence']:.2f} sure)", none), gap,
-                           panel(truth, f"true {msg.get('true_frame', -1)}{error}", "no ground truth")])
+        metres = msg.get("error_m")
+        # Short enough for the strip (about 20 characters): the error in frames, then in m or km.
+        error = "" if "error_frames" not in msg else f" {msg['error_frames']:+d}fr" + (
+            "" if metres is None else f" {metres:.0f}m" if metres < 1000 else f" {metres / 1000:.1f}km")
+        gap = np.full((CAPTION + ANSWER_HEIGHT, 4, 3), 255, np.uint8)
+        image = np.hstack([panel(first, f"query {msg['frame_index']}", ""), gap,
+                           panel(answer, f"answer {place} ({msg['confidence']:.2f})" if place >= 0 else "answer", none),
+                           gap, panel(truth, f"true {msg.get('true_frame', -1)}{error}", "no ground truth")])
         cv2.rectangle(image, (1, 1), (image.shape[1] - 2, image.shape[0] - 2), bgr, 3)
         return ANSWER_IMAGE_TOPIC, int(t), fg.compressed_image(
             int(t), encode_image(image, "jpeg", MATCH_IMAGE_QUALITY), "jpeg", "answer")

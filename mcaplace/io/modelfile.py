@@ -26,7 +26,7 @@ from mcaplace.recognition.model import MAX_ARRAY_BYTES, ModelFormatError, PlaceM
 SEGMENTS_TOPIC = "/mcaplace/segments"
 PLACE_IMAGE_TOPIC = "/mcaplace/reference/image"
 PLACE_LOCATION_TOPIC = "/mcaplace/reference/location"
-MODEL_PLACES = 1000  # reference places a model file shows (images of a few kB each: a few MB at most)
+MODEL_PLACES = 500  # reference places a model file shows (images of a few kB each: a few MB at most)
 MAX_DESCRIPTION_BYTES = 16 << 20
 
 

@@ -77,12 +77,17 @@ def main(reference: str | os.PathLike, query: str | os.PathLike, out_dir: str | 
     with atomic_output(out_dir, opts.overwrite, directory=True, inputs=inputs) as work:
         ref = _as_recording(reference, work / "reference.mcap", reference.stem, opts.convert)
         qry = _as_recording(query, work / "query.mcap", query.stem, opts.convert)
+        # A feature cache beside a recording converted into this run's folder would never be read again (a
+        # new run converts again): written only beside the user's own recordings, or to --cache-dir.
+        def cached(opts_, recording: Path):
+            return opts_ if opts_.cache_dir is not None or recording.parent != work else opts_.replace(cache=False)
+
         model = work / "model.mcap"
-        train.main(ref, model, train_opts)
+        train.main(ref, model, cached(train_opts, ref))
         matches = work / "matches.mcap"
         # The answers' images go to the report (query, answer and true place, opening alone), not also to
         # the matches: a run writes them once.
-        match.main(model, qry, matches, match_opts)
+        match.main(model, qry, matches, cached(match_opts, qry))
         report = evaluate.main(matches, work / "report", opts.evaluate.replace(overwrite=True, reference=ref))
         # One layout per kind of file, naming the files' own topics: the report (with its matches) first.
         for name, files in (("mcaplace-layout.json", [work / "report" / "report.mcap"]), ("matches-layout.json", [matches]),

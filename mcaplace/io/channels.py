@@ -66,6 +66,7 @@ def verdict_of(outcome: str, confidence: float, verification: bool = False) -> s
         return "no_coherent"
     return "fp_unsure" if outcome == "fp" and confidence < UNSURE else outcome
 
+
 # The channels `evaluate` adds in report.mcap.
 EVALUATION_TOPIC = "/mcaplace/evaluation"
 EVALUATION_ANNOTATIONS_TOPIC = "/mcaplace/evaluation/annotations"
@@ -230,13 +231,12 @@ class ReportChannels:
         return REPORT_IMAGE_PREFIX + name, t, fg.compressed_image(t, png, "png", name)
 
     @staticmethod
-    def answer_image(t: int, msg: dict, query: np.ndarray, answer: np.ndarray | None, truth: np.ndarray | None,
-                     none: str):
+    def answer_image(t: int, msg: dict, verdict: str, query: np.ndarray, answer: np.ndarray | None,
+                     truth: np.ndarray | None, none: str):
         """The query frame, the recognised reference frame (`answer`; None: `none`, the words for no answer)
         and the true place's (`truth`; None where the frame has no truth), labelled with the error, framed in
-        the verdict's colour: what the answer was and what it should have been, in one image."""
-        key = next(k for k, v in VERDICTS.items() if v == msg["verdict"])
-        bgr = tuple(int(255 * c) for c in VERDICT_COLOURS[key][::-1])
+        the colour of `verdict` (a key of VERDICTS): what the answer was and what it should have been."""
+        bgr = tuple(int(255 * c) for c in VERDICT_COLOURS[verdict][::-1])
         # Frames at ANSWER_HEIGHT under a caption strip of their own (not over them): a third of the match
         # image's pixels, so that a report of every frame stays small (the viewer scales the panel up).
         first = panel_image(query, ANSWER_HEIGHT)

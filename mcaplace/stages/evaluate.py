@@ -163,8 +163,8 @@ def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Eval
                 if np.isfinite(ev.error[i]):
                     msg[f"error_{unit}"] = int(ev.error[i])
                 confidence = float(match.get("confidence", 0.0))
-                msg.update(verdict=VERDICTS[verdict_of(outcome, confidence, z.decision == "verify")],
-                           confidence=round(confidence, 6))
+                verdict = verdict_of(outcome, confidence, z.decision == "verify")
+                msg.update(verdict=VERDICTS[verdict], confidence=round(confidence, 6))
                 if "not_on_route" in match:
                     msg["not_on_route"] = float(match["not_on_route"])
                 if truth_frames is not None:
@@ -179,7 +179,7 @@ def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Eval
                 frame = next(frames, None)
                 if frame is not None:
                     place, true = int(ev.place[i]), int(truth_frames[i])
-                    yield channels.answer_image(t, msg, frame.image, refs.get(place) if place >= 0 else None,
+                    yield channels.answer_image(t, msg, verdict, frame.image, refs.get(place) if place >= 0 else None,
                                                 refs.get(true) if true >= 0 else None, none)
 
         # Self-contained, the matches come too; otherwise what the report's own layout needs besides its own

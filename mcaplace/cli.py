@@ -200,7 +200,9 @@ def _cmd_live(args) -> int:
           f"{summary['dropped']} dropped behind the pace" + (", interrupted" if summary["interrupted"] else ""))
     global _EXIT_AT_ONCE
     _EXIT_AT_ONCE = True  # all is written and closed: nothing is left to tear down that a robot waits for
-    return 0
+    # Stopped by a signal, as every command: 128 + the signal (the recording is kept, and says so); the
+    # source's end: 0. A script tells the two apart.
+    return 128 + int(summary["signal"]) if summary["interrupted"] else 0
 
 
 # Set by a command whose outputs are all closed when it returns and which starts no processes (live): the
@@ -336,6 +338,9 @@ def _terminate(signum, frame):
     raise Terminated(signum)
 
 
+SIGNAL_WORDS = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated", signal.SIGHUP: "hung up"}
+
+
 # errno values that are the file system refusing (not a bug): exit 2 with its own words and the path.
 REFUSALS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, errno.EDQUOT, errno.EFBIG, errno.ENAMETOOLONG,
             errno.ENOTDIR, errno.EISDIR, errno.ELOOP, errno.EMFILE, errno.ENFILE}
@@ -356,9 +361,14 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exc:  # usage errors (2) and --help (0) as a return value, also when called in-process
         return int(exc.code or 0)
     set_quiet(args.quiet)
-    previous = signal.getsignal(signal.SIGTERM)
+    # SIGINT, SIGTERM and SIGHUP end every command alike: cleaned up like Ctrl-C, exit 128 + the signal
+    # (130, 143, 129). A SIGINT the process inherited ignored (a background job of a non-interactive shell)
+    # is honoured too: `kill -INT` from a script means what Ctrl-C means.
+    ours = {signal.SIGTERM: _terminate, signal.SIGHUP: _terminate, signal.SIGINT: signal.default_int_handler}
+    previous = {sig: signal.getsignal(sig) for sig in ours}
     if threading_is_main():
-        signal.signal(signal.SIGTERM, _terminate)  # cleaned up like an interrupt, then exit 143
+        for sig, handler in ours.items():
+            signal.signal(sig, handler)
     try:
         _check_paths(args)
         return args.func(args)
@@ -367,8 +377,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt as exc:
         signum = exc.signum if isinstance(exc, Terminated) else signal.SIGINT
-        print(f"mcaplace: {'terminated' if signum == signal.SIGTERM else 'interrupted'}; "
-              "no partial output was left", file=sys.stderr)
+        print(f"mcaplace: {SIGNAL_WORDS[signum]}; no partial output was left", file=sys.stderr)
         return 128 + int(signum)
     except BrokenPipeError:
         return 0
@@ -391,7 +400,8 @@ def main(argv: list[str] | None = None) -> int:
         return _internal(exc)
     finally:
         if threading_is_main():
-            signal.signal(signal.SIGTERM, previous)
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
 
 
 def threading_is_main() -> bool:

@@ -150,6 +150,24 @@ def test_interrupting_train_ends_its_workers(tmp_path, sample_summer, sig, code)
     assert not out.exists() and not list(tmp_path.glob(".m.mcap*"))
 
 
+def test_kill_int_from_a_script_and_a_hang_up_end_a_command_like_ctrl_c(tmp_path, sample_summer):
+    """A background job of a non-interactive shell inherits SIGINT ignored; `kill -INT` still ends the
+    command as Ctrl-C does (130, nothing left), and SIGHUP (the terminal hung up) with 129 (issue #35)."""
+    for sig, code, ignored in ((signal.SIGINT, 130, True), (signal.SIGHUP, 129, False)):
+        out = tmp_path / f"m{code}.mcap"
+        proc = subprocess.Popen([PY, "-m", "mcaplace", "train", str(sample_summer), "-o", str(out), "--config",
+                                 "paper", "--scales", "10,20,40", "--no-cache", "--jobs", "0"], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True,
+                                preexec_fn=(lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if ignored else None)
+        first = proc.stderr.readline()  # its first log line: the command is under way, its handlers set
+        assert first and proc.poll() is None, first
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=30)
+        err = first + err
+        assert proc.returncode == code, (sig, err)
+        assert "Traceback" not in err and not out.exists()
+
+
 @pytest.mark.slow  # over 4 s: run by .ci/run (python -m pytest -m slow)
 def test_terminating_batch_ends_its_local_cluster(tmp_path):
     m = _manifest(tmp_path)

@@ -135,17 +135,20 @@ def test_layout_names_only_topics_the_tool_writes(tmp_path, run_cli):
         meta = rec.metadata()["mcaplace.report"]
     with open_recording(paper / "matches.mcap") as rec:
         matched = set(rec.topics())
-    # The demo's report opens alone (it carries the matches); run's carries only what evaluation adds and
-    # names the matches file it adds to (opened together, one timeline).
+    # The demo's report carries the matches (self-contained); run's carries what evaluation adds, its
+    # answer images and, from the matches, what its map needs (the route and the query's track): it opens
+    # alone, and names the matches file it adds to.
     with open_recording(out / "matches.mcap") as rec:
         assert written > set(rec.topics()) and "/camera/image/compressed" in written
-    assert added == {"/mcaplace/evaluation", "/mcaplace/evaluation/annotations", "/mcaplace/evaluation/match_annotations",
+    assert added == {"/mcaplace/evaluation", "/mcaplace/evaluation/annotations", "/mcaplace/evaluation/image",
                      *(f"/mcaplace/evaluation/place_line/{o}" for o in ("correct", "wrong", "no_truth")),
                      "/mcaplace/log", "/mcaplace/report/pr_curves", "/mcaplace/report/ground_truth",
-                     *(f"/mcaplace/report/score_matrix_{S}" for S in (10, 20, 40))}
+                     *(f"/mcaplace/report/score_matrix_{S}" for S in (10, 20, 40)),
+                     "/mcaplace/reference/route", "/gps"}
     assert meta["matches"] == "matches.mcap" and meta["self_contained"] == "false"
     assert meta["matches_content_hash"] == content_hash(paper / "matches.mcap")
-    assert (paper / "report" / "report.mcap").stat().st_size < (paper / "matches.mcap").stat().st_size / 3
+    # Not a second copy of the matches: the answer images at 64 px, not the query's frames and streams.
+    assert (paper / "report" / "report.mcap").stat().st_size < 2.5 * (paper / "matches.mcap").stat().st_size
     assert named and named <= written | matched | added, named - written - matched - added
     panels = {k.split("!")[0] for k in layout["configById"]}
     assert {"Image", "Plot", "RosOut", "map"} <= panels

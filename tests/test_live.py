@@ -106,7 +106,7 @@ def test_a_client_sees_the_channels_and_a_late_one_gets_the_route(tmp_path, samp
     finally:
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=20)
-    assert proc.returncode == 0, err
+    assert proc.returncode == 130, err
     topics = {c["topic"]: c for c in channels.values()}
     assert {MATCH_TOPIC, IMAGE_TOPIC, ROUTE_TOPIC, "/camera/image/compressed", "/gps"} <= set(topics)
     assert topics[MATCH_TOPIC]["schemaName"] == "mcaplace.PlaceMatch" and topics[MATCH_TOPIC]["encoding"] == "json"
@@ -166,13 +166,27 @@ def test_ctrl_c_ends_a_live_run_within_a_second_with_the_recording_kept(tmp_path
     out, err = proc.communicate(timeout=20)
     # Within a second on an idle machine (README); 3 s leaves room for a busy one and still fails a run that
     # plays on (150 s of frames are left at this pace).
-    assert time.monotonic() - sent < 3.0 and proc.returncode == 0, err
+    assert time.monotonic() - sent < 3.0 and proc.returncode == 130, err  # 128 + SIGINT, as every command
     assert "interrupted" in out and "Traceback" not in err
     with open_recording(tmp_path / "live.mcap") as rec:
         n = sum(1 for _ in rec.iter_messages([MATCH_TOPIC]))
         assert "scores.npz" in {a.name for a in rec.attachments()}
     assert 2 <= n <= 10  # the two seen, and what came while the signal was on its way
     assert not [p for p in tmp_path.iterdir() if p.name != "live.mcap"]  # no temporary file left
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_a_live_run_ended_by_a_signal_says_which(tmp_path, sample_default, sample_winter, sig):
+    """SIGTERM and SIGHUP (a terminal hung up) end a live run as Ctrl-C does: at once, the recording kept,
+    exit 128 + the signal (a source that ends exits 0: a script tells the two apart)."""
+    proc, url = _start(sample_default[0], sample_winter, "--rate", "2", "-o", tmp_path / "live.mcap", cwd=tmp_path)
+    assert _first_matches(url, 1) == 1
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 128 + sig, err
+    assert "interrupted" in out and "Traceback" not in err
+    with open_recording(tmp_path / "live.mcap") as rec:
+        assert sum(1 for _ in rec.iter_messages([MATCH_TOPIC])) >= 1
 
 
 def test_frames_behind_the_pace_are_dropped_and_counted(tmp_path, run_cli, sample_default, sample_winter):

@@ -43,8 +43,9 @@ def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateO
     ev = evaluate_arrays(z, opts, public(matches), meta)
     truth_frames = true_frames(ev) if ev.unit == "frame" else None
     refs = None
-    if opts.reference is not None and truth_frames is not None:
-        shown = set(truth_frames[truth_frames >= 0].tolist()) | set(ev.place[ev.place >= 0].tolist())
+    if opts.reference is not None:  # at segment level, the answer image has no true frame to show
+        shown = set(ev.place[ev.place >= 0].tolist()) | (
+            set(truth_frames[truth_frames >= 0].tolist()) if truth_frames is not None else set())
         refs = ReferenceFrames(Path(opts.reference), meta.get("reference_hash", ""),
                                meta.get("reference_image_topic") or None, shown, what=f"the reference of {public(matches)}")
     _warn_below_baseline(ev.report, matches)
@@ -178,7 +179,7 @@ def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Eval
                 yield from channels.frame(t, msg, lines, match, query_fixes[i] if query_fixes is not None else None)
                 frame = next(frames, None)
                 if frame is not None:
-                    place, true = int(ev.place[i]), int(truth_frames[i])
+                    place, true = int(ev.place[i]), int(truth_frames[i]) if truth_frames is not None else -1
                     yield channels.answer_image(t, msg, verdict, frame.image, refs.get(place) if place >= 0 else None,
                                                 refs.get(true) if true >= 0 else None, none)
 

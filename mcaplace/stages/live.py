@@ -56,15 +56,21 @@ LIVE_HISTORY = (MATCH_TOPIC, LOG_TOPIC, PLACE_LINE_TOPIC, LOCATION_TOPIC, POSE_T
 
 @contextlib.contextmanager
 def _stopped_by_signals():
-    """An Event set by Ctrl-C or SIGTERM while the run plays: it ends between two items, never inside a
+    """An Event set by Ctrl-C, SIGTERM or SIGHUP while the run plays: it ends between two items, never inside a
     write, so that the recording closes whole. (In a thread other than the main one, signals stay as they are.)"""
     stop = threading.Event()
+    stop.signum = signal.SIGINT  # which signal ended the run (a run stopped otherwise says SIGINT)
     if threading.current_thread() is not threading.main_thread():
         yield stop
         return
-    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+
+    def stopped(sig, _frame):
+        stop.signum = sig
+        stop.set()
+
     for sig in previous:
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, stopped)
     try:
         yield stop
     finally:
@@ -95,16 +101,16 @@ def main(model_path: str | os.PathLike, source: str, output: str | os.PathLike |
             _stopped_by_signals() as stop:
         server = LiveServer(opts.host, opts.port, history=LIVE_HISTORY) if opts.serve else None
         try:
-            if server is not None and on_serving is not None:
-                on_serving(server.url)
+            served = (lambda: on_serving(server.url)) if server is not None and on_serving is not None else (lambda: None)
             if output is None:
-                summary = _play(model, model_path, playback, refs, Tee(server, None, stop), opts)
+                summary = _play(model, model_path, playback, refs, Tee(server, None, stop), opts, served=served)
             else:
                 with atomic_output(output, opts.overwrite, inputs=inputs) as tmp:
                     profile = playback.recording.header()[1] if playback.recording is not None else ""
                     with RecordingWriter(tmp, profile=profile) as out:
                         merge = Interleave(out)
-                        summary = _play(model, model_path, playback, refs, Tee(server, merge, stop), opts, out)
+                        summary = _play(model, model_path, playback, refs, Tee(server, merge, stop), opts, out,
+                                        served=served)
             if summary.get("error"):  # the source broke: said in one line, after what came before it is kept
                 kept = f" (the {summary['frames']} frames before it are recorded in {public(output)})" if output else ""
                 raise McaplaceError(None, summary["error"] + kept)
@@ -115,13 +121,18 @@ def main(model_path: str | os.PathLike, source: str, output: str | os.PathLike |
 
 
 def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: LiveOptions,
-          out: RecordingWriter | None = None) -> dict:
+          out: RecordingWriter | None = None, served=lambda: None) -> dict:
     traverse = playback.traverse
     has_distance = traverse is not None and traverse.distances is not None
     engine = OnlineRecogniser(model, opts.motion, has_distance, keep=out is not None)
     with blas_one_thread():
         _warm_up(model, opts.motion, has_distance)
     stream = MatchStream(model, public(model_path), traverse, refs)
+    # The match channels exist before anyone is told where to connect (the borders are sized at the first
+    # frame): a channel made while a client connects can miss it (foxglove-sdk answers the client's
+    # subscription with "Unknown channel ID", and the viewer never shows that topic).
+    stream.register(sinks, None)
+    served()
     started = False
     stop = sinks.stop
     pace = Pace("max" if playback.live else opts.rate, stop)
@@ -145,7 +156,7 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
                     # At the first frame (its size sizes the borders): the channels, the route and the log.
                     if item.written is not None:
                         camera_channel(sinks)
-                    stream.register(sinks, frame.image.shape[:2])
+                    stream.channels.image_size = frame.image.shape[:2]
                     started, t0 = True, frame.log_time
                     sinks.publish(stream.route(t0), latched=True)
                     sinks.publish([stream.log(t0, f"mcaplace {__version__} live: model {model_path.name} (scales "
@@ -201,7 +212,7 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
                              motion=engine.kind, online=True, dropped=dropped,
                              rate=str(opts.rate) if not playback.live else "camera", seconds=round(seconds, 3),
                              frames_per_second=round(n_seen / seconds, 2) if seconds > 0 else 0.0, **figures,
-                             interrupted=interrupted, error=error)
+                             interrupted=interrupted, signal=int(stop.signum) if interrupted else 0, error=error)
     line = (f"{n_seen} frames recognised ({answered} with a place), {dropped} dropped behind the pace; latency "
             + (f"median {figures['latency_p50_ms']:.1f} ms, p90 {figures['latency_p90_ms']:.1f}, p99 "
                f"{figures['latency_p99_ms']:.1f}, max {figures['latency_max_ms']:.1f}" if figures else "-")

@@ -42,8 +42,9 @@ class MatchStream:
         self.channels: MatchChannels | None = None
         self.answered = 0
 
-    def register(self, sink: Sink, image_size: tuple[int, int]) -> None:
-        """The channels, on `sink` (the query's image size sizes the borders)."""
+    def register(self, sink: Sink, image_size: tuple[int, int] | None) -> None:
+        """The channels, on `sink` (the query's image size sizes the borders: None until it is known, then
+        `channels.image_size`)."""
         self.channels = MatchChannels(sink, image_size, self.kind, self.lines_on_map,
                                       self.model.reference.get("position_frame") or "odom", scores=self.scores,
                                       match_image=self.refs is not None)

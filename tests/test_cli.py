@@ -522,3 +522,23 @@ def test_messages_name_the_problem_and_the_next_step(tmp_path, run_cli, sample_d
         taken.listen()
         port = taken.getsockname()[1]
         assert_bad_input(run_cli("live", model, sample_summer, "--port", port, "--rate", "max"), "--port 0")
+
+
+def test_info_shows_names_escaped(tmp_path, run_cli):
+    """A topic, an attachment or a metadata name holding a newline or a terminal escape sequence reaches
+    the terminal escaped, not raw (it could clear the screen or forge an `mcaplace: error:` line)."""
+    from mcaplace.io.schemas import Log
+    from mcaplace.io import foxglove as fg
+
+    evil = "/cam\x1b[2J\nmcaplace: error: forged"
+    path = tmp_path / "evil.mcap"
+    with RecordingWriter(path) as out:
+        out.protobuf_channel(evil, Log)
+        out.write(evil, 1, fg.log(1, "hi"))
+        out.attach("a\x1b]0;title\x07", "text/plain", b"x")
+        out.add_metadata("m\x1b[31m", {"k": "v"})
+    r = run_cli("info", path)
+    assert r.code == 0, r.err
+    assert "\x1b" not in r.out and "\x07" not in r.out
+    assert not any(line.startswith("mcaplace: error:") for line in r.out.splitlines())
+    assert "\\x1b[2J\\nmcaplace: error: forged" in r.out

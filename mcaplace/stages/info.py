@@ -6,6 +6,7 @@ import datetime as dt
 import json
 from pathlib import Path
 
+from mcaplace.errors import one_line
 from mcaplace.io import open_recording
 from mcaplace.io.names import MODEL_META, RECORDING_META
 
@@ -47,6 +48,14 @@ def _time(ns: int | None) -> str:
 
 
 def format_text(info: dict) -> str:
+    """The text `info` prints. Every name read from the file is shown escaped (a topic holding a newline or
+    a terminal escape sequence must not clear the screen or forge a line), as --json does."""
+    esc = one_line
+    info = {**info, "path": esc(info["path"]),
+            "channels": [{**c, **{k: esc(c[k] or "") for k in ("topic", "schema", "message_encoding")}}
+                         for c in info["channels"]],
+            "attachments": [{**a, "name": esc(a["name"]), "media_type": esc(a["media_type"])} for a in info["attachments"]],
+            "metadata": {esc(k): v for k, v in info["metadata"].items()}}
     lines = [f"file:       {info['path']} ({info['size_bytes']} bytes, library {info['library']!r}"
              + (f", profile {info['profile']!r}" if info["profile"] else "") + ")"]
     if info["damaged"]:
@@ -54,7 +63,7 @@ def format_text(info: dict) -> str:
     times = info["metadata"].get(RECORDING_META, {}).get("time_source")
     lines += [f"start:      {_time(info['start_time_ns'])}", f"end:        {_time(info['end_time_ns'])}"]
     if times:
-        lines.append(f"times from: {times}")
+        lines.append(f"times from: {esc(times)}")
     lines += [f"duration:   {info['duration_s']:.3f} s", f"messages:   {info['message_count']}",
               f"channels:   {len(info['channels'])}"]
     width = max([len(c["topic"]) for c in info["channels"]] + [5])

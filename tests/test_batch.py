@@ -536,3 +536,14 @@ def test_inputs_and_outputs_on_object_storage(s3, tmp_path, run_cli):
     manifest.write_text(S3_MANIFEST.replace("data/gps.csv", "data/lost.csv"))
     r = run_cli("batch", manifest, "-o", "s3://fleet/out3", "--workers", "1", "-q")
     assert r.code == 2 and "s3://fleet/data/lost.csv: no such file or object" in r.out, r.out + r.err
+
+
+def test_a_manifest_whose_sections_are_values_is_refused(tmp_path, run_cli):
+    """`defaults = 3` or `route = [1, 2]` is bad input naming the line, not an internal error (issue #35)."""
+    from conftest import assert_bad_input
+
+    for text, words in (("defaults = 3\n", ("line 1", "defaults must be a table")),
+                        ("route = [1, 2]\n", ("line 1", "each route must be a table"))):
+        m = tmp_path / "m.toml"
+        m.write_text(text)
+        assert_bad_input(run_cli("batch", m, "-o", tmp_path / "out"), "m.toml", *words)

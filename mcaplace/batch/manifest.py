@@ -71,10 +71,16 @@ def load_manifest(path: str | os.PathLike) -> list[Route]:
     for key in data:
         if key not in ("defaults", "route"):
             raise McaplaceError(path, f"line {_line_of(text, key)}: unknown section or key {key!r} (use [defaults] and [[route]])")
+    if not isinstance(data.get("defaults", {}), dict):
+        raise McaplaceError(path, f"line {_line_of(text, 'defaults')}: defaults must be a table ([defaults] and "
+                                  "its options)")
     defaults = _check_options(path, text, data.get("defaults", {}), 0)
     routes_raw = data.get("route")
     if not isinstance(routes_raw, list) or not routes_raw:
         raise McaplaceError(path, "no [[route]] entries")
+    if not all(isinstance(r, dict) for r in routes_raw):
+        raise McaplaceError(path, f"line {_line_of(text, 'route')}: each route must be a table ([[route]] and its "
+                                  "keys), not a value")
     starts = _route_starts(text)
     routes, names = [], set()
     for k, raw in enumerate(routes_raw):

@@ -100,6 +100,9 @@ def main(model_path: str | os.PathLike, source: str, output: str | os.PathLike |
     with Playback(source, opts.topic, opts.time, opts.gps_topic, opts.odometry_topic, opts.fps) as playback, \
             _stopped_by_signals() as stop:
         server = LiveServer(opts.host, opts.port, history=LIVE_HISTORY) if opts.serve else None
+        if server is not None and opts.host not in ("127.0.0.1", "localhost", "::1"):
+            logger.warning("serving on %s: the Foxglove WebSocket protocol has no authentication, anyone who can "
+                           "reach port %d sees the camera and the answers", opts.host, server.port)
         try:
             served = (lambda: on_serving(server.url)) if server is not None and on_serving is not None else (lambda: None)
             if output is None:

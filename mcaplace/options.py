@@ -465,8 +465,9 @@ GROUND_TRUTH_HELP = ("index (frame i of the query is frame i of the reference), 
 class EvaluateOptions(Options):
     ground_truth: str = opt("index", GROUND_TRUTH_HELP, metavar="index|position|FILE.csv")
     tolerance: int = opt(2, "ground truth tolerance in frames (index and CSV truth): an answer within this many "
-                               "frames of the true one is right (2: the usual tolerance on Nordland)", INT, minimum=0)
-    segment_tolerance: int = opt(0, "accept answers this many segments off", INT, minimum=0)
+                               "frames of the true one is right (2: the usual tolerance on Nordland)", INT, minimum=0,
+                         maximum=100_000)
+    segment_tolerance: int = opt(0, "accept answers this many segments off", INT, minimum=0, maximum=100_000)
     metres: float = opt(250.0, "position ground truth radius in metres", FLOAT, above=0)
     level: str = opt("frame", "frame: every query frame's answer is judged (within --tolerance frames or --metres; "
                               "VPR-Bench, SeqSLAM); segment: every finest query segment's (the paper)",

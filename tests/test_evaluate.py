@@ -244,3 +244,11 @@ def test_no_pictures_gives_the_same_figures_without_pngs(tmp_path, run_cli, samp
     with open_recording(with_ / "report.mcap") as a, open_recording(without / "report.mcap") as b:
         pictures = {t for t in a.topics() if t.startswith("/mcaplace/report/")}
         assert pictures and set(b.topics()) == set(a.topics()) - pictures
+
+
+def test_a_tolerance_beyond_any_route_is_refused(tmp_path, run_cli, sample_default):
+    """--tolerance 10^18 is bad input, not an internal error while arrays of that size are made (#35)."""
+    from conftest import assert_bad_input
+
+    assert_bad_input(run_cli("evaluate", sample_default[1], "-o", tmp_path / "r", "--tolerance", str(10**18)),
+                     "--tolerance", "at most")

@@ -542,3 +542,13 @@ def test_info_shows_names_escaped(tmp_path, run_cli):
     assert "\x1b" not in r.out and "\x07" not in r.out
     assert not any(line.startswith("mcaplace: error:") for line in r.out.splitlines())
     assert "\\x1b[2J\\nmcaplace: error: forged" in r.out
+
+
+def test_an_output_that_is_a_dangling_symlink_is_refused_before_any_work(tmp_path, run_cli, sample_summer):
+    from conftest import assert_bad_input
+
+    link = tmp_path / "model.mcap"
+    link.symlink_to(tmp_path / "nowhere" / "model.mcap")
+    r = run_cli("train", sample_summer, "-o", link)
+    assert_bad_input(r, "model.mcap", "dangling")
+    assert "INFO" not in r.err and link.is_symlink()  # refused before any work, the link left as it was

@@ -57,6 +57,8 @@ def check_output(path: str | os.PathLike, overwrite: bool, inputs: Iterable[str 
         if source.is_dir() and is_inside(path, source):
             # Written into a folder being read (an image folder, a bag): the next read would meet it.
             raise McaplaceError(shown, f"the output is inside the input folder {public(source)}: choose another output")
+    if path.is_symlink() and not path.exists():  # said now, not after the work as "written meanwhile"
+        raise McaplaceError(shown, "is a symlink to nothing (dangling): remove it or choose another output")
     if path.exists() and not (path.is_file() or path.is_dir()):
         raise McaplaceError(shown, "exists and is neither a regular file nor a folder (a device, a pipe?): "
                                    "choose another output")

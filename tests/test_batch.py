@@ -547,3 +547,19 @@ def test_a_manifest_whose_sections_are_values_is_refused(tmp_path, run_cli):
         m = tmp_path / "m.toml"
         m.write_text(text)
         assert_bad_input(run_cli("batch", m, "-o", tmp_path / "out"), "m.toml", *words)
+
+
+def test_object_storage_that_does_not_answer_is_bad_input(tmp_path, run_cli, monkeypatch):
+    """An endpoint that refuses (or wrong credentials, a missing bucket) is one line naming the URL, exit 2,
+    before any cluster starts; not the store library's exception as an internal error (issue #35)."""
+    pytest.importorskip("s3fs")
+    from conftest import assert_bad_input
+
+    for name, value in (("AWS_ENDPOINT_URL", "http://127.0.0.1:1"), ("AWS_ACCESS_KEY_ID", "x"),
+                        ("AWS_SECRET_ACCESS_KEY", "y"), ("AWS_MAX_ATTEMPTS", "1")):
+        monkeypatch.setenv(name, value)
+    sample = Path(__file__).parent / "data" / "nordland"
+    m = tmp_path / "m.toml"
+    m.write_text(f'[[route]]\nname = "r"\nreference = "{sample / "summer"}"\nqueries = ["{sample / "winter"}"]\n')
+    assert_bad_input(run_cli("batch", m, "-o", "s3://bucket/out"), "s3://bucket/out", "object storage",
+                     "credentials, the endpoint and the bucket")

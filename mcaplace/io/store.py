@@ -11,17 +11,37 @@ endpoint), never from mcaplace.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import shutil
 import tempfile
 from pathlib import Path
 
-from mcaplace.errors import McaplaceError
+from mcaplace.errors import McaplaceError, one_line
 from mcaplace.options import is_url  # declared with the options, which may name files on a store
 from mcaplace.io.digest import feed
 
 COMPLETE = "_COMPLETE"  # the last object of a folder written to object storage
+
+
+def _refusals(fn):
+    """A store's own errors on a URL (no or wrong credentials, an endpoint that does not answer, a bucket that
+    does not exist) as bad input naming the location, not an internal error."""
+    @functools.wraps(fn)
+    def wrapped(location, *args, **kwargs):
+        if not is_url(location):
+            return fn(location, *args, **kwargs)
+        try:
+            return fn(location, *args, **kwargs)
+        except McaplaceError:
+            raise
+        except FileNotFoundError:
+            raise McaplaceError(location, "no such object (or its bucket does not exist)") from None
+        except Exception as exc:  # noqa: BLE001 - botocore, aiohttp, gcsfs... each its own error types
+            raise McaplaceError(location, f"object storage refused or did not answer ({type(exc).__name__}: "
+                                          f"{one_line(exc)}): check the credentials, the endpoint and the bucket") from None
+    return wrapped
 
 
 def _fs(location: str):
@@ -32,7 +52,7 @@ def _fs(location: str):
     try:
         return fsspec.core.url_to_fs(location)
     except (ImportError, ValueError) as exc:
-        extra = " (pip install 'mcaplace[s3]')" if str(location).startswith("s3://") else ""
+        extra = " (pip install s3fs)" if str(location).startswith("s3://") else ""
         raise McaplaceError(location, f"cannot open this store: {exc}{extra}") from None
 
 
@@ -46,6 +66,7 @@ def name(location: str) -> str:
     return str(location).rstrip("/").rsplit("/", 1)[-1] if is_url(location) else Path(location).name
 
 
+@_refusals
 def exists(location: str) -> bool:
     if not is_url(location):
         return Path(location).exists()
@@ -53,6 +74,7 @@ def exists(location: str) -> bool:
     return fs.exists(path)
 
 
+@_refusals
 def is_dir(location: str) -> bool:
     if not is_url(location):
         return Path(location).is_dir()
@@ -60,6 +82,7 @@ def is_dir(location: str) -> bool:
     return fs.isdir(path)
 
 
+@_refusals
 def finished(location: str) -> bool:
     """Whether an output is complete (a folder on object storage: its marker is there)."""
     if not is_url(location):
@@ -68,6 +91,7 @@ def finished(location: str) -> bool:
     return fs.exists(path) and (not fs.isdir(path) or fs.exists(f"{path}/{COMPLETE}"))
 
 
+@_refusals
 def read_text(location: str) -> str:
     if not is_url(location):
         return Path(location).read_text()
@@ -75,6 +99,7 @@ def read_text(location: str) -> str:
     return fs.cat_file(path).decode()
 
 
+@_refusals
 def write_text(location: str, text: str) -> None:
     if not is_url(location):
         tmp = Path(f"{location}.{os.getpid()}.tmp")
@@ -85,6 +110,7 @@ def write_text(location: str, text: str) -> None:
     fs.pipe_file(path, text.encode())
 
 
+@_refusals
 def remove(location: str) -> None:
     if not is_url(location):
         p = Path(location)
@@ -98,12 +124,14 @@ def remove(location: str) -> None:
         fs.rm(path, recursive=True)
 
 
+@_refusals
 def glob(pattern: str) -> list[str]:
     fs, path = _fs(pattern)
     protocol = pattern.split("://", 1)[0]
     return sorted(f"{protocol}://{p}" for p in fs.glob(path))
 
 
+@_refusals
 def fingerprint(location: str) -> str:
     """A content hash of a file or a folder's files (names and bytes, in name order): an object store's
     own checksum where it keeps one (S3's ETag), else the bytes read."""
@@ -139,6 +167,7 @@ def fingerprint(location: str) -> str:
     return h.hexdigest()
 
 
+@_refusals
 def local_copy(location: str, cache: Path) -> Path:
     """A local path holding the input at `location`: itself when local, else a copy in `cache` (fetched
     once per content: a worker reads each input once, whatever the tasks that need it)."""

@@ -71,10 +71,15 @@ def main(manifest: str | os.PathLike, out_dir: str | os.PathLike,
     if opts.overwrite:
         groups = _removed_first(groups)
     total = sum(len(r.queries) for r in routes)
-    client, cluster = client_for(opts)
-    started = time.perf_counter()
+    # The lease first: a store that refuses (credentials, endpoint, bucket) is said before a cluster starts.
     lease = store.join(str(out_dir), f".batch-{os.getpid()}-{time.time_ns()}.lease")
     store.write_text(lease, str(manifest))
+    try:
+        client, cluster = client_for(opts)
+    except BaseException:
+        store.remove(lease)
+        raise
+    started = time.perf_counter()
     summary = SummaryWriter(out_dir)
     try:
         for row in run(client, groups, total, opts, lease, FUNCTIONS):

@@ -1,3 +1,3 @@
-from mcaplace.cli import entry
+from mcaplace._entry import run
 
-entry()
+run()

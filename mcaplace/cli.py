@@ -360,6 +360,8 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # usage errors (2) and --help (0) as a return value, also when called in-process
         return int(exc.code or 0)
+    except KeyboardInterrupt:  # before anything started: nothing to clean up
+        return 128 + signal.SIGINT
     set_quiet(args.quiet)
     # SIGINT, SIGTERM and SIGHUP end every command alike: cleaned up like Ctrl-C, exit 128 + the signal
     # (130, 143, 129). A SIGINT the process inherited ignored (a background job of a non-interactive shell)

@@ -552,3 +552,24 @@ def test_an_output_that_is_a_dangling_symlink_is_refused_before_any_work(tmp_pat
     r = run_cli("train", sample_summer, "-o", link)
     assert_bad_input(r, "model.mcap", "dangling")
     assert "INFO" not in r.err and link.is_symlink()  # refused before any work, the link left as it was
+
+
+def test_a_signal_while_the_command_loads_prints_no_traceback(tmp_path, sample_summer):
+    """SIGINT at any moment once the interpreter runs (the command line's imports, the parsing, the
+    command) ends it with 130 and no traceback from mcaplace's code (issue #35). (Inside Python's own
+    start-up, before mcaplace's first line runs, a signal is Python's to report.)"""
+    args = ["train", str(sample_summer), "-o", str(tmp_path / "m.mcap"), "--no-cache", "--overwrite"]
+    start = ("import sys, runpy; print('go', flush=True); sys.argv = ['mcaplace'] + sys.argv[1:]; "
+             "runpy.run_module('mcaplace', run_name='__main__')")
+    for delay in (0.0, 0.01, 0.03, 0.08, 0.2, 0.5):
+        proc = subprocess.Popen([PY, "-c", start, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert proc.stdout.readline() == "go\n"  # the interpreter is up: mcaplace's imports come next
+        time.sleep(delay)  # the moment of the signal is what varies here, not a wait for an event
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+        # Before mcaplace._entry's first line (runpy finding the package: a millisecond) the signal is
+        # Python's; from there on none of mcaplace's code shows a traceback.
+        ours = ("mcaplace/_entry.py", "mcaplace/cli.py", "mcaplace/stages", "mcaplace/options.py")
+        assert not any(f in err for f in ours), (delay, proc.returncode, err)
+        assert proc.returncode == 130 or "Traceback" in err, (delay, proc.returncode, err)
+    assert not (tmp_path / "m.mcap").exists()

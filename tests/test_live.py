@@ -73,36 +73,14 @@ def test_a_client_sees_the_channels_and_a_late_one_gets_the_route(tmp_path, samp
                                                                   sample_winter):
     """A plain WebSocket client speaking Foxglove's protocol: the advertised channels are match's, with their
     schemas; subscribed, it receives the camera, the matches and, connecting after the start, the route."""
-    websockets = pytest.importorskip("websockets")
+    pytest.importorskip("websockets")
     proc, url = _start(sample_default[0], sample_winter, "--rate", "25", "--reference", sample_summer,
                        "-o", tmp_path / "live.mcap", cwd=tmp_path)
 
-    async def client(seconds: float) -> tuple[dict, dict]:
-        async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
-            channels, got = {}, {}
-            deadline = time.monotonic() + seconds
-            while time.monotonic() < deadline:
-                try:
-                    frame = await asyncio.wait_for(ws.recv(), 1.0)
-                except asyncio.TimeoutError:
-                    continue
-                if isinstance(frame, str):
-                    msg = json.loads(frame)
-                    if msg["op"] == "advertise":
-                        new = {c["id"]: c for c in msg["channels"]}
-                        channels.update(new)
-                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                            {"id": cid, "channelId": cid} for cid in new]}))
-                    continue
-                op, sub, log_time = struct.unpack("<BIQ", frame[:13])
-                if op == 1:
-                    got.setdefault(channels[sub]["topic"], []).append((log_time, frame[13:]))
-            return channels, got
-
     try:
-        time.sleep(1.0)  # the run has started: this client is a late one
-        channels, got = asyncio.run(client(3.0))
-        second, late = asyncio.run(client(1.5))  # clients come and go; this one joins once frames were shown
+        assert _first_matches(url, 10) == 10  # the run is under way: the next client is a late one
+        channels, got = _subscribe(url, 3.0)
+        second, late = _subscribe(url, 1.5)  # clients come and go; this one joins once frames were shown
     finally:
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=20)
@@ -131,15 +109,16 @@ def test_a_client_sees_the_channels_and_a_late_one_gets_the_route(tmp_path, samp
     assert 0 < len(recorded[MATCH_TOPIC]) < 300 and "interrupted" in out
 
 
-def _first_matches(url: str, count: int, seconds: float = 120.0) -> int:
-    """Subscribe to /mcaplace/match over the Foxglove protocol and wait for `count` answers (the event a test
-    needs, not a guessed time); how many came."""
+def _subscribe(url: str, seconds: float, topics=None, enough=lambda got: False) -> tuple[dict, dict]:
+    """A plain client of Foxglove's protocol: subscribed to every advertised channel (or those of `topics`),
+    for `seconds` or until `enough(got)`; (channels by id, [(log time, bytes)] by topic)."""
     import websockets
 
-    async def wait() -> int:
+    async def listen() -> tuple[dict, dict]:
         async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
-            got, deadline = 0, time.monotonic() + seconds
-            while got < count and time.monotonic() < deadline:
+            channels, got = {}, {}
+            deadline = time.monotonic() + seconds
+            while time.monotonic() < deadline and not enough(got):
                 try:
                     frame = await asyncio.wait_for(ws.recv(), 1.0)
                 except asyncio.TimeoutError:
@@ -147,15 +126,24 @@ def _first_matches(url: str, count: int, seconds: float = 120.0) -> int:
                 if isinstance(frame, str):
                     msg = json.loads(frame)
                     if msg["op"] == "advertise":
-                        wanted = [c["id"] for c in msg["channels"] if c["topic"] == MATCH_TOPIC]
-                        if wanted:
+                        new = {c["id"]: c for c in msg["channels"] if topics is None or c["topic"] in topics}
+                        channels.update(new)
+                        if new:
                             await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                                {"id": cid, "channelId": cid} for cid in wanted]}))
-                elif frame[0] == 1:
-                    got += 1
-            return got
+                                {"id": cid, "channelId": cid} for cid in new]}))
+                    continue
+                op, sub, log_time = struct.unpack("<BIQ", frame[:13])
+                if op == 1:
+                    got.setdefault(channels[sub]["topic"], []).append((log_time, frame[13:]))
+            return channels, got
 
-    return asyncio.run(wait())
+    return asyncio.run(listen())
+
+
+def _first_matches(url: str, count: int, seconds: float = 120.0) -> int:
+    """Wait for `count` answers on /mcaplace/match (the event a test needs, not a guessed time); how many came."""
+    _, got = _subscribe(url, seconds, {MATCH_TOPIC}, lambda got: len(got.get(MATCH_TOPIC, [])) >= count)
+    return len(got.get(MATCH_TOPIC, []))
 
 
 def test_ctrl_c_ends_a_live_run_within_a_second_with_the_recording_kept(tmp_path, sample_default, sample_winter):

@@ -20,8 +20,8 @@ from mcaplace.evaluate import plots
 from mcaplace.evaluate.evaluation import (Evaluation, evaluate_arrays, first_wrong, headline, place_error_metres,
                                          travelled_metres, true_frames)
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
-from mcaplace.io.channels import (IMAGE_TOPIC, MATCH_TOPIC, NOT_ON_ROUTE, OUTCOME_TEXT, POSE_TOPIC, ROUTE_TOPIC,
-                                  VERDICTS, ReportChannels, verdict_of)
+from mcaplace.io.channels import (IMAGE_TOPIC, MATCH_TOPIC, NO_COHERENT_MATCH, NOT_ON_ROUTE, OUTCOME_TEXT, POSE_TOPIC,
+                                  ROUTE_TOPIC, VERDICTS, ReportChannels, verdict_of)
 from mcaplace.io.digest import content_hash
 from mcaplace.io.names import REPORT_META
 from mcaplace.evaluate.scores import Scores
@@ -120,11 +120,11 @@ def _tables(folder: Path, z: Scores, ev: Evaluation) -> None:
 
 def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Evaluation, z: Scores,
                  self_contained: bool, truth_frames: np.ndarray | None, refs: ReferenceFrames | None) -> None:
-    """What evaluation adds to the matches, for Foxglove: the pictures and per-frame correctness
-    (mcaplace.Evaluation, and a border on the query image: green correct, red wrong, orange no coherent
-    match, grey no truth). It is opened together with matches.mcap (one timeline), and names that file
-    and its content hash in its metadata; self-contained, it carries the matches too (a copy as large
-    as matches.mcap)."""
+    """What evaluation adds to the matches, for Foxglove: the pictures, per-frame correctness
+    (mcaplace.Evaluation, and a border on the query image: green correct, red wrong, orange no answer, grey
+    no truth) and, with the reference's frames (`refs`), the answer image of each frame; with what its map
+    needs from the matches (route, track, poses) it opens alone. It names the matches file and its content
+    hash in its metadata; self-contained, it carries every message of the matches too."""
     with open_recording(matches) as rec, open_recording(matches) as images, RecordingWriter(path) as out:
         times = rec.message_times(MATCH_TOPIC)
         # Where to look first (a viewer opens at the start): the first wrong answer, else the first frame.
@@ -145,7 +145,7 @@ def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Eval
         metres = place_error_metres(z, ev.place, truth_frames) if truth_frames is not None else None
         travelled = travelled_metres(z)
         # Words for no answer: the paper's where its verification decided, else the filters' own.
-        none = OUTCOME_TEXT["no_match"] if z.decision == "verify" else NOT_ON_ROUTE
+        none = NO_COHERENT_MATCH if z.decision == "verify" else NOT_ON_ROUTE
 
         # The query's frames for the answer image, from a second reader, in order: the i-th is the i-th
         # answer's, as `match` paired them.

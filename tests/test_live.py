@@ -325,3 +325,8 @@ def test_a_long_live_run_holds_memory_that_does_not_grow(sample_default):
         exact = np.percentile(seconds, p, method="inverted_cdf") * 1000
         assert abs(figures[f"latency_p{p}_ms"] - exact) <= 0.011, (p, figures, exact)
     assert figures["latency_max_ms"] == round(seconds.max() * 1000, 3) and Latencies().figures() == {}
+
+
+def test_a_camera_number_beyond_any_device_is_bad_input(tmp_path, run_cli, sample_default):
+    assert_bad_input(run_cli("live", sample_default[0], "99999999999999999999", "--no-serve", "-o",
+                             tmp_path / "cam.mcap"), "99999999999999999999", "not a camera")

@@ -32,6 +32,7 @@ IMAGE_TOPIC = "/camera/image/compressed"
 IMAGE_EXTENSIONS = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm", ".pnm"}
 VIDEO_EXTENSIONS = {".mp4", ".avi", ".mkv", ".mov", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv", ".flv"}
 DEFAULT_FPS = 1.0
+MAX_CAMERA = 1023  # device numbers OpenCV opens (/dev/video0 ...); a larger number is a mistake, not a camera
 
 
 @dataclass
@@ -378,6 +379,8 @@ class _Camera:
         import threading
 
         self.source = source
+        if source.isdigit() and int(source) > MAX_CAMERA:
+            raise McaplaceError(source, f"is not a camera: camera numbers go from 0 to {MAX_CAMERA}")
         self.cap = cv2.VideoCapture(int(source) if source.isdigit() else source)
         if not self.cap.isOpened():
             self.cap.release()

@@ -35,6 +35,8 @@ def parse_time_ns(text: str, ns: bool = False) -> int:
     if seconds is not None:
         if not math.isfinite(seconds):
             raise ValueError(f"time {text!r} is not a finite number")
+        if not 0 <= seconds <= MAX_TIME_NS / 1e9:  # said before the float is made an integer
+            raise ValueError(f"time {text!r} s is outside 1970 to 2262")
         return _in_time_range(int(round(seconds * 1e9)))
     stamp = dt.datetime.fromisoformat(text.replace("Z", "+00:00"))
     if stamp.tzinfo is None:

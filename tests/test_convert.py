@@ -358,3 +358,13 @@ def test_full_nordland_route_gps_converts_as_it_is(tmp_path, run_cli):
     assert d[0] == 0.0 and np.all(np.diff(d) >= 0)
     route = [float(r["distance_m"]) for r in rows if r["distance_m"]]
     assert abs(d[-1] - (route[-1] - route[0])) < 0.02 * d[-1]
+
+
+def test_a_gps_time_beyond_any_clock_is_bad_input(tmp_path, run_cli):
+    """A time of 1e300 s in a GPS table is a line of bad input, not an overflow (issue #35)."""
+    from conftest import SAMPLE, assert_bad_input
+
+    gps = tmp_path / "g.csv"
+    gps.write_text("time,latitude,longitude\n0,65.0,13.0\n1e300,65.1,13.1\n")
+    assert_bad_input(run_cli("convert", SAMPLE / "summer", "-o", tmp_path / "o.mcap", "--gps", gps), "g.csv",
+                     "line 3", "outside 1970 to 2262")

@@ -315,3 +315,19 @@ def test_two_runs_into_one_folder(tmp_path):
     assert "output exists" in next(err for code, err in results if code == 2)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no temporary folder left
     assert (tmp_path / "out" / "matches.mcap").is_file()
+
+
+def test_a_full_disk_names_the_output_it_was_writing(tmp_path):
+    """ENOSPC from a write names no file; the output being written is named, and nothing is left (#35)."""
+    import errno as _errno
+
+    from mcaplace.errors import McaplaceError
+    from mcaplace.io import atomic_output
+
+    out = tmp_path / "model.mcap"
+    with pytest.raises(McaplaceError) as caught:
+        with atomic_output(out) as tmp:
+            tmp.write_bytes(b"partial")
+            raise OSError(_errno.ENOSPC, "No space left on device")
+    assert "model.mcap" in str(caught.value) and "No space left on device" in str(caught.value)
+    assert not list(tmp_path.iterdir())

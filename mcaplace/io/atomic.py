@@ -136,12 +136,16 @@ def atomic_output(path: str | os.PathLike, overwrite: bool = False, directory: b
             os.replace(tmp, path)
         else:
             _land_new(tmp, path, directory)
-    except BaseException:
+    except BaseException as exc:
         if tmp.is_dir():
             shutil.rmtree(tmp, ignore_errors=True)
         else:
             with contextlib.suppress(FileNotFoundError):
                 tmp.unlink()
+        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT) and not exc.filename:
+            # A write that fills the disk names no file: the output it was for is the one to name.
+            raise McaplaceError(public(path), f"{exc.strerror or exc} while writing it (nothing was left "
+                                              "behind: free space, or write elsewhere)") from None
         raise
     finally:
         _PENDING.pop(key, None)

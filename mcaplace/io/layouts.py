@@ -180,7 +180,7 @@ def layout(kind: str, topics: set[str], camera: str | None, view: dict | None = 
         (f"{source}.confidence", "confidence", BLUE),
         (f"{source}.not_on_route", "not on route", ORANGE),
         (str(UNSURE), "threshold", GREY)], y_range=(0, 1))
-    panels["map!route"] = _map(topics, {ROUTE_TOPIC: hex_colour(ROUTE_COLOUR), "/gps": TRACK, track or "/gps": TRACK,
+    panels["map!route"] = _map(topics, {ROUTE_TOPIC: hex_colour(ROUTE_COLOUR), track or "/gps": TRACK,
                                         LOCATION_TOPIC: PLACE, PLACE_LINE_TOPIC: BLUE,
                                         EVALUATION_LINE_TOPICS["tp"]: GREEN,
                                         EVALUATION_LINE_TOPICS["fp"]: RED,

@@ -159,7 +159,7 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
                     # At the first frame (its size sizes the borders): the channels, the route and the log.
                     if item.written is not None:
                         camera_channel(sinks)
-                    stream.channels.image_size = frame.image.shape[:2]
+                    stream.size(frame.image.shape[:2])
                     started, t0 = True, frame.log_time
                     sinks.publish(stream.route(t0), latched=True)
                     sinks.publish([stream.log(t0, f"mcaplace {__version__} live: model {model_path.name} (scales "

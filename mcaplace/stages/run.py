@@ -56,6 +56,13 @@ def _as_recording(source: Path, out: Path, name: str, opts: ConvertOptions) -> P
     return out
 
 
+def _cached(opts, recording: Path, work: Path):
+    """A stage's options for a recording of this run: a feature cache beside a recording converted into the
+    run's own folder would never be read again (a new run converts again), so it is written only beside
+    the user's own recordings, or to --cache-dir."""
+    return opts if opts.cache_dir is not None or recording.parent != work else opts.replace(cache=False)
+
+
 def main(reference: str | os.PathLike, query: str | os.PathLike, out_dir: str | os.PathLike,
          opts: RunOptions | None = None) -> dict:
     opts = opts or RunOptions()
@@ -77,17 +84,12 @@ def main(reference: str | os.PathLike, query: str | os.PathLike, out_dir: str | 
     with atomic_output(out_dir, opts.overwrite, directory=True, inputs=inputs) as work:
         ref = _as_recording(reference, work / "reference.mcap", reference.stem, opts.convert)
         qry = _as_recording(query, work / "query.mcap", query.stem, opts.convert)
-        # A feature cache beside a recording converted into this run's folder would never be read again (a
-        # new run converts again): written only beside the user's own recordings, or to --cache-dir.
-        def cached(opts_, recording: Path):
-            return opts_ if opts_.cache_dir is not None or recording.parent != work else opts_.replace(cache=False)
-
         model = work / "model.mcap"
-        train.main(ref, model, cached(train_opts, ref))
+        train.main(ref, model, _cached(train_opts, ref, work))
         matches = work / "matches.mcap"
         # The answers' images go to the report (query, answer and true place, opening alone), not also to
         # the matches: a run writes them once.
-        match.main(model, qry, matches, cached(match_opts, qry))
+        match.main(model, qry, matches, _cached(match_opts, qry, work))
         report = evaluate.main(matches, work / "report", opts.evaluate.replace(overwrite=True, reference=ref))
         # One layout per kind of file, naming the files' own topics: the report (with its matches) first.
         for name, files in (("mcaplace-layout.json", [work / "report" / "report.mcap"]), ("matches-layout.json", [matches]),

@@ -49,6 +49,10 @@ class MatchStream:
                                       self.model.reference.get("position_frame") or "odom", scores=self.scores,
                                       match_image=self.refs is not None)
 
+    def size(self, image_size: tuple[int, int]) -> None:
+        """The query's image size, once known (it sizes the borders)."""
+        self.channels.image_size = image_size
+
     def route(self, t: int) -> list[tuple]:
         """The reference route, once (where the reference has GPS)."""
         if self.kind != "gps":

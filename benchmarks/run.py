@@ -666,7 +666,7 @@ def bench_variants(tmp: Path, quick: bool) -> None:
     if not NORDLAND.is_dir():
         report("variants", "skipped: ../shared Nordland data not present")
         return
-    from speed_variant import Detour, turn
+    from speed_variant import turn
 
     recs = _nordland_recordings(tmp)
     n = len(list((NORDLAND / "winter").glob("*.png")))

@@ -41,7 +41,7 @@ from mcaplace.recognisers import Recogniser, Scales, SVMConf, from_options, to_p
 from mcaplace.recognition.segmentation import SegmentationError, counts_for_sizes, ladder, segment_bounds
 from mcaplace.recognition.svm_array import GRIDS, SVMArray, train_segment_svm
 
-logger = logging.getLogger("mcaplace")
+logger = logging.getLogger(__name__)
 
 
 @dataclass

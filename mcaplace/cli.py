@@ -23,7 +23,7 @@ from mcaplace import options as O
 from mcaplace.errors import McaplaceError, Terminated, one_line
 from mcaplace.progress import set_quiet
 
-logger = logging.getLogger("mcaplace")
+logger = logging.getLogger(__name__)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -326,7 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _command(sub, "batch", "a manifest of routes and recordings as one Dask task graph",
                  "mcaplace batch routes.toml -o out --workers 2", _cmd_batch)
-    p.add_argument("manifest", type=Path, help="TOML manifest: [defaults] and [[route]] entries (see the README)")
+    p.add_argument("manifest", type=Path, help="TOML manifest: [defaults] and [[route]] entries (see docs/batch.md)")
     p.add_argument("-o", "--output", type=_location, required=True,
                    help="output folder, or a store's URL such as s3://bucket/prefix (reused: finished work is kept)")
     O.add_arguments(p, O.BatchOptions)

@@ -24,14 +24,14 @@ FEATURES: dict[str, dict] = {
 # configuration per decision rule (mcaplace.recognisers, where each constant is explained). Both are
 # built on the same parts: segment SVM arrays at several scales and evidence across scales.
 RECOGNISERS: dict[str, Recogniser] = {
-    # Measured best on Nordland summer -> winter and a sideways-shifted winter (docs/results.md, README):
+    # Measured best on Nordland summer -> winter and a sideways-shifted winter (docs/results.md, docs/recognisers.md):
     # an exemplar SVM per reference frame (segments of one frame; coarser scales added to it, as
     # --segment-sizes 1,2,4, measured slightly worse) with one fixed C and gamma on standardised features (no
     # grid search: cross-validation on 1:N classes picks constant classifiers), negatives from 29 places at
     # least 10 frames away; each SVM's decisions standardised across the query (an SVM that fires for every
     # winter frame says nothing), summed over the scales weighted by 1/size, added at a quarter weight to the
     # contrast-enhanced feature distances; the place filter over the result, measured on full Nordland
-    # summer -> winter at its own pace, 1.5x, 0.67x and a mixed profile with stops (README); or, with
+    # summer -> winter at its own pace, 1.5x, 0.67x and a mixed profile with stops (docs/recognisers.md); or, with
     # --decision lines, the straight-line sequence search of 20 frames. Every query frame gets a place or
     # "not on this route".
     "default": Fusion(Scales(sizes=(1,)), SVMConf(grid="fixed", C=1.0, gamma=2.0 ** -5, negatives=29, exclusion=10,

@@ -1,7 +1,8 @@
 """Every option of every stage, declared once: its type, default, check and help.
 
-The command line (`mcaplace.cli`), the batch manifest's checks (`mcaplace.batch.manifest`) and the README's
-option tables (`python -m mcaplace.options`, checked by a test) are all made from these declarations.
+The command line (`mcaplace.cli`), the batch manifest's checks (`mcaplace.batch.manifest`) and the option
+tables of the documentation (`docs/commands.md`: `python -m mcaplace.options docs/commands.md` writes them,
+a test checks them) are all made from these declarations.
 An options object checks itself when it is made (`__post_init__`), so a stage never starts on a bad value,
 whoever made it: the command line, a manifest, or Python code. This module imports nothing heavy, so that
 `mcaplace --help` and `mcaplace convert` do not load numba or scikit-learn.
@@ -37,7 +38,7 @@ def flag(name: str) -> str:
 class Kind:
     """How one kind of value is read from the command line (text) and from a manifest (TOML values)."""
 
-    name: str                              # shown in the README's tables
+    name: str                              # shown in the documentation's tables
     parse: Callable[[str], Any]            # command-line text -> value (ValueError: a usage error)
     accepts: tuple[type, ...]              # Python / TOML types the value may have
     metavar: str = "X"
@@ -347,7 +348,7 @@ class RecordingInput(Topics):
 
 @dataclass
 class TrainOptions(RecordingInput):
-    config: str = opt("default", "recogniser: default (the best one measured, see the README) or paper (the "
+    config: str = opt("default", "recogniser: default (the best one measured, see docs/recognisers.md) or paper (the "
                                  "paper's method as published)", choices=tuple(RECOGNISERS))
     features: str = opt("pca", "descriptor configuration", choices=tuple(FEATURES))
     pca_components: int | float | None = opt(
@@ -603,7 +604,7 @@ def build(cls, values: dict, **extra):
     return cls(**{**{k: v for k, v in values.items() if k in names}, **extra})
 
 
-# -- README ----------------------------------------------------------------------------------------------------
+# -- the documentation's tables -------------------------------------------------------------------------------------------------
 def _show(value) -> str:
     if isinstance(value, tuple):
         return ",".join(map(str, value))
@@ -630,8 +631,11 @@ def markdown(cls) -> str:
     return "\n".join(rows)
 
 
-def readme_tables() -> str:
-    """The README's option tables, one per stage (between the `options:begin/end` markers)."""
+BEGIN, END = "<!-- options:begin -->\n", "<!-- options:end -->"
+
+
+def option_tables() -> str:
+    """The option tables, one per stage (docs/commands.md, between the BEGIN and END markers)."""
     parts = []
     for stage, cls in STAGE_OPTIONS.items():
         parts += [f"**{stage}**", "", markdown(cls), ""]
@@ -646,5 +650,17 @@ def cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-if __name__ == "__main__":  # python -m mcaplace.options: print the README's tables
-    sys.stdout.write(readme_tables())
+def write_tables(path: str) -> None:
+    """Replace the tables between the markers of the Markdown file at `path`."""
+    text = open(path, encoding="utf-8").read()
+    head, rest = text.split(BEGIN, 1)
+    tail = rest.split(END, 1)[1]
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(head + BEGIN + option_tables() + END + tail)
+
+
+if __name__ == "__main__":  # python -m mcaplace.options [FILE.md]: print the tables, or write them into FILE.md
+    if len(sys.argv) > 1:
+        write_tables(sys.argv[1])
+    else:
+        sys.stdout.write(option_tables())

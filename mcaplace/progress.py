@@ -11,6 +11,8 @@ from typing import Iterable, Iterator, TypeVar
 from tqdm import tqdm
 
 T = TypeVar("T")
+# The package's logger, which holds the handler and the level: every module logs to a child of it
+# (`logging.getLogger(__name__)`), so that a user can quiet one part, e.g. `mcaplace.io.reader`.
 logger = logging.getLogger("mcaplace")
 _quiet = False
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -464,16 +465,58 @@ def test_progress_bar_clock_moves_between_items(monkeypatch):
     assert text.count("\r") >= 5, text
 
 
-# -- the README's promises ------------------------------------------------------------------------------------------
+# -- the README's and the documentation's promises --------------------------------------------------------------
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_readme_option_tables_are_current():
-    from mcaplace.options import readme_tables
+def test_the_option_tables_are_current():
+    from mcaplace.options import BEGIN, END, option_tables
 
-    text = (ROOT / "README.md").read_text()
-    assert "<!-- options:begin -->\n" + readme_tables() + "<!-- options:end -->" in text, \
-        "README option tables are stale: python -m mcaplace.options"
+    text = (ROOT / "docs" / "commands.md").read_text()
+    assert BEGIN + option_tables() + END in text, \
+        "docs/commands.md's option tables are stale: python -m mcaplace.options docs/commands.md"
+
+
+def test_the_documentation_site_builds_strictly(tmp_path):
+    """`mkdocs build --strict`: a broken link, a missing anchor or a page left out of the site fails."""
+    r = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-f", str(ROOT / "mkdocs.yml"),
+                        "-d", str(tmp_path / "site")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    pages = {p.stem for p in (ROOT / "docs").glob("*.md")}
+    nav = (ROOT / "mkdocs.yml").read_text()
+    assert all(f"{page}.md" in nav for page in pages), "a page in docs/ that the site's nav leaves out"
+    assert (tmp_path / "site" / "commands" / "index.html").is_file()
+
+
+def test_every_documented_command_parses():
+    """Each `mcaplace ...` line of a code block in the README or the documentation is a command the parser
+    takes as written (a required option left out, a renamed one or a wrong value fails here); the
+    step-by-step block and the Python example are also run (below and in test_robotics)."""
+    import contextlib
+    import shlex
+
+    from mcaplace.cli import build_parser
+
+    commands = []
+    for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        for block in re.findall(r"```[a-z]*\n(.*?)```", page.read_text(), re.S):
+            for line in block.splitlines():
+                command = line.strip().split(" #", 1)[0].strip()
+                if command.startswith("mcaplace ") and "..." not in command:
+                    commands.append((page.name, command))
+    assert len(commands) >= 15
+    for page, command in commands:
+        err = io.StringIO()
+        try:
+            with contextlib.redirect_stderr(err):
+                build_parser().parse_args(shlex.split(command)[1:])
+        except SystemExit:
+            pytest.fail(f"{page}: {command}: {err.getvalue().strip()}")
+
+
+def test_the_readme_links_to_pages_that_exist():
+    links = re.findall(r"\]\((docs/[^)#]+)", (ROOT / "README.md").read_text())
+    assert links and all((ROOT / link).exists() for link in links), links
 
 
 def test_ci_runs_the_readme_set_up_lines_in_order():
@@ -493,6 +536,8 @@ def test_the_readme_step_by_step_pipeline_pastes(tmp_path, run_cli, monkeypatch)
 
     readme = (ROOT / "README.md").read_text()
     block = readme.split("## The pipeline", 1)[1].split("```")[3]  # the second block: the commands
+    guide = (ROOT / "docs" / "getting-started.md").read_text().split("## The pipeline", 1)[1].split("```")[3]
+    assert guide == block, "docs/getting-started.md's step-by-step commands differ from the README's"
     commands = [line.split("#", 1)[0].strip() for line in block.splitlines()]
     commands = [c for c in commands if c.startswith("mcaplace ")]
     assert [c.split()[1] for c in commands] == ["convert", "convert", "train", "match", "evaluate", "layout"]
@@ -562,7 +607,10 @@ def test_a_signal_while_the_command_loads_prints_no_traceback(tmp_path, sample_s
     start = ("import sys, runpy; print('go', flush=True); sys.argv = ['mcaplace'] + sys.argv[1:]; "
              "runpy.run_module('mcaplace', run_name='__main__')")
     for delay in (0.0, 0.01, 0.03, 0.08, 0.2, 0.5):
-        proc = subprocess.Popen([PY, "-c", start, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # SIGINT at its default, as a terminal's Ctrl-C finds it: a test run started in the background of a
+        # non-interactive shell hands it on ignored, and a signal before mcaplace's first line is then lost.
+        proc = subprocess.Popen([PY, "-c", start, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         assert proc.stdout.readline() == "go\n"  # the interpreter is up: mcaplace's imports come next
         time.sleep(delay)  # the moment of the signal is what varies here, not a wait for an event
         proc.send_signal(signal.SIGINT)

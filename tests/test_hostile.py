@@ -2,7 +2,7 @@
 must have. Cases run the real command line in a subprocess (time-limited; in-process where a case only reads a
 crafted file, to keep the suite fast), and nothing they were given may change. Cases that need a privilege this machine lacks (mounting a full or read-only file system) skip.
 
-The counts are in the README ("Bad input, crashes and untrusted files"): `python -m pytest tests/test_hostile.py
+The counts are in docs/reliability.md: `python -m pytest tests/test_hostile.py
 -m 'slow or not slow' -q`.
 """
 

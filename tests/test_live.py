@@ -146,13 +146,37 @@ def _first_matches(url: str, count: int, seconds: float = 120.0) -> int:
     return len(got.get(MATCH_TOPIC, []))
 
 
+@pytest.mark.slow  # end to end, over 4 s: run by .ci/run (python -m pytest -m slow)
+@pytest.mark.timeout(120)
+def test_a_source_damaged_while_it_plays_keeps_the_frames_before_it(tmp_path, sample_default, sample_winter):
+    """Issue #35 item 11: a recording truncated while `live` plays it ends the run with one line naming it
+    (exit 2), and the recording keeps the frames before the damage (the close does not read the damaged
+    source again for its attachments and metadata)."""
+    source = tmp_path / "playing.mcap"
+    shutil.copyfile(sample_winter, source)
+    proc, url = _start(sample_default[0], source, "--rate", "25", "-o", tmp_path / "live.mcap", cwd=tmp_path)
+    try:
+        assert _first_matches(url, 5) == 5  # playing its first chunk: the later ones are read as it gets there
+        with open(source, "r+b") as f:
+            f.truncate(source.stat().st_size * 45 // 100)
+    finally:
+        out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and "Traceback" not in err, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith(f"mcaplace: error: {source}:") and f"recorded in {tmp_path / 'live.mcap'}" in last, last
+    with open_recording(tmp_path / "live.mcap") as rec:
+        n = sum(1 for _ in rec.iter_messages([MATCH_TOPIC]))
+        assert "scores.npz" in {a.name for a in rec.attachments()}
+    assert 5 <= n < 300
+
+
 def test_ctrl_c_ends_a_live_run_within_a_second_with_the_recording_kept(tmp_path, sample_default, sample_winter):
     proc, url = _start(sample_default[0], sample_winter, "--rate", "2", "-o", tmp_path / "live.mcap", cwd=tmp_path)
     assert _first_matches(url, 2) == 2  # the run is under way: two frames are published
     sent = time.monotonic()
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=20)
-    # Within a second on an idle machine (README); 3 s leaves room for a busy one and still fails a run that
+    # Within a second on an idle machine (docs/live.md); 3 s leaves room for a busy one and still fails a run that
     # plays on (150 s of frames are left at this pace).
     assert time.monotonic() - sent < 3.0 and proc.returncode == 130, err  # 128 + SIGINT, as every command
     assert "interrupted" in out and "Traceback" not in err

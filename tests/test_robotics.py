@@ -369,6 +369,8 @@ def test_run_with_a_descriptor_table_per_recording(tmp_path, run_cli, sample_sum
 def test_the_readme_python_example_runs(tmp_path, monkeypatch):
     text = (ROOT / "README.md").read_text()
     code = re.search(r"<!-- api-example -->\n```python\n(.*?)```", text, re.S).group(1)
+    page = re.search(r"<!-- api-example -->\n```python\n(.*?)```", (ROOT / "docs" / "api.md").read_text(), re.S)
+    assert page and page.group(1) == code, "docs/api.md's example differs from the README's"
     assert len(code.strip().splitlines()) <= 12
     monkeypatch.chdir(tmp_path)
     namespace: dict = {}

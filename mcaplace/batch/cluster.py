@@ -11,7 +11,7 @@ from mcaplace import options as O
 from mcaplace.batch.summary import row
 from mcaplace.errors import McaplaceError
 
-logger = logging.getLogger("mcaplace")
+logger = logging.getLogger(__name__)
 
 def client_for(opts: O.BatchOptions):
     """A client of the cluster the batch runs on, once at least one worker is there (or a clear error)."""

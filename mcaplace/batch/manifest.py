@@ -108,7 +108,7 @@ def load_manifest(path: str | os.PathLike) -> list[Route]:
         if problem:
             raise McaplaceError(path, f"line {_line_of(text, 'descriptors', 0)}: descriptors: {problem}")
 
-        def real(p: str | Path, key: str) -> Path:
+        def real(p: str | Path, key: str, start: int = start) -> Path:
             try:
                 return Path(p).resolve()
             except (RuntimeError, OSError):  # Python 3.11 says RuntimeError for a symlink loop

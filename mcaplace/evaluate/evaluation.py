@@ -27,7 +27,7 @@ from mcaplace.recognition.segmentation import segment_of_frames
 from mcaplace.recognition.verification import single_scale, top_k
 from mcaplace.tracks import MAX_FRAME_INDEX, csv_rows, haversine
 
-logger = logging.getLogger("mcaplace")
+logger = logging.getLogger(__name__)
 OUTCOMES = ("tp", "fp", "no_match", "no_truth")  # correct, wrong place, no answer, no ground truth
 
 

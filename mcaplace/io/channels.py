@@ -32,7 +32,7 @@ ANSWER_HEIGHT, CAPTION = 64, 18  # the report's answer image: frames, and the ca
 # and it is a quarter smaller; on Nordland's 64 x 32 frames it is still the largest channel of matches.mcap.
 MATCH_IMAGE_QUALITY = 75
 
-# Outcome colours, the same in every file mcaplace writes (the README has the legend).
+# Outcome colours, the same in every file mcaplace writes (docs/viewer.md has the legend).
 ANSWER_COLOUR = (0.15, 0.55, 1.0)     # blue: an answer (matches.mcap)
 NO_MATCH_COLOUR = (1.0, 0.6, 0.0)     # orange: no coherent match
 CORRECT_COLOUR = (0.1, 0.85, 0.2)     # green: a correct answer (report.mcap)

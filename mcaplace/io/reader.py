@@ -32,7 +32,7 @@ from mcaplace.io.names import RECORDING_META
 from mcaplace.io.schemas import FOXGLOVE_TYPES, LocationFix, PoseInFrame
 from mcaplace.tracks import haversine_path, interpolate_distance, path_length
 
-logger = logging.getLogger("mcaplace")
+logger = logging.getLogger(__name__)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 ODOMETER_TOPIC = "/mcaplace/odometer"

@@ -26,7 +26,7 @@ from mcaplace.options import ConvertOptions
 from mcaplace.tracks import (TIME_KEYS, haversine_path, parse_start_time, path_length, read_gps, read_odometry,
                              read_table, table_interpolator, yaw_to_quaternion)
 
-logger = logging.getLogger("mcaplace")
+logger = logging.getLogger(__name__)
 
 IMAGE_TOPIC = "/camera/image/compressed"
 IMAGE_EXTENSIONS = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm", ".pnm"}

@@ -34,7 +34,7 @@ from mcaplace.io.names import MODEL_META, RECORDING_META
 from mcaplace.progress import progress
 from mcaplace.resources import cache_root
 
-logger = logging.getLogger("mcaplace")
+logger = logging.getLogger(__name__)
 CHUNK = 256  # frames described at once: bounds the memory of decoded images
 
 

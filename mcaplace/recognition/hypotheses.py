@@ -319,7 +319,6 @@ def _tidy(a, start, alive, age, span, density, n_cells, keep_over, floor):
     window. Returns the probability returned to the pool."""
     N, n_v, W = a.shape
     back = 0.0
-    profile = np.empty(W)
     shifted = np.empty((n_v, W))
     mass = np.zeros(N)
     for k in range(N):

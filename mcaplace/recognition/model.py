@@ -142,7 +142,7 @@ class PlaceModel:
                 fields["support_vectors"] = arrays["reference_features"][fields["support_frames"]]
             scale_arrays.append(SVMArray(**fields))
         statistics = index = None
-        if f"scale0_svm_mean" in arrays:
+        if "scale0_svm_mean" in arrays:
             statistics = [(arrays[f"scale{s}_svm_mean"], arrays[f"scale{s}_svm_spread"]) for s in range(len(scale_arrays))]
             index = {k: arrays[k] for k in ("index_centroids", "index_lists")}
         return cls(conf, description["params"], description["reference"], features, scale_arrays,
@@ -235,7 +235,7 @@ def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
                 _fail(f"model scale {s}: SVM statistics with a spread that is not positive")
     if np.any(arrays["scale_width"] <= 0):
         _fail("model scaling has non-positive widths")
-    for s, (S, nsv) in enumerate(zip(scales, n_sv)):
+    for s, (_, nsv) in enumerate(zip(scales, n_sv)):
         b, off = arrays[f"scale{s}_bounds"], arrays[f"scale{s}_sv_offsets"]
         if b[0] != 0 or b[-1] != n_ref or np.any(np.diff(b) < 1):
             _fail(f"model scale {s}: segment bounds are not increasing from 0 to {n_ref}")

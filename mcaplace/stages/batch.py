@@ -24,7 +24,7 @@ from mcaplace.errors import McaplaceError
 from mcaplace.io import store
 from mcaplace.stages.batch_tasks import FUNCTIONS, remove, seconds_file
 
-logger = logging.getLogger("mcaplace")
+logger = logging.getLogger(__name__)
 __all__ = ["main", "format_summary"]  # the command line prints the table
 
 

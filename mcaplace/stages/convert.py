@@ -23,7 +23,7 @@ from mcaplace.io.sources import (IMAGE_TOPIC, FrameClock, Track, camera_channel,
 from mcaplace.options import ConvertOptions
 from mcaplace.progress import progress
 
-logger = logging.getLogger("mcaplace")
+logger = logging.getLogger(__name__)
 
 
 def _kept_aside(recording, exclude: set[str], taken: set[str], source: Path) -> dict[str, str]:

@@ -29,7 +29,7 @@ from mcaplace.io.scores import load_scores
 from mcaplace.io.traverse import ReferenceFrames
 from mcaplace.options import EvaluateOptions
 
-logger = logging.getLogger("mcaplace")
+logger = logging.getLogger(__name__)
 # The query's own channels a report carries (its map or 3D view), besides the route and the recognised pose.
 CARRIED_SCHEMAS = ("foxglove.LocationFix", "foxglove.PoseInFrame", "foxglove.FrameTransform")
 

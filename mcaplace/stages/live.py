@@ -46,7 +46,7 @@ from mcaplace.progress import work_bar
 from mcaplace.recognition.online import OnlineRecogniser, unsupported
 from mcaplace.stages.stream import MatchStream
 
-logger = logging.getLogger("mcaplace")
+logger = logging.getLogger(__name__)
 LOG_EVERY = 100  # frames between the log's lines on how a live run stands
 # What a viewer that joins late gets from the start of the run (mcaplace.io.live_server): the answers (its
 # plots), the map's lines and fixes (the query's GPS track too) and the log; not the images, which are large
@@ -229,8 +229,10 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
         result = engine.result() if seen else None
         if result is not None:
             summary["finest_segments"] = len(result.query_bounds[-1]) - 1
+        # A source that broke while it played is not read again for its attachments and metadata (past the
+        # damage they may be gone): the frames seen before it are what the recording keeps.
         stream.finish(out, _seen_traverse(playback, seen or [], times or []), result, {**summary, "live": True},
-                      playback.recording)
+                      playback.recording if error is None else None)
     return summary
 
 

@@ -38,7 +38,7 @@ from mcaplace.recognition.segmentation import SegmentationError, segment_of_fram
 from mcaplace.io.traverse import ReferenceFrames, descriptor_chunks, given_descriptors, open_traverse
 from mcaplace.stages.stream import MatchStream
 
-logger = logging.getLogger("mcaplace")
+logger = logging.getLogger(__name__)
 
 
 def _given_descriptors(model: PlaceModel, traverse, opts: MatchOptions, model_path: Path, query: Path) -> np.ndarray:

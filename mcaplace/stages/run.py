@@ -19,7 +19,7 @@ from mcaplace.resources import sample_dir
 from mcaplace.stages import convert, evaluate, match, train
 from mcaplace.evaluate.evaluation import format_table, ground_truth_line
 
-logger = logging.getLogger("mcaplace")
+logger = logging.getLogger(__name__)
 
 DEMO_HINT = """
 In Foxglove you will see the winter query beside the summer frame it was recognised as and beside the

@@ -22,7 +22,7 @@ from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.segmentation import SegmentationError
 from mcaplace.io.traverse import ReferenceFrames, Traverse, given_descriptors, load_traverse, open_traverse
 
-logger = logging.getLogger("mcaplace")
+logger = logging.getLogger(__name__)
 
 
 def main(reference: str | os.PathLike, output: str | os.PathLike, opts: TrainOptions | None = None,

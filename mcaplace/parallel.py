@@ -12,6 +12,7 @@ import ctypes.util
 import functools
 import itertools
 import multiprocessing
+import multiprocessing.pool
 import signal
 from typing import Callable, Iterable, Iterator
 
@@ -40,12 +41,28 @@ def keep_freed_memory() -> None:
     mallopt(M_TRIM_THRESHOLD, 1 << 30)
 
 
+class _WatchedPool(multiprocessing.pool.Pool):
+    """A pool that keeps every worker process it starts. Its workers never exit of their own accord (no
+    task limit), so one that has an exit code while results are awaited died, and took its task with it:
+    the pool would start another in its place and wait for the lost task for ever. The pool's own list
+    forgets a dead worker within 0.1 s, before a look at it could see it (a worker killed as it starts)."""
+
+    def __init__(self, *args, **kwargs):
+        self.started: list = []
+        super().__init__(*args, **kwargs)
+
+    def Process(self, ctx, *args, **kwargs):  # noqa: N802 - the name Pool calls
+        process = ctx.Process(*args, **kwargs)
+        self.started.append(process)
+        return process
+
+
 def process_map(fn: Callable, items: Iterable, jobs: int, initializer: Callable | None = None,
                 initargs: tuple = (), chunksize: int = 1) -> Iterator:
     """fn(item) for every item in `jobs` worker processes, yielded in order. Large `initargs` (e.g. the
     training features) reach the workers by fork, without being copied through a pipe."""
     # The pool starts here, not at the first result: forked before the caller starts threads (progress bars).
-    pool = multiprocessing.get_context("fork").Pool(jobs, _worker_start, (initializer, initargs))
+    pool = _WatchedPool(jobs, _worker_start, (initializer, initargs), context=multiprocessing.get_context("fork"))
     return _results(pool, fn, items, chunksize)
 
 
@@ -53,20 +70,22 @@ def _results(pool, fn, items, chunksize) -> Iterator:
     try:
         # Chunks by hand: the pool's own chunked imap is a plain generator, without a timeout.
         results = pool.imap(functools.partial(_each, fn), _chunks(items, chunksize))
-        # A worker killed from outside (SIGKILL: the OOM killer) takes its task with it and the pool would
-        # wait for it for ever: while results are slow to come, look for workers that died by a signal.
-        seen = list(pool._pool)
+        # A worker killed from outside (SIGKILL: the OOM killer) may take its task with it, and the pool would
+        # wait for it for ever: at every result, and while results are slow to come, look for workers that
+        # died (_WatchedPool). One that died with no task on it ends the command too, whenever it died: the
+        # same fault, the same answer.
         while True:
             try:
-                yield from results.next(timeout=WATCH_SECONDS)
+                chunk = results.next(timeout=WATCH_SECONDS)
             except StopIteration:
                 break
             except multiprocessing.TimeoutError:
-                seen += [p for p in pool._pool if p not in seen]
-                dead = [p for p in seen if p.exitcode is not None and p.exitcode < 0]
-                if dead:
-                    raise McaplaceError(None, f"a worker process was killed ({_signal_name(-dead[0].exitcode)}; out "
-                                              "of memory?); nothing was written") from None
+                chunk = ()
+            dead = [p.exitcode for p in pool.started if p.exitcode is not None]
+            if dead:
+                how = _signal_name(-dead[0]) + "; out of memory?" if dead[0] < 0 else f"exit status {dead[0]}"
+                raise McaplaceError(None, f"a worker process was killed ({how}); nothing was written") from None
+            yield from chunk
         pool.close()
     except BaseException:
         pool.terminate()

@@ -182,31 +182,39 @@ def test_a_newline_in_a_file_name_stays_one_line(tmp_path):
 
 
 # -- 7. a training worker killed while the main process lives ---------------------------------------------------
+def _workers_of(proc: subprocess.Popen, count: int, seconds: float = 120.0) -> list[str]:
+    """Wait until `proc` has `count` child processes (its pool is up); their pids. The test fails if the
+    command ends first: it has seconds of work, and a run that ends before its workers exist is wrong."""
+    deadline = time.monotonic() + seconds
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+    while time.monotonic() < deadline:
+        workers = children.read_text().split() if children.exists() else []
+        if len(workers) >= count:
+            return workers
+        assert proc.poll() is None, ("ended before its workers could be seen", proc.communicate())
+        time.sleep(0.01)
+    raise AssertionError("no worker processes within the time limit")
+
+
 @pytest.mark.slow  # end to end, over 4 s: run by .ci/run (python -m pytest -m slow)
-def test_a_killed_training_worker_is_noticed(sample_summer, tmp_path):
+@pytest.mark.parametrize("after", [0.0, 0.5], ids=["as-it-starts", "midway"])
+def test_a_killed_training_worker_is_noticed(sample_summer, tmp_path, after):
+    """A training worker killed (as the OOM killer does) as it starts, or midway through the grid search:
+    the command notices within seconds, says so in one line (exit 2) and writes nothing (issue #35 item 10:
+    killed as it started, the pool replaced it and waited for its task for ever)."""
     out = tmp_path / "m.mcap"
-    # The paper's grid search on 300 frames: seconds of work, time enough to kill a worker midway.
+    # The paper's grid search on 300 frames: seconds of work in both workers.
     proc = subprocess.Popen([sys.executable, "-m", "mcaplace", "train", str(sample_summer), "-o", str(out), "--config",
                              "paper", "--jobs", "2", "--no-cache", "-q"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
-        workers = []
-        for _ in range(100):  # wait for the pool
-            children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
-            workers = children.read_text().split() if children.exists() else []
-            if workers or proc.poll() is not None:
-                break
-            time.sleep(0.05)
-        if not workers:
-            pytest.skip("training ended before its workers could be seen")
-        time.sleep(0.5)  # into the grid search: every worker busy with an SVM
+        workers = _workers_of(proc, 2)
+        time.sleep(after)  # the moment of the kill is what varies here, not a wait for an event
         for pid in workers:
-            os.kill(int(pid), signal.SIGKILL)  # as the OOM killer does
+            os.kill(int(pid), signal.SIGKILL)
         _, err = proc.communicate(timeout=60)
     finally:
         proc.kill()
-    if proc.returncode == 0:
-        pytest.skip("the killed worker had finished its work")
     assert proc.returncode == 2 and "worker process was killed" in err and "SIGKILL" in err, err
     assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
@@ -220,15 +228,7 @@ def test_terminating_the_group_after_a_worker_died(sample_summer, tmp_path, dela
                              "paper", "--jobs", "2", "--no-cache", "-q"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
-        workers = []
-        for _ in range(200):
-            children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
-            workers = children.read_text().split() if children.exists() else []
-            if len(workers) >= 2 or proc.poll() is not None:
-                break
-            time.sleep(0.05)
-        if len(workers) < 2:
-            pytest.skip("training ended before its workers could be seen")
+        workers = _workers_of(proc, 2)
         time.sleep(0.3)
         os.kill(int(workers[0]), signal.SIGKILL)
         time.sleep(delay)

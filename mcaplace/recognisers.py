@@ -22,6 +22,11 @@ FIRINGS = ("logistic", "platt")
 MOTIONS = ("auto", "distance", "time", "frames")
 
 
+# The most any count of a configuration may be (places kept, windows, cells, speeds): a model file is
+# untrusted, and a count of 10^12 would be an allocation of that many, not a setting.
+MAX_COUNT = 1024
+
+
 class ConfError(ValueError):
     """A recogniser configuration whose values cannot work together."""
 
@@ -81,6 +86,8 @@ class SequenceConf:
     def __post_init__(self):
         _check(self.length >= 1 and self.contrast_window >= 1 and self.margin_window >= 0 and self.candidates >= 1,
                "sequence: length, contrast_window and candidates must be positive")
+        _check(max(self.length, self.contrast_window, self.margin_window, self.candidates) <= MAX_COUNT,
+               f"sequence: length, windows and candidates must be at most {MAX_COUNT}")
         _check(len(self.velocities) >= 1 and all(v > 0 for v in self.velocities), "sequence.velocities must be positive")
         _check(self.svm_weight >= 0, "sequence.svm_weight must be 0 or more")
 
@@ -144,6 +151,9 @@ class TrackConf:
                and self.distance_speeds, "track: speeds must be positive")
         _check(self.cells >= 4 and self.windows >= 1 and self.candidates >= 1 and self.spawn >= 0,
                "track: cells, windows and candidates must be positive")
+        _check(max(self.cells, self.windows, self.candidates, self.spawn, self.contrast_window,
+                   len(self.frame_speeds), len(self.distance_speeds)) <= MAX_COUNT,
+               f"track: cells, windows, candidates and speeds must be at most {MAX_COUNT}")
         _check(self.keep_over >= 0 and self.adapt_frames >= 0 and self.svm_weight >= 0 and self.contrast_window >= 1,
                "track: keep_over, adapt_frames and svm_weight must be 0 or more")
 

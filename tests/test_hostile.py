@@ -9,6 +9,8 @@ The counts are in docs/reliability.md: `python -m pytest tests/test_hostile.py
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import io
 import json
 import os
 import shutil
@@ -16,6 +18,7 @@ import signal
 import subprocess
 import sys
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -79,6 +82,9 @@ def _crafted_model(model: Path, dst: Path, change) -> Path:
     return dst
 
 
+SLOW = pytest.mark.slow  # cases beyond the few the default run keeps of a kind: run by .ci/run
+
+
 # -- 5. outputs inside inputs, 6. special files -----------------------------------------------------------------
 @pytest.mark.slow  # end to end, near 3 s: run by .ci/run (python -m pytest -m slow)
 def test_an_output_inside_the_folder_being_read(folder, tmp_path):
@@ -137,6 +143,145 @@ def test_crafted_model_descriptions(model, recording, tmp_path, name, change, wo
     bad = _crafted_model(model, tmp_path / f"{name}.mcap", change)
     refused(mcaplace("match", bad, recording, "-o", tmp_path / "x.mcap"), f"{name}.mcap", words)
     assert not (tmp_path / "x.mcap").exists()
+
+
+@pytest.mark.parametrize("name, change, words", [
+    ("gist-of-2048", lambda d: {**d, "conf": {**d["conf"], "descriptor": "gist", "preprocess": {
+        **d["conf"]["preprocess"], "size": [2048, 2048]}}}, "outside 8 to 512"),
+    pytest.param("gist-of-1", lambda d: {**d, "conf": {**d["conf"], "descriptor": "gist", "preprocess": {
+        **d["conf"]["preprocess"], "size": [1, 1]}}}, "outside 8 to 512", marks=SLOW),
+    pytest.param("size-in-words", lambda d: {**d, "conf": {**d["conf"], "preprocess": {
+        **d["conf"]["preprocess"], "size": ["64", "48"]}}}, "not two whole numbers", marks=SLOW),
+    pytest.param("unknown-descriptor", lambda d: {**d, "conf": {**d["conf"], "descriptor": "sift"}}, "'sift' is none of", marks=SLOW),
+    pytest.param("unknown-interpolation", lambda d: {**d, "conf": {**d["conf"], "preprocess": {
+        **d["conf"]["preprocess"], "interpolation": "lanczos9"}}}, "no known interpolation", marks=SLOW),
+    ("million-scales", lambda d: {**d, "scales": [1] * 1_500_000, "support_vectors": [0] * 1_500_000},
+     "1500000 scales (at most 256)"),
+    pytest.param("10^12-candidates", lambda d: {**d, "params": {**d["params"], "track": {**d["params"]["track"],
+                                                                              "candidates": 10**12}}}, "at most 1024", marks=SLOW),
+    pytest.param("no-reference", lambda d: {k: v for k, v in d.items() if k != "reference"}, "incomplete", marks=SLOW),
+    ("an-extra-array", lambda d: {**d, "arrays": {**d["arrays"], "bomb": {"dtype": "float64", "shape": [700_000_000]}}},
+     "do not match its description: bomb"),
+])
+def test_model_descriptions_beyond_their_kind(model, recording, tmp_path, run_cli, name, change, words):
+    """Issue #35 items 9 and 14: what a model may hold follows from its own kind and counts, checked before
+    an array is read (a declared 5 GB array, a million scales) or a frame described (a GIST of 2048 pixels a
+    side)."""
+    bad = _crafted_model(model, tmp_path / f"{name}.mcap", lambda d: json.dumps(change(d)))
+    assert_bad_input(run_cli("match", bad, recording, "-o", tmp_path / "x.mcap"), f"{name}.mcap", words)
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def _archive_with(original: bytes, extra: dict[str, int], replace: bool = False) -> bytes:
+    """An .npz: `original`'s members (left out where `replace` and named in `extra`), then `extra`'s members
+    of zeros, deflated ({name: MiB})."""
+    out = io.BytesIO()
+    with zipfile.ZipFile(io.BytesIO(original)) as src, zipfile.ZipFile(out, "w") as dst:
+        for m in src.infolist():
+            if not (replace and m.filename[:-4] in extra):
+                dst.writestr(m, src.read(m))
+        for name, mib in extra.items():
+            buffer = io.BytesIO()
+            np.lib.format.write_array(buffer, np.zeros(mib << 17), allow_pickle=False)
+            dst.writestr(zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0)), buffer.getvalue(),
+                         compress_type=zipfile.ZIP_DEFLATED, compresslevel=9)
+    return out.getvalue()
+
+
+def _with_attachment(src: Path, dst: Path, name: str, data: bytes, messages=None) -> Path:
+    """`src` with its attachment `name` replaced by `data` and, with `messages(topic, data) -> data`, its
+    messages' bytes changed."""
+    from mcaplace.io import open_recording
+    from mcaplace.io.writer import RecordingWriter
+
+    with open_recording(src) as rec, RecordingWriter(dst) as out:
+        for schema, channel, message in rec.iter_messages():
+            if messages is not None:
+                message = dataclasses.replace(message, data=messages(channel.topic, message.data))
+            out.copy_message(schema, channel, message)
+        for a in rec.attachments():
+            out.attach(a.name, a.media_type, data if a.name == name else a.data, a.log_time)
+        for key, value in rec.metadata().items():
+            out.add_metadata(key, value)
+    return dst
+
+
+@pytest.fixture(scope="module")
+def matches(model, recording, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("matches") / "matches.mcap"
+    assert mcaplace("match", model, recording, "-o", out, "-q").returncode == 0
+    return out
+
+
+def test_an_archive_member_that_would_expand_a_thousandfold(model, recording, matches, tmp_path, run_cli):
+    """Issue #35 item 9: a model or a matches file whose arrays.npz / scores.npz holds 64 MiB of deflated
+    zeros (a few hundred kB in the file): refused from the archive's directory, before a byte of it is
+    decompressed, whether the member is declared or not."""
+    from mcaplace.io import open_recording
+
+    with open_recording(model) as rec:
+        arrays = next(a.data for a in rec.attachments() if a.name == "arrays.npz")
+    undeclared = _with_attachment(model, tmp_path / "undeclared.mcap", "arrays.npz", _archive_with(arrays, {"bomb": 64}))
+    assert_bad_input(run_cli("match", undeclared, recording, "-o", tmp_path / "x.mcap"), "undeclared.mcap", "would expand")
+    with open_recording(matches) as rec:
+        scores = next(a.data for a in rec.attachments() if a.name == "scores.npz")
+    bombed = _with_attachment(matches, tmp_path / "bombed.mcap", "scores.npz", _archive_with(scores, {"query_times": 64}, True))
+    assert_bad_input(run_cli("evaluate", bombed, "-o", tmp_path / "report"), "bombed.mcap", "would expand")
+    assert not (tmp_path / "report").exists()
+
+
+def _scores_with(arrays: dict, **changes) -> bytes:
+    from mcaplace.io.arrays import npz_bytes
+
+    return npz_bytes({k: v for k, v in {**arrays, **changes}.items() if v is not None})
+
+
+@pytest.mark.parametrize("name, change, words", [
+    ("short-features", lambda z: {"query_features": z["query_features"][:-1]}, "query_features is float"),
+    pytest.param("features-in-3d", lambda z: {"query_features": z["query_features"][:, :, None]}, "not a 40xN array", marks=SLOW),
+    pytest.param("times-backwards", lambda z: {"query_times": z["query_times"][::-1].copy()}, "query_times does not increase", marks=SLOW),
+    pytest.param("times-as-words", lambda z: {"query_times": z["query_times"].astype(str)}, "not a N array of whole numbers", marks=SLOW),
+    pytest.param("bounds-past-the-end", lambda z: {"scale0_query_bounds": z["scale0_query_bounds"] + 5}, "do not run from 0", marks=SLOW),
+    ("candidates-out-of-range", lambda z: {"place_candidates": z["place_candidates"] + 10**9}, "outside -1.."),
+    pytest.param("confidence-of-7", lambda z: {"place_confidence": z["place_confidence"] * 0 + 7}, "outside 0..1", marks=SLOW),
+    pytest.param("unknown-decision", lambda z: {"decision": np.array(["guess"])}, "'guess' is none of", marks=SLOW),
+    ("no-answers", lambda z: {"place_candidates": None, "place_confidence": None}, "holds no answers"),
+    pytest.param("no-times", lambda z: {"query_times": None}, "has no query_times", marks=SLOW),
+])
+def test_scores_that_do_not_fit(matches, tmp_path, run_cli, name, change, words):
+    """Issue #35 item 14: scores.npz is read as strictly as a model: every array evaluation reads of the
+    kind, dimension, length and range it must have; anything else is one line naming the file."""
+    from mcaplace.io import open_recording
+    from mcaplace.io.arrays import read_npz
+
+    with open_recording(matches) as rec:
+        z = read_npz(next(a.data for a in rec.attachments() if a.name == "scores.npz"), 1 << 30)
+    bad = _with_attachment(matches, tmp_path / f"{name}.mcap", "scores.npz", _scores_with(z, **change(z)))
+    assert_bad_input(run_cli("evaluate", bad, "-o", tmp_path / "report"), f"{name}.mcap", words)
+    assert not (tmp_path / "report").exists()
+
+
+@pytest.mark.parametrize("name, change, words", [
+    ("not-json", lambda m: b"{not json", "is not JSON"),
+    pytest.param("a-list", lambda m: b"[1, 2]", "not an object with a frame_index", marks=SLOW),
+    pytest.param("no-frame-index", lambda m: json.dumps({k: v for k, v in json.loads(m).items() if k != "frame_index"}).encode(),
+     "not an object with a frame_index", marks=SLOW),
+    ("confidence-in-words", lambda m: json.dumps({**json.loads(m), "confidence": "high"}).encode(),
+     "confidence is 'high'"),
+    pytest.param("frame-index-twice", lambda m: json.dumps({**json.loads(m), "frame_index": 0}).encode(), "comes twice", marks=SLOW),
+])
+def test_match_messages_that_do_not_fit(matches, tmp_path, run_cli, name, change, words):
+    """Issue #35 item 14: /mcaplace/match messages that are not JSON objects with a frame_index, or whose
+    fields evaluation reads are not of their types, are refused in one line naming the file and the message."""
+    from mcaplace.io import open_recording
+    from mcaplace.io.channels import MATCH_TOPIC
+
+    with open_recording(matches) as rec:
+        scores = next(a.data for a in rec.attachments() if a.name == "scores.npz")
+    bad = _with_attachment(matches, tmp_path / f"{name}.mcap", "scores.npz", scores,
+                           lambda topic, data: change(data) if topic == MATCH_TOPIC else data)
+    assert_bad_input(run_cli("evaluate", bad, "-o", tmp_path / "report"), f"{name}.mcap", MATCH_TOPIC, words)
+    assert not (tmp_path / "report").exists()
 
 
 # -- 3. malformed content: camera messages and message definitions ------------------------------------------

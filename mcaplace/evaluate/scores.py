@@ -61,6 +61,8 @@ class Scores:
 
     @classmethod
     def from_arrays(cls, z: dict[str, np.ndarray]) -> "Scores":
+        """The typed scores of a scores.npz's arrays, each checked first (check_arrays)."""
+        check_arrays(z)
         n_q, n_ref = len(z["query_times"]), len(z["reference_times"])
         scales = []
         s = 0
@@ -82,3 +84,93 @@ class Scores:
                    z.get("multi_ranked"), z.get("multi_ranked_score"),
                    z["query_positions"] if both else None, z["reference_positions"] if both else None,
                    z.get("query_distances"), z.get("reference_distances"))
+
+
+DECISIONS = ("verify", "filter", "sequence", "hypotheses")
+MAX_SEQUENCE = 1_000_000
+
+
+def check_arrays(z: dict[str, np.ndarray]) -> None:
+    """Every array of a scores.npz that evaluation reads, of the kind, dimension and length it must have and
+    with values it can use (a crafted or damaged matches file is refused in one line: ValueError naming the
+    array, never a crash or a run on nonsense). Arrays an older version did not write may be absent."""
+
+    def need(name: str, kind: str, shape: tuple, optional: bool = False, finite: bool = True) -> np.ndarray | None:
+        if name not in z:
+            if optional:
+                return None
+            raise ValueError(f"scores.npz has no {name}")
+        a = z[name]
+        if a.dtype.kind not in kind or a.ndim != len(shape) or any(w is not None and n != w for n, w in zip(a.shape, shape)):
+            want = "x".join("N" if w is None else str(w) for w in shape)
+            raise ValueError(f"scores.npz: {name} is {a.dtype}{list(a.shape)}, not a {want} array of "
+                             + {"iu": "whole numbers", "f": "floats", "fiu": "numbers", "U": "words"}[kind])
+        if finite and a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            raise ValueError(f"scores.npz: {name} holds NaN or infinite values")
+        return a
+
+    def increasing(name: str, a: np.ndarray, strictly: bool) -> None:
+        d = np.diff(a)
+        if np.any(d <= 0) if strictly else np.any(d < 0):
+            raise ValueError(f"scores.npz: {name} does not increase")
+
+    qt, rt = need("query_times", "iu", (None,)), need("reference_times", "iu", (None,))
+    n_q, n_ref = len(qt), len(rt)
+    if n_ref < 1:
+        raise ValueError("scores.npz: no reference frames")
+    increasing("query_times", qt, strictly=False)
+    increasing("reference_times", rt, strictly=False)
+    for name, n in (("query_source_index", n_q), ("reference_source_index", n_ref)):
+        a = need(name, "iu", (n,), optional=True)
+        if a is not None and (np.any(a < 0) or np.any(np.diff(a) <= 0)):
+            raise ValueError(f"scores.npz: {name} is not increasing from 0")
+    qf = need("query_features", "f", (n_q, None))
+    need("reference_features", "f", (n_ref, qf.shape[1]))
+    s = 0
+    while f"scale{s}_reference_bounds" in z:
+        rb, qb = need(f"scale{s}_reference_bounds", "iu", (None,)), need(f"scale{s}_query_bounds", "iu", (None,))
+        for name, b, n in ((f"scale{s}_reference_bounds", rb, n_ref), (f"scale{s}_query_bounds", qb, n_q)):
+            if len(b) < 1 or b[0] != 0 or b[-1] != n or np.any(np.diff(b) < 0):
+                raise ValueError(f"scores.npz: {name} do not run from 0 to {n}")
+        for name in ("P", "F"):
+            need(f"scale{s}_{name}", "f", (len(rb) - 1, len(qb) - 1), optional=True)
+        s += 1
+    if s == 0:
+        raise ValueError("scores.npz has no scales")
+    for name in ("recogniser", "decision"):
+        need(name, "U", (1,), optional=True)
+    if "decision" in z and str(z["decision"][0]) not in DECISIONS:
+        raise ValueError(f"scores.npz: decision {str(z['decision'][0])[:40]!r} is none of {', '.join(DECISIONS)}")
+    length = need("sequence_length", "iu", (1,), optional=True)
+    if length is not None and not 0 <= int(length[0]) <= MAX_SEQUENCE:
+        raise ValueError(f"scores.npz: sequence_length {int(length[0])} is outside 0..{MAX_SEQUENCE}")
+    cand = need("place_candidates", "iu", (n_q, None), optional=True)
+    if cand is not None:
+        if cand.shape[1] < 1 or np.any(cand < -1) or np.any(cand >= n_ref):
+            raise ValueError(f"scores.npz: place_candidates name frames outside -1..{n_ref - 1}")
+        conf = need("place_confidence", "f", (n_q,))
+        if np.any(conf < 0) or np.any(conf > 1):
+            raise ValueError("scores.npz: place_confidence is outside 0..1")
+    finest = len(z[f"scale{s - 1}_query_bounds"]) - 1
+    segments = len(z[f"scale{s - 1}_reference_bounds"]) - 1
+    answer = need("multi_answer", "iu", (finest,), optional=True)
+    if answer is not None:
+        if np.any(answer < -1) or np.any(answer >= segments):
+            raise ValueError(f"scores.npz: multi_answer names segments outside -1..{segments - 1}")
+        need("multi_score", "f", (finest,))
+    ranked = need("multi_ranked", "iu", (finest, None), optional=True)
+    if ranked is not None:
+        if np.any(ranked < -1) or np.any(ranked >= segments):
+            raise ValueError(f"scores.npz: multi_ranked names segments outside -1..{segments - 1}")
+        need("multi_ranked_score", "f", ranked.shape)
+    if cand is None and answer is None:
+        raise ValueError("scores.npz holds no answers (neither place_candidates nor multi_answer)")
+    if "query_positions" in z and "reference_positions" in z:  # a fix may be missing: NaN, never infinite
+        qp = need("query_positions", "f", (n_q, None), finite=False)
+        need("reference_positions", "f", (n_ref, qp.shape[1]), finite=False)
+        if qp.shape[1] not in (2, 3) or np.any(np.isinf(qp)) or np.any(np.isinf(z["reference_positions"])):
+            raise ValueError("scores.npz: positions are not finite 2- or 3-column rows")
+    for name, n in (("query_distances", n_q), ("reference_distances", n_ref)):
+        d = need(name, "f", (n,), optional=True, finite=False)
+        if d is not None and np.any(np.isinf(d)):
+            raise ValueError(f"scores.npz: {name} holds infinite values")

@@ -10,6 +10,16 @@ import zipfile
 import numpy as np
 
 MAX_MEMBERS = 4096
+# How many times its compressed bytes a member may expand to. mcaplace stores its archives uncompressed;
+# numpy's savez_compressed of real numbers shrinks them by a few times at most, while a member of zeros
+# deflates a thousandfold: a small file that would decompress to gigabytes is refused before it is.
+MAX_EXPANSION = 64
+NPY_HEADER = 4096  # room for an .npy member's header
+
+
+def npy_bytes(dtype: str, shape) -> int:
+    """The most an .npy member of `dtype` and `shape` holds, its header included."""
+    return math.prod(int(n) for n in shape) * np.dtype(dtype).itemsize + NPY_HEADER
 
 
 def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
@@ -52,17 +62,26 @@ def read_npz(data: bytes, max_bytes: int, declared: dict | None = None) -> dict[
     try:
         with zipfile.ZipFile(io.BytesIO(data)) as zf:
             members = zf.infolist()
-            if len(members) > MAX_MEMBERS or sum(m.file_size for m in members) > max_bytes:
-                raise ValueError("archive too large")
+            if len(members) > MAX_MEMBERS:
+                raise ValueError(f"archive of {len(members)} members (at most {MAX_MEMBERS})")
+            # From the archive's directory alone, before a byte is decompressed: each member's name, what
+            # it would expand to, whether it is declared; then their total.
             for m in members:
                 if not m.filename.endswith(".npy"):
                     raise ValueError(f"member {m.filename} is not an .npy array")
-                shape, dtype = _member_header(zf, m)
+                if m.compress_type != zipfile.ZIP_STORED and m.file_size > MAX_EXPANSION * m.compress_size + NPY_HEADER:
+                    raise ValueError(f"member {m.filename} would expand {m.file_size // max(m.compress_size, 1)} "
+                                     f"times its {m.compress_size} bytes (at most {MAX_EXPANSION})")
+                if declared is not None and not isinstance(declared.get(m.filename[:-4]), dict):
+                    raise ValueError(f"arrays do not match the description: {m.filename[:-4]} is not declared")
+            if sum(m.file_size for m in members) > max_bytes:
+                raise ValueError(f"archive would expand to {sum(m.file_size for m in members)} bytes "
+                                 f"(at most {max_bytes})")
+            for m in members:
                 name = m.filename[:-4]
-                if declared is not None:
-                    want = declared.get(name)
-                    if not isinstance(want, dict):
-                        raise ValueError(f"arrays do not match the description: {name} is not declared")
+                want = declared.get(name) if declared is not None else None
+                shape, dtype = _member_header(zf, m)
+                if want is not None:
                     if want.get("dtype") != str(dtype) or want.get("shape") != list(shape):
                         raise ValueError(f"array {name} is {dtype}{list(shape)}, "
                                          f"declared {want.get('dtype')}{want.get('shape')}")

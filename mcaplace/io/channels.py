@@ -7,6 +7,9 @@ Every item is (topic, log time, message), written by mcaplace.io.RecordingWriter
 
 from __future__ import annotations
 
+import json
+import math
+
 import cv2
 import numpy as np
 
@@ -279,3 +282,37 @@ class ReportChannels:
                 and np.all(np.isfinite(query_fix)) and outcome in EVALUATION_LINE_TOPICS:
             items.append((EVALUATION_LINE_TOPICS[outcome], t, place_line(query_fix, match, colour, OUTCOME_TEXT[outcome])))
         return items
+
+
+# What a reader of /mcaplace/match takes from each message (evaluate's report), with the type it must have:
+# a crafted or damaged matches file is refused in one line, not a crash deep in the report.
+MATCH_FIELDS = {"frame_index": int, "query_segment": int, "confidence": float, "not_on_route": float,
+                "place_latitude": float, "place_longitude": float}
+
+
+def read_match_messages(rec) -> dict[int, dict]:
+    """The /mcaplace/match messages of an open recording by frame_index, each checked: a JSON object with a
+    frame_index (a whole number from 0, each once) and, where present, the fields of MATCH_FIELDS of their
+    types (finite numbers; a confidence or probability within 0..1). Raises ValueError naming the message."""
+    out: dict[int, dict] = {}
+    for _, _, message in rec.iter_messages([MATCH_TOPIC]):
+        where = f"{MATCH_TOPIC} message at log time {message.log_time}"
+        try:
+            m = json.loads(message.data)
+        except (ValueError, RecursionError):
+            raise ValueError(f"{where} is not JSON") from None
+        if not isinstance(m, dict) or "frame_index" not in m:
+            raise ValueError(f"{where} is not an object with a frame_index")
+        for name, kind in MATCH_FIELDS.items():
+            if name not in m:
+                continue
+            v = m[name]
+            ok = (isinstance(v, int) and not isinstance(v, bool)) if kind is int else \
+                (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v))
+            if not ok or (kind is int and v < 0) or (name in ("confidence", "not_on_route") and not 0 <= v <= 1):
+                raise ValueError(f"{where}: {name} is {str(v)[:40]!r}, not a {'whole number from 0' if kind is int else 'finite number'}"
+                                 + (" within 0..1" if name in ("confidence", "not_on_route") else ""))
+        if m["frame_index"] in out:
+            raise ValueError(f"{where}: frame_index {m['frame_index']} comes twice")
+        out[m["frame_index"]] = m
+    return out

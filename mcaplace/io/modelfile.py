@@ -15,13 +15,13 @@ import numpy as np
 from mcaplace import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.io import foxglove as fg
-from mcaplace.io.arrays import npz_bytes, read_npz
+from mcaplace.io.arrays import npy_bytes, npz_bytes, read_npz
 from mcaplace.io.channels import ROUTE_TOPIC, MatchChannels
 from mcaplace.io.names import MODEL_META
 from mcaplace.io.reader import open_recording
 from mcaplace.io.schemas import CompressedImage, GeoJSON, LocationFix
 from mcaplace.io.writer import RecordingWriter, dumps
-from mcaplace.recognition.model import MAX_ARRAY_BYTES, ModelFormatError, PlaceModel
+from mcaplace.recognition.model import ModelFormatError, PlaceModel, expected_arrays
 
 SEGMENTS_TOPIC = "/mcaplace/segments"
 PLACE_IMAGE_TOPIC = "/mcaplace/reference/image"
@@ -126,8 +126,11 @@ def read_model(path: str | os.PathLike) -> PlaceModel:
         declared = description.get("arrays") if isinstance(description, dict) else None
         if not isinstance(declared, dict):
             raise ModelFormatError("model description lists no arrays")
-        # Every member's header is checked against the description and its real size before it is read.
-        arrays = read_npz(attachments["arrays.npz"].data, max_bytes=8 * MAX_ARRAY_BYTES, declared=declared)
+        # What a model of its kind and counts may hold, before any array is read: every member's header is
+        # then checked against it and against the member's real size, and nothing else is decompressed.
+        expected = expected_arrays(description)
+        arrays = read_npz(attachments["arrays.npz"].data, max_bytes=sum(npy_bytes(*v) for v in expected.values()),
+                          declared={name: {"dtype": t, "shape": s} for name, (t, s) in expected.items()})
         return PlaceModel.from_payload(description, arrays)
     except (ModelFormatError, ValueError, TypeError, KeyError) as exc:
         raise McaplaceError(path, f"refused model: {exc}") from None

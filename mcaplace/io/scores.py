@@ -104,5 +104,5 @@ def load_scores(path: Path) -> tuple[Scores, dict[str, str]]:
         raise McaplaceError(path, "not an mcaplace matches file (no scores.npz attachment); run `mcaplace match`")
     try:
         return Scores.from_arrays(z), meta
-    except (KeyError, IndexError) as exc:
-        raise McaplaceError(path, f"scores.npz lacks {exc} (a damaged matches file?)") from None
+    except ValueError as exc:  # Scores.from_arrays checks every array it reads (evaluate.scores.check_arrays)
+        raise McaplaceError(path, f"{exc} (a damaged matches file?)") from None

@@ -9,11 +9,14 @@ The MCAP container (attachments `model.json` and `arrays.npz`) is written and re
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from mcaplace.features import FeatureModel
+from mcaplace.features.preprocess import INTERPOLATIONS
+from mcaplace.features.registry import DESCRIPTORS
 from mcaplace.recognisers import ConfError, Recogniser, from_params
 from mcaplace.recognition.svm_array import SVMArray
 
@@ -25,6 +28,9 @@ MAX_SIDE = 4096  # a preprocessed frame's side (the paper's is 64 x 48)
 # 4: 0.6, a model of the hypothesis filter also holds each SVM's statistics and the candidate index.
 READABLE_VERSIONS = (1, 2, 3, 4)
 MAX_ARRAY_BYTES = 2 << 30  # a model array larger than 2 GiB is refused as implausible
+DESCRIPTOR_KINDS = (*DESCRIPTORS, "given")  # the registry's, and descriptors made elsewhere
+GIST_SIDES = (8, 512)  # the smallest and largest side a GIST model's frames may have
+MAX_SCALES = 256  # scales a model may hold (the paper uses 3; an archive holds at most 4,096 arrays)
 
 
 class ModelFormatError(ValueError):
@@ -154,8 +160,10 @@ def _fail(problem: str):
     raise ModelFormatError(problem)
 
 
-def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
-    """Every declared array present with its dtype and shape, nothing undeclared, values consistent."""
+def expected_arrays(d: dict) -> dict[str, tuple[str, list[int]]]:
+    """The arrays a model description may declare, {name: (dtype, shape)}, from its own kind and counts,
+    checked against what it declares: known before any array is read (mcaplace.io.modelfile reads none
+    that is not here, and none larger than its shape)."""
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         _fail(f"not an mcaplace model (format {d.get('format') if isinstance(d, dict) else None!r})")
     if d.get("format_version") not in READABLE_VERSIONS:
@@ -172,17 +180,29 @@ def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
         _ = conf["preprocess"], conf["descriptor"], conf["pca"], d["params"]
     except (KeyError, TypeError, ValueError) as exc:
         _fail(f"model description is incomplete ({exc})")
-    if len(scales) == 0 or len(n_sv) != len(scales) or min(scales) < 1 or k < 1 or dim < 1 or n_ref < 1:
+    if len(scales) == 0 or len(n_sv) != len(scales) or min(scales) < 1 or min(n_sv) < 0 or k < 1 or dim < 1 or n_ref < 1:
         _fail("model description has impossible counts")
+    if len(scales) > MAX_SCALES:
+        _fail(f"model description has {len(scales)} scales (at most {MAX_SCALES})")
     # The sizes a query is described at, checked against each other before anything is allocated.
-    try:
-        width, height = (int(v) for v in conf["preprocess"]["size"])
-    except (KeyError, TypeError, ValueError):
-        _fail("model description has no preprocessing size")
+    pre = conf["preprocess"] if isinstance(conf["preprocess"], dict) else {}
+    size = pre.get("size")
+    if not (isinstance(size, list) and len(size) == 2 and all(type(v) is int for v in size)):
+        _fail(f"model description's preprocessing size is {str(size)[:40]}, not two whole numbers")
+    width, height = size
     if not (1 <= width <= MAX_SIDE and 1 <= height <= MAX_SIDE):
         _fail(f"model preprocesses frames to {width} x {height}, beyond {MAX_SIDE} pixels a side")
-    if conf.get("descriptor") == "raw" and dim != width * height:
+    if pre.get("interpolation") not in INTERPOLATIONS or type(pre.get("equalize")) is not bool:
+        _fail(f"model preprocessing {str(pre)[:80]} names no known interpolation or equalisation")
+    descriptor = conf["descriptor"]
+    if descriptor not in DESCRIPTOR_KINDS:
+        _fail(f"model descriptor {str(descriptor)[:40]!r} is none of {', '.join(DESCRIPTOR_KINDS)}")
+    if descriptor == "raw" and dim != width * height:
         _fail(f"model's raw descriptors have {dim} values, not the {width} x {height} of its preprocessing")
+    # GIST is defined on images of tens to hundreds of pixels a side (LMgist's own are 256): its 32 filters
+    # cost 32 complex images of the frame's size, and its 4 x 4 blocks need pixels to average.
+    if descriptor == "gist" and not (GIST_SIDES[0] <= min(width, height) and max(width, height) <= GIST_SIDES[1]):
+        _fail(f"model's GIST is of {width} x {height} frames, outside {GIST_SIDES[0]} to {GIST_SIDES[1]} pixels a side")
     expected = {"pca_mean": ("float64", [dim]), "pca_components": ("float64", [k, dim]),
                 "pca_explained_variance": ("float64", [k]), "pca_total_variance": ("float64", [1]),
                 "scale_center": ("float64", [k]), "scale_width": ("float64", [k]),
@@ -215,15 +235,28 @@ def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
         nlist = lists_for(n_ref)
         expected["index_centroids"] = ("float32", [nlist, k])
         expected["index_lists"] = ("int64", [n_ref if nlist else 0])
-    if set(declared) != set(expected) or set(arrays) != set(expected):
-        extra = sorted((set(arrays) | set(declared)) ^ set(expected))
-        _fail(f"model arrays do not match its description: {', '.join(extra[:5])}")
+    if not isinstance(declared, dict) or set(declared) != set(expected):
+        names = set(declared) if isinstance(declared, dict) else set()
+        _fail(f"model arrays do not match its description: {', '.join(sorted(names ^ set(expected))[:5])}")
+    for name, (dtype, shape) in expected.items():
+        if declared[name] != {"dtype": dtype, "shape": shape}:
+            _fail(f"model array {name} is declared {declared[name]}, expected {dtype}{shape}")
+        if math.prod(shape) * np.dtype(dtype).itemsize > MAX_ARRAY_BYTES:
+            _fail(f"model array {name} is implausibly large ({dtype}{shape})")
+    return expected
+
+
+def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
+    """Every declared array present with its dtype and shape, nothing undeclared, values consistent."""
+    expected = expected_arrays(d)
+    scales, n_sv, n_ref = [int(s) for s in d["scales"]], [int(v) for v in d["support_vectors"]], int(d["reference"]["frames"])
+    tracks = "index_lists" in expected
+    if set(arrays) != set(expected):
+        _fail(f"model arrays do not match its description: {', '.join(sorted(set(arrays) ^ set(expected))[:5])}")
     for name, (dtype, shape) in expected.items():
         a = arrays[name]
-        if declared[name] != {"dtype": dtype, "shape": shape} or str(a.dtype) != dtype or list(a.shape) != shape:
+        if str(a.dtype) != dtype or list(a.shape) != shape:
             _fail(f"model array {name} is {a.dtype}{list(a.shape)}, expected {dtype}{shape}")
-        if a.nbytes > MAX_ARRAY_BYTES:
-            _fail(f"model array {name} is implausibly large ({a.nbytes} bytes)")
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             _fail(f"model array {name} holds NaN or infinite values")
     if tracks:  # (their shapes are checked above with every array's)

@@ -20,8 +20,9 @@ from mcaplace.evaluate import plots
 from mcaplace.evaluate.evaluation import (Evaluation, evaluate_arrays, first_wrong, headline, place_error_metres,
                                          travelled_metres, true_frames)
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
+from mcaplace.errors import McaplaceError
 from mcaplace.io.channels import (IMAGE_TOPIC, MATCH_TOPIC, NO_COHERENT_MATCH, NOT_ON_ROUTE, OUTCOME_TEXT, POSE_TOPIC,
-                                  ROUTE_TOPIC, VERDICTS, ReportChannels, verdict_of)
+                                  ROUTE_TOPIC, VERDICTS, ReportChannels, read_match_messages, verdict_of)
 from mcaplace.io.digest import content_hash
 from mcaplace.io.names import REPORT_META
 from mcaplace.evaluate.scores import Scores
@@ -40,6 +41,11 @@ def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateO
     inputs = (matches, opts.truth_file, opts.reference)
     check_output(out_dir, opts.overwrite, inputs, directory=True)
     z, meta = load_scores(matches)
+    with open_recording(matches) as rec:  # checked before any work, as the scores are
+        try:
+            messages = read_match_messages(rec)
+        except ValueError as exc:
+            raise McaplaceError(matches, str(exc)) from None
     ev = evaluate_arrays(z, opts, public(matches), meta)
     truth_frames = true_frames(ev) if ev.unit == "frame" else None
     refs = None
@@ -55,7 +61,7 @@ def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateO
         _tables(tmp, z, ev)
         for name, png in pictures.items():
             (tmp / f"{name}.png").write_bytes(png)
-        _report_mcap(tmp / "report.mcap", matches, in_panels, ev, z, opts.self_contained, truth_frames, refs)
+        _report_mcap(tmp / "report.mcap", matches, messages, in_panels, ev, z, opts.self_contained, truth_frames, refs)
     return ev.report
 
 
@@ -118,7 +124,7 @@ def _tables(folder: Path, z: Scores, ev: Evaluation) -> None:
         pq.write_table(pa.concat_tables(parts), folder / "scores.parquet")
 
 
-def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Evaluation, z: Scores,
+def _report_mcap(path: Path, matches: Path, messages: dict[int, dict], pictures: dict[str, bytes], ev: Evaluation, z: Scores,
                  self_contained: bool, truth_frames: np.ndarray | None, refs: ReferenceFrames | None) -> None:
     """What evaluation adds to the matches, for Foxglove: the pictures, per-frame correctness
     (mcaplace.Evaluation, and a border on the query image: green correct, red wrong, orange no answer, grey
@@ -136,7 +142,6 @@ def _report_mcap(path: Path, matches: Path, pictures: dict[str, bytes], ev: Eval
         size = next((f.image.shape[:2] for f in rec.iter_frames(topic)), (48, 64))
         match_size = (next((f.image.shape[:2] for f in rec.iter_frames(IMAGE_TOPIC)), None)
                       if IMAGE_TOPIC in rec.topics() else None)
-        messages = {m["frame_index"]: m for m in (json.loads(msg.data) for _, _, msg in rec.iter_messages([MATCH_TOPIC]))}
         query_fixes = z.query_positions if z.position_kind == "gps" else None  # lines on the map: lat/lon
         channels = ReportChannels(out, ev.unit, ev.main, size, match_size, query_fixes is not None, list(pictures),
                                   answer_images=refs is not None)

@@ -172,6 +172,24 @@ def test_model_descriptions_beyond_their_kind(model, recording, tmp_path, run_cl
     assert not (tmp_path / "x.mcap").exists()
 
 
+@pytest.mark.parametrize("array, value, words", [
+    ("scale0_dual", 1e308, "scale0_dual holds values beyond +-1e+15"),
+    ("pca_components", 1e300, "pca_components holds values beyond +-1e+15"),
+    pytest.param("scale_width", 1e-300, "widths below 1e-12", marks=SLOW),
+])
+def test_model_values_that_would_overflow(model, recording, tmp_path, run_cli, array, value, words):
+    """Issue #35 item 14: finite values no fit gives (a dual of 1e308, a width of 1e-300) refuse the model
+    in one line, instead of overflowing in the arithmetic (ZeroDivisionError, inf scores)."""
+    from mcaplace.io import open_recording
+    from mcaplace.io.arrays import npz_bytes, read_npz
+
+    with open_recording(model) as rec:
+        z = read_npz(next(a.data for a in rec.attachments() if a.name == "arrays.npz"), 1 << 30)
+    z[array] = np.full_like(z[array], value)
+    bad = _with_attachment(model, tmp_path / "overflow.mcap", "arrays.npz", npz_bytes(z))
+    assert_bad_input(run_cli("match", bad, recording, "-o", tmp_path / "x.mcap"), "overflow.mcap", words)
+
+
 def _archive_with(original: bytes, extra: dict[str, int], replace: bool = False) -> bytes:
     """An .npz: `original`'s members (left out where `replace` and named in `extra`), then `extra`'s members
     of zeros, deflated ({name: MiB})."""

@@ -30,6 +30,8 @@ READABLE_VERSIONS = (1, 2, 3, 4)
 MAX_ARRAY_BYTES = 2 << 30  # a model array larger than 2 GiB is refused as implausible
 DESCRIPTOR_KINDS = (*DESCRIPTORS, "given")  # the registry's, and descriptors made elsewhere
 GIST_SIDES = (8, 512)  # the smallest and largest side a GIST model's frames may have
+MAX_VALUE = 1e15  # the largest magnitude a model's number may have (times and counts are integers)
+MIN_WIDTH = 1e-12  # the narrowest a feature's scaling may be (dividing by less overflows)
 MAX_SCALES = 256  # scales a model may hold (the paper uses 3; an archive holds at most 4,096 arrays)
 
 
@@ -259,6 +261,9 @@ def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
             _fail(f"model array {name} is {a.dtype}{list(a.shape)}, expected {dtype}{shape}")
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             _fail(f"model array {name} holds NaN or infinite values")
+        # Finite but beyond what any fit gives (a dual of 1e308): the arithmetic on it would overflow.
+        if a.dtype.kind == "f" and a.size and float(np.max(np.abs(a))) > MAX_VALUE:
+            _fail(f"model array {name} holds values beyond +-{MAX_VALUE:g}, which no fitted model does")
     if tracks:  # (their shapes are checked above with every array's)
         lists = arrays["index_lists"]
         if len(lists) and (lists.min() < 0 or lists.max() >= len(arrays["index_centroids"])):
@@ -266,8 +271,8 @@ def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
         for s in range(len(scales)):
             if np.any(arrays[f"scale{s}_svm_spread"] <= 0):
                 _fail(f"model scale {s}: SVM statistics with a spread that is not positive")
-    if np.any(arrays["scale_width"] <= 0):
-        _fail("model scaling has non-positive widths")
+    if np.any(arrays["scale_width"] < MIN_WIDTH):
+        _fail(f"model scaling has widths below {MIN_WIDTH:g}")
     for s, (_, nsv) in enumerate(zip(scales, n_sv)):
         b, off = arrays[f"scale{s}_bounds"], arrays[f"scale{s}_sv_offsets"]
         if b[0] != 0 or b[-1] != n_ref or np.any(np.diff(b) < 1):

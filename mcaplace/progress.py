@@ -29,15 +29,22 @@ class _StderrHandler(logging.StreamHandler):
         pass
 
 
+# The Foxglove SDK's own lines (a client that sent a bad message or went away: `live`'s viewers, not its
+# run) reach Python's logging under `foxglove`; without a handler Python printed them bare on stderr.
+SDK_LOGGER = logging.getLogger("foxglove")
+
+
 def set_quiet(quiet: bool) -> None:
     global _quiet
     _quiet = quiet
-    if not any(isinstance(h, _StderrHandler) for h in logger.handlers):
-        handler = _StderrHandler()
-        handler.setFormatter(logging.Formatter("mcaplace: %(levelname)s: %(message)s"))
-        logger.addHandler(handler)
-        logger.propagate = False
+    for log, prefix in ((logger, "mcaplace: %(levelname)s: "), (SDK_LOGGER, "mcaplace: %(levelname)s: foxglove: ")):
+        if not any(isinstance(h, _StderrHandler) for h in log.handlers):
+            handler = _StderrHandler()
+            handler.setFormatter(logging.Formatter(prefix + "%(message)s"))
+            log.addHandler(handler)
+            log.propagate = False
     logger.setLevel(logging.WARNING if quiet else logging.INFO)
+    SDK_LOGGER.setLevel(logging.CRITICAL if quiet else logging.WARNING)  # quiet: the viewers' troubles unsaid
 
 
 def _disabled() -> bool:

@@ -131,6 +131,26 @@ def test_an_image_claiming_ten_billion_pixels(folder, tmp_path):
     assert r.returncode == 0 and "skipped 1" in r.stderr
 
 
+def test_images_too_large_to_be_frames(folder, tmp_path, run_cli):
+    """Issue #35 item 16: a sparse file of 5 GiB named .png is refused from its size, never read; a 16-bit
+    RGBA PNG under the pixel limit but of 800 MB decoded is refused from its header, never decoded."""
+    import cv2
+
+    sparse = tmp_path / "sparse"
+    shutil.copytree(folder, sparse)
+    with open(sparse / "0010.png", "r+b") as f:
+        f.truncate(5 << 30)  # no blocks on disk: a read would take 5 GiB of memory
+    assert_bad_input(run_cli("convert", sparse, "-o", tmp_path / "x.mcap"), "0010.png", "5368709120 bytes")
+    deep = tmp_path / "deep"
+    shutil.copytree(folder, deep)
+    ok, png = cv2.imencode(".png", np.zeros((4, 4, 4), np.uint16))
+    data = bytearray(png.tobytes())
+    assert data[24:26] == bytes([16, 6])  # 16 bits a sample, RGBA
+    data[16:24] = (10000).to_bytes(4, "big") * 2  # 10^8 pixels: under 2^27, but 8 bytes each
+    (deep / "0010.png").write_bytes(bytes(data))
+    assert_bad_input(run_cli("convert", deep, "-o", tmp_path / "x.mcap"), "0010.png", "800000000 bytes decoded")
+
+
 @pytest.mark.parametrize("name, change, words", [
     ("infinity", lambda d: json.dumps(d).replace('"C": 1.0', '"C": Infinity', 1), "Infinity"),
     ("huge-preprocessing", lambda d: json.dumps({**d, "conf": {**d["conf"], "preprocess": {
@@ -584,6 +604,43 @@ def test_times_beyond_2262(folder, tmp_path):
     times = tmp_path / "t.csv"
     times.write_text("file,time_ns\n" + "".join(f"{p.name},{2**64 + i}\n" for i, p in enumerate(sorted(folder.iterdir()))))
     refused(mcaplace("convert", folder, "-o", tmp_path / "x.mcap", "--timestamps", times), "t.csv", "outside 1970 to 2262")
+
+
+@pytest.mark.slow  # four commands end to end, over 4 s: run by .ci/run (python -m pytest -m slow)
+def test_non_ascii_names_under_an_ascii_locale(folder, tmp_path):
+    """Issue #35 item 16: under LANG=C (Python's file names then surrogate-escaped, no UTF-8 mode) a folder,
+    a recording and a report folder named in Norwegian go through every stage, their names written as
+    UTF-8 where MCAP, protobuf and Arrow want it."""
+    env = {**os.environ, "LANG": "C", "LC_ALL": "C", "PYTHONUTF8": "0"}
+    frames = tmp_path / "vår"
+    shutil.copytree(folder, frames)
+    (frames / "0009.png").rename(frames / "ødegård.png")
+    for command in (["convert", frames, "-o", tmp_path / "vår.mcap"], ["train", tmp_path / "vår.mcap", "-o", tmp_path / "m.mcap"],
+                    ["match", tmp_path / "m.mcap", tmp_path / "vår.mcap", "-o", tmp_path / "treff.mcap"],
+                    ["evaluate", tmp_path / "treff.mcap", "-o", tmp_path / "rapport-ø"]):
+        r = subprocess.run([sys.executable, "-m", "mcaplace", *map(str, command), "-q"], env=env, capture_output=True,
+                           timeout=TIMEOUT)
+        assert r.returncode == 0, (command, r.stderr.decode(errors="replace"))
+    from mcaplace.io import open_recording
+
+    with open_recording(tmp_path / "treff.mcap") as rec:
+        assert "vår" in rec.metadata()["mcaplace.match"]["query"]
+    assert (tmp_path / "rapport-ø" / "per_query.parquet").is_file()
+
+
+def test_log_times_near_two_to_the_sixty_four(recording, tmp_path, run_cli):
+    """Issue #35 item 16: MCAP's log times are unsigned 64-bit; a camera logged near 2^64 ns (a clock gone
+    wrong) is bad input naming the topic and the time, for every command that reads frame times."""
+    from mcaplace.io import open_recording
+    from mcaplace.io.writer import RecordingWriter
+
+    late = tmp_path / "late.mcap"
+    with open_recording(recording) as rec, RecordingWriter(late) as out:
+        for schema, channel, message in rec.iter_messages():
+            t = message.log_time + 2**64 - 10**12
+            out.copy_message(schema, channel, dataclasses.replace(message, log_time=t, publish_time=t))
+    for command in (["train", late, "-o", tmp_path / "m.mcap"], ["convert", late, "-o", tmp_path / "c.mcap"]):
+        assert_bad_input(run_cli(*command), "late.mcap", "outside 1970 to 2262")
 
 
 def test_a_ground_truth_index_of_ten_to_the_thirty(tmp_path):

@@ -170,6 +170,33 @@ def test_a_source_damaged_while_it_plays_keeps_the_frames_before_it(tmp_path, sa
     assert 5 <= n < 300
 
 
+@pytest.mark.slow  # end to end, over 4 s: run by .ci/run (python -m pytest -m slow)
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("quiet", [False, True], ids=["normal", "quiet"])
+def test_the_sdks_own_lines_are_prefixed_and_quiet_under_q(tmp_path, sample_default, sample_winter, quiet):
+    """Issue #35 item 16: what the Foxglove SDK says of a viewer (here one that sends a message that is not
+    JSON) is a `mcaplace: ...: foxglove:` line like every other, and `-q` leaves it out."""
+    import websockets
+
+    proc, url = _start(sample_default[0], sample_winter, "--rate", "25", *(["-q"] if quiet else []), cwd=tmp_path)
+
+    async def misbehave() -> None:
+        async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
+            await ws.recv()
+            await ws.send("not json")
+
+    try:
+        asyncio.run(misbehave())
+        assert _first_matches(url, 5) == 5  # the server went on serving after the bad message: it was read
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=20)
+    lines = err.strip().splitlines()
+    assert all(line.startswith("mcaplace: ") for line in lines), lines
+    said = [line for line in lines if "foxglove: Invalid message" in line]
+    assert (not said) if quiet else said, lines
+
+
 def test_ctrl_c_ends_a_live_run_within_a_second_with_the_recording_kept(tmp_path, sample_default, sample_winter):
     proc, url = _start(sample_default[0], sample_winter, "--rate", "2", "-o", tmp_path / "live.mcap", cwd=tmp_path)
     assert _first_matches(url, 2) == 2  # the run is under way: two frames are published

@@ -14,6 +14,7 @@ from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 
+from mcaplace.io import utf8
 from mcaplace.io.schemas import (CompressedImage, FrameTransform, GeoJSON, ImageAnnotations, LocationFix, Log,
                                  PoseInFrame)
 
@@ -45,7 +46,7 @@ def frame_transform(t_ns: int, xyz, quat, parent: str = "odom", child: str = "ba
 
 
 def log(t_ns: int, message: str, level: str = "info", name: str = "mcaplace") -> Log:
-    return Log(timestamp=stamp(t_ns), level=LOG_LEVELS[level], message=message, name=name)
+    return Log(timestamp=stamp(t_ns), level=LOG_LEVELS[level], message=utf8.text(message), name=utf8.text(name))
 
 
 def hex_colour(rgb: tuple[float, float, float]) -> str:
@@ -77,5 +78,5 @@ def image_annotations(t_ns: int, texts: list[tuple[float, float, str]], box: tup
                                                                     Point2(x=x1, y=y1), Point2(x=x0, y=y1)]))
     return ImageAnnotations(
         points=points,
-        texts=[TextAnnotation(timestamp=stamp(t_ns), position=Point2(x=x, y=y), text=text, font_size=font_size,
+        texts=[TextAnnotation(timestamp=stamp(t_ns), position=Point2(x=x, y=y), text=utf8.text(text), font_size=font_size,
                               text_color=color(1, 1, 1), background_color=color(0, 0, 0, 0.6)) for x, y, text in texts])

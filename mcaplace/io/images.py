@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import json
+import os
 
 import cv2
 import numpy as np
@@ -45,6 +46,33 @@ class ImageDecodeError(ValueError):
 # More pixels than any camera frame has (a 120-megapixel sensor is 1.2e8): a header claiming more is refused
 # before decoding, so that a crafted 100000 x 100000 PNG cannot exhaust memory.
 MAX_PIXELS = 1 << 27
+# Decoded, an image may take what MAX_PIXELS of 8-bit colour take: a 16-bit or RGBA image has fewer pixels.
+MAX_DECODED_BYTES = 3 * MAX_PIXELS
+# An image file larger than that (with room for its metadata) holds no image mcaplace decodes: it is not
+# read at all (a sparse file of gigabytes named .png).
+MAX_FILE_BYTES = MAX_DECODED_BYTES + (16 << 20)
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}  # by colour type: grey, RGB, palette (decoded as RGB), grey+alpha, RGBA
+
+
+def read_image_file(path) -> bytes:
+    """An image file's bytes; OSError or ImageDecodeError for one too large to be an image."""
+    size = os.stat(path).st_size
+    if size > MAX_FILE_BYTES:
+        raise ImageDecodeError(f"{size} bytes, more than an image of at most {MAX_PIXELS} pixels holds")
+    with open(path, "rb") as f:
+        return f.read(MAX_FILE_BYTES + 1)
+
+
+def decoded_bytes(data: bytes) -> int | None:
+    """What a PNG's or JPEG's pixels take decoded (width x height x channels x bytes a sample), from its
+    header; None for other formats."""
+    size = declared_size(data)
+    if size is None:
+        return None
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 26:
+        depth, colour = data[24], data[25]
+        return size[0] * size[1] * _PNG_CHANNELS.get(colour, 4) * (2 if depth == 16 else 1)
+    return size[0] * size[1] * 3
 
 
 def declared_size(data: bytes) -> tuple[int, int] | None:
@@ -69,6 +97,10 @@ def decode_image_bytes(data: bytes) -> np.ndarray:
     if size is not None and size[0] * size[1] > MAX_PIXELS:
         raise ImageDecodeError(f"the image claims {size[0]} x {size[1]} pixels, more than the {MAX_PIXELS} "
                                "a camera frame may have")
+    decoded = decoded_bytes(data)
+    if decoded is not None and decoded > MAX_DECODED_BYTES:
+        raise ImageDecodeError(f"the image claims {size[0]} x {size[1]} pixels that take {decoded} bytes decoded, "
+                               f"more than the {MAX_DECODED_BYTES} of a {MAX_PIXELS}-pixel colour frame")
     try:
         image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     except cv2.error as exc:  # OpenCV's own limits and damaged headers

@@ -39,6 +39,7 @@ ODOMETER_TOPIC = "/mcaplace/odometer"
 GPS_SCHEMAS = {"foxglove.LocationFix", "sensor_msgs/msg/NavSatFix"}
 POSE_SCHEMAS = {"foxglove.PoseInFrame", "nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped"}
 _REORDER_WINDOW = 4096  # messages held back to restore log-time order when reading without an index
+MAX_TIME_NS = 2**63 - 1  # the latest time mcaplace holds: int64 nanoseconds since 1970 (the year 2262)
 
 
 @dataclass
@@ -303,6 +304,9 @@ class Recording:
         messages are most of a recording's bytes)."""
         decoders: dict = {}
         pairs = [(m.log_time, self._time_of(s, c, m, decoders)) for s, c, m in self.iter_messages([topic])]
+        late = next((t for pair in pairs for t in pair if t > MAX_TIME_NS), None)
+        if late is not None:  # MCAP's times are unsigned 64-bit; mcaplace's (and numpy's datetime) signed
+            raise McaplaceError(self.path, f"{topic}: a time of {late} ns lies outside 1970 to 2262 (2^63 ns)")
         log, times = (np.array(column, dtype=np.int64) for column in zip(*pairs)) if pairs else \
             (np.zeros(0, np.int64), np.zeros(0, np.int64))
         if self.clock == "header" and np.any(np.diff(times) <= 0):

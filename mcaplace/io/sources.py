@@ -19,7 +19,7 @@ import numpy as np
 
 from mcaplace.errors import McaplaceError
 from mcaplace.io.content_time import exif_time, video_time
-from mcaplace.io.images import ImageDecodeError, decode_image_bytes, encode_image, sniff_format
+from mcaplace.io.images import ImageDecodeError, decode_image_bytes, encode_image, read_image_file, sniff_format
 from mcaplace.io import foxglove as fg
 from mcaplace.io.schemas import CompressedImage, FrameTransform, LocationFix, PoseInFrame
 from mcaplace.options import ConvertOptions
@@ -84,7 +84,7 @@ def folder_frames(folder: Path, opts: ConvertOptions, stats: dict) -> Iterator[S
             continue
         path = folder / name
         try:
-            data = path.read_bytes()
+            data = read_image_file(path)
             fmt = sniff_format(data)
             image = decode_image_bytes(data)  # every frame is checked: a corrupt file must not slip through
             if fmt is None:  # other formats are stored losslessly as PNG
@@ -153,8 +153,8 @@ def content_start(source: Path, kind: str) -> tuple[int, str] | None:
         names = _image_names(source)
         for name in names[:1]:
             try:
-                return exif_time((source / name).read_bytes(), name)
-            except OSError:
+                return exif_time(read_image_file(source / name), name)
+            except (OSError, ImageDecodeError):
                 return None
     return None
 

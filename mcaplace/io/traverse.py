@@ -31,6 +31,7 @@ from mcaplace.io.descriptors import read_descriptor_channel
 from mcaplace.io.digest import content_hash
 from mcaplace.io.images import decode_image_bytes, encode_image
 from mcaplace.io.names import MODEL_META, RECORDING_META
+from mcaplace.io.utf8 import text
 from mcaplace.progress import progress
 from mcaplace.resources import cache_root
 
@@ -112,7 +113,7 @@ def _read_cache(candidates: list[Path], digest: str, key: str, conf: dict) -> It
         try:
             # Read batch by batch from the file (not memory-mapped: mapped pages would stay resident and the
             # memory of a long match would grow with the recording).
-            reader = pa.ipc.open_file(pa.OSFile(str(cache), "rb"))
+            reader = pa.ipc.open_file(pa.OSFile(text(str(cache)), "rb"))
             meta = reader.schema.metadata or {}
             if meta.get(b"recording_hash", b"").decode() != digest or meta.get(b"descriptor_key", b"").decode() != key:
                 continue
@@ -154,7 +155,7 @@ class _CacheFile:
     def __init__(self, path: Path, digest: str, key: str, conf: dict):
         self.dtype, self.scale = _stored(conf)
         self.meta = {"recording_hash": digest, "descriptor_key": key}
-        self.sink = pa.OSFile(str(path), "wb")
+        self.sink = pa.OSFile(text(str(path)), "wb")
         self.writer = None
 
     def write(self, times: np.ndarray, desc: np.ndarray) -> None:
@@ -267,14 +268,14 @@ def table_descriptors(info: TraverseInfo, path: Path, column: str | None = None)
     if not path.is_file():
         raise McaplaceError(path, "no such descriptor table")
     try:
-        table = pq.read_table(path)
+        table = pq.read_table(text(str(path)))
     except (pa.ArrowException, OSError):
         try:
-            with pa.OSFile(str(path), "rb") as f:
+            with pa.OSFile(text(str(path)), "rb") as f:
                 table = pa.ipc.open_file(f).read_all()
         except (pa.ArrowException, OSError):
             try:
-                with pa.OSFile(str(path), "rb") as f:
+                with pa.OSFile(text(str(path)), "rb") as f:
                     table = pa.ipc.open_stream(f).read_all()
             except (pa.ArrowException, OSError):
                 raise McaplaceError(path, "not a Parquet or Arrow table") from None

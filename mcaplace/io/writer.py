@@ -13,6 +13,7 @@ from google.protobuf.message import Message as ProtoMessage
 from mcaplace import __version__
 from mcaplace.io.reader import Recording
 from mcaplace.io.schemas import json_schema, protobuf_schema_data
+from mcaplace.io.utf8 import text
 
 LIBRARY = f"mcaplace {__version__}"
 
@@ -142,10 +143,12 @@ class RecordingWriter:
 
     # -- attachments and metadata ----------------------------------------------------------------------
     def attach(self, name: str, media_type: str, data: bytes, log_time: int = 0) -> None:
-        self._writer.add_attachment(create_time=0, log_time=int(log_time), name=name, media_type=media_type, data=data)
+        self._writer.add_attachment(create_time=0, log_time=int(log_time), name=text(name), media_type=media_type,
+                                    data=data)
 
     def add_metadata(self, name: str, data: dict) -> None:
-        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        self._writer.add_metadata(text(name), {text(str(k)): text(str(v)) for k, v in data.items()})
+
 
 
 class Interleave:

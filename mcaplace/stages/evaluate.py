@@ -25,6 +25,7 @@ from mcaplace.io.channels import (IMAGE_TOPIC, MATCH_TOPIC, NO_COHERENT_MATCH, N
                                   ROUTE_TOPIC, VERDICTS, ReportChannels, read_match_messages, verdict_of)
 from mcaplace.io.digest import content_hash
 from mcaplace.io.names import REPORT_META
+from mcaplace.io.utf8 import text
 from mcaplace.evaluate.scores import Scores
 from mcaplace.io.scores import load_scores
 from mcaplace.io.traverse import ReferenceFrames
@@ -100,7 +101,7 @@ def _warn_below_baseline(report: dict, matches: Path) -> None:
 
 
 def _tables(folder: Path, z: Scores, ev: Evaluation) -> None:
-    pq.write_table(pa.table(ev.table), folder / "per_query.parquet")
+    pq.write_table(pa.table(ev.table), text(str(folder / "per_query.parquet")))
     rows = {"method": [], "sweep": [], "point": [], "threshold": [], "precision": [], "recall": []}
     for sweep, by_method in ev.curves.items():
         for name, c in by_method.items():
@@ -111,7 +112,7 @@ def _tables(folder: Path, z: Scores, ev: Evaluation) -> None:
                 rows["threshold"].append(float(c.thresholds[i]))
                 rows["precision"].append(float(c.precision[i]))
                 rows["recall"].append(float(c.recall[i]))
-    pq.write_table(pa.table(rows), folder / "pr_curves.parquet")
+    pq.write_table(pa.table(rows), text(str(folder / "pr_curves.parquet")))
     parts = []
     for sc in z.scales:
         if sc.P is None:
@@ -121,7 +122,7 @@ def _tables(folder: Path, z: Scores, ev: Evaluation) -> None:
         parts.append(pa.table({"segments": np.full(P.size, sc.segments), "reference_segment": i.ravel(),
                                "query_segment": j.ravel(), "P": P.ravel(), "F": F.ravel()}))
     if parts:
-        pq.write_table(pa.concat_tables(parts), folder / "scores.parquet")
+        pq.write_table(pa.concat_tables(parts), text(str(folder / "scores.parquet")))
 
 
 def _report_mcap(path: Path, matches: Path, messages: dict[int, dict], pictures: dict[str, bytes], ev: Evaluation, z: Scores,

@@ -17,7 +17,7 @@ import numpy as np
 
 from mcaplace.api import PlaceRecognizer
 from mcaplace.errors import McaplaceError
-from mcaplace.io.images import ImageDecodeError, decode_image_bytes
+from mcaplace.io.images import ImageDecodeError, decode_image_bytes, read_image_file
 from mcaplace.recognition.online import unsupported
 from mcaplace.io.sources import IMAGE_EXTENSIONS, natural_key
 
@@ -36,7 +36,7 @@ def _images(path: Path) -> list[tuple[str, np.ndarray]]:
     out = []
     for f in files:
         try:
-            out.append((str(f), decode_image_bytes(f.read_bytes())))
+            out.append((str(f), decode_image_bytes(read_image_file(f))))
         except (OSError, ImageDecodeError) as exc:
             raise McaplaceError(f, f"unreadable image ({exc})") from None
     return out

@@ -323,6 +323,28 @@ def _batch(manifest: Path, out: Path, address: str, *extra: str) -> subprocess.P
                              address, "-q", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+@pytest.mark.slow  # a local cluster end to end, over 4 s: run by .ci/run (python -m pytest -m slow)
+@pytest.mark.timeout(180)
+def test_ctrl_c_during_training_on_a_local_cluster_says_one_line(tmp_path, sample_summer, sample_winter):
+    """Issue #35 item 16: Ctrl-C while a local cluster's workers train (their SVM fits spread through a
+    worker_client) ends with 130 and mcaplace's one line: no "Exception ignored ... IOLoop is closed"
+    tracebacks from distributed in the workers as they end."""
+    manifest = tmp_path / "m.toml"
+    manifest.write_text(f'[[route]]\nname = "a"\nreference = "{sample_summer}"\nqueries = ["{sample_winter}"]\n'
+                        f'[[route]]\nname = "b"\nreference = "{sample_winter}"\nqueries = ["{sample_summer}"]\n')
+    out = tmp_path / "out"
+    batch = subprocess.Popen([sys.executable, "-m", "mcaplace", "batch", str(manifest), "-o", str(out), "--workers", "2"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not list(out.glob("*/cache/*.features.arrow")) and batch.poll() is None:
+        time.sleep(0.05)  # the event: a reference is described, its SVMs are being fitted
+    time.sleep(0.3)
+    batch.send_signal(signal.SIGINT)
+    _, err = batch.communicate(timeout=60)
+    assert batch.returncode == 130, err
+    assert "Traceback" not in err and "Exception ignored" not in err, err
+
+
 def test_manifest_errors_name_the_line(tmp_path, run_cli):
     m = tmp_path / "m.toml"
     cases = [
@@ -333,6 +355,11 @@ def test_manifest_errors_name_the_line(tmp_path, run_cli):
         ('[[route]]\nname = "a"\nqueries = ["y"]\n', "line 1", "no 'reference'"),
         ("[[route]\nname = 1\n", "m.toml", "not valid TOML"),
         ('[[route]]\nname = "a"\nreference = "m.toml"\nqueries = ["nothing-*.mcap"]\n', "line 4", "matches no file"),
+        # A file an option names must exist, whether or not the recordings need it (issue #35 item 16).
+        ('[defaults]\ngps = "gone.csv"\n[[route]]\nname = "a"\nreference = "m.toml"\nqueries = ["m.toml"]\n',
+         "line 2", "gps:", "gone.csv is not a file"),
+        ('[[route]]\nname = "a"\nreference = "m.toml"\nqueries = ["m.toml"]\nground_truth = "truth.csv"\n',
+         "line 5", "ground_truth:", "truth.csv is not a file"),
     ]
     for text, *words in cases:
         m.write_text(text)

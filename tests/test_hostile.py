@@ -712,6 +712,13 @@ def test_a_batch_output_inside_or_holding_its_inputs(folder, tmp_path):
                        (tmp_path / "link", "inside the input folder"), (data, "holds the input")):
         refused(mcaplace("batch", manifest, "-o", out), words)
     assert sorted(p.name for p in (data / "summer").iterdir()) == sorted(p.name for p in folder.iterdir())
+    # A file an option names is an input too (issue #35 item 16): an output folder holding the GPS table.
+    (tmp_path / "gps").mkdir()
+    shutil.copyfile(SAMPLE / "gps.csv", tmp_path / "gps" / "route.csv")
+    manifest.write_text('[defaults]\ngps = "gps/route.csv"\n'
+                        '[[route]]\nname = "a"\nreference = "data/summer"\nqueries = ["data/summer"]\n')
+    refused(mcaplace("batch", manifest, "-o", tmp_path / "gps"), "holds the input", "route.csv")
+    assert (tmp_path / "gps" / "route.csv").read_bytes() == (SAMPLE / "gps.csv").read_bytes()
 
 
 # -- 3. manifests: symlink loops and deep nesting ---------------------------------------------------------------

@@ -26,6 +26,15 @@ class Route:
     queries: list[Path | str]
     options: dict = field(default_factory=dict)
 
+    def local_inputs(self) -> list[Path]:
+        """Every local file the route reads: its recordings and the files its options name (GPS,
+        odometry, a ground-truth table), so that no output may hold one."""
+        named = [self.options.get(k) for k in ("gps", "odometry")]
+        truth = self.options.get("ground_truth")
+        named.append(truth if truth not in (None, "index", "position") else None)
+        return [Path(p) for p in (self.reference, *self.queries, *named)
+                if p is not None and not store.is_url(str(p))]
+
 
 def _line_of(text: str, key: str, occurrence_after: int = 0) -> int:
     """The 1-based line of `key =` at or after line `occurrence_after` (for error messages)."""
@@ -41,7 +50,9 @@ def _route_starts(text: str) -> list[int]:
 
 
 def _check_options(path: Path, text: str, opts: dict, start: int) -> dict:
-    """Manifest options as option values, checked by their declarations (mcaplace.options)."""
+    """Manifest options as option values, checked by their declarations (mcaplace.options); a file an
+    option names (GPS, odometry, timestamps, ground truth) must exist, as on the command line, whether or
+    not the route's recordings need it (an MCAP input has its own positions)."""
     known = O.manifest_fields()
     out = {}
     for key, value in opts.items():
@@ -52,6 +63,11 @@ def _check_options(path: Path, text: str, opts: dict, start: int) -> dict:
             out[key] = O.manifest_value(known[key], value, path.parent)
         except O.OptionError as exc:
             raise McaplaceError(path, f"line {_line_of(text, key, start)}: {key}: {exc.problem}") from None
+        # (a descriptor table's path is a pattern, one table per recording: checked where it is filled in)
+        named = out[key] if known[key].metadata["kind"] is O.PATH and key != "descriptors" else (
+            out[key] if key == "ground_truth" and out[key] not in ("index", "position") else None)
+        if named is not None and not store.is_url(str(named)) and not Path(named).is_file():
+            raise McaplaceError(path, f"line {_line_of(text, key, start)}: {key}: {named} is not a file")
     return out
 
 

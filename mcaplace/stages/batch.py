@@ -64,8 +64,7 @@ def main(manifest: str | os.PathLike, out_dir: str | os.PathLike,
     if not store.is_url(out_dir):
         if out_dir.exists() and not out_dir.is_dir():
             raise McaplaceError(out_dir, "output exists and is not a folder")
-        _outside_inputs(out_dir, [Path(manifest)] + [p for r in routes for p in (r.reference, *r.queries)
-                                                     if isinstance(p, Path)])
+        _outside_inputs(out_dir, [Path(manifest)] + [p for r in routes for p in r.local_inputs()])
         out_dir.mkdir(parents=True, exist_ok=True)
     groups = plan_routes(routes, out_dir)
     if opts.overwrite:

@@ -9,6 +9,7 @@ import json
 import os
 import re
 import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -201,9 +202,22 @@ def _worker():
         return None
 
 
+def _quiet_shutdown(unraisable) -> None:
+    """sys.unraisablehook of a worker: a worker ended with the batch (Ctrl-C) collects its worker_client
+    after its event loop closed, and distributed's Client.__del__ then printed "Exception ignored ...
+    IOLoop is closed" with a traceback after the batch's clean exit 130. That one is dropped; any other
+    goes to Python's hook."""
+    origin = getattr(unraisable.object, "__module__", None) or ""  # Client.__del__'s: distributed.client
+    if origin.startswith(("distributed", "tornado")) and isinstance(unraisable.exc_value, RuntimeError):
+        return
+    sys.__unraisablehook__(unraisable)
+
+
 def _dask_mapper():
     """Spread SVM fits as tasks of their own on the cluster this task runs on."""
     from distributed import worker_client
+
+    sys.unraisablehook = _quiet_shutdown
 
     def mapper(fn, X, tasks):
         with worker_client() as client:

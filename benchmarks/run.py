@@ -1046,12 +1046,12 @@ def bench_pipeline(tmp: Path, quick: bool) -> None:
     report("  written by the default run", f"{total / 1e6:.1f} MB for {read / 1e6:.1f} MB of frames: "
            f"{total / read:.2f} x ({(total - caches) / read:.2f} x without the feature caches; matches.mcap "
            f"{written['matches.mcap'] / 1e6:.1f} MB, report.mcap {written['report/report.mcap'] / 1e6:.1f} MB, "
-           f"model {written['model.mcap'] / 1e6:.1f} MB)", check(total - caches <= 3 * read)
-           + " (<= 3 x without caches; 0.4: 6.9 x, 5.6 x without)")
+           f"model {written['model.mcap'] / 1e6:.1f} MB)", check(total <= 2.5 * read)
+           + " (<= 2.5 x, issue #35; 0.4: 6.9 x, 5.6 x without caches)")
     # Where the time goes: each stage alone, on the run's own files.
     stages = [("convert (both traverses)", None),
               ("train", ["train", str(run / "reference.mcap"), "-o", str(tmp / "m.mcap"), "--overwrite"]),
-              ("match (with the match image)", ["match", str(tmp / "m.mcap"), str(run / "query.mcap"), "-o",
+              ("match (with the match image)", ["match", str(tmp / "m.mcap"), str(run / "matches.mcap"), "-o",
                                                 str(tmp / "x.mcap"), "--reference", str(run / "reference.mcap"),
                                                 "--overwrite"]),
               ("evaluate (with the baselines)", ["evaluate", str(tmp / "x.mcap"), "-o", str(tmp / "r"),
@@ -1073,7 +1073,7 @@ def bench_pipeline(tmp: Path, quick: bool) -> None:
             _timed_run(["convert", str(_folder_of(n, tmp)), "-o", str(ref), "--fps", "1"], tmp)
         model = tmp / f"model{n}.mcap"
         t_train, m_train, _ = _timed_run(["train", str(ref), "-o", str(model), "--overwrite"], tmp)
-        t_match, m_match, _ = _timed_run(["match", str(model), str(run / "query.mcap"), "-o",
+        t_match, m_match, _ = _timed_run(["match", str(model), str(run / "matches.mcap"), "-o",
                                           str(tmp / f"x{n}.mcap"), "--overwrite"], tmp)
         rows.append((n, t_train, m_train, t_match, m_match))
         report(f"  {n} reference frames: train / match 3,576 query frames",
@@ -1088,7 +1088,7 @@ def bench_pipeline(tmp: Path, quick: bool) -> None:
     per = []
     for m in (1000, 3576):
         q = tmp / f"q{m}.mcap"
-        _timed_run(["convert", str(run / "query.mcap"), "-o", str(q), "--max-frames", str(m), "--overwrite"], tmp)
+        _timed_run(["convert", str(run / "matches.mcap"), "-o", str(q), "--max-frames", str(m), "--overwrite"], tmp)
         wall, _, _ = _timed_run(["match", str(tmp / "model3576.mcap"), str(q), "-o", str(tmp / f"y{m}.mcap"),
                                  "--overwrite"], tmp)
         per.append(wall / m * 1000)

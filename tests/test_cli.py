@@ -425,7 +425,9 @@ def test_outputs_and_logs_name_final_paths(tmp_path, run_cli):
     assert metrics["matches"] == str(out / "matches.mcap")
     with open_recording(out / "matches.mcap") as rec:
         meta = rec.metadata()["mcaplace.match"]
-    assert meta["model"] == str(out / "model.mcap") and meta["query"] == str(out / "query.mcap")
+    # The query as the user gave it: run keeps no converted copy of it (matches.mcap carries its channels).
+    assert meta["model"] == str(out / "model.mcap") and meta["query"] == str(SAMPLE / "winter")
+    assert not (out / "query.mcap").exists()
     assert "tolerance 300 m" in r.out  # position truth: the radius, not "0 frames"
 
 

@@ -153,8 +153,9 @@ def test_layout_names_only_topics_the_tool_writes(tmp_path, run_cli):
     panels = {k.split("!")[0] for k in layout["configById"]}
     assert {"Image", "Plot", "RosOut", "map"} <= panels
     # The demo's run outputs, and metrics.json's documented keys.
-    for name in ("model.mcap", "matches.mcap", "reference.mcap", "query.mcap", "mcaplace-layout.json"):
+    for name in ("model.mcap", "matches.mcap", "reference.mcap", "mcaplace-layout.json"):
         assert (out / name).is_file()
+    assert not (out / "query.mcap").exists()  # matches.mcap carries every channel of the converted query
     keys = {"recall_at_100p", "auc", "recall_at_1", "recall_at_5", "recall_at_10", "best_f1", "no_match_fraction",
             "sweep", "level"}
     # The default recogniser, judged frame by frame.

@@ -394,7 +394,7 @@ def test_each_kind_of_file_has_a_layout_naming_its_own_topics(demo_run, tmp_path
     assert r.code == 0, r.err
     assert "Indicator!verdict" in _panels(json.loads((tmp_path / "l.json").read_text()))
     from conftest import assert_bad_input
-    assert_bad_input(run_cli("layout", demo_run / "query.mcap", "-o", tmp_path / "x.json"), "query.mcap",
+    assert_bad_input(run_cli("layout", demo_run / "reference.mcap", "-o", tmp_path / "x.json"), "reference.mcap",
                      "not a file mcaplace wrote")
     assert_bad_input(run_cli("layout", demo_run / "model.mcap", "-o", tmp_path / "l.json"), "exists")
 
@@ -465,7 +465,7 @@ def test_every_file_is_in_log_time_order(demo_run):
     """Match streams between the query's messages, not after them (readers need not seek back)."""
     from mcap.reader import make_reader
 
-    for name in ("matches.mcap", "report/report.mcap", "model.mcap", "query.mcap"):
+    for name in ("matches.mcap", "report/report.mcap", "model.mcap", "reference.mcap"):
         with open(demo_run / name, "rb") as f:
             times = [m.log_time for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
         assert times and times == sorted(times), name

@@ -27,7 +27,7 @@ import numpy as np
 from mcaplace import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
-from mcaplace.io.channels import IMAGE_TOPIC, MatchChannels
+from mcaplace.io.channels import IMAGE_TOPIC, MATCH_TOPICS, MatchChannels
 from mcaplace.io.modelfile import read_model
 from mcaplace.options import MatchOptions
 from mcaplace.progress import progress
@@ -65,7 +65,9 @@ def _first_image_size(rec, topic: str) -> tuple[int, int]:
 
 
 def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | os.PathLike,
-         opts: MatchOptions | None = None) -> dict:
+         opts: MatchOptions | None = None, source: str | os.PathLike | None = None) -> dict:
+    """Match the query recording against the model into `output`; `source` is what the matches record as
+    the query where it is not the recording read (`run`: the user's folder, converted on the way)."""
     opts = opts or MatchOptions()
     model_path, query, output = Path(model_path), Path(query), Path(output)
     inputs = (model_path, query, opts.reference, opts.descriptors_for(query))
@@ -92,7 +94,7 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
         logger.info("no --reference given: %s is not written", IMAGE_TOPIC)
     stream = MatchStream(model, public(model_path), traverse, refs, scores=bool(result.P))
     answered = int(result.coherent.sum())
-    summary = stream.summary(public(query), len(traverse.times), answered,
+    summary = stream.summary(public(Path(source) if source is not None else query), len(traverse.times), answered,
                              finest_segments=len(result.query_bounds[-1]) - 1, unanswered=stream.none,
                              **({"motion": result.motion, "online": result.online} if result.motion else {}))
     query_segments = [segment_of_frames(qb, len(traverse.times)) for qb in result.query_bounds]
@@ -126,7 +128,9 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
 
         # One file in log-time order: the query's messages with the match streams between them (a frame's
         # match after the frame), so that readers need not seek back and strict checkers have nothing to say.
-        out.copy_channels(rec, merge=streams())
+        # A matches file given as the query (run keeps no other copy of a converted query) brings its own
+        # match streams: this run's replace them, as live's do.
+        out.copy_channels(rec, exclude=MATCH_TOPICS, merge=streams())
         stream.finish(out, traverse, result, summary, rec)
     how = f", place filter by {result.motion}, {'online' if result.online else 'smoothed'}" if result.motion else ""
     logger.info("%s: %d of %d query frames have a place (%s recogniser%s)", public(output), answered,

@@ -89,7 +89,11 @@ def main(reference: str | os.PathLike, query: str | os.PathLike, out_dir: str | 
         matches = work / "matches.mcap"
         # The answers' images go to the report (query, answer and true place, opening alone), not also to
         # the matches: a run writes them once.
-        match.main(model, qry, matches, _cached(match_opts, qry, work))
+        match.main(model, qry, matches, _cached(match_opts, qry, work), source=query)
+        if qry != query:
+            # matches.mcap carries every channel of the query converted for it: a second copy of its frames
+            # (as large as the query itself) is not kept; matches.mcap is a recording `match` reads too.
+            qry.unlink()
         report = evaluate.main(matches, work / "report", opts.evaluate.replace(overwrite=True, reference=ref))
         # One layout per kind of file, naming the files' own topics: the report (with its matches) first.
         for name, files in (("mcaplace-layout.json", [work / "report" / "report.mcap"]), ("matches-layout.json", [matches]),

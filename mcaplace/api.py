@@ -125,16 +125,17 @@ def _fit_one(task):
     return fit_svm(_WORKER_X, task)
 
 
-def _in_process(tasks):
+def _in_process(X: np.ndarray, tasks):
+    """The fits in this process, X handed to each (no module state: nothing of a fit outlives it)."""
     with blas_one_thread():
-        yield from map(_fit_one, tasks)
+        for task in tasks:
+            yield fit_svm(X, task)
 
 
 def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts: TrainOptions, svm: SVMConf,
                mapper=None) -> list[SVMArray]:
     """Train every SVM of every scale. `mapper(fn, X, tasks)`, when given, runs `fn(X, task)` for each task
     elsewhere (e.g. as Dask tasks) and returns the results in order; else --jobs processes run them here."""
-    global _WORKER_X
     Cs, gammas = ([svm.C], [svm.gamma]) if svm.grid == "fixed" else GRIDS[svm.grid]
     negatives = None if svm.negatives == "all" else svm.negatives
     jobs = cores() if opts.jobs == 0 else opts.jobs
@@ -152,8 +153,7 @@ def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts:
             results[si, i] = svm
     else:
         if jobs == 1:
-            _WORKER_X = X
-            fits = _in_process(tasks)
+            fits = _in_process(X, tasks)
         else:
             # Many small fits (exemplar SVMs): hand them out in chunks, so that the pool's traffic stays small.
             fits = process_map(_fit_one, tasks, jobs, initializer=_init_worker, initargs=(X,),

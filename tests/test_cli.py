@@ -151,6 +151,7 @@ def test_interrupting_train_ends_its_workers(tmp_path, sample_summer, sig, code)
     assert not out.exists() and not list(tmp_path.glob(".m.mcap*"))
 
 
+@pytest.mark.slow  # end to end, over 4 s: run by .ci/run (python -m pytest -m slow)
 def test_kill_int_from_a_script_and_a_hang_up_end_a_command_like_ctrl_c(tmp_path, sample_summer):
     """A background job of a non-interactive shell inherits SIGINT ignored; `kill -INT` still ends the
     command as Ctrl-C does (130, nothing left), and SIGHUP (the terminal hung up) with 129 (issue #35)."""
@@ -415,6 +416,7 @@ def test_help_says_what_each_option_is_with_an_example(run_cli):
 
 
 # -- 11, 13, 14, 16. what the output and the logs say ---------------------------------------------------------
+@pytest.mark.slow  # end to end, over 4 s: run by .ci/run (python -m pytest -m slow)
 def test_outputs_and_logs_name_final_paths(tmp_path, run_cli):
     out = tmp_path / "out"
     r = run_cli("run", SAMPLE / "summer", SAMPLE / "winter", "-o", out, "--fps", "1", "--gps", SAMPLE / "gps.csv",

@@ -702,6 +702,7 @@ def test_photos_taken_in_the_year_9999(tmp_path):
     assert r.returncode == 0 and "assuming 1 frame/s" in r.stderr, r.stderr
 
 
+@pytest.mark.slow  # end to end, over 4 s: run by .ci/run (python -m pytest -m slow)
 def test_a_batch_output_inside_or_holding_its_inputs(folder, tmp_path):
     data = tmp_path / "data"
     shutil.copytree(folder, data / "summer")

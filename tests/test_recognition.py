@@ -440,6 +440,7 @@ def test_a_clip_at_another_speed_is_cut_by_the_reference_segment_size(tmp_path, 
             assert r.code == 0, r.err
 
 
+@pytest.mark.slow  # end to end, over 4 s: run by .ci/run (python -m pytest -m slow)
 def test_a_thread_setting_blas_limits_does_not_change_another_threads_results():
     """A live server's thread and a training in one process both limit BLAS to one thread: the training's
     PCA must be the same bits whatever the other thread does meanwhile (threadpoolctl is not thread-safe)."""

@@ -31,9 +31,10 @@ MATCH_TOPICS = frozenset({MATCH_TOPIC, IMAGE_TOPIC, ANNOTATIONS_TOPIC, LOCATION_
 NOT_ON_ROUTE = "not on this route"
 PANEL_HEIGHT = 96  # the side-by-side image is scaled up so that small frames and their labels are legible
 ANSWER_HEIGHT, CAPTION = 64, 18  # the report's answer image: frames, and the caption strip above each
-# JPEG quality of the side-by-side image: at 75 its labels and frames read as at 85 (looked at side by side)
-# and it is a quarter smaller; on Nordland's 64 x 32 frames it is still the largest channel of matches.mcap.
-MATCH_IMAGE_QUALITY = 75
+# JPEG quality of the side-by-side and answer images: at 70 their labels and frames read as at 85 (looked at
+# side by side, 3x enlarged) and they are a third smaller; the answer image a frame is still the largest
+# channel of a report (full Nordland: 16.4 MB of a run's 42 MB at 70, 17.8 at 75).
+MATCH_IMAGE_QUALITY = 70
 
 # Outcome colours, the same in every file mcaplace writes (docs/viewer.md has the legend).
 ANSWER_COLOUR = (0.15, 0.55, 1.0)     # blue: an answer (matches.mcap)

@@ -172,6 +172,8 @@ def test_crafted_model_descriptions(model, recording, tmp_path, name, change, wo
         **d["conf"]["preprocess"], "size": [1, 1]}}}, "outside 8 to 512", marks=SLOW),
     pytest.param("size-in-words", lambda d: {**d, "conf": {**d["conf"], "preprocess": {
         **d["conf"]["preprocess"], "size": ["64", "48"]}}}, "not two whole numbers", marks=SLOW),
+    pytest.param("gist-of-raw-pixels", lambda d: {**d, "conf": {**d["conf"], "descriptor": "gist"}},
+                 "not GIST's 512", marks=SLOW),
     pytest.param("unknown-descriptor", lambda d: {**d, "conf": {**d["conf"], "descriptor": "sift"}}, "'sift' is none of", marks=SLOW),
     pytest.param("unknown-interpolation", lambda d: {**d, "conf": {**d["conf"], "preprocess": {
         **d["conf"]["preprocess"], "interpolation": "lanczos9"}}}, "no known interpolation", marks=SLOW),

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mcaplace.features import FeatureModel
+from mcaplace.features.gist import BLOCKS, ORIENTATIONS
 from mcaplace.features.preprocess import INTERPOLATIONS
 from mcaplace.features.registry import DESCRIPTORS
 from mcaplace.recognisers import ConfError, Recogniser, from_params
@@ -30,6 +31,7 @@ READABLE_VERSIONS = (1, 2, 3, 4)
 MAX_ARRAY_BYTES = 2 << 30  # a model array larger than 2 GiB is refused as implausible
 DESCRIPTOR_KINDS = (*DESCRIPTORS, "given")  # the registry's, and descriptors made elsewhere
 GIST_SIDES = (8, 512)  # the smallest and largest side a GIST model's frames may have
+GIST_DIM = sum(ORIENTATIONS) * BLOCKS * BLOCKS  # its filters times its blocks: 512
 MAX_VALUE = 1e15  # the largest magnitude a model's number may have (times and counts are integers)
 MIN_WIDTH = 1e-12  # the narrowest a feature's scaling may be (dividing by less overflows)
 MAX_SCALES = 256  # scales a model may hold (the paper uses 3; an archive holds at most 4,096 arrays)
@@ -205,6 +207,8 @@ def expected_arrays(d: dict) -> dict[str, tuple[str, list[int]]]:
     # cost 32 complex images of the frame's size, and its 4 x 4 blocks need pixels to average.
     if descriptor == "gist" and not (GIST_SIDES[0] <= min(width, height) and max(width, height) <= GIST_SIDES[1]):
         _fail(f"model's GIST is of {width} x {height} frames, outside {GIST_SIDES[0]} to {GIST_SIDES[1]} pixels a side")
+    if descriptor == "gist" and dim != GIST_DIM:
+        _fail(f"model's GIST descriptors have {dim} values, not GIST's {GIST_DIM}")
     expected = {"pca_mean": ("float64", [dim]), "pca_components": ("float64", [k, dim]),
                 "pca_explained_variance": ("float64", [k]), "pca_total_variance": ("float64", [1]),
                 "scale_center": ("float64", [k]), "scale_width": ("float64", [k]),

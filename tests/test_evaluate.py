@@ -123,9 +123,9 @@ def test_layout_names_only_topics_the_tool_writes(tmp_path, run_cli):
     out = tmp_path / "demo"
     r = run_cli("demo", "-o", out, "-q", "--jobs", "1")
     assert r.code == 0, r.err
-    import mcaplace.api
+    from mcaplace.recognition import training
 
-    assert mcaplace.api._WORKER_X is None  # a fit in this process leaves no training matrix behind (issue #34)
+    assert training._WORKER_X is None  # a fit in this process leaves no training matrix behind (issue #34)
     paper = tmp_path / "paper"
     r = run_cli("run", SAMPLE / "summer", SAMPLE / "winter", "-o", paper, "--config", "paper", "--scales", "10,20,40",
                 "--grid", "coarse", "--fps", "1", "--gps", SAMPLE / "gps.csv", "--tolerance", "2", "--level", "segment",

@@ -355,7 +355,7 @@ def test_a_model_stores_each_reference_feature_once_and_reads_format_2(tmp_path,
 # -- the default recogniser --------------------------------------------------------------------------------
 def test_recogniser_configurations_are_typed_checked_and_round_trip():
     import dataclasses
-    from mcaplace.api import settings
+    from mcaplace.recognition.training import settings
     from mcaplace.confs import RECOGNISERS
     from mcaplace.options import TrainOptions
     from mcaplace.recognisers import ConfError, FilterConf, Fusion, SVMConf, Verification, from_params, to_params

@@ -14,6 +14,7 @@ import itertools
 import multiprocessing
 import multiprocessing.pool
 import signal
+import threading
 from typing import Callable, Iterable, Iterator
 
 from mcaplace.errors import McaplaceError
@@ -22,8 +23,20 @@ from mcaplace.errors import McaplaceError
 def _worker_start(initializer, initargs) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent handles interrupts and ends the pool
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the parent's handler, inherited by fork
+    _end_with_parent()
     if initializer is not None:
         initializer(*initargs)
+
+
+def _end_with_parent() -> None:
+    """Linux: this worker is killed when the process that started it ends, however it ends (SIGKILL
+    included), instead of staying behind, an orphan waiting for tasks for ever. Elsewhere, nothing."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
 
 
 def keep_freed_memory() -> None:
@@ -88,13 +101,30 @@ def _results(pool, fn, items, chunksize) -> Iterator:
             yield from chunk
         pool.close()
     except BaseException:
-        pool.terminate()
+        _end(pool)
         raise
-    finally:
-        pool.join()
+    pool.join()
 
 
 WATCH_SECONDS = 1.0  # how often a waiting pool checks for killed workers
+END_SECONDS = 2.0  # how long the pool's own terminate may take before its workers are killed
+
+
+def _end(pool: _WatchedPool) -> None:
+    """End the pool at once. Its own terminate first drains the task queue under the queue's lock, and an
+    idle worker holds that lock while it waits for a task: a worker killed then (as it starts) leaves it
+    held, and terminate (and any join) would wait for ever. So terminate runs in a thread of its own for at
+    most END_SECONDS (it stops the pool from starting workers first), and the workers still alive are then
+    killed; the blocked thread is a daemon and ends with the process."""
+    ender = threading.Thread(target=pool.terminate, name="mcaplace-pool-end", daemon=True)
+    ender.start()
+    ender.join(END_SECONDS)
+    if not ender.is_alive():
+        pool.join()
+        return
+    for process in pool.started:
+        if process.exitcode is None:
+            process.kill()
 
 
 def _each(fn: Callable, chunk: list) -> list:

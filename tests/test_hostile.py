@@ -381,6 +381,36 @@ def _workers_of(proc: subprocess.Popen, count: int, seconds: float = 120.0) -> l
     raise AssertionError("no worker processes within the time limit")
 
 
+def _sleep_long(x):
+    time.sleep(60)
+    return x
+
+
+@pytest.mark.timeout(60)
+def test_a_pool_whose_idle_workers_are_killed_ends_at_once():
+    """The hang of issue #35 item 10 at its root: an idle pool worker holds the task queue's lock while it
+    waits for a task, and one killed then left the pool's own terminate (and join) waiting for ever. With
+    one task for three workers, two are idle; all three are killed: refused within seconds, no hang."""
+    from mcaplace.errors import McaplaceError
+    from mcaplace.parallel import process_map
+
+    me = Path(f"/proc/{os.getpid()}/task/{os.getpid()}/children")
+
+    def kill_the_workers():
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and len(me.read_text().split()) < 3:
+            time.sleep(0.01)  # the event: the pool's three workers exist
+        time.sleep(0.2)  # and wait for tasks (one of them in the queue's lock)
+        for pid in me.read_text().split():
+            os.kill(int(pid), signal.SIGKILL)
+
+    import threading
+
+    threading.Thread(target=kill_the_workers, daemon=True).start()
+    with pytest.raises(McaplaceError, match="worker process was killed"):
+        list(process_map(_sleep_long, [1], 3))
+
+
 @pytest.mark.slow  # end to end, over 4 s: run by .ci/run (python -m pytest -m slow)
 @pytest.mark.parametrize("after", [0.0, 0.5], ids=["as-it-starts", "midway"])
 def test_a_killed_training_worker_is_noticed(sample_summer, tmp_path, after):
@@ -402,6 +432,43 @@ def test_a_killed_training_worker_is_noticed(sample_summer, tmp_path, after):
         proc.kill()
     assert proc.returncode == 2 and "worker process was killed" in err and "SIGKILL" in err, err
     assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+@pytest.mark.timeout(60)
+def test_workers_end_with_a_process_killed_outright(tmp_path):
+    """SIGKILL to the process whose pool lost its idle workers (no handler runs): the workers the pool
+    started in their place wait on the queue's lock a dead worker held, and stayed behind as orphans for
+    ever; they end with the process now (found after the hang of issue #35 item 10)."""
+    script = tmp_path / "pool.py"
+    script.write_text("import sys, time\nsys.path.insert(0, sys.argv[1])\nfrom test_hostile import _sleep_long\n"
+                      "from mcaplace.parallel import process_map\nlist(process_map(_sleep_long, [1], 3))\n")
+    proc = subprocess.Popen([sys.executable, str(script), str(Path(__file__).parent)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    try:
+        first = _workers_of(proc, 3)
+        time.sleep(0.2)  # the idle two wait for tasks, one of them in the queue's lock
+        for pid in first:
+            os.kill(int(pid), signal.SIGKILL)
+        children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:  # the event: the pool has started others in their place
+            later = [p for p in children.read_text().split() if p not in first]
+            if len(later) >= 3:
+                break
+            time.sleep(0.01)
+        proc.kill()
+    finally:
+        proc.kill()
+        proc.communicate(timeout=30)
+    deadline = time.monotonic() + 10
+    alive = later
+    while alive and time.monotonic() < deadline:  # the event: each of them gone (or a zombie)
+        alive = [w for w in later if Path(f"/proc/{w}").exists()
+                 and "Z" not in Path(f"/proc/{w}/stat").read_text().rsplit(")", 1)[-1][:3]]
+        time.sleep(0.05)
+    for w in alive:
+        os.kill(int(w), signal.SIGKILL)
+    assert later and not alive, "workers outlived the process"
 
 
 @pytest.mark.parametrize("delay", [0.0, pytest.param(1.5, marks=pytest.mark.slow)])  # each over 4 s

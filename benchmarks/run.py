@@ -455,7 +455,7 @@ def _frame_figures(model_path: Path, query: Path, tmp: Path, length: int | None 
 
     out = tmp / f"{model_path.stem}-{query.stem}.mcap"
     match.main(model_path, query, out, MatchOptions(overwrite=True))
-    report = evaluate.main(out, tmp / f"{out.stem}-report", EvaluateOptions(tolerance=2, seq_length=length,
+    report = evaluate.main(out, tmp / f"{out.stem}-report", EvaluateOptions(tolerance=2, baseline_length=length,
                                                                              overwrite=True))
     return report["methods"]
 

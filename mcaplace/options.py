@@ -473,8 +473,9 @@ class EvaluateOptions(Options):
     level: str = opt("frame", "frame: every query frame's answer is judged (within --tolerance frames or --metres; "
                               "VPR-Bench, SeqSLAM); segment: every finest query segment's (the paper)",
                      choices=("frame", "segment"))
-    seq_length: int | None = opt(None, "sequence length in frames of the SeqSLAM-style baseline (default: the "
-                                       "recogniser's, else 20)", INT, minimum=1, maximum=10000)
+    # Not `sequence_length`: that is train's, the recogniser's own (a manifest key means one thing).
+    baseline_length: int | None = opt(None, "sequence length in frames of the SeqSLAM-style baseline (default: the "
+                                            "recogniser's, else 20)", INT, minimum=1, maximum=10000)
     baselines: bool = opt(True, "skip the nearest-neighbour and SeqSLAM-style baselines (on: they are evaluated)", BOOL)
     pictures: bool = opt(True, "draw no pictures (PR curves, answers along the route, score matrices): the "
                                "figures and tables only, about 0.7 s less a query, for large batches (on: drawn)",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -590,3 +591,45 @@ def test_object_storage_that_does_not_answer_is_bad_input(tmp_path, run_cli, mon
     m.write_text(f'[[route]]\nname = "r"\nreference = "{sample / "summer"}"\nqueries = ["{sample / "winter"}"]\n')
     assert_bad_input(run_cli("batch", m, "-o", "s3://bucket/out"), "s3://bucket/out", "object storage",
                      "credentials, the endpoint and the bucket")
+
+
+@pytest.mark.slow  # four processes end to end: run by .ci/run (python -m pytest -m slow)
+@pytest.mark.timeout(600)
+def test_the_documented_manifest_runs_on_the_documented_cluster(tmp_path):
+    """docs/batch.md's manifest and its four cluster commands as written, but for what one machine must
+    change: the host A (127.0.0.1), its port (a free one: tests run side by side), one worker process for
+    each `--nworkers` (a 2-core machine) and /shared/out (a folder here). The manifest's files are the
+    sample's: data/summer, data/winter, data/spring1.mcap and data/route.csv."""
+    text = (Path(__file__).resolve().parents[1] / "docs" / "batch.md").read_text()
+    (tmp_path / "routes.toml").write_text(re.search(r"```toml\n(.*?)```", text, re.S).group(1))
+    block = text.split("## On several machines", 1)[1].split("```")[1]
+    commands = [line.split("$", 1)[1].split("  #", 1)[0].split() for line in block.strip().splitlines()]
+    assert [c[:2] for c in commands] == [["dask", "scheduler"], ["dask", "worker"], ["dask", "worker"],
+                                         ["mcaplace", "batch"]]
+    data = tmp_path / "data"
+    for season in ("summer", "winter"):
+        shutil.copytree(SAMPLE / season, data / season)
+    shutil.copy(SAMPLE / "gps.csv", data / "route.csv")
+    from mcaplace.cli import main as cli_main
+    assert cli_main(["convert", str(data / "winter"), "-o", str(data / "spring1.mcap"), "--fps", "1", "-q"]) == 0
+
+    port = _free_port()
+    here = {"tcp://A:8786": f"tcp://127.0.0.1:{port}", "8786": str(port), "4": "1", "8": "1",
+            "/shared/out": str(tmp_path / "out")}
+    bin_dir = Path(sys.executable).parent
+    argv = [[str(bin_dir / c[0]) if c[0] == "dask" else sys.executable, *([] if c[0] == "dask" else ["-m", "mcaplace"]),
+             *[here.get(a, a) for a in c[1:]]] for c in commands]
+    # Not on every network of a test machine, and no dashboards (their fixed ports would collide).
+    argv[0] += ["--host", "127.0.0.1"]
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "cwd": tmp_path}
+    servers = [subprocess.Popen(argv[0] + ["--no-dashboard"], **quiet)]
+    try:
+        servers += [subprocess.Popen(a + ["--no-dashboard"], **quiet) for a in argv[1:3]]
+        _wait_for_workers(here["tcp://A:8786"], 2)
+        batch = subprocess.run(argv[3], capture_output=True, text=True, cwd=tmp_path, timeout=400)
+    finally:
+        _stop(*servers[::-1])
+    assert batch.returncode == 0, batch.stderr
+    rows = pq.read_table(tmp_path / "out" / "summary.parquet").to_pylist()
+    assert sorted(Path(r["query"]).name for r in rows) == ["spring1.mcap", "winter"]
+    assert all(r["status"] == "ok" and r["route"] == "nordland" for r in rows), rows

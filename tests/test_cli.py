@@ -234,7 +234,7 @@ def test_evaluation_never_fails_on_a_legal_outcome(n_ref, n_q, kind, scales, see
 
     scales = sorted(scales)
     z = _scores(np.random.default_rng(seed), n_ref, n_q, scales, kind)
-    ev = evaluate_arrays(z, EvaluateOptions(tolerance=tolerance, seq_length=seq, level="segment"), Path("x.mcap"))
+    ev = evaluate_arrays(z, EvaluateOptions(tolerance=tolerance, baseline_length=seq, level="segment"), Path("x.mcap"))
     for name, m in ev.report["methods"].items():
         for key in ("recall_at_100p", "auc", "recall_at_1", "best_f1", "no_match_fraction"):
             assert 0.0 <= m[key] <= 1.0, (name, key, m[key])
@@ -243,7 +243,7 @@ def test_evaluation_never_fails_on_a_legal_outcome(n_ref, n_q, kind, scales, see
         assert ev.report["methods"]["multi"]["no_match_fraction"] == 1.0
     assert plots.pr_curves(ev.curves, "t")[:4] == b"\x89PNG"
     assert plots.ground_truth_plot(ev.along_route, ev.unit, "t")[:4] == b"\x89PNG"
-    frame = evaluate_arrays(z, EvaluateOptions(tolerance=tolerance, seq_length=seq, level="frame"), Path("x.mcap"))
+    frame = evaluate_arrays(z, EvaluateOptions(tolerance=tolerance, baseline_length=seq, level="frame"), Path("x.mcap"))
     for name, m in frame.report["methods"].items():
         assert all(0.0 <= m[k] <= 1.0 for k in ("recall_at_100p", "auc", "recall_at_1", "best_f1")), (name, m)
     if kind == "zeros":
@@ -364,8 +364,8 @@ BAD_OPTIONS = [
     (["train", "{rec}", "-o", "{tmp}"], "is a folder"),
     (["evaluate", "{matches}", "-o", "{out}", "--tolerance", "-1"], "--tolerance"),
     (["evaluate", "{matches}", "-o", "{out}", "--segment-tolerance", "-3"], "--segment-tolerance"),
-    (["evaluate", "{matches}", "-o", "{out}", "--seq-length", "0"], "--seq-length"),
-    (["evaluate", "{matches}", "-o", "{out}", "--seq-length", "100000"], "--seq-length"),
+    (["evaluate", "{matches}", "-o", "{out}", "--baseline-length", "0"], "--baseline-length"),
+    (["evaluate", "{matches}", "-o", "{out}", "--baseline-length", "100000"], "--baseline-length"),
     (["evaluate", "{matches}", "-o", "{out}", "--metres", "-2"], "--metres"),
     (["batch", "{tmp}/m.toml", "-o", "{out}", "--workers", "0"], "--workers"),
     (["convert", "{rec}", "-o", "{out}", "--every", "0"], "--every"),
@@ -494,8 +494,9 @@ def test_the_documentation_site_builds_strictly(tmp_path):
 
 def test_every_documented_command_parses():
     """Each `mcaplace ...` line of a code block in the README or the documentation is a command the parser
-    takes as written (a required option left out, a renamed one or a wrong value fails here); the
-    step-by-step block and the Python example are also run (below and in test_robotics)."""
+    takes as written (a required option left out, a renamed one or a wrong value fails here). Every block
+    is also run: the step-by-step block below, the Python example in test_robotics, the live lines in
+    test_live and the manifest with its cluster commands in test_batch."""
     import contextlib
     import shlex
 

@@ -381,3 +381,50 @@ def test_a_long_live_run_holds_memory_that_does_not_grow(sample_default):
 def test_a_camera_number_beyond_any_device_is_bad_input(tmp_path, run_cli, sample_default):
     assert_bad_input(run_cli("live", sample_default[0], "99999999999999999999", "--no-serve", "-o",
                              tmp_path / "cam.mcap"), "99999999999999999999", "not a camera")
+
+
+@pytest.mark.slow  # six runs of live, two at a recorded pace: run by .ci/run (python -m pytest -m slow)
+@pytest.mark.timeout(300)
+def test_the_documented_live_commands_run(tmp_path, sample_default, sample_summer):
+    """Every `mcaplace live` line of the README and docs/live.md, as written, in a folder holding what they
+    name (model.mcap, summer.mcap, and as winter.mcap and drive.mp4 the sample's first 8 winter frames at
+    4 a second, so that "its recorded pace" takes 2 s); a serving run gets `--port 0` (tests run side by
+    side), each run's `-o live.mcap` is removed before the next (an output is never overwritten). Camera 0
+    is no camera on a test machine: a one-line error naming it."""
+    import cv2
+    import re
+    import shlex
+
+    root = Path(__file__).resolve().parents[1]
+    lines = []
+    for page in (root / "README.md", root / "docs" / "live.md"):
+        for block in re.findall(r"```\n(.*?)```", page.read_text(), re.S):
+            lines += [ln.split("  #", 1)[0].strip() for ln in block.splitlines() if ln.startswith("mcaplace live ")]
+    assert len(lines) == 6 and {shlex.split(ln)[3] for ln in lines} == {"winter.mcap", "drive.mp4", "0"}
+    shutil.copy(sample_default[0], tmp_path / "model.mcap")
+    shutil.copy(sample_summer, tmp_path / "summer.mcap")
+    frames = sorted((SAMPLE / "winter").glob("*.png"))[:8]
+    video = cv2.VideoWriter(str(tmp_path / "drive.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 4.0, (64, 32))
+    folder = tmp_path / "first8"
+    folder.mkdir()
+    for p in frames:
+        image = cv2.imread(str(p))
+        video.write(cv2.resize(image, (64, 32)))
+        shutil.copy(p, folder / p.name)
+    video.release()
+    assert subprocess.run([PY, "-m", "mcaplace", "convert", str(folder), "-o", str(tmp_path / "winter.mcap"), "--fps",
+                           "4", "-q"]).returncode == 0
+    for line in lines:
+        args = shlex.split(line)[1:] + ([] if "--no-serve" in line else ["--port", "0"])
+        r = subprocess.run([PY, "-m", "mcaplace", *args], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+        if args[2] == "0":
+            if Path("/dev/video0").exists():
+                continue  # a machine with a camera would play it until stopped
+            assert r.returncode == 2 and r.stderr.strip() == "mcaplace: error: 0: cannot open as a camera or stream", \
+                r.stderr
+            continue
+        assert r.returncode == 0, (line, r.stderr)
+        assert "8 frames recognised" in r.stdout, (line, r.stdout)
+        if "-o" in args:
+            assert len(_messages(tmp_path / "live.mcap")[MATCH_TOPIC]) == 8, line
+            (tmp_path / "live.mcap").unlink()

@@ -445,6 +445,7 @@ def test_the_report_says_where_the_answer_should_have_been(demo_run):
     gps = np.loadtxt(Path(__file__).parent / "data" / "nordland" / "gps.csv", delimiter=",", skiprows=1, usecols=(1, 2))
     assert truth_images == len(ev) == 300
     words = {"tp": {VERDICTS["tp"]}, "fp": {VERDICTS["fp"], VERDICTS["fp_unsure"]}, "no_match": {VERDICTS["no_match"]}}
+    along = np.concatenate([[0.0], np.cumsum(haversine(gps[:-1, 0], gps[:-1, 1], gps[1:, 0], gps[1:, 1]))])
     travelled = [e["travelled_m"] for e in ev]
     assert travelled[0] == 0 and np.all(np.diff(travelled) >= 0) and travelled[-1] > 1000
     for e in ev:
@@ -455,8 +456,9 @@ def test_the_report_says_where_the_answer_should_have_been(demo_run):
         assert abs(e["true_frame"] - e["frame_index"]) <= 2
         if e["place_frame"] >= 0:
             assert e["true_frame"] == e["place_frame"] - e["error_frames"]
-            p, t = gps[e["place_frame"]], gps[e["true_frame"]]
-            assert e["error_m"] == pytest.approx(float(haversine(p[0], p[1], t[0], t[1])), abs=0.01)
+            # Along the route (the reference's distances are its GPS track's): a far answer is that far
+            # by the way the route runs, not as the crow flies.
+            assert e["error_m"] == pytest.approx(abs(along[e["place_frame"]] - along[e["true_frame"]]), abs=0.01)
         else:
             assert "error_m" not in e and "error_frames" not in e
 

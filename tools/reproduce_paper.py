@@ -79,8 +79,8 @@ def main() -> int:
     scales = sorted({s for c in COMBINATIONS for s in c})
     # The paper's evaluation (segments; the baseline's sequences of 10 frames as in earlier versions), and
     # the field's (frames, sequences of 20).
-    eopts = EvaluateOptions(ground_truth="index", tolerance=args.tolerance, level="segment", seq_length=10)
-    fopts = EvaluateOptions(ground_truth="index", tolerance=args.tolerance, level="frame", seq_length=20)
+    eopts = EvaluateOptions(ground_truth="index", tolerance=args.tolerance, level="segment", baseline_length=10)
+    fopts = EvaluateOptions(ground_truth="index", tolerance=args.tolerance, level="frame", baseline_length=20)
     frame_rows = []
     rows, timings, pictures, degenerate = [], {}, {}, []
     for feat in args.features:

@@ -178,8 +178,8 @@ def frame_truth(opts: EvaluateOptions, z: Scores, table, source: Path) -> frames
 
 
 def _sequence_length(opts: EvaluateOptions, z: Scores) -> int:
-    if opts.seq_length is not None:
-        return opts.seq_length
+    if opts.baseline_length is not None:
+        return opts.baseline_length
     return z.sequence_length if z.sequence_length > 0 else 20
 
 
@@ -197,7 +197,7 @@ def evaluate_arrays(z: Scores | dict[str, np.ndarray], opts: EvaluateOptions, so
         table = _in_positions({int(f): [int(f)] for f in q_src} if table is None else table, q_src, r_src)
     length = _sequence_length(opts, z)
     if opts.baselines and length > n_query:
-        logger.warning("--seq-length %d is longer than the query (%d frames): the SeqSLAM-style baseline's "
+        logger.warning("--baseline-length %d is longer than the query (%d frames): the SeqSLAM-style baseline's "
                        "sequences are cut to the query", length, n_query)
     ev = (_frame_level if opts.level == "frame" else _segment_level)(z, opts, source, table, length)
     scales = ev.scales

@@ -131,7 +131,7 @@ def read_model(path: str | os.PathLike) -> PlaceModel:
         expected = expected_arrays(description)
         arrays = read_npz(attachments["arrays.npz"].data, max_bytes=sum(npy_bytes(*v) for v in expected.values()),
                           declared={name: {"dtype": t, "shape": s} for name, (t, s) in expected.items()})
-        return PlaceModel.from_payload(description, arrays)
+        return PlaceModel.from_payload(description, arrays, expected)
     except (ModelFormatError, ValueError, TypeError, KeyError) as exc:
         raise McaplaceError(path, f"refused model: {exc}") from None
     except RecursionError:

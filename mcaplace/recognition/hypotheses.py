@@ -6,14 +6,16 @@ speed) on the reference's grid of cells, plus "elsewhere" (not on this route), d
 moved and observing each place's evidence. What differs is how much of it is held:
 
 - **Hypotheses are windows.** A window is a dense block of `cells` consecutive cells times every speed; at
-  most `windows` of them are held, wherever the probability is. A cell outside every window holds the
-  *pool*'s density (the probability of being on the route at a place nobody follows, spread evenly), so
-  that the cost of a step is the windows', whatever the route's length.
+  most `windows` of them are held, wherever the probability is. Every cell holds the *pool*'s density
+  (the probability of being on the route at a place nobody follows, spread evenly over the route), a
+  window's cells what it knows beyond that, so that the cost of a step is the windows', whatever the
+  route's length.
 - **Speeds are signed.** Half the speeds drive the route forward, half backward: a query driving the route
   backwards, or turning round (a speed jump), is followed like any other.
 - **Candidates relocalise.** Each frame, the candidate places of a nearest-neighbour index (mcaplace.
-  recognition.candidates) that no window covers start windows of their own, holding the pool's density:
-  a query that starts anywhere, or comes back to the route, is found without a warm-up.
+  recognition.candidates) that no window's span (its cells of any weight) is near start windows of their
+  own, holding the pool's density: a query that starts anywhere, or comes back to the route, is found
+  without a warm-up.
 - **The route ends.** A hypothesis driven past either end of the route leaves it ("elsewhere"), rather
   than piling up on the last place.
 
@@ -35,7 +37,7 @@ from numba import njit
 
 from mcaplace.recognition.smo import JIT
 
-# Pools: the held arrays of the route's probability outside every window (U) and of elsewhere (E).
+# Pools: the route's probability that no window holds (U, spread over the route) and elsewhere's (E).
 U, E = 0, 1
 # A window's cells below this share of its likeliest cell's probability return to the pool: a sure
 # hypothesis costs the few cells it is sure of, an unsure one its whole window.
@@ -249,7 +251,7 @@ def _predict(a, start, alive, span, still_cells, still_before, moving, moving_le
 
 @njit(**JIT)
 def _spawn(a, start, alive, age, span, candidates, boost, limit, density, n_cells):
-    """Windows centred on the candidate cells that no held window covers (in order, at most `limit`, while a
+    """Windows centred on the candidate cells that no window's span is near (in order, at most `limit`, while a
     slot is free), each holding the pool's `density`, times exp(boost[i, v]) at the candidate's own cell
     (what the frames before said of each speed's way there). Returns the probability taken from the pool."""
     N, n_v, W = a.shape
@@ -265,7 +267,9 @@ def _spawn(a, start, alive, age, span, candidates, boost, limit, density, n_cell
         free = -1
         for k in range(N):
             if alive[k]:
-                if start[k] <= c < start[k] + W:
+                # Covered where the window holds probability: a window whose mass moved on does not hide
+                # a candidate in the rest of its cells.
+                if start[k] + span[k, 0] - SPAWN <= c < start[k] + span[k, 1] + SPAWN:
                     covered = True
                     break
             elif free < 0:
@@ -479,34 +483,11 @@ def summary(frames, mass, k, window, distinct):
 
 
 @njit(**JIT)
-def covered(start, alive, span, n_cells):
-    """How many of the route's cells the windows' spans hold (their union: spans may overlap, and windows
-    may reach past the route's ends)."""
-    N = start.shape[0]
-    lo = np.empty(N, np.int64)
-    hi = np.empty(N, np.int64)
-    m = 0
-    for k in range(N):
-        if alive[k] and span[k, 1] > span[k, 0]:
-            a, b = max(start[k] + span[k, 0], 0), min(start[k] + span[k, 1], n_cells)
-            if b > a:
-                lo[m], hi[m] = a, b
-                m += 1
-    order = np.argsort(lo[:m])
-    total, end = 0, -1
-    for i in range(m):
-        a, b = lo[order[i]], hi[order[i]]
-        if b <= end:
-            continue
-        total += b - max(a, end)
-        end = b
-    return total
-
-
-@njit(**JIT)
-def density(start, alive, span, n_v, n_cells, pools):
-    """The pool's probability per (cell, speed) state outside the windows."""
-    return pools[U] / (n_v * max(n_cells - covered(start, alive, span, n_cells), 1))
+def density(n_v, n_cells, pools):
+    """The pool's probability per (cell, speed) state: spread over every cell of the route, held or not (a
+    window's cells hold what it knows beyond it, as `combine` counts them). Spread over the cells no window
+    holds only, it would pile up on the few left where the windows nearly cover a short route."""
+    return pools[U] / (n_v * max(n_cells, 1))
 
 
 @njit(**JIT)
@@ -535,18 +516,18 @@ def advance(a, start, alive, span, pools, still, still_before, moving, moving_le
 
 @njit(**JIT)
 def spawn(a, start, alive, age, span, pools, candidates, boost, limit, n_cells):
-    """Windows at the candidate cells (best first) that no window covers, holding the pool's density (times
+    """Windows at the candidate cells (best first) that no window's span is near, holding the pool's density (times
     exp(boost) at each candidate's cell, by speed)."""
     N, n_v, W = a.shape
-    taken = _spawn(a, start, alive, age, span, candidates, boost, limit, density(start, alive, span, n_v, n_cells, pools),
+    taken = _spawn(a, start, alive, age, span, candidates, boost, limit, density(n_v, n_cells, pools),
                    n_cells)
     pools[U] = max(pools[U] - taken, 0.0)
 
 
 @njit(**JIT)
 def observe(a, start, alive, age, span, pools, like, pool_like, elsewhere_like, n_cells, keep_over, floor):
-    """This frame's likelihoods: of each held cell ((windows, cells)), of the route outside the windows (the
-    mean over its places), and of elsewhere; then normalise and tidy the windows. False if nothing is left."""
+    """This frame's likelihoods: of each held cell ((windows, cells)), of the pool (the mean over the
+    route's places), and of elsewhere; then normalise and tidy the windows. False if nothing is left."""
     N, n_v, W = a.shape
     held = _observe(a, start, alive, span, like, n_cells)
     pools[U] *= pool_like
@@ -561,7 +542,7 @@ def observe(a, start, alive, age, span, pools, like, pool_like, elsewhere_like, 
                     a[k, v, j] /= total
     pools[U] /= total
     pools[E] /= total
-    pools[U] += _tidy(a, start, alive, age, span, density(start, alive, span, n_v, n_cells, pools), n_cells, keep_over, floor)
+    pools[U] += _tidy(a, start, alive, age, span, density(n_v, n_cells, pools), n_cells, keep_over, floor)
     return True
 
 
@@ -682,8 +663,8 @@ class HypothesisFilter:
         self.dwell = 0  # frames the query has stood still (where a cell holds several frames: which of them)
 
     def density(self) -> float:
-        """The pool's probability per (cell, speed) state outside the windows."""
-        return float(density(self.start, self.alive, self.span, self.n_v, self.grid.n_cells, self.pools))
+        """The pool's probability per (cell, speed) state."""
+        return float(density(self.n_v, self.grid.n_cells, self.pools))
 
     def direction_density(self) -> float:
         """The pool's probability per cell and direction of travel (what `combine` takes)."""

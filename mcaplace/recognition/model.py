@@ -138,8 +138,11 @@ class PlaceModel:
         return description, arrays
 
     @classmethod
-    def from_payload(cls, description: dict, arrays: dict[str, np.ndarray]) -> "PlaceModel":
-        _check(description, arrays)
+    def from_payload(cls, description: dict, arrays: dict[str, np.ndarray],
+                     expected: dict[str, tuple[str, list[int]]] | None = None) -> "PlaceModel":
+        """A model from its description and arrays, checked (`expected`: what expected_arrays said of the
+        description, where the caller has it already)."""
+        _check(description, arrays, expected)
         conf = description["conf"]
         features = FeatureModel.from_arrays(conf, arrays)
         scale_arrays = []
@@ -252,10 +255,14 @@ def expected_arrays(d: dict) -> dict[str, tuple[str, list[int]]]:
     return expected
 
 
-def _check(d: dict, arrays: dict[str, np.ndarray]) -> None:
+def _check(d: dict, arrays: dict[str, np.ndarray], expected: dict[str, tuple[str, list[int]]] | None = None) -> None:
     """Every declared array present with its dtype and shape, nothing undeclared, values consistent."""
-    expected = expected_arrays(d)
-    scales, n_sv, n_ref = [int(s) for s in d["scales"]], [int(v) for v in d["support_vectors"]], int(d["reference"]["frames"])
+    expected = expected or expected_arrays(d)
+    # The counts as expected_arrays read them: each scale's segments and support vectors, the frames.
+    n_scales = sum(1 for name in expected if name.endswith("_intercept"))
+    scales = [expected[f"scale{s}_intercept"][1][0] for s in range(n_scales)]
+    n_sv = [expected[f"scale{s}_dual"][1][0] for s in range(n_scales)]
+    n_ref = expected["reference_times"][1][0]
     tracks = "index_lists" in expected
     if set(arrays) != set(expected):
         _fail(f"model arrays do not match its description: {', '.join(sorted(set(arrays) ^ set(expected))[:5])}")

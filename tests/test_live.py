@@ -20,7 +20,7 @@ import pytest
 
 from conftest import SAMPLE, SHARED, assert_bad_input
 from mcaplace.io import open_recording
-from mcaplace.io.channels import IMAGE_TOPIC, LOG_TOPIC, MATCH_TOPIC, ROUTE_TOPIC
+from mcaplace.io.channels import MATCH_IMAGE_TOPIC, LOG_TOPIC, MATCH_TOPIC, ROUTE_TOPIC
 
 PY = sys.executable
 
@@ -86,9 +86,9 @@ def test_a_client_sees_the_channels_and_a_late_one_gets_the_route(tmp_path, samp
         out, err = proc.communicate(timeout=20)
     assert proc.returncode == 130, err
     topics = {c["topic"]: c for c in channels.values()}
-    assert {MATCH_TOPIC, IMAGE_TOPIC, ROUTE_TOPIC, "/camera/image/compressed", "/gps"} <= set(topics)
+    assert {MATCH_TOPIC, MATCH_IMAGE_TOPIC, ROUTE_TOPIC, "/camera/image/compressed", "/gps"} <= set(topics)
     assert topics[MATCH_TOPIC]["schemaName"] == "mcaplace.PlaceMatch" and topics[MATCH_TOPIC]["encoding"] == "json"
-    assert topics[IMAGE_TOPIC]["schemaName"] == "foxglove.CompressedImage"
+    assert topics[MATCH_IMAGE_TOPIC]["schemaName"] == "foxglove.CompressedImage"
     assert set(topics) == {c["topic"] for c in second.values()}
     matches = [json.loads(data) for _, data in got[MATCH_TOPIC]]
     assert len(matches) >= 20 and all("place_frame" in m and "confidence" in m for m in matches)

@@ -18,7 +18,7 @@ from mcaplace.io.images import encode_image
 from mcaplace.io.schemas import CompressedImage, GeoJSON, ImageAnnotations, LocationFix, Log, PoseInFrame
 
 MATCH_TOPIC = "/mcaplace/match"
-IMAGE_TOPIC = "/mcaplace/match/image"
+MATCH_IMAGE_TOPIC = "/mcaplace/match/image"
 ANNOTATIONS_TOPIC = "/mcaplace/match/annotations"
 LOCATION_TOPIC = "/mcaplace/match/location"
 PLACE_LINE_TOPIC = "/mcaplace/match/place_line"
@@ -26,7 +26,7 @@ ROUTE_TOPIC = "/mcaplace/reference/route"  # the reference's GPS track, once: th
 POSE_TOPIC = "/mcaplace/match/pose"
 SCORES_TOPIC = "/mcaplace/scores"
 LOG_TOPIC = "/mcaplace/log"
-MATCH_TOPICS = frozenset({MATCH_TOPIC, IMAGE_TOPIC, ANNOTATIONS_TOPIC, LOCATION_TOPIC, PLACE_LINE_TOPIC, POSE_TOPIC,
+MATCH_TOPICS = frozenset({MATCH_TOPIC, MATCH_IMAGE_TOPIC, ANNOTATIONS_TOPIC, LOCATION_TOPIC, PLACE_LINE_TOPIC, POSE_TOPIC,
                           SCORES_TOPIC, LOG_TOPIC, ROUTE_TOPIC})  # what MatchChannels may register
 NOT_ON_ROUTE = "not on this route"
 PANEL_HEIGHT = 96  # the side-by-side image is scaled up so that small frames and their labels are legible
@@ -156,7 +156,7 @@ class MatchChannels:
         if lines_on_map:
             out.protobuf_channel(PLACE_LINE_TOPIC, GeoJSON)
         if match_image:
-            out.protobuf_channel(IMAGE_TOPIC, CompressedImage)
+            out.protobuf_channel(MATCH_IMAGE_TOPIC, CompressedImage)
         if position_kind == "gps":
             out.protobuf_channel(ROUTE_TOPIC, GeoJSON)
 
@@ -202,7 +202,7 @@ class MatchChannels:
             r_label = f"reference {place} ({msg['confidence']:.2f} sure)" if place >= 0 else ""
             img = side_by_side(query_image, reference_image if place >= 0 else None,
                                f"query frame {msg['frame_index']}", r_label, colour, lines[0])
-            items.append((IMAGE_TOPIC, t, fg.compressed_image(t, encode_image(img, "jpeg", MATCH_IMAGE_QUALITY),
+            items.append((MATCH_IMAGE_TOPIC, t, fg.compressed_image(t, encode_image(img, "jpeg", MATCH_IMAGE_QUALITY),
                                                              "jpeg", "match")))
         return items
 

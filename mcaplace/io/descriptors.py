@@ -59,9 +59,11 @@ def read_descriptor_channel(rec, topic: str, field: str | None = None) -> Descri
         rows.append(row)
     if not rows:
         raise McaplaceError(rec.path, f"no messages on the descriptor topic {topic}")
-    values = np.asarray(rows, np.float32)
+    with np.errstate(over="ignore"):  # a value beyond float32 becomes infinite, refused just below
+        values = np.asarray(rows, np.float32)
     if values.shape[1] < 1 or not np.all(np.isfinite(values)):
-        raise McaplaceError(rec.path, f"{topic}: descriptors are empty or hold NaN or infinite values")
+        raise McaplaceError(rec.path, f"{topic}: descriptors are empty or hold NaN, infinite values or values "
+                                      f"beyond {np.finfo(np.float32).max:.1e}")
     own = None if any(s is None for s in stamps) else np.asarray(stamps, np.int64)
     return DescriptorChannel(np.asarray(log_times, np.int64), own, values, chosen)
 

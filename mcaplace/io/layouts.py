@@ -23,7 +23,7 @@ import numpy as np
 from mcaplace.errors import McaplaceError
 from mcaplace.io.channels import (ANNOTATIONS_TOPIC, ANSWER_COLOUR, CORRECT_COLOUR, EVALUATION_ANNOTATIONS_TOPIC,
                                   EVALUATION_LINE_TOPICS, EVALUATION_MATCH_ANNOTATIONS_TOPIC, EVALUATION_TOPIC,
-                                  IMAGE_TOPIC, LOCATION_TOPIC, LOG_TOPIC, MATCH_TOPIC, NO_MATCH_COLOUR,
+                                  MATCH_IMAGE_TOPIC, LOCATION_TOPIC, LOG_TOPIC, MATCH_TOPIC, NO_MATCH_COLOUR,
                                   NO_TRUTH_COLOUR, PLACE_LINE_TOPIC, POSE_TOPIC, REPORT_IMAGE_PREFIX, ROUTE_COLOUR, ROUTE_TOPIC,
                                   ANSWER_IMAGE_TOPIC, UNSURE, VERDICT_COLOURS, VERDICT_WORDS, VERDICTS, WRONG_COLOUR)
 from mcaplace.io.foxglove import hex_colour
@@ -162,8 +162,8 @@ def layout(kind: str, topics: set[str], camera: str | None, view: dict | None = 
     if report and ANSWER_IMAGE_TOPIC in topics:
         panels["Image!answer"] = _image(ANSWER_IMAGE_TOPIC)
         first = "Image!answer"
-    elif IMAGE_TOPIC in topics:
-        panels["Image!match"] = _image(IMAGE_TOPIC, [EVALUATION_MATCH_ANNOTATIONS_TOPIC] if report else [])
+    elif MATCH_IMAGE_TOPIC in topics:
+        panels["Image!match"] = _image(MATCH_IMAGE_TOPIC, [EVALUATION_MATCH_ANNOTATIONS_TOPIC] if report else [])
         first = "Image!match"
     else:
         panels["Image!camera"] = _image(camera or "/camera/image/compressed",

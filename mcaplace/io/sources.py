@@ -28,7 +28,7 @@ from mcaplace.tracks import (TIME_KEYS, haversine_path, parse_start_time, path_l
 
 logger = logging.getLogger(__name__)
 
-IMAGE_TOPIC = "/camera/image/compressed"
+CAMERA_TOPIC = "/camera/image/compressed"
 IMAGE_EXTENSIONS = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm", ".pnm"}
 VIDEO_EXTENSIONS = {".mp4", ".avi", ".mkv", ".mov", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv", ".flv"}
 DEFAULT_FPS = 1.0
@@ -275,7 +275,7 @@ class Track:
 
 def camera_channel(out) -> str:
     """Register the camera channel of frames made here (a folder's, a video's, a camera's) on `out`."""
-    return out.protobuf_channel(IMAGE_TOPIC, CompressedImage)
+    return out.protobuf_channel(CAMERA_TOPIC, CompressedImage)
 
 
 # -- playing a source, frame by frame (`mcaplace live`) ----------------------------------------------------
@@ -306,7 +306,7 @@ class Playback:
     def __init__(self, source: str, topic: str | None = None, clock: str | None = None, gps_topic: str | None = None,
                  odometry_topic: str | None = None, fps: float | None = None):
         self.source, self.traverse, self.recording, self.total, self.dropped = source, None, None, None, 0
-        self.image_topic = IMAGE_TOPIC
+        self.image_topic = CAMERA_TOPIC
         self._camera = None
         if is_stream(source):
             self.kind, self.path = "camera", None
@@ -350,13 +350,13 @@ class Playback:
             for index, (t, image) in enumerate(self._camera.frames(stop)):
                 data = encode_image(image, "jpeg", 90)
                 yield Played(t, Frame(index, t, image, data, "jpeg"),
-                             written=(IMAGE_TOPIC, t, fg.compressed_image(t, data, "jpeg")))
+                             written=(CAMERA_TOPIC, t, fg.compressed_image(t, data, "jpeg")))
                 self.dropped = self._camera.dropped
         else:
             for index, source_frame in enumerate(self._frames):
                 t = self._clock.time_of(source_frame)  # decoded once, by the reader that checked it
                 yield Played(t, Frame(index, t, source_frame.image, source_frame.data, source_frame.format),
-                             written=(IMAGE_TOPIC, t, fg.compressed_image(t, source_frame.data, source_frame.format)))
+                             written=(CAMERA_TOPIC, t, fg.compressed_image(t, source_frame.data, source_frame.format)))
 
     def close(self) -> None:
         if self.recording is not None:

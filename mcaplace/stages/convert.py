@@ -18,7 +18,7 @@ from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recor
 from mcaplace.io import foxglove as fg
 from mcaplace.io.names import RECORDING_META
 from mcaplace.io.reader import ODOMETER_TOPIC
-from mcaplace.io.sources import (IMAGE_TOPIC, FrameClock, Track, camera_channel, content_start, folder_frames,
+from mcaplace.io.sources import (CAMERA_TOPIC, FrameClock, Track, camera_channel, content_start, folder_frames,
                                  mcap_frames, source_kind, video_frames)
 from mcaplace.options import ConvertOptions
 from mcaplace.progress import progress
@@ -79,7 +79,7 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
             count, first_t, last_t, first_d, kept = 0, None, None, None, []
             for frame in progress(frames, desc=f"convert {source.name}"):
                 t = clock.time_of(frame)
-                out.write(IMAGE_TOPIC, t, fg.compressed_image(t, frame.data, frame.format))
+                out.write(CAMERA_TOPIC, t, fg.compressed_image(t, frame.data, frame.format))
                 for track in tracks:
                     track.write_frame(out, frame.index, t)
                 if odometer is not None:
@@ -106,7 +106,7 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
                 "source": str(public(source)), "source_kind": kind, "name": opts.name or source.stem,
                 "frame_count": count, "rate_hz": round((count - 1) / duration, 6) if duration > 0 else 0.0,
                 "start_time_ns": first_t, "end_time_ns": last_t, "time_source": clock.source,
-                "image_topic": IMAGE_TOPIC,
+                "image_topic": CAMERA_TOPIC,
                 "source_image_topic": image_topic or "", "distance_source": odometer.kind if odometer else "",
                 "skipped_frames": stats["skipped"], "every": opts.every, "tool": "mcaplace", "tool_version": __version__,
                 # Each frame keeps its index in the source, skipped frames and --every counted (ground truth).

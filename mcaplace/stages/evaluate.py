@@ -21,7 +21,7 @@ from mcaplace.evaluate.evaluation import (Evaluation, evaluate_arrays, first_wro
                                          travelled_metres, true_frames)
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
 from mcaplace.errors import McaplaceError
-from mcaplace.io.channels import (IMAGE_TOPIC, MATCH_TOPIC, NO_COHERENT_MATCH, NOT_ON_ROUTE, OUTCOME_TEXT, POSE_TOPIC,
+from mcaplace.io.channels import (MATCH_IMAGE_TOPIC, MATCH_TOPIC, NO_COHERENT_MATCH, NOT_ON_ROUTE, OUTCOME_TEXT, POSE_TOPIC,
                                   ROUTE_TOPIC, VERDICTS, ReportChannels, read_match_messages, verdict_of)
 from mcaplace.io.digest import content_hash
 from mcaplace.io.names import REPORT_META
@@ -141,8 +141,8 @@ def _report_mcap(path: Path, matches: Path, messages: dict[int, dict], pictures:
                                        "first_wrong_time_ns": int(times[wrong]) if wrong is not None and wrong < len(times) else -1})
         topic = rec.image_topic()
         size = next((f.image.shape[:2] for f in rec.iter_frames(topic)), (48, 64))
-        match_size = (next((f.image.shape[:2] for f in rec.iter_frames(IMAGE_TOPIC)), None)
-                      if IMAGE_TOPIC in rec.topics() else None)
+        match_size = (next((f.image.shape[:2] for f in rec.iter_frames(MATCH_IMAGE_TOPIC)), None)
+                      if MATCH_IMAGE_TOPIC in rec.topics() else None)
         query_fixes = z.query_positions if z.position_kind == "gps" else None  # lines on the map: lat/lon
         channels = ReportChannels(out, ev.unit, ev.main, size, match_size, query_fixes is not None, list(pictures),
                                   answer_images=refs is not None)

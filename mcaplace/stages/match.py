@@ -27,7 +27,7 @@ import numpy as np
 from mcaplace import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
-from mcaplace.io.channels import IMAGE_TOPIC, MATCH_TOPICS, MatchChannels
+from mcaplace.io.channels import MATCH_IMAGE_TOPIC, MATCH_TOPICS, MatchChannels
 from mcaplace.io.modelfile import read_model
 from mcaplace.options import MatchOptions
 from mcaplace.progress import progress
@@ -91,7 +91,7 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
     if opts.reference is not None:
         refs = ReferenceFrames.of_model(Path(opts.reference), model, set(result.place_frame[result.place_frame >= 0].tolist()))
     else:
-        logger.info("no --reference given: %s is not written", IMAGE_TOPIC)
+        logger.info("no --reference given: %s is not written", MATCH_IMAGE_TOPIC)
     stream = MatchStream(model, public(model_path), traverse, refs, scores=bool(result.P))
     answered = int(result.coherent.sum())
     summary = stream.summary(public(Path(source) if source is not None else query), len(traverse.times), answered,

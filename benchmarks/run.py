@@ -132,7 +132,7 @@ def bench_clock(tmp: Path, quick: bool) -> None:
     """Frame times by header stamp cost about what log times cost: both are one pass over the camera topic."""
     from mcap_ros2.writer import Writer
 
-    from mcaplace.io.traverse import open_traverse
+    from mcaplace.traverse import open_traverse
     from plain import IMAGE_DEF
 
     bag, n = tmp / "raw.mcap", 200 if quick else 600
@@ -186,7 +186,7 @@ def reference_features(tmp: Path, full: bool, features: str):
     """The summer reference recording and its scaled features (Nordland when present, else the sample)."""
     from mcaplace.features import FeatureModel, get_conf
     from mcaplace.stages import convert
-    from mcaplace.io.traverse import load_traverse
+    from mcaplace.traverse import load_traverse
 
     src = NORDLAND / "summer" if full else SAMPLE / "summer"
     rec = tmp / "ref.mcap"
@@ -256,7 +256,7 @@ def bench_svm(tmp: Path, quick: bool) -> None:
     report("  other choices that tie GridSearchCV's best", f"{r['tied']} of {total - r['same']}")
 
     from mcaplace.stages import train
-    from mcaplace.io.modelfile import read_model
+    from mcaplace.outputs.modelfile import read_model
 
     model_path = tmp / "model.mcap"
     jobs = os.cpu_count() or 1
@@ -393,7 +393,7 @@ def bench_long(tmp: Path, quick: bool) -> None:
         mem = peak_rss_mb([PY, "-m", "mcaplace", "convert", str(folder), "-o", str(recs[n]), "--fps", "10", "-q"])
         shutil.rmtree(folder)
         report(f"long recording: convert {n} frames, peak memory", f"{mem:.0f} MB")
-    code = ("import sys; from mcaplace.features import get_conf; from mcaplace.io.traverse import open_traverse,"
+    code = ("import sys; from mcaplace.features import get_conf; from mcaplace.traverse import open_traverse,"
             " descriptor_chunks; info = open_traverse(sys.argv[1]);"
             " [None for _ in descriptor_chunks(info, get_conf('pca'))]")
     for n in sizes:
@@ -927,8 +927,8 @@ def _shifted_and_self(tmp: Path, model: Path) -> None:
 def _online_cost(recs: dict, model_path: Path) -> None:
     """Online recognition per query frame against the 3,576-frame reference, descriptors made beforehand:
     the PCA, the SVMs' evidence and the filter's forward step (mcaplace.recognition.online), by frames."""
-    from mcaplace.io.modelfile import read_model
-    from mcaplace.io.traverse import load_traverse
+    from mcaplace.outputs.modelfile import read_model
+    from mcaplace.traverse import load_traverse
     from mcaplace.determinism import blas_one_thread
     from mcaplace.recognition.online import OnlineRecogniser
 
@@ -982,9 +982,9 @@ def _off_route(tmp: Path, recs: dict) -> None:
 def _in_segment(model_path: Path, query: Path) -> None:
     """Which frame of an answer segment is the place: the same relative offset, or the nearest in features."""
     from mcaplace.evaluate import frames
-    from mcaplace.io.modelfile import read_model
+    from mcaplace.outputs.modelfile import read_model
     from mcaplace.recognition.matching import match_traverse, nearest_in_segments
-    from mcaplace.io.traverse import load_traverse
+    from mcaplace.traverse import load_traverse
 
     model = read_model(model_path)
     q = load_traverse(query, model.conf)

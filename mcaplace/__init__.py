@@ -6,7 +6,8 @@ bundled Nordland sample (`summer/` and `winter/`, 300 frames each). They are imp
 that the command line starts without numba and scikit-learn.
 """
 
-__version__ = "0.5.0"
+from mcaplace._version import __version__
+
 __all__ = ["PlaceRecognizer", "Places", "SAMPLE", "__version__"]
 
 

@@ -206,7 +206,7 @@ class PlaceRecognizer:
     def save(self, path: str | os.PathLike, overwrite: bool = False) -> Path:
         """Write the model file (the one `mcaplace match` reads), atomically."""
         from mcaplace.io import atomic_output
-        from mcaplace.io.modelfile import write_model
+        from mcaplace.outputs.modelfile import write_model
 
         with atomic_output(path, overwrite) as tmp:
             write_model(tmp, self._fitted())
@@ -215,7 +215,7 @@ class PlaceRecognizer:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "PlaceRecognizer":
         """A recognizer from a model file (checked as `match` checks it)."""
-        from mcaplace.io.modelfile import read_model
+        from mcaplace.outputs.modelfile import read_model
 
         model = read_model(path)
         kinds = {f.name: f.metadata.get("kind") for f in dataclasses.fields(TrainOptions)}

@@ -18,9 +18,10 @@ import sys
 import traceback
 from pathlib import Path
 
-from mcaplace import __version__
+from mcaplace._version import __version__
 from mcaplace import options as O
 from mcaplace.errors import McaplaceError, Terminated, one_line
+from mcaplace.io.store import is_url
 from mcaplace.progress import set_quiet
 
 logger = logging.getLogger(__name__)
@@ -50,7 +51,7 @@ def _output_file(text: str) -> Path:
 
 def _location(text: str):
     """A folder, or a store's URL (s3://bucket/prefix), kept as given."""
-    return text if O.is_url(text) else Path(text)
+    return text if is_url(text) else Path(text)
 
 
 def _common(p: argparse.ArgumentParser, writes: bool = True) -> None:
@@ -159,7 +160,7 @@ def _cmd_run(args) -> int:
 
 def _cmd_layout(args) -> int:
     from mcaplace.io import atomic_output
-    from mcaplace.io.layouts import layout_for, write_layout
+    from mcaplace.outputs.layouts import layout_for, write_layout
 
     data = layout_for(args.files)
     with atomic_output(args.output, args.overwrite, inputs=args.files) as tmp:

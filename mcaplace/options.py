@@ -20,6 +20,7 @@ from typing import Any, Callable
 
 from mcaplace.confs import FEATURES, RECOGNISERS
 from mcaplace.errors import McaplaceError
+from mcaplace.io.store import is_url
 
 
 class OptionError(McaplaceError):
@@ -230,13 +231,6 @@ def _descriptor_column():
 
 
 STEM = "{stem}"
-
-
-def is_url(location) -> bool:
-    """True for a URL of a store other than the local file system (s3://bucket/key, gs://..., ...): a
-    batch's inputs, outputs and the files its options name may live there (mcaplace.io.store)."""
-    text = str(location)
-    return "://" in text and not text.startswith("file://")
 
 
 def stem_of(source: str | os.PathLike) -> str:

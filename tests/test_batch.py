@@ -416,7 +416,7 @@ descriptors = "tables/{stem}.parquet"
 @pytest.mark.slow  # end to end, over 5 s: run by .ci/run (python -m pytest -m slow)
 def test_ros2_bag_folders_and_descriptor_tables(tmp_path, run_cli):
     from mcaplace.io import open_recording
-    from mcaplace.io.modelfile import read_model
+    from mcaplace.outputs.modelfile import read_model
     from test_robotics import _gist_table, write_bag
 
     for season in ("summer", "winter"):

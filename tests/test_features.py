@@ -8,7 +8,7 @@ import pytest
 
 from conftest import DATA
 from mcaplace.features import FeatureModel, PCA, Preprocess, describe, get_conf, gist
-from mcaplace.io.traverse import load_traverse
+from mcaplace.traverse import load_traverse
 from plain import straightforward_gist
 
 GIST = DATA / "gist"
@@ -109,7 +109,7 @@ def test_feature_cache_is_reused_and_invalidated(tmp_path, sample_summer, monkey
     assert first.descriptors.shape == (300, 64 * 48) and len(first.times) == 300
     assert first.distances is not None and first.distances[0] == 0
     calls = []
-    import mcaplace.io.traverse as fs
+    import mcaplace.traverse as fs
     monkeypatch.setattr(fs, "describe", lambda imgs, c: calls.append(1) or describe(imgs, c))
     second = load_traverse(rec, conf)
     assert not calls  # served from the cache

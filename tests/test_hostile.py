@@ -314,7 +314,7 @@ def test_match_messages_that_do_not_fit(matches, tmp_path, run_cli, name, change
     """Issue #35 item 14: /mcaplace/match messages that are not JSON objects with a frame_index, or whose
     fields evaluation reads are not of their types, are refused in one line naming the file and the message."""
     from mcaplace.io import open_recording
-    from mcaplace.io.channels import MATCH_TOPIC
+    from mcaplace.outputs.channels import MATCH_TOPIC
 
     with open_recording(matches) as rec:
         scores = next(a.data for a in rec.attachments() if a.name == "scores.npz")
@@ -539,7 +539,7 @@ def test_a_read_only_folder(folder, recording, read_only):
 def test_the_cache_gives_up_with_a_warning(recording, tmp_path, monkeypatch, caplog):
     """A feature cache that cannot be written (a full disk beside the recording): training goes on and says so."""
     from mcaplace.features import get_conf
-    from mcaplace.io import traverse as features
+    from mcaplace import traverse as features
 
     rec = tmp_path / "s.mcap"
     shutil.copyfile(recording, rec)

@@ -20,7 +20,7 @@ import pytest
 
 from conftest import SAMPLE, SHARED, assert_bad_input
 from mcaplace.io import open_recording
-from mcaplace.io.channels import MATCH_IMAGE_TOPIC, LOG_TOPIC, MATCH_TOPIC, ROUTE_TOPIC
+from mcaplace.outputs.channels import MATCH_IMAGE_TOPIC, LOG_TOPIC, MATCH_TOPIC, ROUTE_TOPIC
 
 PY = sys.executable
 
@@ -342,7 +342,7 @@ def test_a_long_live_run_holds_memory_that_does_not_grow(sample_default):
     """Online, only the last two frames' motion and novelty are held, and latencies go to a fixed
     histogram: a robot that serves for days holds what it held after a minute."""
     from mcaplace.determinism import blas_one_thread
-    from mcaplace.io.modelfile import read_model
+    from mcaplace.outputs.modelfile import read_model
     from mcaplace.recognition.online import OnlineRecogniser
     from mcaplace.recognition.place_filter import Recent
     from mcaplace.recognition.tracker import PAST

@@ -16,7 +16,7 @@ from conftest import SAMPLE, assert_bad_input
 from mcaplace.recognition import smo
 from mcaplace.io import open_recording
 from mcaplace.io.arrays import npz_bytes, read_npz
-from mcaplace.io.modelfile import read_model
+from mcaplace.outputs.modelfile import read_model
 from mcaplace.io.schemas import json_schema
 from mcaplace.recognition.segmentation import (SegmentationError, containing_segment, ladder, overlap_matrix, segment_bounds,
                                    segment_of_frames)
@@ -236,15 +236,15 @@ def test_matches_file_contents(trained, sample_winter):
 
 def test_model_reloads_and_scores_identically_in_a_new_process(trained, sample_winter):
     model_path, _ = trained
-    code = ("import sys, numpy as np; from mcaplace.io.modelfile import read_model;"
-            "from mcaplace.io.traverse import load_traverse; from mcaplace.recognition.matching import match_traverse;"
+    code = ("import sys, numpy as np; from mcaplace.outputs.modelfile import read_model;"
+            "from mcaplace.traverse import load_traverse; from mcaplace.recognition.matching import match_traverse;"
             "m = read_model(sys.argv[1]); t = load_traverse(sys.argv[2], m.conf);"
             "r = match_traverse(m, t.descriptors, t.times, t.distances);"
             "sys.stdout.write(np.concatenate([p.ravel() for p in r.P]).tobytes().hex())")
     out = subprocess.run([sys.executable, "-c", code, str(model_path), str(sample_winter)], capture_output=True,
                          text=True, check=True).stdout
     from mcaplace.recognition.matching import match_traverse
-    from mcaplace.io.traverse import load_traverse
+    from mcaplace.traverse import load_traverse
     m = read_model(model_path)
     t = load_traverse(sample_winter, m.conf)
     here = np.concatenate([p.ravel() for p in match_traverse(m, t.descriptors, t.times, t.distances).P])
@@ -424,7 +424,7 @@ def test_a_clip_at_another_speed_is_cut_by_the_reference_segment_size(tmp_path, 
         args = ["--config", "paper", "--scales", "10,20,40", "--grid", "coarse"] if config == "paper" else []
         assert run_cli("train", sample_summer, "-o", model, "--segment-by", "distance", *args, "-q").code == 0
         m = read_model(model)
-        from mcaplace.io.traverse import open_traverse
+        from mcaplace.traverse import open_traverse
         info = open_traverse(clip)
         bounds = query_bounds(m, len(info.times), info.times, info.distances)
         counts = [len(b) - 1 for b in bounds]

@@ -106,7 +106,7 @@ def test_a_split_bag_folder_is_one_recording_and_stays_a_ros2_bag(tmp_path, run_
 
 
 def test_training_on_a_bag_folder_follows_the_chosen_odometry(tmp_path, run_cli):
-    from mcaplace.io.modelfile import read_model
+    from mcaplace.outputs.modelfile import read_model
 
     bag = tmp_path / "bag"
     write_bag(bag, n=60)
@@ -156,7 +156,7 @@ def test_an_unknown_encoding_is_named(tmp_path, run_cli):
 # -- descriptors made elsewhere -----------------------------------------------------------------------------
 def _gist(recording: Path):
     from mcaplace.features import get_conf
-    from mcaplace.io.traverse import load_traverse
+    from mcaplace.traverse import load_traverse
 
     return load_traverse(recording, get_conf("gist"), cache=False)
 
@@ -171,7 +171,7 @@ def _gist_table(recording: Path, path: Path, key: str = "frame_index", dim_cut: 
 
 @pytest.mark.slow  # over 4 s: run by .ci/run (python -m pytest -m slow)
 def test_descriptors_from_a_table_give_the_same_model(tmp_path, run_cli, sample_summer, sample_winter):
-    from mcaplace.io.modelfile import read_model
+    from mcaplace.outputs.modelfile import read_model
 
     own, table_model = tmp_path / "own.mcap", tmp_path / "table.mcap"
     assert run_cli("train", sample_summer, "-o", own, "--features", "gist", "-q").code == 0
@@ -223,7 +223,7 @@ def _with_channel(src: Path, dst: Path, topic: str, encoding: str, schema: tuple
 
 
 def _same_model(a: Path, b: Path) -> None:
-    from mcaplace.io.modelfile import read_model
+    from mcaplace.outputs.modelfile import read_model
 
     x, y = read_model(a), read_model(b)
     for p, q in zip(x.arrays, y.arrays):
@@ -251,7 +251,7 @@ def test_descriptors_from_a_json_channel_give_the_same_model(tmp_path, run_cli, 
     assert r.code == 0, r.err
     assert "matched to the frames by stamp" in r.err
     _same_model(own, given)
-    from mcaplace.io.modelfile import read_model
+    from mcaplace.outputs.modelfile import read_model
 
     assert read_model(given).conf["given"] == {**read_model(given).conf["given"], "name": "/vpr/gist:gist", "dim": 512}
     assert_bad_input(run_cli("train", rec, "-o", tmp_path / "x.mcap", "--descriptor-topic", "/vpr/gist",
@@ -303,7 +303,7 @@ def test_descriptors_from_a_ros2_channel_published_late(tmp_path, run_cli):
     r = run_cli("train", bag, "-o", model, "--descriptor-topic", "/vpr/desc")
     assert r.code == 0, r.err
     assert "by stamp" in r.err
-    from mcaplace.io.modelfile import read_model
+    from mcaplace.outputs.modelfile import read_model
 
     m = read_model(model)
     assert m.conf["given"]["name"] == "/vpr/desc:values" and m.conf["given"]["dim"] == 16

@@ -224,7 +224,7 @@ def _colour_pixels(png: Path, layout: dict, panel: str, hex_colour: str, centre:
 def test_the_verdicts_are_coloured_by_the_state_panel_as_everywhere_else():
     """Studio's State Transitions panel colours a string by string-hash modulo its 29 colours (grey, then
     its 7 line colours and their three tetrad turns): each verdict's words must land on its own colour."""
-    from mcaplace.io.channels import VERDICTS
+    from mcaplace.outputs.channels import VERDICTS
 
     def string_hash(text: str) -> int:  # the npm package string-hash, as Studio 1.48 bundles it
         h = 5381
@@ -246,8 +246,8 @@ def test_a_wrong_answer_is_explained_in_the_real_viewer(tmp_path, run_cli):
     in Studio 1.48, the report alone (what `run` writes): every plotted series draws (its own colour in its
     plot), the verdict reads whole, the true place's image is beside the answer, and the map shows lines at
     the query's fix (it follows it)."""
-    from mcaplace.io.layouts import BLUE, GREEN, RED, hex_colour
-    from mcaplace.io.channels import ROUTE_COLOUR
+    from mcaplace.outputs.layouts import BLUE, GREEN, RED, hex_colour
+    from mcaplace.outputs.channels import ROUTE_COLOUR
 
     sample = Path(__file__).parent / "data" / "nordland"
     out = tmp_path / "paper"
@@ -344,7 +344,7 @@ def _panels(layout: dict) -> dict[str, dict]:
 
 
 def test_each_kind_of_file_has_a_layout_naming_its_own_topics(demo_run, tmp_path, run_cli):
-    from mcaplace.io.layouts import layout_for
+    from mcaplace.outputs.layouts import layout_for
 
     with open_recording(demo_run / "report" / "report.mcap") as rec:
         report_topics = set(rec.topics())
@@ -358,7 +358,7 @@ def test_each_kind_of_file_has_a_layout_naming_its_own_topics(demo_run, tmp_path
         layout = json.loads((demo_run / name).read_text())
         assert {k.split("!")[0] for k in _panels(layout)} == kind_panels, name
     report = _panels(shipped)
-    from mcaplace.io.channels import VERDICTS, VERDICT_WORDS
+    from mcaplace.outputs.channels import VERDICTS, VERDICT_WORDS
     assert report["Indicator!verdict"]["path"] == "/mcaplace/evaluation.verdict"
     assert {r["rawValue"]: r["label"] for r in report["Indicator!verdict"]["rules"]} == \
         {VERDICTS[k]: VERDICT_WORDS[k] for k in VERDICTS}
@@ -436,7 +436,7 @@ def test_the_report_says_where_the_answer_should_have_been(demo_run):
     """Each frame's evaluation names the true reference frame, the error in frames and metres, the verdict
     in words (a wrong answer split by its confidence) and the distance travelled; the true place's image
     is beside the answer's (issue #33)."""
-    from mcaplace.io.channels import UNSURE, VERDICTS
+    from mcaplace.outputs.channels import UNSURE, VERDICTS
     from mcaplace.tracks import haversine
 
     with open_recording(demo_run / "report" / "report.mcap") as rec:

@@ -25,14 +25,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mcaplace.evaluate import plots  # noqa: E402
-from mcaplace.io.modelfile import read_model  # noqa: E402
+from mcaplace.outputs.modelfile import read_model  # noqa: E402
 from mcaplace.recognition.matching import match_traverse  # noqa: E402
 from mcaplace.progress import set_quiet  # noqa: E402
 from mcaplace.stages import convert, train  # noqa: E402
 from mcaplace.evaluate.evaluation import evaluate_arrays  # noqa: E402
 from mcaplace.options import EvaluateOptions  # noqa: E402
-from mcaplace.io.traverse import load_traverse  # noqa: E402
-from mcaplace.io.scores import score_arrays  # noqa: E402
+from mcaplace.traverse import load_traverse  # noqa: E402
+from mcaplace.outputs.scores import score_arrays  # noqa: E402
 
 COMBINATIONS = [(15, 85), (40, 85), (15, 40, 85), (30, 120), (40, 120), (15, 40, 120)]
 

@@ -11,7 +11,7 @@ import os
 import re
 from pathlib import Path
 
-from mcaplace import __version__
+from mcaplace._version import __version__
 from mcaplace import options as O
 from mcaplace.batch.manifest import Route
 from mcaplace.errors import McaplaceError

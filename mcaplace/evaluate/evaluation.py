@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mcaplace import __version__
+from mcaplace._version import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.evaluate import baselines, frames, ground_truth
 from mcaplace.evaluate.metrics import Curve, figures

@@ -1,4 +1,4 @@
-"""What evaluation reads of a matches file: its scores.npz (written by mcaplace.io.scores), typed. numpy only."""
+"""What evaluation reads of a matches file: its scores.npz (written by mcaplace.outputs.scores), typed. numpy only."""
 
 from __future__ import annotations
 

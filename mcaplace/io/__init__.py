@@ -1,7 +1,21 @@
-"""The only code in mcaplace that knows MCAP, protobuf and JSON Schemas."""
+"""Files and formats: the only code in mcaplace that knows MCAP, protobuf and JSON Schemas.
 
-from mcaplace.io.atomic import atomic_output, check_output, public
-from mcaplace.io.reader import Frame, Recording, open_recording
-from mcaplace.io.writer import RecordingWriter
+Its names (`open_recording`, `RecordingWriter`, ...) are imported when first used, so that the command line's
+option checks (which need io.store's `is_url`) start without the MCAP and protobuf libraries.
+"""
 
-__all__ = ["Frame", "Recording", "RecordingWriter", "atomic_output", "check_output", "public", "open_recording"]
+_NAMES = {"atomic_output": "atomic", "check_output": "atomic", "public": "atomic", "Frame": "reader",
+          "Recording": "reader", "open_recording": "reader", "RecordingWriter": "writer"}
+__all__ = sorted(_NAMES)
+
+
+def __getattr__(name: str):
+    if name in _NAMES:
+        import importlib
+
+        return getattr(importlib.import_module(f"mcaplace.io.{_NAMES[name]}"), name)
+    raise AttributeError(f"module 'mcaplace.io' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

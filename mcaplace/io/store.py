@@ -19,10 +19,16 @@ import tempfile
 from pathlib import Path
 
 from mcaplace.errors import McaplaceError, one_line
-from mcaplace.options import is_url  # declared with the options, which may name files on a store
 from mcaplace.io.digest import feed
 
 COMPLETE = "_COMPLETE"  # the last object of a folder written to object storage
+
+
+def is_url(location) -> bool:
+    """True for a URL of a store other than the local file system (s3://bucket/key, gs://..., ...): a
+    batch's inputs, outputs and the files its options name may live there."""
+    text = str(location)
+    return "://" in text and not text.startswith("file://")
 
 
 def _refusals(fn):

@@ -10,7 +10,7 @@ from typing import Iterator
 from mcap.writer import CompressionType, Writer
 from google.protobuf.message import Message as ProtoMessage
 
-from mcaplace import __version__
+from mcaplace._version import __version__
 from mcaplace.io.reader import Recording
 from mcaplace.io.schemas import json_schema, protobuf_schema_data
 from mcaplace.io.utf8 import text

@@ -3,7 +3,7 @@
 A model is the fitted features (PCA basis, scaling), the reference's frame times and distances, and one
 SVM array per scale (coarse to fine). `to_payload()` gives (description, arrays); `from_payload()` checks
 every array's name, dtype and shape against the description, and their values, before building the model.
-The MCAP container (attachments `model.json` and `arrays.npz`) is written and read by mcaplace.io.modelfile.
+The MCAP container (attachments `model.json` and `arrays.npz`) is written and read by mcaplace.outputs.modelfile.
 """
 
 from __future__ import annotations
@@ -169,7 +169,7 @@ def _fail(problem: str):
 
 def expected_arrays(d: dict) -> dict[str, tuple[str, list[int]]]:
     """The arrays a model description may declare, {name: (dtype, shape)}, from its own kind and counts,
-    checked against what it declares: known before any array is read (mcaplace.io.modelfile reads none
+    checked against what it declares: known before any array is read (mcaplace.outputs.modelfile reads none
     that is not here, and none larger than its shape)."""
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         _fail(f"not an mcaplace model (format {d.get('format') if isinstance(d, dict) else None!r})")

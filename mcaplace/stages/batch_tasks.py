@@ -128,7 +128,7 @@ def _local_files(options: dict, cls) -> dict:
     """The options of stage `cls`, each file they name on object storage (GPS, odometry, ground truth,
     descriptor tables) replaced by this worker's copy of it."""
     kinds = {f.name: f.metadata["kind"] for f in O.declared(cls)}
-    local = {k: _input(v) for k, v in options.items() if k in kinds and isinstance(v, str) and O.is_url(v)}
+    local = {k: _input(v) for k, v in options.items() if k in kinds and isinstance(v, str) and store.is_url(v)}
     # A path option takes the path; ground_truth, a word or a file, its text.
     local = {k: p if kinds[k] is O.PATH else str(p) for k, p in local.items()}
     return {k: local.get(k, v) for k, v in options.items() if k in kinds}

@@ -12,7 +12,7 @@ import logging
 import os
 from pathlib import Path
 
-from mcaplace import __version__
+from mcaplace._version import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public, source_frames
 from mcaplace.io import foxglove as fg

@@ -15,20 +15,20 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from mcaplace import __version__
+from mcaplace._version import __version__
 from mcaplace.evaluate import plots
 from mcaplace.evaluate.evaluation import (Evaluation, evaluate_arrays, first_wrong, headline, place_error_metres,
                                          travelled_metres, true_frames)
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
 from mcaplace.errors import McaplaceError
-from mcaplace.io.channels import (MATCH_IMAGE_TOPIC, MATCH_TOPIC, NO_COHERENT_MATCH, NOT_ON_ROUTE, OUTCOME_TEXT, POSE_TOPIC,
+from mcaplace.outputs.channels import (MATCH_IMAGE_TOPIC, MATCH_TOPIC, NO_COHERENT_MATCH, NOT_ON_ROUTE, OUTCOME_TEXT, POSE_TOPIC,
                                   ROUTE_TOPIC, VERDICTS, ReportChannels, read_match_messages, verdict_of)
 from mcaplace.io.digest import content_hash
 from mcaplace.io.names import REPORT_META
 from mcaplace.io.utf8 import text
 from mcaplace.evaluate.scores import Scores
-from mcaplace.io.scores import load_scores
-from mcaplace.io.traverse import ReferenceFrames
+from mcaplace.outputs.scores import load_scores
+from mcaplace.traverse import ReferenceFrames
 from mcaplace.options import EvaluateOptions
 
 logger = logging.getLogger(__name__)

@@ -36,7 +36,7 @@ def main(path: str | Path) -> dict:
             "metadata": rec.metadata(),
         }
     if model:  # a model: how its SVM arrays turned out, trivial SVMs included
-        from mcaplace.io.modelfile import read_model
+        from mcaplace.outputs.modelfile import read_model
         info["svms"] = read_model(path).svm_summary()
     return info
 

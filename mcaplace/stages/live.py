@@ -29,17 +29,18 @@ from pathlib import Path
 
 import numpy as np
 
-from mcaplace import __version__
+from mcaplace._version import __version__
 from mcaplace.determinism import blas_one_thread
 from mcaplace.errors import McaplaceError
 from mcaplace.features import describe
 from mcaplace.io import RecordingWriter, atomic_output, check_output, public
-from mcaplace.io.channels import LOCATION_TOPIC, LOG_TOPIC, MATCH_TOPIC, MATCH_TOPICS, PLACE_LINE_TOPIC, POSE_TOPIC
-from mcaplace.io.live_server import LiveServer, Tee
-from mcaplace.io.modelfile import read_model
-from mcaplace.io.sources import Pace, Playback, camera_channel
+from mcaplace.outputs.channels import LOCATION_TOPIC, LOG_TOPIC, MATCH_TOPIC, MATCH_TOPICS, PLACE_LINE_TOPIC, POSE_TOPIC
+from mcaplace.outputs.live_server import LiveServer, Tee
+from mcaplace.outputs.modelfile import read_model
+from mcaplace.io.sources import camera_channel
+from mcaplace.stages.playback import Pace, Playback
 from mcaplace.recognition.tracker import describe as engine_parts
-from mcaplace.io.traverse import ReferenceFrames, TraverseInfo
+from mcaplace.traverse import ReferenceFrames, TraverseInfo
 from mcaplace.io.writer import Interleave
 from mcaplace.options import LiveOptions
 from mcaplace.progress import work_bar
@@ -48,7 +49,7 @@ from mcaplace.stages.stream import MatchStream
 
 logger = logging.getLogger(__name__)
 LOG_EVERY = 100  # frames between the log's lines on how a live run stands
-# What a viewer that joins late gets from the start of the run (mcaplace.io.live_server): the answers (its
+# What a viewer that joins late gets from the start of the run (mcaplace.outputs.live_server): the answers (its
 # plots), the map's lines and fixes (the query's GPS track too) and the log; not the images, which are large
 # and of which only the latest is shown.
 LIVE_HISTORY = (MATCH_TOPIC, LOG_TOPIC, PLACE_LINE_TOPIC, LOCATION_TOPIC, POSE_TOPIC, "foxglove.LocationFix")

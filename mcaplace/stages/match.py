@@ -24,18 +24,18 @@ from pathlib import Path
 
 import numpy as np
 
-from mcaplace import __version__
+from mcaplace._version import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
-from mcaplace.io.channels import MATCH_IMAGE_TOPIC, MATCH_TOPICS, MatchChannels
-from mcaplace.io.modelfile import read_model
+from mcaplace.outputs.channels import MATCH_IMAGE_TOPIC, MATCH_TOPICS, MatchChannels
+from mcaplace.outputs.modelfile import read_model
 from mcaplace.options import MatchOptions
 from mcaplace.progress import progress
 from mcaplace.recognition.matching import match_traverse
 from mcaplace.recognition.online import unsupported
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.segmentation import SegmentationError, segment_of_frames
-from mcaplace.io.traverse import ReferenceFrames, descriptor_chunks, given_descriptors, open_traverse
+from mcaplace.traverse import ReferenceFrames, descriptor_chunks, given_descriptors, open_traverse
 from mcaplace.stages.stream import MatchStream
 
 logger = logging.getLogger(__name__)

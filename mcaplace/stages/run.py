@@ -14,7 +14,7 @@ from mcaplace.io import atomic_output
 from mcaplace.io.sources import source_kind
 from mcaplace.options import (ConvertOptions, EvaluateOptions, MatchOptions, OptionError, Recognising, TrainOptions, build,
                               shared_table_problem)
-from mcaplace.io.layouts import layout_for, write_layout
+from mcaplace.outputs.layouts import layout_for, write_layout
 from mcaplace.resources import sample_dir
 from mcaplace.stages import convert, evaluate, match, train
 from mcaplace.evaluate.evaluation import format_table, ground_truth_line

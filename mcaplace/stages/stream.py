@@ -12,10 +12,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Protocol
 
-from mcaplace.io.channels import NO_COHERENT_MATCH, NOT_ON_ROUTE, MatchChannels
+from mcaplace.outputs.channels import NO_COHERENT_MATCH, NOT_ON_ROUTE, MatchChannels
 from mcaplace.io.names import MATCH_META
-from mcaplace.io.scores import attach_scores, match_metadata, score_arrays
-from mcaplace.io.traverse import ReferenceFrames, TraverseInfo
+from mcaplace.outputs.scores import attach_scores, match_metadata, score_arrays
+from mcaplace.traverse import ReferenceFrames, TraverseInfo
 from mcaplace.recognition.results import place_match
 
 

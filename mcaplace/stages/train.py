@@ -16,11 +16,11 @@ from mcaplace.api import PlaceRecognizer, descriptor_conf
 from mcaplace.errors import McaplaceError
 from mcaplace.features import get_conf
 from mcaplace.io import atomic_output, check_output, public, source_frames
-from mcaplace.io.modelfile import shown_places, write_model
+from mcaplace.outputs.modelfile import shown_places, write_model
 from mcaplace.options import TrainOptions
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.segmentation import SegmentationError
-from mcaplace.io.traverse import ReferenceFrames, Traverse, given_descriptors, load_traverse, open_traverse
+from mcaplace.traverse import ReferenceFrames, Traverse, given_descriptors, load_traverse, open_traverse
 
 logger = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """The attachment scores.npz of a matches file: what `match` stores for `evaluate` (every scale's
 distributions and bounds, the answers, each frame's place, times, positions, features), made from a
-model (mcaplace.recognition.model.PlaceModel), a traverse (mcaplace.io.traverse.Traverse) and a
+model (mcaplace.recognition.model.PlaceModel), a traverse (mcaplace.traverse.Traverse) and a
 match result (mcaplace.recognition.matching.MatchResult), and read back without unpickling."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mcaplace import __version__
+from mcaplace._version import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.evaluate.scores import Scores
 from mcaplace.io import source_frames

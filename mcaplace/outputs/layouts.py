@@ -21,18 +21,18 @@ from pathlib import Path
 import numpy as np
 
 from mcaplace.errors import McaplaceError
-from mcaplace.io.channels import (ANNOTATIONS_TOPIC, ANSWER_COLOUR, CORRECT_COLOUR, EVALUATION_ANNOTATIONS_TOPIC,
+from mcaplace.outputs.channels import (ANNOTATIONS_TOPIC, ANSWER_COLOUR, CORRECT_COLOUR, EVALUATION_ANNOTATIONS_TOPIC,
                                   EVALUATION_LINE_TOPICS, EVALUATION_MATCH_ANNOTATIONS_TOPIC, EVALUATION_TOPIC,
                                   MATCH_IMAGE_TOPIC, LOCATION_TOPIC, LOG_TOPIC, MATCH_TOPIC, NO_MATCH_COLOUR,
                                   NO_TRUTH_COLOUR, PLACE_LINE_TOPIC, POSE_TOPIC, REPORT_IMAGE_PREFIX, ROUTE_COLOUR, ROUTE_TOPIC,
                                   ANSWER_IMAGE_TOPIC, UNSURE, VERDICT_COLOURS, VERDICT_WORDS, VERDICTS, WRONG_COLOUR)
 from mcaplace.io.foxglove import hex_colour
 from mcaplace.io.images import IMAGE_SCHEMAS
-from mcaplace.io.modelfile import PLACE_IMAGE_TOPIC, PLACE_LOCATION_TOPIC, SEGMENTS_TOPIC
+from mcaplace.outputs.modelfile import PLACE_IMAGE_TOPIC, PLACE_LOCATION_TOPIC, SEGMENTS_TOPIC
 from mcaplace.io.names import MATCH_META, MODEL_META, REPORT_META
 from mcaplace.io.reader import open_recording
 from mcaplace.io.schemas import FrameTransform
-from mcaplace.io.scores import scores_of
+from mcaplace.outputs.scores import scores_of
 
 KINDS = ("model", "matches", "report")
 # Outcome colours, the borders' own (io.channels) as hex.

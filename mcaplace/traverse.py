@@ -26,7 +26,7 @@ import pyarrow as pa
 from mcaplace.errors import McaplaceError
 from mcaplace.features import describe, descriptor_key
 from mcaplace.io import atomic_output, open_recording, source_frames
-from mcaplace.io.channels import panel_image
+from mcaplace.outputs.channels import panel_image
 from mcaplace.io.descriptors import read_descriptor_channel
 from mcaplace.io.digest import content_hash
 from mcaplace.io.images import decode_image_bytes, encode_image

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mcaplace import __version__
+from mcaplace._version import __version__
 from mcaplace.errors import McaplaceError
 from mcaplace.io import foxglove as fg
 from mcaplace.io.arrays import npy_bytes, npz_bytes, read_npz
-from mcaplace.io.channels import ROUTE_TOPIC, MatchChannels
+from mcaplace.outputs.channels import ROUTE_TOPIC, MatchChannels
 from mcaplace.io.names import MODEL_META
 from mcaplace.io.reader import open_recording
 from mcaplace.io.schemas import CompressedImage, GeoJSON, LocationFix

@@ -13,11 +13,20 @@ import functools
 import itertools
 import multiprocessing
 import multiprocessing.pool
+import os
 import signal
 import threading
 from typing import Callable, Iterable, Iterator
 
 from mcaplace.errors import McaplaceError
+
+
+def cores() -> int:
+    """Cores this process may use (the affinity mask, not the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return max(1, os.cpu_count() or 1)
 
 
 def _worker_start(initializer, initargs) -> None:

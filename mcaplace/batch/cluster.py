@@ -10,6 +10,7 @@ import time
 from mcaplace import options as O
 from mcaplace.batch.summary import row
 from mcaplace.errors import McaplaceError
+from mcaplace.parallel import cores
 
 logger = logging.getLogger(__name__)
 
@@ -30,7 +31,7 @@ def client_for(opts: O.BatchOptions):
     else:
         # A random port for the scheduler's web server: no dashboard is asked for, and a busy 8787 (another
         # cluster) must not make Dask warn.
-        cluster = LocalCluster(n_workers=opts.workers or O.cores(), threads_per_worker=1, processes=True,
+        cluster = LocalCluster(n_workers=opts.workers or cores(), threads_per_worker=1, processes=True,
                                dashboard_address=":0", silence_logs=logging.ERROR)
         client = Client(cluster)
     try:

@@ -13,8 +13,8 @@ import numpy as np
 from mcaplace.confs import RECOGNISERS
 from mcaplace.determinism import blas_one_thread
 from mcaplace.features import FeatureModel
-from mcaplace.options import TrainOptions, cores
-from mcaplace.parallel import keep_freed_memory, process_map
+from mcaplace.options import TrainOptions
+from mcaplace.parallel import cores, keep_freed_memory, process_map
 from mcaplace.progress import work_bar
 from mcaplace.recognisers import Recogniser, Scales, SVMConf, from_options, to_params
 from mcaplace.recognition import smo

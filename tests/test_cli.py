@@ -622,7 +622,7 @@ def test_a_signal_while_the_command_loads_prints_no_traceback(tmp_path, sample_s
         _, err = proc.communicate(timeout=60)
         # Before mcaplace._entry's first line (runpy finding the package: a millisecond) the signal is
         # Python's; from there on none of mcaplace's code shows a traceback.
-        ours = ("mcaplace/_entry.py", "mcaplace/cli.py", "mcaplace/stages", "mcaplace/options.py")
+        ours = ("mcaplace/_entry.py", "mcaplace/cli.py", "mcaplace/stages", "mcaplace/options/")
         assert not any(f in err for f in ours), (delay, proc.returncode, err)
         assert proc.returncode == 130 or "Traceback" in err, (delay, proc.returncode, err)
     assert not (tmp_path / "m.mcap").exists()

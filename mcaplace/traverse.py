@@ -76,17 +76,19 @@ def open_traverse(path: str | os.PathLike, topic: str | None = None, clock: str 
         gps_topic = gps_topic or converted.get("gps_topic") or None
         odometry_topic = odometry_topic or converted.get("odometry_topic") or None
         clock = clock or converted.get("time") or "log"
-        rec.choose(clock, gps_topic, odometry_topic)
+        rec.track_channel(gps_topic, odometry_topic)  # (a topic that is not one fails before the frames are read)
         name = converted.get("name") or path.stem
-        log_times, times = rec.frame_times(topic)
+        log_times, times = rec.frame_times(topic, clock)
         if len(times) == 0:
             raise McaplaceError(path, f"no frames on {topic}")
         if np.any(np.diff(times) <= 0):
             at = int(np.flatnonzero(np.diff(times) <= 0)[0]) + 1
             raise McaplaceError(path, f"{topic}: frame {at} is not after frame {at - 1} ({times[at]} ns): frame times "
                                       "must increase (every frame at one time? `mcaplace convert` it with --fps)")
-        found, where = rec.distances(times), rec.positions(times)
-        frame_id = rec.position_frame
+        found = rec.distances(times, clock, gps_topic, odometry_topic)
+        track = rec.track(clock, gps_topic, odometry_topic)
+        where = None if track is None else (track.at(times), track.kind)
+        frame_id = track.frame_id if track is not None and track.kind == "pose" else ""
         sources = {"time": clock, "gps_topic": gps_topic or "", "odometry_topic": odometry_topic or "",
                    "distance_source": found[1] if found else ""}
     return TraverseInfo(path, name, content_hash(path), times, None if found is None else found[0],
@@ -330,7 +332,7 @@ def channel_descriptors(info: TraverseInfo, topic: str, field: str | None = None
             return None  # the frames' times are their stamps already
         try:
             with open_recording(info.path) as rec:
-                return rec.choose("header").message_times(info.image_topic)
+                return rec.message_times(info.image_topic, "header")
         except McaplaceError:
             return None  # images without header stamps: only their log times can be matched
 

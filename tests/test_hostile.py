@@ -634,7 +634,7 @@ def test_a_chunk_of_too_many_records(tmp_path, monkeypatch):
     monkeypatch.setattr(chunks, "MAX_CHUNK_RECORDS", 1000)
     plain = _unindexed(tmp_path / "plain.mcap", "", _tiny_messages(2000), 2000 * 31)
     with pytest.raises(McaplaceError, match="more than the 1000 records"):
-        reader.Recording(plain)
+        reader.open_recording(plain)
     indexed = tmp_path / "indexed.mcap"
     with open(indexed, "wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD, chunk_size=1 << 24)
@@ -643,10 +643,10 @@ def test_a_chunk_of_too_many_records(tmp_path, monkeypatch):
         for i in range(2000):
             w.add_message(cid, i, b"{}", i)
         w.finish()
-    with reader.Recording(indexed) as rec, pytest.raises(McaplaceError, match="more than the 1000 records"):
+    with reader.open_recording(indexed) as rec, pytest.raises(McaplaceError, match="more than the 1000 records"):
         list(rec.iter_messages())
     monkeypatch.setattr(chunks, "MAX_CHUNK_RECORDS", 1 << 20)
-    with reader.Recording(indexed) as rec:  # within the limit, every message in log-time order
+    with reader.open_recording(indexed) as rec:  # within the limit, every message in log-time order
         assert [m.log_time for _, _, m in rec.iter_messages()] == list(range(2000))
 
 
@@ -751,7 +751,7 @@ def test_a_chunk_claiming_more_than_a_recording_holds(recording, monkeypatch):
 
     monkeypatch.setattr(chunks, "MAX_CHUNK_BYTES", 1000)
     with pytest.raises(McaplaceError, match="uncompressed, more than the 1000"):
-        reader.Recording(recording)
+        reader.open_recording(recording)
 
 
 def test_photos_taken_in_the_year_9999(tmp_path):

@@ -136,6 +136,21 @@ def test_missing_and_damaged_splits(tmp_path, run_cli):
     assert r.code == 0 and "bag_1.mcap" in r.err and "damaged" in r.err  # a warning that names what was read
 
 
+def test_a_bag_metadata_file_is_read_as_yaml(tmp_path, run_cli):
+    """metadata.yaml is YAML (rosbag2 writes it with a YAML emitter: flow lists, quotes and comments are
+    its right): the splits it lists are read in its order, however it is written; one that is not YAML is
+    bad input naming it."""
+    bag = tmp_path / "bag"
+    write_bag(bag, n=8, splits=2)
+    (bag / "metadata.yaml").write_text("# written by hand\nrosbag2_bagfile_information:\n  version: 8\n"
+                                       "  relative_file_paths: ['bag_0.mcap', \"bag_1.mcap\"]  # both\n")
+    assert run_cli("convert", bag, "-o", tmp_path / "o.mcap", "-q").code == 0
+    with open_recording(tmp_path / "o.mcap") as rec:
+        assert len(list(rec.iter_frames())) == 8
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: [unclosed\n")
+    assert_bad_input(run_cli("convert", bag, "-o", tmp_path / "p.mcap"), "metadata.yaml", "not YAML")
+
+
 @pytest.mark.parametrize("encoding", ["yuv422", "uyvy"])
 def test_yuv_images(tmp_path, run_cli, encoding):
     bag = tmp_path / "bag"
@@ -201,9 +216,9 @@ def _with_channel(src: Path, dst: Path, topic: str, encoding: str, schema: tuple
     """A copy of recording `src` with one more channel (schema: name, encoding, data)."""
     from mcap.writer import Writer
 
-    from mcaplace.io.reader import Recording
+    from mcaplace.io.reader import open_recording
 
-    with Recording(src) as rec, open(dst, "wb") as f:
+    with open_recording(src) as rec, open(dst, "wb") as f:
         w = Writer(f)
         w.start(*reversed(rec.header()))
         ids: dict = {}
@@ -281,7 +296,7 @@ def test_descriptors_from_a_ros2_channel_published_late(tmp_path, run_cli):
     bag = tmp_path / "bag"
     write_bag(bag, n=30, splits=1)
     with open_recording(bag) as rec:
-        stamps = rec.choose("header").message_times("/camera/raw")
+        stamps = rec.message_times("/camera/raw", "header")
     rng = np.random.default_rng(0)
     desc = rng.normal(size=(30, 16)).astype(np.float32)
     with open(bag / "bag_0.mcap", "rb") as f:

@@ -269,12 +269,12 @@ def test_damaged_descriptor_channels(tmp_path, capsys, small_recording, payloads
     """Whatever a descriptor channel holds, train says what is wrong (exit 2) or trains (exit 0)."""
     from test_robotics import _with_channel
 
-    from mcaplace.io.reader import Recording
+    from mcaplace.io.reader import open_recording
 
     fresh(tmp_path)
     src = tmp_path / "in.mcap"
     src.write_bytes(small_recording.data)
-    with Recording(src) as rec:
+    with open_recording(src) as rec:
         times = rec.message_times(rec.image_topic())
     # Good descriptors for most frames (every other one when `every`), the fuzzed payloads in between.
     good = [(int(t), json.dumps({"d": [float(i % 7), 1.0, float(i)]}).encode())

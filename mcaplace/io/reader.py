@@ -7,14 +7,13 @@ to the damage, with a warning saying how much was read; damage inside an indexed
 from __future__ import annotations
 
 import contextlib
-import functools
 import heapq
 import json
 import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
+from typing import Iterator, NamedTuple
 
 import numpy as np
 from google.protobuf.message import DecodeError
@@ -25,7 +24,7 @@ from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
-from mcaplace.errors import McaplaceError
+from mcaplace.errors import McaplaceError, one_line
 from mcaplace.io.chunks import ChunkError, ChunkLimitError, check_claim, chunk_records
 from mcaplace.io.images import IMAGE_SCHEMAS, ImageDecodeError, decode_image_message
 from mcaplace.io.names import RECORDING_META
@@ -64,8 +63,9 @@ class ChannelInfo:
     metadata: dict
 
 
-class Recording:
-    """An open MCAP file. Use as a context manager; every method may raise McaplaceError."""
+class McapFile:
+    """One MCAP file's records (what a Recording holds): channels, messages in log-time order, metadata,
+    attachments. Every method may raise McaplaceError."""
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
@@ -118,12 +118,6 @@ class Recording:
     def close(self) -> None:
         self._file.close()
 
-    def __enter__(self) -> "Recording":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
     # -- linear reading (no index) ---------------------------------------------------------------------
     def _linear_records(self) -> Iterator:
         """Every record from the start, stopping at the first damage with a warning (once). Schemas and
@@ -175,39 +169,6 @@ class Recording:
                                    ch.message_encoding, None if self._counts is None else self._counts.get(cid, 0),
                                    dict(ch.metadata)))
         return out
-
-    def topics(self) -> list[str]:
-        return [c.topic for c in self.channels()]
-
-    def schema_of(self, topic: str) -> str | None:
-        for c in self.channels():
-            if c.topic == topic:
-                return c.schema_name
-        return None
-
-    def image_topic(self, topic: str | None = None) -> str:
-        """The camera topic: `topic` if given, else the one mcaplace's `convert` wrote (its metadata says
-        which), else the only image channel (mcaplace's own derived images under /mcaplace/ are not
-        candidates when a camera channel exists)."""
-        images = [c for c in self.channels() if c.schema_name in IMAGE_SCHEMAS]
-        if topic is not None:
-            if topic not in self.topics():
-                raise McaplaceError(self.path, f"no topic {topic!r} (topics: {', '.join(self.topics()) or 'none'})")
-            if topic not in [c.topic for c in images]:
-                raise McaplaceError(self.path, f"topic {topic!r} is not an image topic ({self.schema_of(topic)})")
-            return topic
-        names = sorted({c.topic for c in images})
-        converted = self.metadata().get(RECORDING_META, {}).get("image_topic") if names else None
-        if converted in names:
-            return converted
-        camera = [t for t in names if not t.startswith("/mcaplace/")]
-        if len(camera) == 1:
-            return camera[0]
-        if not names and self.truncated and not self._channels:
-            raise McaplaceError(self.path, f"damaged before any message could be read ({self.truncated})")
-        if not names:
-            raise McaplaceError(self.path, "no image topic (supported: " + ", ".join(sorted(IMAGE_SCHEMAS)) + ")")
-        raise McaplaceError(self.path, f"several image topics ({', '.join(names)}); choose one with --topic")
 
     # -- messages --------------------------------------------------------------------------------------
     def iter_messages(self, topics: list[str] | None = None) -> Iterator[tuple[Schema | None, Channel, Message]]:
@@ -272,86 +233,6 @@ class Recording:
         channel = self._channels[message.channel_id]
         return self._schemas.get(channel.schema_id), channel, message
 
-    # -- which clock, which track ----------------------------------------------------------------------
-    clock = "log"                  # "log": when the message was recorded; "header": its header.stamp
-    gps_topic: str | None = None   # the GPS channel positions and distances come from (default: the first)
-    pose_topic: str | None = None  # the pose / odometry channel (default: the first, where there is no GPS)
-
-    def choose(self, clock: str = "log", gps_topic: str | None = None, pose_topic: str | None = None) -> "Recording":
-        """Which clock frame times follow, and which GPS or pose channel gives positions (checked here)."""
-        for topic, schemas, what in ((gps_topic, GPS_SCHEMAS, "GPS"), (pose_topic, POSE_SCHEMAS, "odometry")):
-            if topic is not None and self.schema_of(topic) not in schemas:
-                found = [c.topic for c in self.channels() if c.schema_name in schemas]
-                raise McaplaceError(self.path, f"no {what} topic {topic!r} ({what} topics: {', '.join(found) or 'none'})")
-        self.clock, self.gps_topic, self.pose_topic = clock, gps_topic, pose_topic
-        self.__dict__.pop("_track", None)
-        return self
-
-    def _time_of(self, schema, channel, message, decoders: dict) -> int:
-        if self.clock == "log":
-            return message.log_time
-        stamp = _header_stamp(self.path, schema, channel, message, decoders)
-        if stamp is None:
-            raise McaplaceError(self.path, f"{channel.topic} has no header stamp (--time header); use --time log")
-        return stamp
-
-    def message_times(self, topic: str) -> np.ndarray:
-        """The times of a topic's messages on the chosen clock, in log-time order."""
-        return self.frame_times(topic)[1]
-
-    def frame_times(self, topic: str) -> tuple[np.ndarray, np.ndarray]:
-        """(log times, times on the chosen clock) of a topic's messages, read in one pass (a camera topic's
-        messages are most of a recording's bytes)."""
-        decoders: dict = {}
-        pairs = [(m.log_time, self._time_of(s, c, m, decoders)) for s, c, m in self.iter_messages([topic])]
-        late = next((t for pair in pairs for t in pair if t > MAX_TIME_NS), None)
-        if late is not None:  # MCAP's times are unsigned 64-bit; mcaplace's (and numpy's datetime) signed
-            raise McaplaceError(self.path, f"{topic}: a time of {late} ns lies outside 1970 to 2262 (2^63 ns)")
-        log, times = (np.array(column, dtype=np.int64) for column in zip(*pairs)) if pairs else \
-            (np.zeros(0, np.int64), np.zeros(0, np.int64))
-        if self.clock == "header" and np.any(np.diff(times) <= 0):
-            raise McaplaceError(self.path, f"{topic}: header stamps do not increase in log-time order")
-        return log, times
-
-    def iter_frames(self, topic: str | None = None, skip_bad: bool = False) -> Iterator[Frame]:
-        """Decoded frames of the image topic in log-time order; a bad frame fails, or is skipped and
-        counted in `self.skipped_frames` with `skip_bad`."""
-        for _, _, _, frame in self.iter_playback(topic, skip_bad, every_channel=False):
-            if frame is not None:
-                yield frame
-
-    def iter_playback(self, topic: str | None = None, skip_bad: bool = False,
-                      every_channel: bool = True) -> Iterator[tuple]:
-        """(schema, channel, message, frame) of every message in log-time order, `frame` the decoded Frame
-        of a message of the image topic (as iter_frames gives it), else None."""
-        topic = self.image_topic(topic)
-        self.skipped_frames = 0
-        decoders: dict[int, object] = {}
-        stamps: dict = {}
-        index = 0
-        topics = [c.topic for c in self.channels()] if every_channel else [topic]
-        for schema, channel, message in self.iter_messages(topics):
-            if channel.topic != topic:
-                yield schema, channel, message, None
-                continue
-            name = schema.name if schema else ""
-            if channel.id not in decoders:
-                decoders[channel.id] = (ros2_decoder(self.path, channel, schema)
-                                        if schema and channel.message_encoding == "cdr" else None)
-            try:
-                image, data, fmt = decode_image_message(name, channel.message_encoding, message.data, decoders[channel.id])
-            except RecursionError:
-                raise McaplaceError(self.path, f"{topic} message at log time {message.log_time}: nested too deeply "
-                                               "to be an image message") from None
-            except (ImageDecodeError, ValueError, TypeError, AttributeError, McapError, IndexError) as exc:
-                if skip_bad:
-                    self.skipped_frames += 1
-                    yield schema, channel, message, None
-                    continue
-                raise McaplaceError(self.path, f"{topic} message at log time {message.log_time}: {exc}") from None
-            yield schema, channel, message, Frame(index, self._time_of(schema, channel, message, stamps), image, data, fmt)
-            index += 1
-
     # -- metadata and attachments ----------------------------------------------------------------------
     def metadata(self) -> dict[str, dict[str, str]]:
         if self._linear_metadata is not None:
@@ -384,78 +265,6 @@ class Recording:
             return self.summary.statistics.message_start_time, self.summary.statistics.message_end_time
         times = [m.log_time for _, _, m in self.iter_messages()]
         return (min(times), max(times)) if times else None
-
-    @contextlib.contextmanager
-    def decoding(self, topic: str, message: Message):
-        """A message that cannot be decoded (damaged bytes, a field missing) is an error naming it."""
-        try:
-            yield
-        except McaplaceError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - whatever a decoder raises on damaged bytes
-            raise McaplaceError(self.path, f"{topic} message at log time {message.log_time} cannot be decoded "
-                                           f"({type(exc).__name__}: {exc})") from None
-
-    # -- positions and distance travelled ------------------------------------------------------------
-    @functools.cached_property
-    def _track(self) -> tuple[np.ndarray, np.ndarray, str, str, str] | None:
-        """(times, positions, kind, topic, frame id) of the first GPS channel, else of the first pose
-        channel. Decoded once per open recording: positions and distances both read it."""
-        chans = self.channels()
-        chosen = self.gps_topic or self.pose_topic
-        for schemas, kind in ((GPS_SCHEMAS, "gps"), (POSE_SCHEMAS, "pose")):
-            for channel in (c for c in chans if c.schema_name in schemas and (chosen is None or c.topic == chosen)):
-                t, xy, decoders, frame_id, stamps = [], [], {}, "", {}
-                for schema, ch, m in self.iter_messages([channel.topic]):
-                    if ch.id not in decoders and ch.message_encoding == "cdr":
-                        decoders[ch.id] = ros2_decoder(self.path, ch, schema)
-                    with self.decoding(ch.topic, m):
-                        found = _position(schema, ch, m, decoders.get(ch.id))
-                    if found is not None:
-                        t.append(self._time_of(schema, ch, m, stamps))
-                        xy.append(found[0])
-                        frame_id = frame_id or found[1]
-                if t:
-                    return np.asarray(t, np.int64), np.asarray(xy, np.float64), kind, channel.topic, frame_id
-        return None
-
-    @property
-    def position_frame(self) -> str:
-        """The frame id of the pose channel positions come from ("" for GPS or none)."""
-        track = self._track
-        return track[4] if track is not None and track[2] == "pose" else ""
-
-    def positions(self, frame_times: np.ndarray) -> tuple[np.ndarray, str] | None:
-        """Position at each frame time ((lat, lon) for GPS, (x, y, z) for poses), interpolated; or None."""
-        track = self._track
-        if track is None:
-            return None
-        t, xy, kind = track[:3]
-        t0 = t[0]
-        cols = [np.interp((frame_times - t0).astype(np.float64), (t - t0).astype(np.float64), xy[:, c])
-                for c in range(xy.shape[1])]
-        return np.stack(cols, axis=1), kind
-
-    def distances(self, frame_times: np.ndarray) -> tuple[np.ndarray, str] | None:
-        """Distance travelled (m) at each frame time, and its source; None when the recording has none.
-
-        Read from /mcaplace/odometer (written by `convert`) when present, else computed from a GPS
-        (LocationFix/NavSatFix) or pose (PoseInFrame/Odometry/PoseStamped) channel, interpolated in time.
-        """
-        if ODOMETER_TOPIC in self.topics() and not (self.gps_topic or self.pose_topic):
-            t, d = [], []
-            for _, _, m in self.iter_messages([ODOMETER_TOPIC]):
-                with self.decoding(ODOMETER_TOPIC, m):
-                    d.append(float(json.loads(m.data)["distance_m"]))
-                t.append(m.log_time)
-            return interpolate_distance(np.asarray(t, np.int64), np.asarray(d), frame_times), "odometer"
-        track = self._track
-        if track is None:
-            return None
-        t, xy, kind, topic = track[:4]
-        cumulative = haversine_path(xy[:, 0], xy[:, 1]) if kind == "gps" else path_length(xy)
-        return interpolate_distance(t, cumulative, frame_times), f"{kind}:{topic}"
-
 
 def _position(schema, channel, message, decoder):
     """((lat, lon) or (x, y, z), frame id) from one GPS or pose message; None when it holds no fix."""
@@ -517,23 +326,34 @@ def _header_stamp(path: Path, schema, channel, message, decoders: dict) -> int |
     return None
 
 
+MAX_BAG_METADATA = 16 << 20  # bytes of a bag's metadata.yaml: rosbag2 writes kilobytes
+
+
+def _listed_splits(listed: Path) -> list[str]:
+    """The split files a bag's metadata.yaml lists (`rosbag2_bagfile_information.relative_file_paths`),
+    read with a YAML parser (safe: plain values only); [] where it lists none."""
+    import yaml
+
+    if listed.stat().st_size > MAX_BAG_METADATA:
+        raise McaplaceError(listed, f"is larger than a bag's metadata ({MAX_BAG_METADATA >> 20} MiB)")
+    try:
+        info = yaml.safe_load(listed.read_text(encoding="utf-8", errors="replace"))
+    except (yaml.YAMLError, RecursionError) as exc:
+        raise McaplaceError(listed, f"is not YAML ({one_line(str(exc))[:160]})") from None
+    info = info.get("rosbag2_bagfile_information", info) if isinstance(info, dict) else None
+    names = info.get("relative_file_paths") if isinstance(info, dict) else None
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        return []
+    return names
+
+
 def bag_splits(folder: Path) -> list[Path] | None:
     """The split files of a ROS 2 bag folder (`ros2 bag record -s mcap`: metadata.yaml and .mcap splits),
     in order: as metadata.yaml lists them, else in natural name order; None if the folder is not a bag."""
     listed = folder / "metadata.yaml"
     files = sorted(p for p in folder.glob("*.mcap") if p.is_file())
     if listed.is_file():
-        names, inside = [], False
-        for line in listed.read_text(encoding="utf-8", errors="replace").splitlines():
-            stripped = line.strip()
-            if stripped.startswith("relative_file_paths:"):
-                inside = True
-                continue
-            if inside:
-                if stripped.startswith("- "):
-                    names.append(stripped[2:].strip().strip("'\""))
-                elif stripped:
-                    inside = False
+        names = _listed_splits(listed)
         if names:
             missing = [n for n in names if not (folder / n).is_file()]
             if missing:
@@ -546,22 +366,21 @@ def bag_splits(folder: Path) -> list[Path] | None:
     return sorted(files, key=lambda p: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.name)])
 
 
-class BagFolder(Recording):
-    """A ROS 2 bag folder as one recording: its splits in order, channels merged by topic, messages in
-    log-time order across splits (each split is read as a Recording, a damaged one up to its damage, with a
-    warning that names it)."""
+class BagFolder:
+    """A ROS 2 bag folder's records (what a Recording holds): its splits in order, each an McapFile,
+    channels merged by topic, messages in log-time order across splits (a damaged split is read up to its
+    damage, with a warning that names it)."""
 
     def __init__(self, path: Path, splits: list[Path]):
         self.path, self.splits = path, splits
-        self.parts = []
+        self.parts: list[McapFile] = []
         try:
             for split in splits:
-                self.parts.append(Recording(split))
+                self.parts.append(McapFile(split))
         except BaseException:
             self.close()
             raise
         self.size = sum(p.size for p in self.parts)
-        self.summary = None
         damaged = [f"{p.path.name}: {p.truncated}" for p in self.parts if p.truncated]
         self.truncated = "; ".join(damaged) or None
         self.indexed = all(p.indexed for p in self.parts)
@@ -604,6 +423,254 @@ class BagFolder(Recording):
         return (min(s[0] for s in spans), max(s[1] for s in spans)) if spans else None
 
 
+class PositionTrack(NamedTuple):
+    """A recording's GPS or pose channel, decoded: each fix's time (on the clock it was read by), its
+    position ((lat, lon) for GPS, (x, y, z) for poses), the kind ("gps" or "pose"), the topic and the
+    frame id of the poses."""
+
+    times: np.ndarray
+    positions: np.ndarray
+    kind: str
+    topic: str
+    frame_id: str
+
+    def at(self, frame_times: np.ndarray) -> np.ndarray:
+        """The position at each frame time, interpolated."""
+        t0 = self.times[0]
+        t = (self.times - t0).astype(np.float64)
+        return np.stack([np.interp((frame_times - t0).astype(np.float64), t, self.positions[:, c])
+                         for c in range(self.positions.shape[1])], axis=1)
+
+    def travelled(self, frame_times: np.ndarray) -> np.ndarray:
+        """The distance travelled (m) at each frame time, along the fixes."""
+        xy = self.positions
+        cumulative = haversine_path(xy[:, 0], xy[:, 1]) if self.kind == "gps" else path_length(xy)
+        return interpolate_distance(self.times, cumulative, frame_times)
+
+
+class Recording:
+    """An MCAP file or a ROS 2 bag folder (`source`: an McapFile or a BagFolder), read as one: its topics,
+    the camera's frames, each message's time on a clock, positions and distance travelled. Every variation
+    is an argument (`clock`: "log", when a message was recorded, or "header", its own stamp; `gps_topic`,
+    `pose_topic`: which channel gives positions), never a mode. Use as a context manager; every method may
+    raise McaplaceError."""
+
+    def __init__(self, source: McapFile | BagFolder):
+        self.source = source
+        self.path = source.path
+        self.skipped_frames = 0  # frames the last iter_frames / iter_playback with skip_bad left out
+        self._tracks: dict[tuple, PositionTrack | None] = {}  # decoded once per clock and channel
+
+    # -- what the source has --------------------------------------------------------------------------
+    size = property(lambda self: self.source.size)
+    truncated = property(lambda self: self.source.truncated)  # what was read of a damaged file, or None
+    indexed = property(lambda self: self.source.indexed)
+
+    def close(self) -> None:
+        self.source.close()
+
+    def __enter__(self) -> "Recording":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def channels(self) -> list[ChannelInfo]:
+        return self.source.channels()
+
+    def iter_messages(self, topics: list[str] | None = None) -> Iterator[tuple[Schema | None, Channel, Message]]:
+        """(schema, channel, message) in log-time order."""
+        return self.source.iter_messages(topics)
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        return self.source.metadata()
+
+    def attachments(self) -> list[Attachment]:
+        return self.source.attachments()
+
+    def header(self) -> tuple[str, str]:
+        """(library, profile) of the file's header."""
+        return self.source.header()
+
+    def time_range(self) -> tuple[int, int] | None:
+        return self.source.time_range()
+
+    # -- topics ------------------------------------------------------------------------------------------
+    def topics(self) -> list[str]:
+        return [c.topic for c in self.channels()]
+
+    def schema_of(self, topic: str) -> str | None:
+        for c in self.channels():
+            if c.topic == topic:
+                return c.schema_name
+        return None
+
+    def image_topic(self, topic: str | None = None) -> str:
+        """The camera topic: `topic` if given, else the one mcaplace's `convert` wrote (its metadata says
+        which), else the only image channel (mcaplace's own derived images under /mcaplace/ are not
+        candidates when a camera channel exists)."""
+        images = [c for c in self.channels() if c.schema_name in IMAGE_SCHEMAS]
+        if topic is not None:
+            if topic not in self.topics():
+                raise McaplaceError(self.path, f"no topic {topic!r} (topics: {', '.join(self.topics()) or 'none'})")
+            if topic not in [c.topic for c in images]:
+                raise McaplaceError(self.path, f"topic {topic!r} is not an image topic ({self.schema_of(topic)})")
+            return topic
+        names = sorted({c.topic for c in images})
+        converted = self.metadata().get(RECORDING_META, {}).get("image_topic") if names else None
+        if converted in names:
+            return converted
+        camera = [t for t in names if not t.startswith("/mcaplace/")]
+        if len(camera) == 1:
+            return camera[0]
+        if not names and self.truncated and not self.channels():
+            raise McaplaceError(self.path, f"damaged before any message could be read ({self.truncated})")
+        if not names:
+            raise McaplaceError(self.path, "no image topic (supported: " + ", ".join(sorted(IMAGE_SCHEMAS)) + ")")
+        raise McaplaceError(self.path, f"several image topics ({', '.join(names)}); choose one with --topic")
+
+    # -- times on a clock --------------------------------------------------------------------------------
+    def _time_of(self, clock: str, schema, channel, message, decoders: dict) -> int:
+        if clock == "log":
+            return message.log_time
+        stamp = _header_stamp(self.path, schema, channel, message, decoders)
+        if stamp is None:
+            raise McaplaceError(self.path, f"{channel.topic} has no header stamp (--time header); use --time log")
+        return stamp
+
+    def message_times(self, topic: str, clock: str = "log") -> np.ndarray:
+        """The times of a topic's messages on `clock`, in log-time order."""
+        return self.frame_times(topic, clock)[1]
+
+    def frame_times(self, topic: str, clock: str = "log") -> tuple[np.ndarray, np.ndarray]:
+        """(log times, times on `clock`) of a topic's messages, read in one pass (a camera topic's messages
+        are most of a recording's bytes)."""
+        decoders: dict = {}
+        pairs = [(m.log_time, self._time_of(clock, s, c, m, decoders)) for s, c, m in self.iter_messages([topic])]
+        late = next((t for pair in pairs for t in pair if t > MAX_TIME_NS), None)
+        if late is not None:  # MCAP's times are unsigned 64-bit; mcaplace's (and numpy's datetime) signed
+            raise McaplaceError(self.path, f"{topic}: a time of {late} ns lies outside 1970 to 2262 (2^63 ns)")
+        log, times = (np.array(column, dtype=np.int64) for column in zip(*pairs)) if pairs else \
+            (np.zeros(0, np.int64), np.zeros(0, np.int64))
+        if clock == "header" and np.any(np.diff(times) <= 0):
+            raise McaplaceError(self.path, f"{topic}: header stamps do not increase in log-time order")
+        return log, times
+
+    def iter_frames(self, topic: str | None = None, skip_bad: bool = False, clock: str = "log") -> Iterator[Frame]:
+        """Decoded frames of the image topic in log-time order, timed on `clock`; a bad frame fails, or is
+        skipped and counted in `self.skipped_frames` with `skip_bad`."""
+        for _, _, _, frame in self.iter_playback(topic, skip_bad, every_channel=False, clock=clock):
+            if frame is not None:
+                yield frame
+
+    def iter_playback(self, topic: str | None = None, skip_bad: bool = False, every_channel: bool = True,
+                      clock: str = "log") -> Iterator[tuple]:
+        """(schema, channel, message, frame) of every message in log-time order, `frame` the decoded Frame
+        of a message of the image topic (as iter_frames gives it), else None."""
+        topic = self.image_topic(topic)
+        self.skipped_frames = 0
+        decoders: dict[int, object] = {}
+        stamps: dict = {}
+        index = 0
+        topics = [c.topic for c in self.channels()] if every_channel else [topic]
+        for schema, channel, message in self.iter_messages(topics):
+            if channel.topic != topic:
+                yield schema, channel, message, None
+                continue
+            name = schema.name if schema else ""
+            if channel.id not in decoders:
+                decoders[channel.id] = (ros2_decoder(self.path, channel, schema)
+                                        if schema and channel.message_encoding == "cdr" else None)
+            try:
+                image, data, fmt = decode_image_message(name, channel.message_encoding, message.data, decoders[channel.id])
+            except RecursionError:
+                raise McaplaceError(self.path, f"{topic} message at log time {message.log_time}: nested too deeply "
+                                               "to be an image message") from None
+            except (ImageDecodeError, ValueError, TypeError, AttributeError, McapError, IndexError) as exc:
+                if skip_bad:
+                    self.skipped_frames += 1
+                    yield schema, channel, message, None
+                    continue
+                raise McaplaceError(self.path, f"{topic} message at log time {message.log_time}: {exc}") from None
+            yield schema, channel, message, Frame(index, self._time_of(clock, schema, channel, message, stamps), image, data, fmt)
+            index += 1
+
+    @contextlib.contextmanager
+    def decoding(self, topic: str, message: Message):
+        """A message that cannot be decoded (damaged bytes, a field missing) is an error naming it."""
+        try:
+            yield
+        except McaplaceError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - whatever a decoder raises on damaged bytes
+            raise McaplaceError(self.path, f"{topic} message at log time {message.log_time} cannot be decoded "
+                                           f"({type(exc).__name__}: {exc})") from None
+
+    # -- positions and distance travelled ------------------------------------------------------------
+    def track_channel(self, gps_topic: str | None = None, pose_topic: str | None = None) -> ChannelInfo | None:
+        """The channel positions come from: `gps_topic` or `pose_topic` (checked to be one), else the first
+        GPS channel, else the first pose channel; None if there is none."""
+        for topic, schemas, what in ((gps_topic, GPS_SCHEMAS, "GPS"), (pose_topic, POSE_SCHEMAS, "odometry")):
+            if topic is not None and self.schema_of(topic) not in schemas:
+                found = [c.topic for c in self.channels() if c.schema_name in schemas]
+                raise McaplaceError(self.path, f"no {what} topic {topic!r} ({what} topics: {', '.join(found) or 'none'})")
+        chosen = gps_topic or pose_topic
+        for schemas in (GPS_SCHEMAS, POSE_SCHEMAS):
+            for channel in self.channels():
+                if channel.schema_name in schemas and (chosen is None or channel.topic == chosen):
+                    return channel
+        return None
+
+    def track(self, clock: str = "log", gps_topic: str | None = None,
+              pose_topic: str | None = None) -> PositionTrack | None:
+        """The fixes of the channel `track_channel` chooses, timed on `clock` (decoded once for each); None
+        where there is no such channel, or it holds no fix. (Where the first GPS channel holds no fix, the
+        first pose channel is taken.)"""
+        key = (clock, gps_topic, pose_topic)
+        if key not in self._tracks:
+            self._tracks[key] = self._decode_track(clock, gps_topic, pose_topic)
+        return self._tracks[key]
+
+    def _decode_track(self, clock: str, gps_topic: str | None, pose_topic: str | None) -> PositionTrack | None:
+        self.track_channel(gps_topic, pose_topic)  # (checks the topics)
+        chosen = gps_topic or pose_topic
+        for schemas, kind in ((GPS_SCHEMAS, "gps"), (POSE_SCHEMAS, "pose")):
+            for channel in (c for c in self.channels() if c.schema_name in schemas and (chosen is None or c.topic == chosen)):
+                t, xy, decoders, frame_id, stamps = [], [], {}, "", {}
+                for schema, ch, m in self.iter_messages([channel.topic]):
+                    if ch.id not in decoders and ch.message_encoding == "cdr":
+                        decoders[ch.id] = ros2_decoder(self.path, ch, schema)
+                    with self.decoding(ch.topic, m):
+                        found = _position(schema, ch, m, decoders.get(ch.id))
+                    if found is not None:
+                        t.append(self._time_of(clock, schema, ch, m, stamps))
+                        xy.append(found[0])
+                        frame_id = frame_id or found[1]
+                if t:
+                    return PositionTrack(np.asarray(t, np.int64), np.asarray(xy, np.float64), kind, channel.topic,
+                                         frame_id)
+        return None
+
+    def distances(self, frame_times: np.ndarray, clock: str = "log", gps_topic: str | None = None,
+                  pose_topic: str | None = None) -> tuple[np.ndarray, str] | None:
+        """Distance travelled (m) at each frame time, and its source; None when the recording has none.
+
+        Read from /mcaplace/odometer (written by `convert`) when present and no channel is chosen, else
+        along the track (`track(clock, gps_topic, pose_topic)`), interpolated in time.
+        """
+        if ODOMETER_TOPIC in self.topics() and not (gps_topic or pose_topic):
+            t, d = [], []
+            for _, _, m in self.iter_messages([ODOMETER_TOPIC]):
+                with self.decoding(ODOMETER_TOPIC, m):
+                    d.append(float(json.loads(m.data)["distance_m"]))
+                t.append(m.log_time)
+            return interpolate_distance(np.asarray(t, np.int64), np.asarray(d), frame_times), "odometer"
+        track = self.track(clock, gps_topic, pose_topic)
+        if track is None:
+            return None
+        return track.travelled(frame_times), f"{track.kind}:{track.topic}"
+
+
 def open_recording(path: str | os.PathLike) -> Recording:
     """An MCAP file, or a ROS 2 bag folder of MCAP splits, as one Recording."""
     path = Path(path)
@@ -613,5 +680,5 @@ def open_recording(path: str | os.PathLike) -> Recording:
             raise McaplaceError(path, "is a folder without MCAP files (not a ROS 2 bag); a folder of images or a "
                                       "video is converted first (mcaplace convert FOLDER -o FILE.mcap), or give it "
                                       "to mcaplace run, which converts what is not MCAP")
-        return BagFolder(path, splits)
-    return Recording(path)
+        return Recording(BagFolder(path, splits))
+    return Recording(McapFile(path))

@@ -134,14 +134,14 @@ def video_frames(video: Path, opts, stats: dict) -> Iterator[SourceFrame]:
 
 
 def mcap_frames(recording, topic: str, opts, stats: dict) -> Iterator[SourceFrame]:
-    for frame in recording.iter_frames(topic, skip_bad=opts.skip_bad):
+    for frame in recording.iter_frames(topic, skip_bad=opts.skip_bad, clock=opts.time or "log"):
         if frame.index % opts.every:
             continue
         data, fmt = frame.data, frame.format
         if data is None or fmt not in ("png", "jpeg"):
             data, fmt = encode_image(frame.image, "png"), "png"
         yield SourceFrame(frame.index, frame.log_time, data, fmt)
-    stats["skipped"] += getattr(recording, "skipped_frames", 0)
+    stats["skipped"] += recording.skipped_frames
 
 
 def content_start(source: Path, kind: str) -> tuple[int, str] | None:

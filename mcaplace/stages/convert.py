@@ -59,7 +59,7 @@ def main(source: str | os.PathLike, output: str | os.PathLike, opts: ConvertOpti
     try:
         if recording is not None:
             image_topic = recording.image_topic(opts.topic)
-            recording.choose(opts.time or "log", opts.gps_topic, opts.odometry_topic)
+            recording.track_channel(opts.gps_topic, opts.odometry_topic)  # (checked before any frame is read)
             frames = mcap_frames(recording, image_topic, opts, stats)
         else:
             frames = folder_frames(source, opts, stats) if kind == "folder" else video_frames(source, opts, stats)

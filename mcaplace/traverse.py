@@ -399,7 +399,7 @@ class ReferenceFrames:
     @classmethod
     def of_model(cls, path: Path, model, wanted: set[int] | None = None) -> "ReferenceFrames":
         """The frames of a model's reference recording."""
-        return cls(path, model.reference["content_hash"], model.reference.get("image_topic"), wanted)
+        return cls(path, model.reference.content_hash, model.reference.image_topic, wanted)
 
     def encoded(self, index: int) -> tuple[bytes, str] | None:
         """A frame's stored bytes and their format (png or jpeg), or None."""

@@ -431,7 +431,7 @@ def test_ros2_bag_folders_and_descriptor_tables(tmp_path, run_cli):
     assert rows["bags"]["status"] == "ok" and rows["own-descriptors"]["status"] == "ok", rows
     assert rows["bags"]["recall_at_1"] > 0.5 and rows["own-descriptors"]["recall_at_1"] > 0.5
     model = read_model(next((out / "bags").glob("model-*.mcap")))
-    assert model.reference["sources"]["odometry_topic"] == "/odom_b" and model.reference["sources"]["time"] == "header"
+    assert model.reference.sources["odometry_topic"] == "/odom_b" and model.reference.sources["time"] == "header"
     assert np.isclose(model.reference_distances[-1], 2.0 * 39, atol=0.5)  # /odom_b moves 2 m a frame
     given = read_model(next((out / "own-descriptors").glob("model-*.mcap")))
     assert given.conf["given"]["name"] == "gist" and given.conf["given"]["dim"] == 512

@@ -115,7 +115,7 @@ def test_training_on_a_bag_folder_follows_the_chosen_odometry(tmp_path, run_cli)
         r = run_cli("train", bag, "-o", model, "--odometry-topic", topic, "--segment-by", "distance", "-q")
         assert r.code == 0, r.err
         m = read_model(model)
-        assert m.reference["sources"]["odometry_topic"] == topic
+        assert m.reference.sources["odometry_topic"] == topic
         assert np.isclose(m.reference_distances[-1], speed * 59, atol=0.5)
     assert_bad_input(run_cli("train", bag, "-o", tmp_path / "x.mcap", "--odometry-topic", "/nowhere"),
                      "no odometry topic", "/odom_a")

@@ -65,7 +65,7 @@ def write_model(path: str | os.PathLike, model: PlaceModel, images=None) -> None
     description, arrays = model.to_payload()
     items = [(t, 0, SEGMENTS_TOPIC, record) for t, record in segment_records(model)]
     times, positions = model.reference_times, model.reference_positions
-    gps = positions is not None and model.reference.get("position_kind") == "gps"
+    gps = positions is not None and model.reference.position_kind == "gps"
     for i in shown_places(len(times)).tolist():
         t = int(times[i])
         if images is not None and images.encoded(i) is not None:
@@ -75,7 +75,7 @@ def write_model(path: str | os.PathLike, model: PlaceModel, images=None) -> None
             items.append((t, 2, PLACE_LOCATION_TOPIC, fg.location_fix(t, float(positions[i, 0]), float(positions[i, 1]),
                                                                     frame_id=f"reference frame {i}")))
     if gps:
-        topic, t, route = MatchChannels.route(int(times[0]), positions, model.reference["name"])
+        topic, t, route = MatchChannels.route(int(times[0]), positions, model.reference.name)
         items.append((t, -1, topic, route))
     with RecordingWriter(path) as out:
         out.json_channel(SEGMENTS_TOPIC, "mcaplace.Segment")
@@ -95,8 +95,8 @@ def write_model(path: str | os.PathLike, model: PlaceModel, images=None) -> None
             "features": model.conf["name"], "scales": ",".join(map(str, model.scales)),
             "segment_by": model.params["segment_by"], "negatives": model.params["negatives"],
             "folds": model.params["folds"], "grid": model.params["grid"], "seed": model.params["seed"],
-            "reference_name": model.reference["name"], "reference_hash": model.reference["content_hash"],
-            "reference_frames": model.reference["frames"], "tool_version": __version__,
+            "reference_name": model.reference.name, "reference_hash": model.reference.content_hash,
+            "reference_frames": model.reference.frames, "tool_version": __version__,
             "solver": model.params.get("solver", ""), "library_versions": json.dumps(_library_versions(), sort_keys=True),
             "params": json.dumps(model.params, sort_keys=True)})
 

@@ -52,13 +52,13 @@ def score_arrays(model, traverse, result) -> dict[str, np.ndarray]:
     # Each frame's index in its source (frames skipped as unreadable counted): what index truth pairs.
     arrays["query_source_index"] = (np.arange(len(traverse.times)) if traverse.source_index is None
                                     else np.asarray(traverse.source_index, np.int64))
-    arrays["reference_source_index"] = source_frames.decode(model.reference.get("source_frames"),
+    arrays["reference_source_index"] = source_frames.decode(model.reference.source_frames,
                                                             len(model.reference_times))
     # Frame features of both traverses, so that evaluation can run the baselines on the same features.
     arrays["query_features"] = result.features
     arrays["reference_features"] = model.reference_features
     if traverse.positions is not None and model.reference_positions is not None \
-            and traverse.position_kind == model.reference.get("position_kind"):
+            and traverse.position_kind == model.reference.position_kind:
         arrays["query_positions"], arrays["reference_positions"] = traverse.positions, model.reference_positions
     if traverse.distances is not None:
         arrays["query_distances"] = traverse.distances
@@ -72,8 +72,8 @@ def match_metadata(model, traverse, summary: dict) -> dict[str, str]:
     """The matches file's metadata (MATCH_META): the run's summary, and what the model and query were."""
     return {**{k: str(v) for k, v in summary.items() if v is not None},
             "features": model.conf["name"], "segment_by": model.params["segment_by"],
-            "reference_name": model.reference["name"], "reference_hash": model.reference["content_hash"],
-            "reference_image_topic": model.reference.get("image_topic") or "",
+            "reference_name": model.reference.name, "reference_hash": model.reference.content_hash,
+            "reference_image_topic": model.reference.image_topic or "",
             "query_hash": traverse.content_hash, "tool_version": __version__,
             "position_kind": traverse.position_kind or "",
             **{f"query_{k}": v for k, v in (traverse.sources or {}).items()}}

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -57,11 +57,38 @@ def _scale_fields(version: int) -> dict[str, str]:
             if _ADDED_IN.get(k, 1) <= version < _DROPPED_IN.get(k, FORMAT_VERSION + 1)}
 
 
+@dataclass(frozen=True)
+class ReferenceInfo:
+    """What a model records of its reference traverse (`reference` in model.json)."""
+
+    name: str = "reference"
+    content_hash: str = ""           # of the reference recording (the match image checks its --reference by it)
+    frames: int = 0
+    path: str = ""
+    image_topic: str = ""
+    position_kind: str | None = None  # "gps", "pose" or None: what reference_positions hold
+    position_frame: str = ""         # the frame id of pose positions
+    sources: dict | None = None      # the clock and channels the traverse was read by (`mcaplace train`)
+    source_frames: object = None     # which source frames the reference's are (mcaplace.io.source_frames)
+    extra: dict | None = None        # keys of another version, kept as they were
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ReferenceInfo":
+        known = {f.name for f in fields(cls)} - {"extra"}
+        rest = {k: v for k, v in d.items() if k not in known}
+        return cls(**{k: v for k, v in d.items() if k in known}, extra=rest or None)
+
+    def to_dict(self) -> dict:
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "extra"}
+        out = {k: v for k, v in out.items() if v is not None or k == "position_kind"}
+        return {**out, **(self.extra or {})}
+
+
 @dataclass
 class PlaceModel:
     conf: dict                       # the features configuration (mcaplace.features registry entry)
     params: dict                     # the record of training: the recogniser (conf.to_params), segment_by, seed, options
-    reference: dict                  # name, content hash, frame count, path
+    reference: ReferenceInfo
     features: FeatureModel
     arrays: list[SVMArray]           # one per scale, coarse to fine
     reference_times: np.ndarray      # (N,) int64
@@ -130,7 +157,7 @@ class PlaceModel:
             arrays.update({k: np.asarray(v) for k, v in self.index_arrays.items()})
         description = {
             "format": FORMAT, "format_version": FORMAT_VERSION, "conf": self.conf, "params": self.params,
-            "reference": self.reference, "scales": self.scales, "n_features": self.features.n_features,
+            "reference": self.reference.to_dict(), "scales": self.scales, "n_features": self.features.n_features,
             "descriptor_dim": int(self.features.pca.mean_.shape[0]),
             "support_vectors": [int(len(a.dual)) for a in self.arrays],
             "arrays": {k: {"dtype": str(v.dtype), "shape": list(v.shape)} for k, v in sorted(arrays.items())},
@@ -158,7 +185,7 @@ class PlaceModel:
         if "scale0_svm_mean" in arrays:
             statistics = [(arrays[f"scale{s}_svm_mean"], arrays[f"scale{s}_svm_spread"]) for s in range(len(scale_arrays))]
             index = {k: arrays[k] for k in ("index_centroids", "index_lists")}
-        return cls(conf, description["params"], description["reference"], features, scale_arrays,
+        return cls(conf, description["params"], ReferenceInfo.from_dict(description["reference"]), features, scale_arrays,
                    arrays["reference_times"], arrays.get("reference_distances"), arrays["reference_features"],
                    arrays.get("reference_positions"), statistics, index)
 

@@ -93,7 +93,7 @@ def place_match(model: PlaceModel, f: FrameMatch) -> dict:
                    answer_end_time_ns=int(model.reference_times[last]))
     if place >= 0 and model.reference_positions is not None:
         pos = model.reference_positions[place]
-        if model.reference.get("position_kind") == "gps":
+        if model.reference.position_kind == "gps":
             msg.update(place_latitude=float(pos[0]), place_longitude=float(pos[1]))
         else:
             msg.update(place_x=float(pos[0]), place_y=float(pos[1]), place_z=float(pos[2]))

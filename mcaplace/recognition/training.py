@@ -18,7 +18,7 @@ from mcaplace.parallel import cores, keep_freed_memory, process_map
 from mcaplace.progress import work_bar
 from mcaplace.recognisers import Recogniser, Scales, SVMConf, from_options, to_params
 from mcaplace.recognition import smo
-from mcaplace.recognition.model import PlaceModel
+from mcaplace.recognition.model import PlaceModel, ReferenceInfo
 from mcaplace.recognition.segmentation import SegmentationError, counts_for_sizes, ladder, segment_bounds
 from mcaplace.recognition.svm_array import GRIDS, SVMArray, train_segment_svm
 
@@ -146,10 +146,9 @@ def train_model(descriptors: np.ndarray, conf: dict, opts: TrainOptions, times: 
     _check_scales(scales, bounds, recogniser.svm, opts.include_neighbours)
     features = FeatureModel(conf, seed=opts.seed).fit(descriptors)
     X = features.transform(descriptors)
-    info = {"name": "reference", "content_hash": "", "frames": n, "path": "", "image_topic": "",
-            "position_kind": position_kind, "position_frame": "", **(reference or {})}
+    info = ReferenceInfo.from_dict({"frames": n, "position_kind": position_kind, **(reference or {})})
     per = [f"{n / S:.3g}" for S in scales]
-    logger.info("%s: %d frames, %d features (%s), %s recogniser: %s segments (cut by %s) of %s %s", info["name"], n,
+    logger.info("%s: %d frames, %d features (%s), %s recogniser: %s segments (cut by %s) of %s %s", info.name, n,
                 X.shape[1], conf["name"], opts.config, ", ".join(map(str, scales)), by,
                 ", ".join(per), "frame each: one SVM per reference frame" if per == ["1"] else "frames each")
     arrays = fit_arrays(X, scales, bounds, opts, recogniser.svm, mapper)

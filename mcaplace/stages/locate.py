@@ -61,7 +61,7 @@ def main(model_path: str | os.PathLike, inputs: list[str | os.PathLike]) -> list
             row["time"] = (dt.datetime.fromtimestamp(row["time_ns"] / 1e9, dt.timezone.utc).isoformat(timespec="milliseconds")
                            if place >= 0 else "")
             if places.position is not None:  # every row has the same keys: null where there is no place
-                keys = ("latitude", "longitude") if model.reference.get("position_kind") == "gps" else ("x", "y", "z")
+                keys = ("latitude", "longitude") if model.reference.position_kind == "gps" else ("x", "y", "z")
                 row.update({key: round(float(v), 7) if place >= 0 else None for key, v in zip(keys, places.position[k])})
             rows.append(row)
     return rows

@@ -34,7 +34,7 @@ class MatchStream:
     def __init__(self, model, model_path: Path, traverse: TraverseInfo | None, refs: ReferenceFrames | None = None,
                  scores: bool = False):
         self.model, self.model_path, self.traverse, self.refs, self.scores = model, model_path, traverse, refs, scores
-        self.kind = model.reference.get("position_kind") if model.reference_positions is not None else None
+        self.kind = model.reference.position_kind if model.reference_positions is not None else None
         self.lines_on_map = (self.kind == "gps" and traverse is not None and traverse.position_kind == "gps"
                              and traverse.positions is not None)
         # Words for a frame without a place: the paper's where its verification decides, else the filters'.
@@ -46,7 +46,7 @@ class MatchStream:
         """The channels, on `sink` (the query's image size sizes the borders: None until it is known, then
         `channels.image_size`)."""
         self.channels = MatchChannels(sink, image_size, self.kind, self.lines_on_map,
-                                      self.model.reference.get("position_frame") or "odom", scores=self.scores,
+                                      self.model.reference.position_frame or "odom", scores=self.scores,
                                       match_image=self.refs is not None)
 
     def size(self, image_size: tuple[int, int]) -> None:
@@ -57,7 +57,7 @@ class MatchStream:
         """The reference route, once (where the reference has GPS)."""
         if self.kind != "gps":
             return []
-        return [MatchChannels.route(t, self.model.reference_positions, self.model.reference["name"])]
+        return [MatchChannels.route(t, self.model.reference_positions, self.model.reference.name)]
 
     @staticmethod
     def log(t: int, text: str) -> tuple:

@@ -219,7 +219,7 @@ class PlaceRecognizer:
 
         model = read_model(path)
         kinds = {f.name: f.metadata.get("kind") for f in dataclasses.fields(TrainOptions)}
-        recorded = model.params.get("options")
+        recorded = model.training.options
         if isinstance(recorded, dict):  # mcaplace 0.5 on: every option that decides the model
             options = {k: tuple(v) if kinds.get(k) in (SCALES, SIZES) and isinstance(v, list) else v
                        for k, v in recorded.items() if k in PARAMS}

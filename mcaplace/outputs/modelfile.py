@@ -93,11 +93,11 @@ def write_model(path: str | os.PathLike, model: PlaceModel, images=None) -> None
         out.add_metadata(MODEL_META, {
             "format": description["format"], "format_version": description["format_version"],
             "features": model.conf["name"], "scales": ",".join(map(str, model.scales)),
-            "segment_by": model.params["segment_by"], "negatives": model.params["negatives"],
-            "folds": model.params["folds"], "grid": model.params["grid"], "seed": model.params["seed"],
+            "segment_by": model.training.segment_by, "negatives": model.recogniser.svm.negatives,
+            "folds": model.training.folds, "grid": model.recogniser.svm.grid, "seed": model.training.seed,
             "reference_name": model.reference.name, "reference_hash": model.reference.content_hash,
             "reference_frames": model.reference.frames, "tool_version": __version__,
-            "solver": model.params.get("solver", ""), "library_versions": json.dumps(_library_versions(), sort_keys=True),
+            "solver": model.training.solver, "library_versions": json.dumps(_library_versions(), sort_keys=True),
             "params": json.dumps(model.params, sort_keys=True)})
 
 

@@ -44,7 +44,7 @@ def score_arrays(model, traverse, result) -> dict[str, np.ndarray]:
             arrays[f"scale{s}_query_bounds"], arrays[f"scale{s}_reference_bounds"] = qb, model.arrays[s].bounds
     arrays["place_frame"], arrays["place_confidence"] = result.place_frame, result.confidence
     arrays["place_candidates"] = result.candidates
-    arrays["recogniser"] = np.array([model.params.get("config", "paper")])
+    arrays["recogniser"] = np.array([model.training.config])
     recogniser = model.recogniser
     arrays["decision"] = np.array([recogniser.decide])  # filter, sequence or verify
     arrays["sequence_length"] = np.array([recogniser.sequence.length if recogniser.decide != "verify" else 0])
@@ -71,7 +71,7 @@ def score_arrays(model, traverse, result) -> dict[str, np.ndarray]:
 def match_metadata(model, traverse, summary: dict) -> dict[str, str]:
     """The matches file's metadata (MATCH_META): the run's summary, and what the model and query were."""
     return {**{k: str(v) for k, v in summary.items() if v is not None},
-            "features": model.conf["name"], "segment_by": model.params["segment_by"],
+            "features": model.conf["name"], "segment_by": model.training.segment_by,
             "reference_name": model.reference.name, "reference_hash": model.reference.content_hash,
             "reference_image_topic": model.reference.image_topic or "",
             "query_hash": traverse.content_hash, "tool_version": __version__,

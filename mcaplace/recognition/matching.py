@@ -29,7 +29,7 @@ def query_bounds(model: PlaceModel, n: int, times: np.ndarray, distances: np.nda
     """The query's segments at every scale: as many as the reference's (`count`, the paper's cut, which
     assumes both traverses cover the route alike), or of the reference's segment size (`size`: a clip of a
     third of the route gets a third of the segments)."""
-    by = model.params["segment_by"]
+    by = model.training.segment_by
     if model.recogniser.query_cut == "count":
         return [segment_bounds(S, n, by, times, distances) for S in model.scales]
     ref_extent = extent(len(model.reference_times), by, model.reference_times, model.reference_distances)

@@ -84,6 +84,26 @@ class ReferenceInfo:
         return {**out, **(self.extra or {})}
 
 
+@dataclass(frozen=True)
+class TrainingRecord:
+    """How a model was trained: the keys of its `params` beside the recogniser's own (which `recogniser`
+    reads, typed). A key an older version did not record has the value it then had."""
+
+    config: str = "paper"            # the named recogniser configuration (mcaplace.confs)
+    segment_by: str = "frames"       # what cut the reference into segments: frames, time or distance
+    seed: int = 0
+    folds: int | None = None         # cross-validation folds (None: not recorded)
+    include_neighbours: bool = False
+    features: str = ""               # the features configuration's name
+    solver: str = ""                 # the SVM solver's name and version
+    options: dict | None = None      # every option that decides the model, as given
+
+    @classmethod
+    def from_params(cls, params: dict) -> "TrainingRecord":
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in params.items() if k in known})
+
+
 @dataclass
 class PlaceModel:
     conf: dict                       # the features configuration (mcaplace.features registry entry)
@@ -101,6 +121,11 @@ class PlaceModel:
     @property
     def scales(self) -> list[int]:
         return [a.n_segments for a in self.arrays]
+
+    @functools.cached_property
+    def training(self) -> TrainingRecord:
+        """How the model was trained, typed (read once from its flat record)."""
+        return TrainingRecord.from_params(self.params)
 
     @functools.cached_property
     def recogniser(self) -> Recogniser:

@@ -32,7 +32,7 @@ class OnlineSegments:
     frame, numbered without gaps (a jump over a whole segment starts the next one)."""
 
     def __init__(self, model: PlaceModel, distances: bool):
-        self.by = model.params["segment_by"]
+        self.by = model.training.segment_by
         if self.by == "distance" and not distances:
             raise SegmentationError("segment-by distance needs distance travelled (convert with --gps or "
                                     "--odometry); this traverse has none")

@@ -95,7 +95,7 @@ class Parts:
         self.index: CandidateIndex = model.candidate_index
         # The level of elsewhere, as the dense filter sets it (place_filter.PlaceFilter).
         self.level = conf.filter.elsewhere * math.sqrt(math.log(max(self.n_ref, 2)) / math.log(place_filter.LEVEL_FRAMES))
-        self.seed = int(model.params.get("seed", 0))
+        self.seed = int(model.training.seed)
         self.k = conf.sequence.candidates
         self.distinct = conf.sequence.margin_window
 

@@ -78,7 +78,7 @@ class MatchStream:
         """What the run says of itself (the matches file's metadata, the command's result)."""
         return {"query": str(query), "model": str(self.model_path), "frames": frames, "answered": answered,
                 "no_coherent_match": frames - answered, "scales": self.model.scales,
-                "config": self.model.params.get("config", "paper"), **extra}
+                "config": self.model.training.config, **extra}
 
     def finish(self, out, traverse: TraverseInfo, result, summary: dict, recording=None) -> None:
         """The end of a matches file: `scores.npz` of `result` (None: no frame was recognised), the query

@@ -88,6 +88,7 @@ def read_npz(data: bytes, max_bytes: int, declared: dict | None = None) -> dict[
         with np.load(io.BytesIO(data), allow_pickle=False) as npz:
             return {name: npz[name] for name in npz.files}
     except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, TypeError, SyntaxError,
-            tokenize.TokenError, RecursionError) as exc:
-        # numpy parses an .npy header with ast and, for old headers, tokenize: damage raises their errors.
+            tokenize.TokenError, RecursionError, NotImplementedError) as exc:
+        # numpy parses an .npy header with ast and, for old headers, tokenize: damage raises their errors;
+        # zipfile says NotImplementedError for a compression method a damaged member names.
         raise ValueError(f"unreadable array archive ({type(exc).__name__}: {str(exc)[:200]})") from None

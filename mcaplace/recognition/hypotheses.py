@@ -594,7 +594,8 @@ def answer(cells, forward, backward, n, lo, hi, dwell, k, window, distinct):
             if abs(frames[i] - places[0]) <= window:
                 f += fw[i]
                 b += bw[i]
-        direction = 1 if f >= b else -1
+        # Where both ways hold the same (a query's first frame: no speed is known yet), there is none.
+        direction = 1 if f > b * (1.0 + 1e-9) else -1 if b > f * (1.0 + 1e-9) else 0
     return places, values, direction
 
 
@@ -604,8 +605,8 @@ def combine(fc, ff, fb, fn, f_density, f_elsewhere, bc, bf, bb, bn, b_density, b
     """The smoothed probability of one frame (the two-filter smoother): the forward pass's filtered
     probability times the reversed pass's prediction of it (before it saw the frame), over the chain's
     stationary probability, into the buffers. The reversed pass drives the other way: its forward is this
-    pass's backward. Returns (how many cells, the probability of none of them: elsewhere, or a place of the
-    route that neither pass follows)."""
+    pass's backward. Returns (how many cells, the probability of elsewhere, the probability of the route's
+    places that neither pass follows)."""
     per_state = (1.0 - stationary_elsewhere) / max(2 * n_cells, 1)
     i = 0
     j = 0
@@ -633,7 +634,7 @@ def combine(fc, ff, fb, fn, f_density, f_elsewhere, bc, bf, bb, bn, b_density, b
     for q in range(m):
         forward[q] /= total
         backward[q] /= total
-    return m, (elsewhere + rest) / total
+    return m, elsewhere / total, rest / total
 
 
 class HypothesisFilter:

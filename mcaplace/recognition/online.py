@@ -155,7 +155,7 @@ class OnlineRecogniser:
         a = self.engine.step(q, int(time_ns), distance)
         places, values, elsewhere, tops = a.places, a.values, a.elsewhere, a.tops
         t = self.n
-        place = int(places[0]) if elsewhere < 0.5 else -1  # "not on this route" where likelier than the route
+        place = int(places[0]) if a.on_route else -1  # "not on this route" where elsewhere is the likeliest
         confidence = float(values[0]) if place >= 0 else 0.0
         candidates = places if place >= 0 else np.full_like(places, -1)
         answer = int(self._fine_segment[place]) if place >= 0 else -1

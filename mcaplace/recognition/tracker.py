@@ -64,8 +64,10 @@ class Adaptation:
 @dataclass
 class Answer:
     """One frame's answer: its k best distinct places (-1 padded) and their probability within the
-    confidence window, "elsewhere", the direction of travel along the reference at the best place (+1
-    forward, -1 backward, 0 none), the windows held, and each scale's best segments among those evaluated."""
+    confidence window, "elsewhere" (not on this route), the direction of travel along the reference at the
+    best place (+1 forward, -1 backward, 0 none), the windows held, each scale's best segments among those
+    evaluated, and the probability of the route's places no hypothesis follows (the dense filter follows
+    every place: 0)."""
 
     places: np.ndarray
     values: np.ndarray
@@ -73,6 +75,17 @@ class Answer:
     direction: int
     held: int
     tops: list[tuple[np.ndarray, np.ndarray]]
+    unfollowed: float = 0.0
+
+    @property
+    def on_route(self) -> bool:
+        """Whether the frame gets its best place: "not on this route" only where elsewhere is the likeliest
+        of the three, the places held, the route's places no hypothesis follows, and elsewhere. A query
+        that has just started (or lost its place) is on the route at places not yet followed: it gets its
+        best held place at the low confidence it has, not "not on this route". (With nothing unfollowed:
+        where elsewhere is below 0.5.)"""
+        held = 1.0 - self.elsewhere - self.unfollowed
+        return self.places[0] >= 0 and self.elsewhere < max(held, self.unfollowed)
 
 
 class Parts:
@@ -196,17 +209,12 @@ class Pass:
         self.past_sharp[k], self.past_progress[k] = sharp, now
         self.n_past += 1
 
-    @property
-    def elsewhere(self) -> float:
-        """The probability that the query is at none of the places held: not on the route, or at a place of
-        it that no hypothesis follows (no evidence tells them apart)."""
-        return float(self.filter.pools.sum())
-
     def answer(self) -> Answer:
         """The answer of the last frame, from what this pass holds (online)."""
         p, f = self.parts, self.filter
         places, values, direction = f.answer(p.k, p.filter.window, p.distinct)
-        return Answer(places, values, self.elsewhere, direction, int(f.alive.sum()), self.evidence.best_segments())
+        return Answer(places, values, float(f.pools[hypotheses.E]), direction, int(f.alive.sum()),
+                      self.evidence.best_segments(), float(f.pools[hypotheses.U]))
 
 
 class Tracker:
@@ -246,13 +254,14 @@ class Tracker:
         out = []
         for j in range(n):
             ahead.step(Qa[j], int(times[j]), None if distances is None else float(distances[j]), cands[j])
-            m, elsewhere = hypotheses.combine(f.cells, f.forward, f.backward, f.n_held, f.direction_density(),
+            m, elsewhere, unfollowed = hypotheses.combine(f.cells, f.forward, f.backward, f.n_held, f.direction_density(),
                                               float(f.pools[hypotheses.E]),
                                               kept_cells[j], kept_forward[j], kept_backward[j], int(kept[j, 0]),
                                               kept[j, 1], kept[j, 2], p.grid.n_cells, pi_e, cells, forward, backward)
             places, values, direction = hypotheses.answer(cells, forward, backward, m, p.grid.lo, p.grid.hi, f.dwell,
                                                           p.k, p.filter.window, p.distinct)
-            out.append(Answer(places, values, elsewhere, direction, int(f.alive.sum()), ahead.evidence.best_segments()))
+            out.append(Answer(places, values, elsewhere, direction, int(f.alive.sum()), ahead.evidence.best_segments(),
+                              unfollowed))
             if progress:
                 progress(1)
         return out
@@ -283,12 +292,12 @@ def describe(model) -> str:
 
 def recognition(answers: list[Answer], kind: str) -> Recognition:
     """Every frame's answer as the Recognition matching writes ("not on this route", -1, where elsewhere is
-    likelier than the route)."""
+    the likeliest: Answer.on_route)."""
     n = len(answers)
     places = np.stack([a.places for a in answers]) if n else np.zeros((0, 1), np.int64)
     values = np.stack([a.values for a in answers]) if n else np.zeros((0, 1))
     elsewhere = np.array([a.elsewhere for a in answers])
-    place = np.where(elsewhere < 0.5, places[:, 0], -1).astype(np.int64)
+    place = np.where([a.on_route for a in answers], places[:, 0], -1).astype(np.int64)
     on = place >= 0
     n_scales = len(answers[0].tops) if n else 0
     return Recognition(place, np.where(on, values[:, 0], 0.0), values[:, 0].copy(),

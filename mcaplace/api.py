@@ -99,7 +99,13 @@ class PlaceRecognizer:
     """Place recognition on arrays, in the manner of a scikit-learn estimator: the constructor stores the
     training options (those of `mcaplace train`, `PARAMS`), `fit` checks them and learns a reference
     traverse, `match` recognises the place of every query frame; `get_params` / `set_params` read and
-    change the options, and `save` / `load` keep every one of them that decides the model."""
+    change the options, and `save` / `load` keep every one of them that decides the model.
+
+    The constructor takes keyword arguments rather than listing each option (scikit-learn's own estimators
+    list theirs): the options are declared once, in mcaplace.options (TrainOptions, whose fields `PARAMS`
+    names), and a second list here would have to be kept in step with it. What explicit arguments give is
+    kept: an unknown name is a TypeError at once, `get_params` returns every option with its default (so
+    that scikit-learn's `clone` and grid searches work), and the values are checked when `fit` starts."""
 
     def __init__(self, **params):
         self._params: dict = {}

@@ -156,3 +156,20 @@ def test_a_model_of_0_5_still_matches_with_its_dense_filter(tmp_path, sample_def
     with open_recording(tmp_path / "m.mcap") as rec:
         places = np.array([json.loads(m.data)["place_frame"] for _, _, m in rec.iter_messages(["/mcaplace/match"])])
     assert np.mean(np.abs(places - np.arange(300)) <= 2) > 0.9
+
+
+def test_not_on_this_route_only_where_elsewhere_is_the_likeliest():
+    """A frame's answer is its best held place unless elsewhere is likelier than both the places held and the
+    route's places no hypothesis follows: a query that has just started is on the route, at places not yet
+    followed, and gets its best place at the confidence it has (issue #32: clips were "not on this route"
+    for 20-50 frames while their best place was right)."""
+    from mcaplace.recognition.tracker import Answer
+
+    def answer(elsewhere, unfollowed):
+        return Answer(np.array([7]), np.array([0.01]), elsewhere, 1, 3, [], unfollowed)
+
+    assert answer(0.13, 0.85).on_route          # just started: mostly unfollowed, a little elsewhere
+    assert not answer(0.45, 0.10).on_route      # elsewhere as likely as the places held
+    assert not answer(0.40, 0.35).on_route      # elsewhere above the held (0.25) and the unfollowed
+    assert answer(0.49, 0.0).on_route and not answer(0.5, 0.0).on_route  # the dense filter: elsewhere < 0.5
+    assert not Answer(np.array([-1]), np.array([0.0]), 0.1, 0, 0, [], 0.0).on_route  # nothing held

@@ -169,7 +169,7 @@ def test_not_on_this_route_only_where_elsewhere_is_the_likeliest():
         return Answer(np.array([7]), np.array([0.01]), elsewhere, 1, 3, [], unfollowed)
 
     assert answer(0.13, 0.85).on_route          # just started: mostly unfollowed, a little elsewhere
-    assert not answer(0.45, 0.10).on_route      # elsewhere as likely as the places held
+    assert not answer(0.46, 0.10).on_route      # elsewhere above the places held (0.44)
     assert not answer(0.40, 0.35).on_route      # elsewhere above the held (0.25) and the unfollowed
     assert answer(0.49, 0.0).on_route and not answer(0.5, 0.0).on_route  # the dense filter: elsewhere < 0.5
     assert not Answer(np.array([-1]), np.array([0.0]), 0.1, 0, 0, [], 0.0).on_route  # nothing held

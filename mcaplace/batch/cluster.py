@@ -30,9 +30,11 @@ def client_for(opts: O.BatchOptions):
         client = _connect(opts.scheduler, wait)
     else:
         # A random port for the scheduler's web server: no dashboard is asked for, and a busy 8787 (another
-        # cluster) must not make Dask warn.
+        # cluster) must not make Dask warn. The workers' own logs are as quiet as the client's: a task's
+        # failure comes back with its future and is said by the batch, and after Ctrl-C a worker whose
+        # heartbeat finds the scheduler gone logged an ERROR with a traceback below the batch's one line.
         cluster = LocalCluster(n_workers=opts.workers or cores(), threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=logging.ERROR)
+                               dashboard_address=":0", silence_logs=logging.CRITICAL)
         client = Client(cluster)
     try:
         client.wait_for_workers(1, timeout=wait)

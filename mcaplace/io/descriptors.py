@@ -87,7 +87,7 @@ def _fields(path, schema, channel, data: bytes, decoders: dict) -> tuple[dict, i
         return arrays, _json_stamp(obj)
     if encoding == "cdr" and schema is not None:
         if channel.id not in decoders:
-            from mcaplace.io.reader import ros2_decoder
+            from mcaplace.io.messages import ros2_decoder
 
             decoders[channel.id] = ros2_decoder(path, channel, schema)
         msg = decoders[channel.id](data)

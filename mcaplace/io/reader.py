@@ -16,19 +16,17 @@ from pathlib import Path
 from typing import Iterator, NamedTuple
 
 import numpy as np
-from google.protobuf.message import DecodeError
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from mcaplace.errors import McaplaceError, one_line
 from mcaplace.io.chunks import ChunkError, ChunkLimitError, check_claim, chunk_records
 from mcaplace.io.images import IMAGE_SCHEMAS, ImageDecodeError, decode_image_message
+from mcaplace.io.messages import header_stamp, position, ros2_decoder
 from mcaplace.io.names import RECORDING_META
-from mcaplace.io.schemas import FOXGLOVE_TYPES, LocationFix, PoseInFrame
 from mcaplace.tracks import haversine_path, interpolate_distance, path_length
 
 logger = logging.getLogger(__name__)
@@ -266,66 +264,6 @@ class McapFile:
         times = [m.log_time for _, _, m in self.iter_messages()]
         return (min(times), max(times)) if times else None
 
-def _position(schema, channel, message, decoder):
-    """((lat, lon) or (x, y, z), frame id) from one GPS or pose message; None when it holds no fix."""
-    name = schema.name if schema else ""
-    if name == "foxglove.LocationFix" and channel.message_encoding == "protobuf":
-        fix = LocationFix.FromString(message.data)
-        ok = np.isfinite(fix.latitude) and np.isfinite(fix.longitude)
-        return ((fix.latitude, fix.longitude), fix.frame_id) if ok else None
-    if name == "foxglove.PoseInFrame" and channel.message_encoding == "protobuf":
-        msg = PoseInFrame.FromString(message.data)
-        p = msg.pose.position
-        return (p.x, p.y, p.z), msg.frame_id
-    if channel.message_encoding == "json":
-        obj = json.loads(message.data)
-        if "latitude" in obj:
-            return (obj["latitude"], obj["longitude"]), obj.get("frame_id", "")
-        p = obj.get("pose", {}).get("position", {})
-        return (p.get("x", 0.0), p.get("y", 0.0), p.get("z", 0.0)), obj.get("frame_id", "")
-    if decoder is None:
-        return None
-    msg = decoder(message.data)
-    frame_id = msg.header.frame_id
-    if name == "sensor_msgs/msg/NavSatFix":
-        return None if msg.status.status < 0 else ((msg.latitude, msg.longitude), frame_id)
-    pose = msg.pose.pose if name == "nav_msgs/msg/Odometry" else msg.pose
-    return (pose.position.x, pose.position.y, pose.position.z), frame_id
-
-
-def ros2_decoder(path: Path, channel: Channel, schema: Schema):
-    """The CDR decoder of a ROS 2 channel; a message definition that cannot be parsed is bad input.
-    (A factory per channel: the library's factory caches decoders by schema id, which files share.)"""
-    try:
-        return Ros2DecoderFactory().decoder_for("cdr", schema)
-    except RecursionError:
-        problem = "nested too deeply"
-    except Exception as exc:  # noqa: BLE001 - the parser raises many kinds on a garbled definition
-        problem = f"{type(exc).__name__}: {exc}"
-    raise McaplaceError(path, f"{channel.topic}: the ROS 2 message definition of {schema.name[:80]!r} cannot be "
-                              f"read ({problem[:200]})")
-
-
-def _header_stamp(path: Path, schema, channel, message, decoders: dict) -> int | None:
-    """A message's own time: header.stamp (ROS 2), or the `timestamp` of Foxglove messages; None if none."""
-    name = schema.name if schema else ""
-    try:
-        if channel.message_encoding == "protobuf" and name in FOXGLOVE_TYPES:
-            ts = FOXGLOVE_TYPES[name].FromString(message.data).timestamp
-            return ts.seconds * 1_000_000_000 + ts.nanos
-        if channel.message_encoding == "json":
-            ts = json.loads(message.data).get("timestamp") or {}
-            return int(ts.get("sec", 0)) * 1_000_000_000 + int(ts.get("nsec", 0)) if ts else None
-        if channel.message_encoding == "cdr" and schema is not None:
-            if channel.id not in decoders:
-                decoders[channel.id] = ros2_decoder(path, channel, schema)
-            stamp = decoders[channel.id](message.data).header.stamp
-            return stamp.sec * 1_000_000_000 + stamp.nanosec
-    except (AttributeError, ValueError, TypeError, KeyError, McapError, DecodeError):
-        return None
-    return None
-
-
 MAX_BAG_METADATA = 16 << 20  # bytes of a bag's metadata.yaml: rosbag2 writes kilobytes
 
 
@@ -533,7 +471,7 @@ class Recording:
     def _time_of(self, clock: str, schema, channel, message, decoders: dict) -> int:
         if clock == "log":
             return message.log_time
-        stamp = _header_stamp(self.path, schema, channel, message, decoders)
+        stamp = header_stamp(self.path, schema, channel, message, decoders)
         if stamp is None:
             raise McaplaceError(self.path, f"{channel.topic} has no header stamp (--time header); use --time log")
         return stamp
@@ -641,7 +579,7 @@ class Recording:
                     if ch.id not in decoders and ch.message_encoding == "cdr":
                         decoders[ch.id] = ros2_decoder(self.path, ch, schema)
                     with self.decoding(ch.topic, m):
-                        found = _position(schema, ch, m, decoders.get(ch.id))
+                        found = position(schema, ch, m, decoders.get(ch.id))
                     if found is not None:
                         t.append(self._time_of(clock, schema, ch, m, stamps))
                         xy.append(found[0])

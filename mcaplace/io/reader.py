@@ -507,8 +507,7 @@ class Recording:
         of a message of the image topic (as iter_frames gives it), else None."""
         topic = self.image_topic(topic)
         self.skipped_frames = 0
-        decoders: dict[int, object] = {}
-        stamps: dict = {}
+        decoders: dict[int, object] = {}  # one ROS 2 decoder a channel, for its images and their stamps
         index = 0
         topics = [c.topic for c in self.channels()] if every_channel else [topic]
         for schema, channel, message in self.iter_messages(topics):
@@ -530,7 +529,7 @@ class Recording:
                     yield schema, channel, message, None
                     continue
                 raise McaplaceError(self.path, f"{topic} message at log time {message.log_time}: {exc}") from None
-            yield schema, channel, message, Frame(index, self._time_of(clock, schema, channel, message, stamps), image, data, fmt)
+            yield schema, channel, message, Frame(index, self._time_of(clock, schema, channel, message, decoders), image, data, fmt)
             index += 1
 
     @contextlib.contextmanager
@@ -545,49 +544,49 @@ class Recording:
                                            f"({type(exc).__name__}: {exc})") from None
 
     # -- positions and distance travelled ------------------------------------------------------------
-    def track_channel(self, gps_topic: str | None = None, pose_topic: str | None = None) -> ChannelInfo | None:
-        """The channel positions come from: `gps_topic` or `pose_topic` (checked to be one), else the first
-        GPS channel, else the first pose channel; None if there is none."""
+    def _track_channels(self, gps_topic: str | None, pose_topic: str | None) -> Iterator[tuple[ChannelInfo, str]]:
+        """The channels positions may come from, in order, with their kind: `gps_topic` or `pose_topic`
+        (checked to be one), else every GPS channel, then every pose channel."""
         for topic, schemas, what in ((gps_topic, GPS_SCHEMAS, "GPS"), (pose_topic, POSE_SCHEMAS, "odometry")):
             if topic is not None and self.schema_of(topic) not in schemas:
                 found = [c.topic for c in self.channels() if c.schema_name in schemas]
                 raise McaplaceError(self.path, f"no {what} topic {topic!r} ({what} topics: {', '.join(found) or 'none'})")
         chosen = gps_topic or pose_topic
-        for schemas in (GPS_SCHEMAS, POSE_SCHEMAS):
+        for schemas, kind in ((GPS_SCHEMAS, "gps"), (POSE_SCHEMAS, "pose")):
             for channel in self.channels():
                 if channel.schema_name in schemas and (chosen is None or channel.topic == chosen):
-                    return channel
-        return None
+                    yield channel, kind
+
+    def track_channel(self, gps_topic: str | None = None, pose_topic: str | None = None) -> ChannelInfo | None:
+        """The channel positions come from: `gps_topic` or `pose_topic` (checked to be one), else the first
+        GPS channel, else the first pose channel; None if there is none."""
+        return next((channel for channel, _ in self._track_channels(gps_topic, pose_topic)), None)
 
     def track(self, clock: str = "log", gps_topic: str | None = None,
               pose_topic: str | None = None) -> PositionTrack | None:
-        """The fixes of the channel `track_channel` chooses, timed on `clock` (decoded once for each); None
-        where there is no such channel, or it holds no fix. (Where the first GPS channel holds no fix, the
-        first pose channel is taken.)"""
+        """The fixes of the first of those channels that holds any (`track_channel`'s, unless it holds
+        none), timed on `clock`, decoded once for each; None where there is none."""
         key = (clock, gps_topic, pose_topic)
         if key not in self._tracks:
-            self._tracks[key] = self._decode_track(clock, gps_topic, pose_topic)
+            self._tracks[key] = next(filter(None, (self._decode_track(channel, kind, clock) for channel, kind
+                                                   in self._track_channels(gps_topic, pose_topic))), None)
         return self._tracks[key]
 
-    def _decode_track(self, clock: str, gps_topic: str | None, pose_topic: str | None) -> PositionTrack | None:
-        self.track_channel(gps_topic, pose_topic)  # (checks the topics)
-        chosen = gps_topic or pose_topic
-        for schemas, kind in ((GPS_SCHEMAS, "gps"), (POSE_SCHEMAS, "pose")):
-            for channel in (c for c in self.channels() if c.schema_name in schemas and (chosen is None or c.topic == chosen)):
-                t, xy, decoders, frame_id, stamps = [], [], {}, "", {}
-                for schema, ch, m in self.iter_messages([channel.topic]):
-                    if ch.id not in decoders and ch.message_encoding == "cdr":
-                        decoders[ch.id] = ros2_decoder(self.path, ch, schema)
-                    with self.decoding(ch.topic, m):
-                        found = position(schema, ch, m, decoders.get(ch.id))
-                    if found is not None:
-                        t.append(self._time_of(clock, schema, ch, m, stamps))
-                        xy.append(found[0])
-                        frame_id = frame_id or found[1]
-                if t:
-                    return PositionTrack(np.asarray(t, np.int64), np.asarray(xy, np.float64), kind, channel.topic,
-                                         frame_id)
-        return None
+    def _decode_track(self, channel: ChannelInfo, kind: str, clock: str) -> PositionTrack | None:
+        t, xy, frame_id = [], [], ""
+        decoders: dict = {}  # one ROS 2 decoder a channel, for its fixes and their stamps
+        for schema, ch, m in self.iter_messages([channel.topic]):
+            if ch.id not in decoders and ch.message_encoding == "cdr":
+                decoders[ch.id] = ros2_decoder(self.path, ch, schema)
+            with self.decoding(ch.topic, m):
+                found = position(schema, ch, m, decoders.get(ch.id))
+            if found is not None:
+                t.append(self._time_of(clock, schema, ch, m, decoders))
+                xy.append(found[0])
+                frame_id = frame_id or found[1]
+        if not t:
+            return None
+        return PositionTrack(np.asarray(t, np.int64), np.asarray(xy, np.float64), kind, channel.topic, frame_id)
 
     def distances(self, frame_times: np.ndarray, clock: str = "log", gps_topic: str | None = None,
                   pose_topic: str | None = None) -> tuple[np.ndarray, str] | None:

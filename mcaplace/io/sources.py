@@ -68,14 +68,15 @@ def source_kind(source: Path) -> str:
 
 
 # -- sources --------------------------------------------------------------------------------------------
-def _image_names(folder: Path) -> list[str]:
+def image_names(folder: Path) -> list[str]:
+    """The image files of a folder, in natural order (2.png before 10.png)."""
     return sorted((e.name for e in os.scandir(folder)
                    if os.path.splitext(e.name)[1].lower() in IMAGE_EXTENSIONS and e.is_file()), key=natural_key)
 
 
 def folder_frames(folder: Path, opts, stats: dict) -> Iterator[SourceFrame]:
     # Names only (not Path objects): the listing is the one thing here that grows with the folder.
-    names = _image_names(folder)
+    names = image_names(folder)
     if not names:
         raise McaplaceError(folder, f"no images in folder (looked for {', '.join(sorted(IMAGE_EXTENSIONS))})")
     for index, name in enumerate(names):
@@ -149,7 +150,7 @@ def content_start(source: Path, kind: str) -> tuple[int, str] | None:
     if kind == "video":
         return video_time(source)
     if kind == "folder":
-        names = _image_names(source)
+        names = image_names(source)
         for name in names[:1]:
             try:
                 return exif_time(read_image_file(source / name), name)

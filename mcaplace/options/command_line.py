@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from mcaplace.options.kinds import BOOL, Kind, declared, flag
-from mcaplace.options.tables import show
+from mcaplace.options.kinds import BOOL, Kind, declared, flag, show
 
 
 def add_arguments(parser, cls, title: str | None = None, only: tuple[str, ...] | None = None,

@@ -153,5 +153,14 @@ class Options:
         return dataclasses.replace(self, **changes)
 
 
+def show(value) -> str:
+    """A value as the help and the documentation's tables write it (scales as 15,40,85; flags on/off)."""
+    if isinstance(value, tuple):
+        return ",".join(map(str, value))
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    return str(value)
+
+
 def declared(cls) -> list[dataclasses.Field]:
     return [f for f in fields(cls) if "kind" in f.metadata]

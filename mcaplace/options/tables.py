@@ -3,16 +3,8 @@ declarations: `python -m mcaplace.options docs/commands.md` writes them, a test 
 
 from __future__ import annotations
 
-from mcaplace.options.kinds import BOOL, declared, flag
+from mcaplace.options.kinds import BOOL, declared, flag, show
 from mcaplace.options.stages import STAGE_OPTIONS
-
-
-def show(value) -> str:
-    if isinstance(value, tuple):
-        return ",".join(map(str, value))
-    if isinstance(value, bool):
-        return "on" if value else "off"
-    return str(value)
 
 
 def markdown(cls) -> str:

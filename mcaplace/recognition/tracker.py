@@ -254,10 +254,10 @@ class Tracker:
         out = []
         for j in range(n):
             ahead.step(Qa[j], int(times[j]), None if distances is None else float(distances[j]), cands[j])
-            m, elsewhere, unfollowed = hypotheses.combine(f.cells, f.forward, f.backward, f.n_held, f.direction_density(),
-                                              float(f.pools[hypotheses.E]),
-                                              kept_cells[j], kept_forward[j], kept_backward[j], int(kept[j, 0]),
-                                              kept[j, 1], kept[j, 2], p.grid.n_cells, pi_e, cells, forward, backward)
+            m, elsewhere, unfollowed = hypotheses.combine(
+                f.cells, f.forward, f.backward, f.n_held, f.direction_density(), float(f.pools[hypotheses.E]),
+                kept_cells[j], kept_forward[j], kept_backward[j], int(kept[j, 0]), kept[j, 1], kept[j, 2],
+                p.grid.n_cells, pi_e, cells, forward, backward)
             places, values, direction = hypotheses.answer(cells, forward, backward, m, p.grid.lo, p.grid.hi, f.dwell,
                                                           p.k, p.filter.window, p.distinct)
             out.append(Answer(places, values, elsewhere, direction, int(f.alive.sum()), ahead.evidence.best_segments(),

@@ -14,7 +14,7 @@ import cv2
 from mcaplace.errors import McaplaceError
 from mcaplace.io import foxglove as fg
 from mcaplace.io.images import encode_image
-from mcaplace.io.sources import (CAMERA_TOPIC, FrameClock, _image_names, content_start, folder_frames, source_kind,
+from mcaplace.io.sources import (CAMERA_TOPIC, FrameClock, content_start, folder_frames, image_names, source_kind,
                                  video_frames)
 from mcaplace.options import ConvertOptions
 
@@ -72,7 +72,7 @@ class Playback:
             self._clock = FrameClock(self.kind, opts, content_start(self.path, self.kind), self.path)
             self._frames = (folder_frames if self.kind == "folder" else video_frames)(self.path, opts, {"skipped": 0})
             if self.kind == "folder":
-                self.total = len(_image_names(self.path))
+                self.total = len(image_names(self.path))
 
     @property
     def live(self) -> bool:

@@ -17,7 +17,6 @@ scaling are fitted on it as on raw pixels or GIST.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import hashlib
 import logging
@@ -28,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from mcaplace.errors import McaplaceError
+from mcaplace.featureconf import FeaturesConf
 from mcaplace.features import describe, get_conf
 from mcaplace.options import SCALES, SIZES, Recognising, RecordingInput, TrainOptions
 from mcaplace.recognition.matching import MatchResult, match_traverse
@@ -74,13 +74,9 @@ def _times(times, n: int) -> np.ndarray:
     return times
 
 
-def descriptor_conf(conf: dict, descriptors: np.ndarray, name: str) -> dict:
-    """The features configuration of descriptors made elsewhere: their name, dimension and a hash take the
-    place of the preprocessing and descriptor (PCA and scaling are the configuration's)."""
-    conf = copy.deepcopy(conf)
-    conf["descriptor"] = "given"
-    conf["given"] = {"name": name, "dim": int(descriptors.shape[1]), "hash": descriptors_hash(descriptors)}
-    return conf
+def descriptor_conf(conf: FeaturesConf, descriptors: np.ndarray, name: str) -> FeaturesConf:
+    """The features configuration of descriptors made elsewhere (FeaturesConf.made_elsewhere)."""
+    return conf.made_elsewhere(name, descriptors.shape[1], descriptors_hash(descriptors))
 
 
 def descriptors_hash(descriptors: np.ndarray) -> str:
@@ -151,7 +147,7 @@ class PlaceRecognizer:
         return self.fit_descriptors(descriptors, conf, times, distances, positions, position_kind,
                                     {"name": name, "content_hash": descriptors_hash(descriptors)})
 
-    def fit_descriptors(self, descriptors: np.ndarray, conf: dict, times=None, distances=None, positions=None,
+    def fit_descriptors(self, descriptors: np.ndarray, conf: FeaturesConf, times=None, distances=None, positions=None,
                         position_kind: str | None = None, reference: dict | None = None,
                         mapper=None) -> "PlaceRecognizer":
         """`fit` on descriptors made by `conf` (what the `train` stage calls with a recording's)."""
@@ -174,8 +170,8 @@ class PlaceRecognizer:
         if descriptors is not None:
             descriptors = _array(descriptors)
             self.check_descriptors(descriptors)
-        elif model.conf.get("descriptor") == "given":
-            raise ValueError(f"this model was trained on {model.conf['given']['name']} descriptors; give the "
+        elif model.conf.given is not None:
+            raise ValueError(f"this model was trained on {model.conf.given.name} descriptors; give the "
                              "query's descriptors, not images")
         else:
             descriptors = describe(list(images), model.conf)
@@ -201,7 +197,7 @@ class PlaceRecognizer:
         want = int(model.features.pca.mean_.shape[0])
         if descriptors.ndim != 2 or descriptors.shape[1] != want:
             raise ValueError(f"descriptors of dimension {descriptors.shape[-1]}; the model's are {want}"
-                             + (f" ({model.conf['given']['name']})" if "given" in model.conf else ""))
+                             + (f" ({model.conf.given.name})" if model.conf.given is not None else ""))
 
     def _fitted(self) -> PlaceModel:
         if self.model_ is None:

@@ -115,7 +115,7 @@ def _cmd_train(args) -> int:
 
     model = train.main(args.reference, args.output, opts)
     print(f"{args.output}: {sum(model.scales)} SVMs at scales {','.join(map(str, model.scales))} "
-          f"({model.conf['name']}, by {model.training.segment_by})")
+          f"({model.conf.name}, by {model.training.segment_by})")
     return 0
 
 

@@ -1,5 +1,5 @@
 """Named configurations (in the manner of hloc's `confs`): the descriptor configurations (`FEATURES`, what
-`--features` names, plain data) and the recognisers (`RECOGNISERS`, what `--config` names, typed). Nothing
+`--features` names, typed) and the recognisers (`RECOGNISERS`, what `--config` names, typed). Nothing
 heavy is imported here, so that the command line can offer the names as choices without loading numpy or
 scikit-learn.
 
@@ -9,15 +9,14 @@ configuration that made a model is stored in the model, and a query is described
 
 from __future__ import annotations
 
+from mcaplace.featureconf import FeaturesConf
 from mcaplace.recognisers import FilterConf, Fusion, Recogniser, Scales, SequenceConf, SVMConf, TrackConf, Verification
 
-FEATURES: dict[str, dict] = {
+FEATURES: dict[str, FeaturesConf] = {
     # Paper section 3.5: PCA of 64x48 histogram-equalised pixels, 38 components (90 % of the variance).
-    "pca": {"preprocess": {"size": [64, 48], "equalize": True, "interpolation": "area"},
-            "descriptor": "raw", "pca": {"n_components": 38}, "scaling": "standard"},
+    "pca": FeaturesConf("pca", "raw", size=(64, 48), equalize=True, interpolation="area", pca_components=38),
     # Paper section 3.6: LMgist of the 64x48 image (512 values), then PCA to 32 components.
-    "gist": {"preprocess": {"size": [64, 48], "equalize": True, "interpolation": "area"},
-             "descriptor": "gist", "pca": {"n_components": 32}, "scaling": "standard"},
+    "gist": FeaturesConf("gist", "gist", size=(64, 48), equalize=True, interpolation="area", pca_components=32),
 }
 
 # Recognisers (`--config`): how the SVM arrays are trained and how their evidence becomes a place, one typed

@@ -24,7 +24,8 @@ import numpy as np
 import pyarrow as pa
 
 from mcaplace.errors import McaplaceError
-from mcaplace.features import describe, descriptor_key
+from mcaplace.featureconf import FeaturesConf
+from mcaplace.features import describe
 from mcaplace.io import atomic_output, open_recording, source_frames
 from mcaplace.outputs.channels import panel_image
 from mcaplace.io.descriptors import read_descriptor_channel
@@ -103,12 +104,12 @@ def _cache_paths(path: Path, key: str, digest: str, cache_dir: Path | None = Non
     return [beside, cache_root() / f"{digest}.{key}.features.arrow"]
 
 
-def _stored(conf: dict) -> tuple[pa.DataType, float]:
+def _stored(conf: FeaturesConf) -> tuple[pa.DataType, float]:
     """How descriptors are stored: raw pixels as uint8 (value * 255, exact), others as float32."""
-    return (pa.uint8(), 255.0) if conf["descriptor"] == "raw" else (pa.float32(), 1.0)
+    return (pa.uint8(), 255.0) if conf.descriptor == "raw" else (pa.float32(), 1.0)
 
 
-def _read_cache(candidates: list[Path], digest: str, key: str, conf: dict) -> Iterator | None:
+def _read_cache(candidates: list[Path], digest: str, key: str, conf: FeaturesConf) -> Iterator | None:
     for cache in candidates:
         if not cache.is_file():
             continue
@@ -154,7 +155,7 @@ def _cache_target(candidates: list[Path]) -> Path | None:
 class _CacheFile:
     """Writes descriptor chunks as Arrow record batches as they come."""
 
-    def __init__(self, path: Path, digest: str, key: str, conf: dict):
+    def __init__(self, path: Path, digest: str, key: str, conf: FeaturesConf):
         self.dtype, self.scale = _stored(conf)
         self.meta = {"recording_hash": digest, "descriptor_key": key}
         self.sink = pa.OSFile(text(str(path)), "wb")
@@ -181,11 +182,11 @@ def _batches(items, n: int):
         yield batch
 
 
-def descriptor_chunks(info: TraverseInfo, conf: dict, cache: bool = True, skip_bad: bool = False,
+def descriptor_chunks(info: TraverseInfo, conf: FeaturesConf, cache: bool = True, skip_bad: bool = False,
                       cache_dir: Path | None = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """(log times, descriptors) chunk by chunk in frame order: from the cache when valid, else computed
     (and cached as they come), beside the recording or in `cache_dir`."""
-    key = descriptor_key(conf)
+    key = conf.key
     candidates = _cache_paths(info.path, key, info.content_hash, cache_dir)
     cached = _read_cache(candidates, info.content_hash, key, conf) if cache else None
     if cached is not None:
@@ -234,7 +235,7 @@ def _cached(store: "_CacheFile | None", chunk, target: Path | None) -> "_CacheFi
         return None
 
 
-def load_traverse(path: str | os.PathLike, conf: dict, topic: str | None = None, cache: bool = True,
+def load_traverse(path: str | os.PathLike, conf: FeaturesConf, topic: str | None = None, cache: bool = True,
                   skip_bad: bool = False, cache_dir: Path | None = None, clock: str | None = None,
                   gps_topic: str | None = None, odometry_topic: str | None = None) -> Traverse:
     """A recording with all its descriptors in memory (what training needs)."""

@@ -434,7 +434,7 @@ def test_ros2_bag_folders_and_descriptor_tables(tmp_path, run_cli):
     assert model.reference.sources["odometry_topic"] == "/odom_b" and model.reference.sources["time"] == "header"
     assert np.isclose(model.reference_distances[-1], 2.0 * 39, atol=0.5)  # /odom_b moves 2 m a frame
     given = read_model(next((out / "own-descriptors").glob("model-*.mcap")))
-    assert given.conf["given"]["name"] == "gist" and given.conf["given"]["dim"] == 512
+    assert given.conf.given.name == "gist" and given.conf.given.dim == 512
     with open_recording(next((out / "bags" / "matches").glob("*.mcap"))) as rec:
         times = rec.message_times("/mcaplace/match")
     assert times[0] == 9_900_000_000  # the query's header stamps, not its log times

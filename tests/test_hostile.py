@@ -177,6 +177,9 @@ def test_crafted_model_descriptions(model, recording, tmp_path, name, change, wo
     pytest.param("unknown-descriptor", lambda d: {**d, "conf": {**d["conf"], "descriptor": "sift"}}, "'sift' is none of", marks=SLOW),
     pytest.param("unknown-interpolation", lambda d: {**d, "conf": {**d["conf"], "preprocess": {
         **d["conf"]["preprocess"], "interpolation": "lanczos9"}}}, "no known interpolation", marks=SLOW),
+    ("unknown-scaling", lambda d: {**d, "conf": {**d["conf"], "scaling": "log"}}, "scaling must be one of"),
+    pytest.param("given-of-another-size", lambda d: {**d, "conf": {**d["conf"], "descriptor": "given", "given": {
+        "name": "net", "dim": 7, "hash": ""}}}, "given descriptors are declared 7-D", marks=SLOW),
     ("million-scales", lambda d: {**d, "scales": [1] * 1_500_000, "support_vectors": [0] * 1_500_000},
      "1500000 scales (at most 256)"),
     pytest.param("10^12-candidates", lambda d: {**d, "params": {**d["params"], "track": {**d["params"]["track"],

@@ -194,7 +194,7 @@ def test_descriptors_from_a_table_give_the_same_model(tmp_path, run_cli, sample_
     _gist_table(sample_summer, table)
     assert run_cli("train", sample_summer, "-o", table_model, "--features", "gist", "--descriptors", table, "-q").code == 0
     a, b = read_model(own), read_model(table_model)
-    assert b.conf["descriptor"] == "given" and b.conf["given"]["name"] == "gist" and b.conf["given"]["dim"] == 512
+    assert b.conf.descriptor == "given" and b.conf.given.name == "gist" and b.conf.given.dim == 512
     for x, y in zip(a.arrays, b.arrays):
         assert np.array_equal(x.support_frames, y.support_frames) and np.allclose(x.dual, y.dual)
     assert np.allclose(a.reference_features, b.reference_features, atol=1e-5)
@@ -268,7 +268,7 @@ def test_descriptors_from_a_json_channel_give_the_same_model(tmp_path, run_cli, 
     _same_model(own, given)
     from mcaplace.outputs.modelfile import read_model
 
-    assert read_model(given).conf["given"] == {**read_model(given).conf["given"], "name": "/vpr/gist:gist", "dim": 512}
+    assert (read_model(given).conf.given.name, read_model(given).conf.given.dim) == ("/vpr/gist:gist", 512)
     assert_bad_input(run_cli("train", rec, "-o", tmp_path / "x.mcap", "--descriptor-topic", "/vpr/gist",
                              "--descriptors", tmp_path / "t.parquet"), "--descriptor-topic", "not both")
     # Without their own time (a Float32MultiArray has none), each is the one message after its frame.
@@ -321,7 +321,7 @@ def test_descriptors_from_a_ros2_channel_published_late(tmp_path, run_cli):
     from mcaplace.outputs.modelfile import read_model
 
     m = read_model(model)
-    assert m.conf["given"]["name"] == "/vpr/desc:values" and m.conf["given"]["dim"] == 16
+    assert (m.conf.given.name, m.conf.given.dim) == ("/vpr/desc:values", 16)
     out = tmp_path / "o.mcap"
     r = run_cli("match", model, bag, "-o", out, "--descriptor-topic", "/vpr/desc", "-q")
     assert r.code == 0, r.err

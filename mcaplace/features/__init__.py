@@ -14,20 +14,20 @@ from mcaplace.determinism import one_blas_thread
 from mcaplace.features.gist import gist
 from mcaplace.features.pca import PCA
 from mcaplace.features.preprocess import Preprocess
-from mcaplace.features.registry import CONFS, DESCRIPTORS, SCALINGS, descriptor_key, get_conf
+from mcaplace.featureconf import FeaturesConf
+from mcaplace.features.registry import CONFS, DESCRIPTORS, get_conf
 
-__all__ = ["CONFS", "FeatureModel", "PCA", "Preprocess", "describe", "descriptor_key", "get_conf", "gist"]
-
-
-def preprocess_of(conf: dict) -> Preprocess:
-    p = conf["preprocess"]
-    return Preprocess(size=tuple(p["size"]), equalize=p["equalize"], interpolation=p["interpolation"])
+__all__ = ["CONFS", "FeatureModel", "FeaturesConf", "PCA", "Preprocess", "describe", "get_conf", "gist"]
 
 
-def describe(images, conf: dict) -> np.ndarray:
+def preprocess_of(conf: FeaturesConf) -> Preprocess:
+    return Preprocess(size=conf.size, equalize=conf.equalize, interpolation=conf.interpolation)
+
+
+def describe(images, conf: FeaturesConf) -> np.ndarray:
     """Frames (any size, grey or BGR) -> (N, D) float32 descriptors, before PCA."""
     pre = preprocess_of(conf).batch(images)
-    out = DESCRIPTORS[conf["descriptor"]](pre)
+    out = DESCRIPTORS[conf.descriptor](pre)
     return np.ascontiguousarray(out, dtype=np.float32)
 
 
@@ -37,10 +37,8 @@ MAX_FIT = 10_000  # frames the PCA is fitted on, at most
 class FeatureModel:
     """PCA + scaling fitted on reference descriptors (docs/method.md step 2)."""
 
-    def __init__(self, conf: dict, seed: int = 0):
-        if conf.get("scaling") not in SCALINGS:
-            raise ValueError(f"scaling must be one of {SCALINGS}, got {conf.get('scaling')!r}")
-        self.conf, self.seed = conf, seed
+    def __init__(self, conf: FeaturesConf, seed: int = 0):
+        self.conf, self.seed = conf, seed  # (FeaturesConf has checked its scaling)
 
     @one_blas_thread
     def fit(self, descriptors: np.ndarray) -> "FeatureModel":
@@ -49,11 +47,11 @@ class FeatureModel:
         fit_on = descriptors
         if len(descriptors) > MAX_FIT:
             fit_on = descriptors[np.linspace(0, len(descriptors) - 1, MAX_FIT).round().astype(np.int64)]
-        self.pca = PCA(self.conf["pca"]["n_components"], seed=self.seed).fit(fit_on)
+        self.pca = PCA(self.conf.pca_components, seed=self.seed).fit(fit_on)
         z = self.pca.transform(descriptors).astype(np.float64)
-        if self.conf["scaling"] == "standard":
+        if self.conf.scaling == "standard":
             center, width = z.mean(axis=0), z.std(axis=0)
-        elif self.conf["scaling"] == "minmax":  # libsvm's svm-scale: [-1, 1]
+        elif self.conf.scaling == "minmax":  # libsvm's svm-scale: [-1, 1]
             lo, hi = z.min(axis=0), z.max(axis=0)
             center, width = (hi + lo) / 2, (hi - lo) / 2
         else:
@@ -75,7 +73,7 @@ class FeatureModel:
         return {**self.pca.to_arrays(), "scale_center": self.center_, "scale_width": self.width_}
 
     @classmethod
-    def from_arrays(cls, conf: dict, arrays: dict[str, np.ndarray]) -> "FeatureModel":
+    def from_arrays(cls, conf: FeaturesConf, arrays: dict[str, np.ndarray]) -> "FeatureModel":
         model = cls(conf)
         model.pca = PCA.from_arrays(arrays)
         model.center_, model.width_ = arrays["scale_center"], arrays["scale_width"]

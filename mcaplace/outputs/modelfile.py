@@ -92,7 +92,7 @@ def write_model(path: str | os.PathLike, model: PlaceModel, images=None) -> None
         out.attach("arrays.npz", "application/x-npz", npz_bytes(arrays))
         out.add_metadata(MODEL_META, {
             "format": description["format"], "format_version": description["format_version"],
-            "features": model.conf["name"], "scales": ",".join(map(str, model.scales)),
+            "features": model.conf.name, "scales": ",".join(map(str, model.scales)),
             "segment_by": model.training.segment_by, "negatives": model.recogniser.svm.negatives,
             "folds": model.training.folds, "grid": model.recogniser.svm.grid, "seed": model.training.seed,
             "reference_name": model.reference.name, "reference_hash": model.reference.content_hash,

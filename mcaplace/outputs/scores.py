@@ -71,7 +71,7 @@ def score_arrays(model, traverse, result) -> dict[str, np.ndarray]:
 def match_metadata(model, traverse, summary: dict) -> dict[str, str]:
     """The matches file's metadata (MATCH_META): the run's summary, and what the model and query were."""
     return {**{k: str(v) for k, v in summary.items() if v is not None},
-            "features": model.conf["name"], "segment_by": model.training.segment_by,
+            "features": model.conf.name, "segment_by": model.training.segment_by,
             "reference_name": model.reference.name, "reference_hash": model.reference.content_hash,
             "reference_image_topic": model.reference.image_topic or "",
             "query_hash": traverse.content_hash, "tool_version": __version__,

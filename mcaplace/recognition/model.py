@@ -14,6 +14,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from mcaplace.featureconf import FeaturesConf
 from mcaplace.features import FeatureModel
 from mcaplace.features.gist import BLOCKS, ORIENTATIONS
 from mcaplace.features.preprocess import INTERPOLATIONS
@@ -106,7 +107,7 @@ class TrainingRecord:
 
 @dataclass
 class PlaceModel:
-    conf: dict                       # the features configuration (mcaplace.features registry entry)
+    conf: FeaturesConf               # the features configuration (mcaplace.confs.FEATURES, or given descriptors)
     params: dict                     # the record of training: the recogniser (conf.to_params), segment_by, seed, options
     reference: ReferenceInfo
     features: FeatureModel
@@ -181,7 +182,7 @@ class PlaceModel:
         if self.index_arrays is not None:
             arrays.update({k: np.asarray(v) for k, v in self.index_arrays.items()})
         description = {
-            "format": FORMAT, "format_version": FORMAT_VERSION, "conf": self.conf, "params": self.params,
+            "format": FORMAT, "format_version": FORMAT_VERSION, "conf": self.conf.to_params(), "params": self.params,
             "reference": self.reference.to_dict(), "scales": self.scales, "n_features": self.features.n_features,
             "descriptor_dim": int(self.features.pca.mean_.shape[0]),
             "support_vectors": [int(len(a.dual)) for a in self.arrays],
@@ -195,7 +196,7 @@ class PlaceModel:
         """A model from its description and arrays, checked (`expected`: what expected_arrays said of the
         description, where the caller has it already)."""
         _check(description, arrays, expected)
-        conf = description["conf"]
+        conf = FeaturesConf.from_params(description["conf"])
         features = FeatureModel.from_arrays(conf, arrays)
         scale_arrays = []
         version = description["format_version"]
@@ -256,6 +257,12 @@ def expected_arrays(d: dict) -> dict[str, tuple[str, list[int]]]:
     descriptor = conf["descriptor"]
     if descriptor not in DESCRIPTOR_KINDS:
         _fail(f"model descriptor {str(descriptor)[:40]!r} is none of {', '.join(DESCRIPTOR_KINDS)}")
+    try:
+        typed = FeaturesConf.from_params(conf)
+    except (KeyError, TypeError, ValueError) as exc:
+        _fail(f"model features configuration is not one this version reads ({str(exc)[:80]})")
+    if typed.given is not None and typed.given.dim != dim:
+        _fail(f"model's given descriptors are declared {typed.given.dim}-D, its PCA {dim}-D")
     if descriptor == "raw" and dim != width * height:
         _fail(f"model's raw descriptors have {dim} values, not the {width} x {height} of its preprocessing")
     # GIST is defined on images of tens to hundreds of pixels a side (LMgist's own are 256): its 32 filters

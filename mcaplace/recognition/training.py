@@ -12,6 +12,7 @@ import numpy as np
 
 from mcaplace.confs import RECOGNISERS
 from mcaplace.determinism import blas_one_thread
+from mcaplace.featureconf import FeaturesConf
 from mcaplace.features import FeatureModel
 from mcaplace.options import TrainOptions
 from mcaplace.parallel import cores, keep_freed_memory, process_map
@@ -125,7 +126,7 @@ def fit_arrays(X: np.ndarray, scales: list[int], bounds: list[np.ndarray], opts:
     return [SVMArray.stack(b, [results[si, i] for i in range(S)]) for si, (S, b) in enumerate(zip(scales, bounds))]
 
 
-def train_model(descriptors: np.ndarray, conf: dict, opts: TrainOptions, times: np.ndarray, distances=None,
+def train_model(descriptors: np.ndarray, conf: FeaturesConf, opts: TrainOptions, times: np.ndarray, distances=None,
                 positions=None, position_kind: str | None = None, reference: dict | None = None, recorded: dict | None = None,
                 mapper=None) -> PlaceModel:
     """The model of a reference traverse: its descriptors made by `conf`, its frame times (ns), distances (m)
@@ -149,7 +150,7 @@ def train_model(descriptors: np.ndarray, conf: dict, opts: TrainOptions, times: 
     info = ReferenceInfo.from_dict({"frames": n, "position_kind": position_kind, **(reference or {})})
     per = [f"{n / S:.3g}" for S in scales]
     logger.info("%s: %d frames, %d features (%s), %s recogniser: %s segments (cut by %s) of %s %s", info.name, n,
-                X.shape[1], conf["name"], opts.config, ", ".join(map(str, scales)), by,
+                X.shape[1], conf.name, opts.config, ", ".join(map(str, scales)), by,
                 ", ".join(per), "frame each: one SVM per reference frame" if per == ["1"] else "frames each")
     arrays = fit_arrays(X, scales, bounds, opts, recogniser.svm, mapper)
     statistics = index = None
@@ -166,7 +167,7 @@ def train_model(descriptors: np.ndarray, conf: dict, opts: TrainOptions, times: 
     # every option that decides the model.
     params = {"config": opts.config, "segment_by": by, "seed": opts.seed, "folds": opts.folds,
               "include_neighbours": opts.include_neighbours, **to_params(recogniser),
-              "scales": scales, "features": conf["name"], "solver": smo.NAME,
+              "scales": scales, "features": conf.name, "solver": smo.NAME,
               "options": {k: list(v) if isinstance(v, tuple) else v for k, v in recorded.items()}}
     return PlaceModel(conf, params, info, features, arrays, times, distances, X,
                       None if positions is None else np.asarray(positions, np.float64), statistics, index)

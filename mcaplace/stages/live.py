@@ -94,8 +94,8 @@ def main(model_path: str | os.PathLike, source: str, output: str | os.PathLike |
     model = read_model(model_path)
     if unsupported(model):
         raise McaplaceError(model_path, f"{unsupported(model)}: live needs a model that answers frame by frame")
-    if model.conf.get("descriptor") == "given":
-        raise McaplaceError(model_path, f"was trained on {model.conf['given']['name']} descriptors made elsewhere: "
+    if model.conf.given is not None:
+        raise McaplaceError(model_path, f"was trained on {model.conf.given.name} descriptors made elsewhere: "
                                         "live describes frames itself")
     refs = ReferenceFrames.of_model(Path(opts.reference), model) if opts.reference is not None else None
     with Playback(source, opts.topic, opts.time, opts.gps_topic, opts.odometry_topic, opts.fps) as playback, \
@@ -164,7 +164,7 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
                     started, t0 = True, frame.log_time
                     sinks.publish(stream.route(t0), latched=True)
                     sinks.publish([stream.log(t0, f"mcaplace {__version__} live: model {model_path.name} (scales "
-                                                  f"{model.scales}, {model.conf['name']}), source {playback.source}, "
+                                                  f"{model.scales}, {model.conf.name}), source {playback.source}, "
                                                   f"online, place filter by {engine.kind}"
                                                   + (f"; {engine_parts(model)}" if model.tracks else ""))])
                 if item.copied is not None and item.copied[1].topic not in MATCH_TOPICS:
@@ -274,7 +274,7 @@ class Latencies:
 def _warm_up(model, motion: str | None, has_distance: bool) -> None:
     """One frame through a scratch recogniser before the first real one: numba's kernels load (from its
     cache) at their first call, and the first frame's latency is then a frame's (300 ms less)."""
-    width, height = model.conf["preprocess"]["size"]
+    width, height = model.conf.size
     scratch = OnlineRecogniser(model, motion, has_distance)
     scratch.step(describe([np.zeros((height, width, 3), np.uint8)], model.conf)[0], 0, 0.0 if has_distance else None)
 

@@ -45,8 +45,8 @@ def _images(path: Path) -> list[tuple[str, np.ndarray]]:
 def main(model_path: str | os.PathLike, inputs: list[str | os.PathLike]) -> list[dict]:
     recognizer = PlaceRecognizer.load(model_path)
     model = recognizer.model
-    if model.conf.get("descriptor") == "given":
-        raise McaplaceError(model_path, f"was trained on {model.conf['given']['name']} descriptors made elsewhere: "
+    if model.conf.given is not None:
+        raise McaplaceError(model_path, f"was trained on {model.conf.given.name} descriptors made elsewhere: "
                                         "it cannot describe images (use match with --descriptors or --descriptor-topic)")
     rows = []
     for source in map(Path, inputs):

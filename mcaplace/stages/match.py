@@ -43,18 +43,18 @@ logger = logging.getLogger(__name__)
 
 def _given_descriptors(model: PlaceModel, traverse, opts: MatchOptions, model_path: Path, query: Path) -> np.ndarray:
     """The query's descriptors made elsewhere, refused unless they are of the model's kind."""
-    given = model.conf.get("given")
+    given = model.conf.given
     if given is None:
-        raise McaplaceError(model_path, f"computes its own {model.conf['name']} descriptors: --descriptors and "
+        raise McaplaceError(model_path, f"computes its own {model.conf.name} descriptors: --descriptors and "
                                         "--descriptor-topic do not apply")
     if not opts.given_descriptors:
-        raise McaplaceError(model_path, f"was trained on {given['name']} descriptors made elsewhere ({given['dim']}-D): "
+        raise McaplaceError(model_path, f"was trained on {given.name} descriptors made elsewhere ({given.dim}-D): "
                                         "give the query's with --descriptors or --descriptor-topic")
     descriptors, name = given_descriptors(traverse, opts, query)
-    if name != given["name"] or descriptors.shape[1] != given["dim"]:
+    if name != given.name or descriptors.shape[1] != given.dim:
         raise McaplaceError(opts.descriptors_for(query) or query,
                             f"{name!r} descriptors of dimension {descriptors.shape[1]} do not match the model's "
-                            f"{given['name']!r} of dimension {given['dim']}")
+                            f"{given.name!r} of dimension {given.dim}")
     return descriptors
 
 
@@ -74,8 +74,7 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
     check_output(output, opts.overwrite, inputs)
     model = read_model(model_path)
     traverse = open_traverse(query, opts.topic, opts.time, opts.gps_topic, opts.odometry_topic)
-    given = model.conf.get("given")
-    if given is not None or opts.given_descriptors:
+    if model.conf.given is not None or opts.given_descriptors:
         chunks = _given_descriptors(model, traverse, opts, model_path, query)
     else:
         # Descriptors stream chunk by chunk (from the cache or computed): bounded memory on long queries.
@@ -112,7 +111,7 @@ def main(model_path: str | os.PathLike, query: str | os.PathLike, output: str | 
             yield from stream.route(t0)
             # The summary where a viewer opens, not at the last instant.
             yield stream.log(t0, f"mcaplace {__version__} match: model {model_path.name} (scales {model.scales}, "
-                                 f"{model.conf['name']}), query {query.name}, {len(traverse.times)} frames")
+                                 f"{model.conf.name}), query {query.name}, {len(traverse.times)} frames")
             yield stream.log(t0, f"{answered} of {len(traverse.times)} query frames have a place; "
                                  f"{summary['no_coherent_match']} {stream.none}")
             for i, t in enumerate(progress(traverse.times.tolist(), desc=f"match {query.name}")):

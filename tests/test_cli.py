@@ -61,6 +61,17 @@ def _alive(pid: int) -> bool:
 
 
 # -- 1. installs -------------------------------------------------------------------------------------------
+def test_every_package_of_the_source_is_installed():
+    """pyproject lists the packages an install copies: a new subpackage left out works from the checkout and
+    fails once installed."""
+    import tomllib
+
+    root = Path(__file__).resolve().parent.parent
+    listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(root).parts) for p in (root / "mcaplace").rglob("__init__.py")}
+    assert found <= listed, f"not in pyproject's packages: {sorted(found - listed)}"
+
+
 @pytest.mark.slow  # end to end, over 5 s: run by .ci/run (python -m pytest -m slow)
 def test_solver_cache_lives_in_the_user_cache_not_in_the_package(tmp_path):
     # numba's default cache is the package's __pycache__; a folder left there by `pip uninstall` shadows the

@@ -109,7 +109,7 @@ def test_feature_cache_is_reused_and_invalidated(tmp_path, sample_summer, monkey
     assert first.descriptors.shape == (300, 64 * 48) and len(first.times) == 300
     assert first.distances is not None and first.distances[0] == 0
     calls = []
-    import mcaplace.traverse as fs
+    import mcaplace.traverse.cache as fs
     monkeypatch.setattr(fs, "describe", lambda imgs, c: calls.append(1) or describe(imgs, c))
     second = load_traverse(rec, conf)
     assert not calls  # served from the cache

@@ -542,7 +542,7 @@ def test_a_read_only_folder(folder, recording, read_only):
 def test_the_cache_gives_up_with_a_warning(recording, tmp_path, monkeypatch, caplog):
     """A feature cache that cannot be written (a full disk beside the recording): training goes on and says so."""
     from mcaplace.features import get_conf
-    from mcaplace import traverse as features
+    from mcaplace.traverse import cache, load_traverse
 
     rec = tmp_path / "s.mcap"
     shutil.copyfile(recording, rec)
@@ -550,8 +550,8 @@ def test_the_cache_gives_up_with_a_warning(recording, tmp_path, monkeypatch, cap
     def no_space(self, times, desc):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(features._CacheFile, "write", no_space)
-    traverse = features.load_traverse(rec, get_conf("pca"))
+    monkeypatch.setattr(cache._CacheFile, "write", no_space)
+    traverse = load_traverse(rec, get_conf("pca"))
     assert traverse.descriptors.shape[0] == 40
     assert "cannot write the feature cache" in caplog.text and "No space left on device" in caplog.text
     assert not list(tmp_path.glob("*.features.arrow")) and not list(tmp_path.glob(".*"))

@@ -28,7 +28,7 @@ from mcaplace.io.names import REPORT_META
 from mcaplace.io.utf8 import text
 from mcaplace.evaluate.scores import Scores
 from mcaplace.outputs.scores import load_scores
-from mcaplace.traverse import ReferenceFrames
+from mcaplace.outputs.reference_frames import ReferenceFrames
 from mcaplace.options import EvaluateOptions
 
 logger = logging.getLogger(__name__)

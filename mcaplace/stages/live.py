@@ -40,7 +40,8 @@ from mcaplace.outputs.modelfile import read_model
 from mcaplace.io.sources import camera_channel
 from mcaplace.stages.playback import Pace, Playback
 from mcaplace.recognition.tracker import describe as engine_parts
-from mcaplace.traverse import ReferenceFrames, TraverseInfo
+from mcaplace.outputs.reference_frames import ReferenceFrames
+from mcaplace.traverse import TraverseInfo
 from mcaplace.io.writer import Interleave
 from mcaplace.options import LiveOptions
 from mcaplace.progress import work_bar

@@ -35,7 +35,8 @@ from mcaplace.recognition.matching import match_traverse
 from mcaplace.recognition.online import unsupported
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.segmentation import SegmentationError, segment_of_frames
-from mcaplace.traverse import ReferenceFrames, descriptor_chunks, given_descriptors, open_traverse
+from mcaplace.outputs.reference_frames import ReferenceFrames
+from mcaplace.traverse import descriptor_chunks, given_descriptors, open_traverse
 from mcaplace.stages.stream import MatchStream
 
 logger = logging.getLogger(__name__)

@@ -15,7 +15,8 @@ from typing import Protocol
 from mcaplace.outputs.channels import NO_COHERENT_MATCH, NOT_ON_ROUTE, MatchChannels
 from mcaplace.io.names import MATCH_META
 from mcaplace.outputs.scores import attach_scores, match_metadata, score_arrays
-from mcaplace.traverse import ReferenceFrames, TraverseInfo
+from mcaplace.outputs.reference_frames import ReferenceFrames
+from mcaplace.traverse import TraverseInfo
 from mcaplace.recognition.results import place_match
 
 

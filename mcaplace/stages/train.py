@@ -20,7 +20,8 @@ from mcaplace.outputs.modelfile import shown_places, write_model
 from mcaplace.options import TrainOptions
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.segmentation import SegmentationError
-from mcaplace.traverse import ReferenceFrames, Traverse, given_descriptors, load_traverse, open_traverse
+from mcaplace.outputs.reference_frames import ReferenceFrames
+from mcaplace.traverse import Traverse, given_descriptors, load_traverse, open_traverse
 
 logger = logging.getLogger(__name__)
 

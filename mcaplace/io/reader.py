@@ -26,7 +26,7 @@ from mcaplace.errors import McaplaceError, one_line
 from mcaplace.io.chunks import ChunkError, ChunkLimitError, check_claim, chunk_records
 from mcaplace.io.images import IMAGE_SCHEMAS, ImageDecodeError, decode_image_message
 from mcaplace.io.messages import header_stamp, position, ros2_decoder
-from mcaplace.io.names import RECORDING_META
+from mcaplace.io.names import RECORDING_META, natural_key
 from mcaplace.tracks import haversine_path, interpolate_distance, path_length
 
 logger = logging.getLogger(__name__)
@@ -300,8 +300,7 @@ def bag_splits(folder: Path) -> list[Path] | None:
             return [folder / n for n in names]
     if not files:
         return None
-    import re
-    return sorted(files, key=lambda p: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.name)])
+    return sorted(files, key=lambda p: natural_key(p.name))
 
 
 class BagFolder:

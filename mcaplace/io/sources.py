@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 import os
-import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -22,6 +21,7 @@ from mcaplace.errors import McaplaceError
 from mcaplace.io.content_time import exif_time, video_time
 from mcaplace.io.images import ImageDecodeError, decode_image_bytes, encode_image, read_image_file, sniff_format
 from mcaplace.io import foxglove as fg
+from mcaplace.io.names import natural_key
 from mcaplace.io.schemas import CompressedImage, FrameTransform, LocationFix, PoseInFrame
 from mcaplace.tracks import (TIME_KEYS, haversine_path, parse_start_time, path_length, read_gps, read_odometry,
                              read_table, table_interpolator, yaw_to_quaternion)
@@ -42,11 +42,6 @@ class SourceFrame:
     format: str           # "png" or "jpeg"
     name: str | None = None
     image: np.ndarray | None = None  # the decoded frame, where it was decoded on the way (live reuses it)
-
-
-def natural_key(name: str):
-    """'2.png' before '10.png'."""
-    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", name)]
 
 
 def source_kind(source: Path) -> str:

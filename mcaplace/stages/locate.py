@@ -19,7 +19,8 @@ from mcaplace.api import PlaceRecognizer
 from mcaplace.errors import McaplaceError
 from mcaplace.io.images import ImageDecodeError, decode_image_bytes, read_image_file
 from mcaplace.recognition.online import unsupported
-from mcaplace.io.sources import IMAGE_EXTENSIONS, natural_key
+from mcaplace.io.names import natural_key
+from mcaplace.io.sources import IMAGE_EXTENSIONS
 
 
 def _images(path: Path) -> list[tuple[str, np.ndarray]]:

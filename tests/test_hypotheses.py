@@ -77,6 +77,16 @@ def test_a_clip_from_mid_route_is_found_without_a_warm_up(recognizer, winter):
     assert right[:15].any() and right[20:].mean() >= 0.95, np.flatnonzero(right)[:5]
 
 
+def test_the_route_is_followed_to_its_ends(recognizer, winter):
+    """A window stays flush with an end of the route: kept short of it, its mass flowed out of its last
+    cells while the route went on (the sample's last frames were answered at a wrong place)."""
+    for truth in (np.arange(200, 300), np.arange(120, -1, -1)):
+        places = recognizer.match(_query(winter, truth), online=True)
+        end = slice(-8, -1) if truth[0] < truth[-1] else slice(-30, -VISIBLE)  # (the first 20 are black)
+        assert _right(places, truth)[end].all(), (truth[end], places.frame[end], places.confidence[end])
+        assert (places.confidence[end] > 0.5).all(), places.confidence[end]
+
+
 def test_a_detour_is_not_on_the_route_and_the_route_is_found_again(recognizer, winter):
     truth = np.concatenate([np.arange(40, 150), np.full(60, -1), np.arange(150, 300)])
     off = np.flatnonzero(truth < 0)

@@ -342,7 +342,11 @@ def _tidy(a, start, alive, age, span, density, n_cells, keep_over, floor):
             if n_cells >= W:
                 s_new = max(min(s_new, n_cells - W), 0)
             shift = s_new - start[k]
-            if abs(shift) >= max(1, W // 8):
+            # Re-centred once the mass is an eighth of a window off centre (a copy of the window), or
+            # flush with an end of the route as soon as it would move towards it: a window kept short of
+            # the end would let its mass flow out of its last cells while the route goes on.
+            flush = n_cells >= W and shift != 0 and (s_new == 0 or s_new == n_cells - W)
+            if abs(shift) >= max(1, W // 8) or flush:
                 for v in range(n_v):
                     for j in range(W):
                         src = j + shift

@@ -344,7 +344,7 @@ def test_a_long_live_run_holds_memory_that_does_not_grow(sample_default):
     from mcaplace.determinism import blas_one_thread
     from mcaplace.outputs.modelfile import read_model
     from mcaplace.recognition.online import OnlineRecogniser
-    from mcaplace.recognition.place_filter import Recent
+    from mcaplace.recognition.motion import Recent
     from mcaplace.recognition.tracker import PAST
     from mcaplace.stages.live import Latencies
 

@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 
 from mcaplace.recognisers import DENSE
-from mcaplace.recognition.place_filter import SPEEDS, PlaceFilter, motion, visual_progress
+from mcaplace.recognition.motion import SPEEDS, motion, visual_progress
+from mcaplace.recognition.place_filter import PlaceFilter
 
 SETTINGS = DENSE  # the dense place filter of 0.5 (--decision filter)
 

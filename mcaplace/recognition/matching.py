@@ -17,7 +17,8 @@ import numpy as np
 from mcaplace.determinism import blas_one_thread
 from mcaplace.recognition.model import PlaceModel
 from mcaplace.recognition.online import OnlineRecogniser
-from mcaplace.recognition.recogniser import Traverses, choose_motion, filter_places, recognise
+from mcaplace.recognition.motion import choose_motion
+from mcaplace.recognition.recogniser import Traverses, filter_places, recognise
 from mcaplace.recognition.tracker import Tracker, recognition
 from mcaplace.recognition.results import MatchResult, sequenced
 from mcaplace.recognition.segmentation import extent, segment_bounds, segment_of_frames

@@ -19,10 +19,11 @@ import math
 import numpy as np
 
 from mcaplace.recognition import place_filter
+from mcaplace.recognition.motion import SPEEDS, Moved, OnlineMotion, Recent, choose_motion, visual_progress
 from mcaplace.recognisers import Fusion
 from mcaplace.recognition.results import FrameMatch, MatchResult, overlaps, sequenced
 from mcaplace.recognition.model import PlaceModel
-from mcaplace.recognition.recogniser import OnlineEvidence, Recognition, choose_motion
+from mcaplace.recognition.recogniser import OnlineEvidence, Recognition
 from mcaplace.recognition.segmentation import SegmentationError, extent, segment_of_frames
 from mcaplace.recognition.tracker import Answer, Tracker
 
@@ -102,18 +103,18 @@ class DenseOnline:
 
     def __init__(self, model: PlaceModel, kind: str):
         conf = model.recogniser
-        ref_progress, scale = place_filter.visual_progress(model.reference_features)
-        self.motion = place_filter.OnlineMotion(kind, place_filter.SPEEDS[kind], model.reference_times,
+        ref_progress, scale = visual_progress(model.reference_features)
+        self.motion = OnlineMotion(kind, SPEEDS[kind], model.reference_times,
                                                 model.reference_distances, ref_progress)
         self.evidence = OnlineEvidence(model.arrays, model.reference_features, conf.sequence)
         self.filter = place_filter.PlaceFilter(len(model.reference_times), self.motion, conf.filter,
                                                conf.sequence.candidates, conf.sequence.margin_window)
         # A frame that did not change (a stop, a repeated frame) says nothing new: its evidence counts for
         # what changed. Online, the query's own scale of change is not known yet: the reference's stands in.
-        self.novelty = place_filter.Recent()
+        self.novelty = Recent()
         self.filter.novelty = self.novelty
         self.state = self.filter.start()
-        self.moved = place_filter.Moved(scale)
+        self.moved = Moved(scale)
 
     def step(self, q: np.ndarray, time_ns: int, distance: float | None) -> Answer:
         moved = self.moved(q)

@@ -28,6 +28,7 @@ import numpy as np
 
 from mcaplace.determinism import one_blas_thread
 from mcaplace.recognition import place_filter
+from mcaplace.recognition.motion import SPEEDS, choose_motion, motion, visual_progress
 from mcaplace.recognisers import Fusion, SequenceConf
 from mcaplace.recognition.segmentation import segment_of_frames
 from mcaplace.recognition.sequence import local_contrast, search, standardise_columns
@@ -191,28 +192,18 @@ class Traverses:
     reference_distances: np.ndarray | None
 
 
-def choose_motion(wanted: str, both: bool) -> str:
-    """`auto`: distance where `both` traverses have one (stops and speed changes then cost nothing), else
-    frames (the images' own change tells a stop from a move, whatever the frame rate)."""
-    if wanted == "auto":
-        return "distance" if both else "frames"
-    if wanted == "distance" and not both:
-        raise ValueError("--motion distance needs odometry or GPS on both traverses")
-    return wanted
-
-
 @one_blas_thread
 def filter_places(arrays: list[SVMArray], reference: np.ndarray, Q: np.ndarray, conf: Fusion,
-                  traverses: Traverses, motion: str | None = None, block: int | None = None) -> Recognition:
+                  traverses: Traverses, motion_kind: str | None = None, block: int | None = None) -> Recognition:
     """Places for every query frame by the place filter, smoothed over the whole query (forward-backward;
     online, frame by frame: mcaplace.recognition.online)."""
-    kind = choose_motion(motion or conf.filter.motion,
+    kind = choose_motion(motion_kind or conf.filter.motion,
                          traverses.query_distances is not None and traverses.reference_distances is not None)
     evidence = FusedEvidence(arrays, reference, Q, conf.sequence, block)
-    ref_progress, _ = place_filter.visual_progress(reference)
-    progress, _ = place_filter.visual_progress(Q)
-    move = place_filter.motion(kind, place_filter.SPEEDS[kind], traverses.query_times, traverses.reference_times,
-                               traverses.query_distances, traverses.reference_distances, progress, ref_progress)
+    ref_progress, _ = visual_progress(reference)
+    progress, _ = visual_progress(Q)
+    move = motion(kind, SPEEDS[kind], traverses.query_times, traverses.reference_times,
+                  traverses.query_distances, traverses.reference_distances, progress, ref_progress)
     pf = place_filter.PlaceFilter(evidence.n_ref, move, conf.filter, conf.sequence.candidates,
                                   conf.sequence.margin_window)
     # A frame that did not change (a stop, a repeated frame) says nothing new: its evidence counts for what changed.

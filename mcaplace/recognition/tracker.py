@@ -7,7 +7,7 @@ Per query frame (`Pass.step`):
    batch): a winter query then looks as far from summer as the places differ, not the seasons;
 2. the candidate places: the nearest reference frames in the index (mcaplace.recognition.candidates);
 3. one step of the hypothesis filter (mcaplace.recognition.hypotheses), moved by the distance, time or frames
-   since the frame before (mcaplace.recognition.place_filter.OnlineMotion), new windows at the candidates,
+   since the frame before (mcaplace.recognition.motion.OnlineMotion), new windows at the candidates,
    observing the evidence (mcaplace.recognition.evidence) of the cells it holds.
 
 `Tracker.online(...)` gives each frame's answer from that frame and the ones before it (`match --online`,
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mcaplace.recognition import evidence, hypotheses, place_filter
+from mcaplace.recognition import evidence, hypotheses, motion
 from mcaplace.recognition.candidates import CandidateIndex
 from mcaplace.recognition.evidence import Moments, SparseEvidence, query_statistics
 from mcaplace.recognition.hypotheses import Grid, HypothesisFilter
@@ -96,8 +96,8 @@ class Parts:
         self.model, self.kind, self.filter, self.track = model, kind, conf.filter, conf.track
         X = model.reference_features
         self.n_ref = len(X)
-        self.ref_progress, self.scale = place_filter.visual_progress(X)
-        cells, still, unit = place_filter.reference_grid(kind, model.reference_times, model.reference_distances,
+        self.ref_progress, self.scale = motion.visual_progress(X)
+        cells, still, unit = motion.reference_grid(kind, model.reference_times, model.reference_distances,
                                                         self.ref_progress)
         self.grid = Grid.of(cells, still)
         # A window spans `track.cells` frames' worth of cells (by distance, a cell is a fraction of a frame).
@@ -106,8 +106,7 @@ class Parts:
         self.adapt_mean = X.astype(np.float64).mean(axis=0)
         self.adapt_spread = np.maximum(X.astype(np.float64).std(axis=0), 1e-9)
         self.index: CandidateIndex = model.candidate_index
-        # The level of elsewhere, as the dense filter sets it (place_filter.PlaceFilter).
-        self.level = conf.filter.elsewhere * math.sqrt(math.log(max(self.n_ref, 2)) / math.log(place_filter.LEVEL_FRAMES))
+        self.level = motion.elsewhere_level(conf.filter.elsewhere, self.n_ref)  # as the dense filter's
         self.seed = int(model.training.seed)
         self.k = conf.sequence.candidates
         self.distinct = conf.sequence.margin_window
@@ -140,7 +139,7 @@ class Pass:
         self.parts = p = parts
         t = p.track
         self.filter = HypothesisFilter(p.grid, p.speeds, p.filter, p.window_cells, t.windows, t.spawn, t.keep_over)
-        self.motion = place_filter.OnlineMotion(p.kind, p.speeds, p.model.reference_times, p.model.reference_distances,
+        self.motion = motion.OnlineMotion(p.kind, p.speeds, p.model.reference_times, p.model.reference_distances,
                                                 p.ref_progress)
         self.evidence = p.evidence()
         self.learning = statistics is None
@@ -151,7 +150,7 @@ class Pass:
         self._next_svm = 0
         self.like = np.zeros(self.filter.a.shape[::2])  # (windows, cells)
         self.speeds = self.filter.speeds
-        self.moved = place_filter.Moved(p.scale)
+        self.moved = motion.Moved(p.scale)
         self.predicted = (0, 0.0, 0.0)  # with keep_prediction: cells, density, elsewhere before the frame was seen
         # The last PAST frames (a ring): features, distances' mean and spread over the pool's sample,
         # sharpness and progress, for the candidates' trajectory boost.

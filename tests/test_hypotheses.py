@@ -11,8 +11,6 @@ import pytest
 
 from conftest import SAMPLE
 
-VISIBLE = 20  # the sample's summer frames 0-15 are black: nothing can be recognised there
-
 
 def _frames(season: str) -> list[np.ndarray]:
     return [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in sorted((SAMPLE / season).glob("*.png"))]
@@ -49,11 +47,10 @@ def _right(places, truth: np.ndarray) -> np.ndarray:
 
 def test_a_query_driven_backwards_is_followed_backwards(recognizer, winter):
     truth = np.arange(299, -1, -1)
-    seen = truth >= VISIBLE
     for online, floor in ((False, 0.95), (True, 0.85)):
         places = recognizer.match(_query(winter, truth), online=online)
         right = _right(places, truth)
-        assert right[seen].mean() >= floor, (online, right[seen].mean())
+        assert right.mean() >= floor, (online, right.mean())
         d = places.result.direction[right]
         assert (d != 1).all() and (d[3:] == -1).all(), d[:10]  # backward along the reference (none at first)
 
@@ -82,7 +79,7 @@ def test_the_route_is_followed_to_its_ends(recognizer, winter):
     cells while the route went on (the sample's last frames were answered at a wrong place)."""
     for truth in (np.arange(200, 300), np.arange(120, -1, -1)):
         places = recognizer.match(_query(winter, truth), online=True)
-        end = slice(-8, -1) if truth[0] < truth[-1] else slice(-30, -VISIBLE)  # (the first 20 are black)
+        end = slice(-8, None)
         assert _right(places, truth)[end].all(), (truth[end], places.frame[end], places.confidence[end])
         assert (places.confidence[end] > 0.5).all(), places.confidence[end]
 

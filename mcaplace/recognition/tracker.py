@@ -12,7 +12,7 @@ Per query frame (`Pass.step`):
 
 `Tracker.online(...)` gives each frame's answer from that frame and the ones before it (`match --online`,
 `live`, `locate`); `Tracker.smoothed(...)` the answer of every frame of a whole query: the same pass forward,
-a second pass over the reversed query, and the two combined (hypotheses.combine). The cost of a frame is its
+a second pass over the reversed query, and the two combined (posterior.combine). The cost of a frame is its
 look-up, the windows and the evidence of their cells: neither grows with the route's length.
 """
 
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mcaplace.recognition import evidence, hypotheses, motion
+from mcaplace.recognition import evidence, hypotheses, motion, posterior
 from mcaplace.recognition.candidates import CandidateIndex
 from mcaplace.recognition.evidence import Moments, SparseEvidence, query_statistics
 from mcaplace.recognition.hypotheses import Grid, HypothesisFilter
@@ -193,7 +193,7 @@ class Pass:
                                   self.speeds, boost)
         f.spawn(candidates, boost)
         if keep is not None:
-            n = hypotheses.top(f.cells, f.forward, f.backward, f.held(), KEEP)
+            n = posterior.top(f.cells, f.forward, f.backward, f.held(), KEEP)
             for buffer, values in zip(keep, (f.cells, f.forward, f.backward)):
                 buffer[:n] = values[:n]
             self.predicted = (n, f.direction_density(), float(f.pools[hypotheses.E]))
@@ -253,11 +253,11 @@ class Tracker:
         out = []
         for j in range(n):
             ahead.step(Qa[j], int(times[j]), None if distances is None else float(distances[j]), cands[j])
-            m, elsewhere, unfollowed = hypotheses.combine(
+            m, elsewhere, unfollowed = posterior.combine(
                 f.cells, f.forward, f.backward, f.n_held, f.direction_density(), float(f.pools[hypotheses.E]),
                 kept_cells[j], kept_forward[j], kept_backward[j], int(kept[j, 0]), kept[j, 1], kept[j, 2],
                 p.grid.n_cells, pi_e, cells, forward, backward)
-            places, values, direction = hypotheses.answer(cells, forward, backward, m, p.grid.lo, p.grid.hi, f.dwell,
+            places, values, direction = posterior.answer(cells, forward, backward, m, p.grid.lo, p.grid.hi, f.dwell,
                                                           p.k, p.filter.window, p.distinct)
             out.append(Answer(places, values, elsewhere, direction, int(f.alive.sum()), ahead.evidence.best_segments(),
                               unfollowed))

@@ -215,7 +215,7 @@ def from_options(base: Recogniser, opts) -> Recogniser:
     scales = base.scales
     if opts.segment_sizes is not None:
         scales = Scales(sizes=tuple(opts.segment_sizes))
-    changes = {"svm": svm, "scales": scales}
+    changes: dict[str, object] = {"svm": svm, "scales": scales}
     if isinstance(base, Fusion):
         if opts.sequence_length:
             changes["sequence"] = dataclasses.replace(base.sequence, length=opts.sequence_length)
@@ -223,13 +223,13 @@ def from_options(base: Recogniser, opts) -> Recogniser:
             changes["decide"] = DECISIONS[opts.decision]
             if changes["decide"] == "filter":
                 changes["filter"] = DENSE
-    return dataclasses.replace(base, **changes)
+    return dataclasses.replace(base, **changes)  # type: ignore[arg-type]  # (each checked by its dataclass)
 
 
 def to_params(conf: Recogniser) -> dict:
     """The flat record a model keeps (the keys of mcaplace 0.4's models, which still load)."""
     svm = conf.svm
-    out = {"grid": svm.grid, "firing": svm.firing, "negatives": svm.negatives, "exclusion": svm.exclusion,
+    out: dict[str, object] = {"grid": svm.grid, "firing": svm.firing, "negatives": svm.negatives, "exclusion": svm.exclusion,
            **({"share": svm.share} if svm.share > 1 else {}),
            "query_cut": conf.query_cut, "decide": conf.decide, "in_segment": conf.in_segment}
     if svm.grid == "fixed":
@@ -260,12 +260,13 @@ def from_params(params: dict) -> Recogniser:
         decide = params.get("decide", "verify")
         if decide == "verify":
             return Verification(scales, svm, **common)
+        # (a model's JSON, untrusted: each dataclass checks its values' types and ranges)
         seq = params.get("sequence", {})
-        sequence = SequenceConf(**{k: tuple(v) if k == "velocities" else v for k, v in seq.items()
+        sequence = SequenceConf(**{k: tuple(v) if k == "velocities" else v for k, v in seq.items()  # type: ignore[arg-type]
                                    if k in SequenceConf.__dataclass_fields__})
         filt = FilterConf(**{k: v for k, v in params.get("filter", {}).items() if k in FilterConf.__dataclass_fields__})
-        track = TrackConf(**{k: tuple(v) if k.endswith("speeds") else v for k, v in params.get("track", {}).items()
-                             if k in TrackConf.__dataclass_fields__})
+        track = TrackConf(**{k: tuple(v) if k.endswith("speeds") else v  # type: ignore[arg-type]
+                             for k, v in params.get("track", {}).items() if k in TrackConf.__dataclass_fields__})
         return Fusion(scales, svm, sequence, filt, decide=decide, track=track, **common)
     except (TypeError, AttributeError) as exc:
         raise ConfError(f"recogniser parameters are not a configuration ({exc})") from None

@@ -119,12 +119,13 @@ def read_table(path: str | Path, value_columns: dict[str, tuple[str, ...]], requ
     path = Path(path)
     ranges = ranges or {}
     (_, header), body = (rows := csv_rows(path, "a header row is required"))[0], rows[1:]
-    key_col = kind = None
+    key_col: int | None = None
+    kind = ""
     for candidate, names in (("frame", FRAME_KEYS), ("file", FILE_KEYS), ("time", TIME_KEYS)):
         if candidate in key_kinds and (col := _find(header, names)) is not None:
             key_col, kind = col, candidate
             break
-    if key_col is None:
+    if key_col is None or not kind:
         wanted = " or ".join({"frame": "frame_index", "file": "file", "time": "time/time_ns"}[k] for k in key_kinds)
         raise McaplaceError(path, f"missing key column ({wanted}); header is {','.join(header)}")
     cols = {}
@@ -135,12 +136,15 @@ def read_table(path: str | Path, value_columns: dict[str, tuple[str, ...]], requ
         if col is not None:
             cols[name] = col
     time_in_ns = header[key_col].strip().lower().endswith("_ns")
-    keys, lines, values = [], [], {name: [] for name in cols}
+    keys: list[int | str] = []
+    lines: list[int] = []
+    values: dict[str, list] = {name: [] for name in cols}
     for line, row in body:
         if any(cols[name] >= len(row) or not row[cols[name]].strip() for name in skip_empty if name in cols):
             continue
         try:
             raw_key = row[key_col].strip()
+            key: int | str
             if kind == "frame":
                 key = int(raw_key)
                 if not 0 <= key < MAX_FRAME_INDEX:

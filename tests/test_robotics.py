@@ -211,9 +211,9 @@ def test_descriptors_from_a_table_give_the_same_model(tmp_path, run_cli, sample_
                      "dimension 100", "512")
 
 
-def _with_channel(src: Path, dst: Path, topic: str, encoding: str, schema: tuple[str, str, bytes],
+def _with_channel(src: Path, dst: Path, topic: str, encoding: str, schema: tuple[str, str, bytes] | None,
                   messages: list[tuple[int, bytes]]) -> None:
-    """A copy of recording `src` with one more channel (schema: name, encoding, data)."""
+    """A copy of recording `src` with one more channel (schema: name, encoding, data; None: none)."""
     from mcap.writer import Writer
 
     from mcaplace.io.reader import open_recording
@@ -227,8 +227,7 @@ def _with_channel(src: Path, dst: Path, topic: str, encoding: str, schema: tuple
             if ch.id not in ids:
                 sid = w.register_schema(sch.name, sch.encoding, sch.data) if sch else 0
                 ids[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid, dict(ch.metadata))
-        sid = w.register_schema(*schema)
-        extra = w.register_channel(topic, encoding, sid)
+        extra = w.register_channel(topic, encoding, w.register_schema(*schema) if schema else 0)
         merged = [(m.log_time, ids[ch.id], m.data) for _, ch, m in items] + [(t, extra, d) for t, d in messages]
         for log_time, cid, data in sorted(merged, key=lambda x: x[0]):
             w.add_message(cid, log_time, data, log_time)
@@ -286,6 +285,14 @@ def test_descriptors_from_a_json_channel_give_the_same_model(tmp_path, run_cli, 
 
 
 DESC_DEF = HEADER + "float32[] values\n" + DEFS
+
+
+def test_a_ros2_descriptor_channel_without_its_definition(tmp_path, run_cli, sample_summer):
+    """A CDR channel whose schema is missing (schema id 0) cannot be decoded: one line, not a traceback."""
+    rec = tmp_path / "s.mcap"
+    _with_channel(sample_summer, rec, "/vpr/desc", "cdr", None, [(k * 10**9, b"\x00" * 16) for k in range(300)])
+    assert_bad_input(run_cli("train", rec, "-o", tmp_path / "m.mcap", "--descriptor-topic", "/vpr/desc"),
+                     "/vpr/desc", "without a message definition")
 
 
 def test_descriptors_from_a_ros2_channel_published_late(tmp_path, run_cli):

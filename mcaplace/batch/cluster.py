@@ -108,7 +108,7 @@ def run(client, groups, total: int, opts: O.BatchOptions, lease: str, functions:
         submitted[route] = group
         attempt = attempts[route] = attempts.get(route, 0) + 1
         out = yielded.setdefault(route, set())
-        futures = {}
+        futures: dict = {}
         for t in group:
             deps = [futures[d] for d in t.get("deps", [])]
             if t["fn"] == "train":

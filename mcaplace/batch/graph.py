@@ -58,7 +58,7 @@ def plan_routes(routes: list[Route], out_dir):
         return hashed(str(p))
 
     for route in routes:
-        tasks = []
+        tasks: list[dict] = []
         conv = _pick(route.options, O.ConvertOptions)
         for v in ("gps", "odometry"):
             if v in conv:

@@ -25,7 +25,7 @@ def headline(metrics: dict) -> tuple[str, dict, dict | None]:
 def row(t: dict, r: dict) -> dict:
     """A query's summary row from its evaluate task's result. Seconds are the query's own chain (its
     conversion, matching and evaluation; the shared training not counted), as measured when each was done."""
-    row = {name: None for name, _ in SUMMARY_COLUMNS}
+    row: dict[str, object] = {name: None for name, _ in SUMMARY_COLUMNS}
     row.update(route=t["route"], query=t["query"], status=r["status"], error=r.get("error", ""),
                report=r.get("path", ""), done_before=bool(r.get("skipped")), seconds=r.get("chain_seconds"))
     if r["status"] == "ok":
@@ -114,7 +114,8 @@ def format_summary(summary: SummaryWriter) -> str:
     rows = summary.rows
     # The figures are the threshold sweep over the confidence, at the evaluation's level (in its column).
     head = ("route", "query", "status", "level", "method", "R@1", "R@100P", "AUC", "SeqSLAM R@1", "SeqSLAM AUC", "s")
-    body, notes = [], []
+    body: list[tuple] = []
+    notes: list[str] = []
     for r in rows:
         f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
         if r["status"] == "failed":

@@ -46,7 +46,7 @@ class PCA:
                 U, S, Vt = self._svd(Xc, k_try)
                 ratio = np.cumsum(S**2 / (n - 1)) / total if total > 0 else np.ones(len(S))
                 if ratio[-1] >= self.n_components or k_try == limit:
-                    k = int(min(np.searchsorted(ratio, self.n_components) + 1, len(S)))
+                    k = min(int(np.searchsorted(ratio, self.n_components)) + 1, len(S))
                     break
                 k_try = min(limit, k_try * 2)
             U, S, Vt = U[:, :k], S[:k], Vt[:k]

@@ -79,8 +79,9 @@ class BagFolder:
         for part in self.parts:
             for c in part.channels():
                 if c.topic in merged:
-                    if merged[c.topic].message_count is not None and c.message_count is not None:
-                        merged[c.topic].message_count += c.message_count
+                    known = merged[c.topic]
+                    if known.message_count is not None and c.message_count is not None:
+                        known.message_count += c.message_count
                 else:
                     merged[c.topic] = ChannelInfo(len(merged) + 1, c.topic, c.schema_name, c.schema_encoding,
                                                   c.message_encoding, c.message_count, c.metadata)

@@ -70,7 +70,8 @@ def _lz4_reader(data: bytes):
 
 
 def _bounded(read, name: str) -> bytes:
-    parts, total = [], 0
+    parts: list[bytes] = []
+    total = 0
     while True:
         part = read(min(1 << 22, MAX_CHUNK_BYTES + 1 - total))
         if not part:

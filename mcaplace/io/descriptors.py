@@ -34,7 +34,9 @@ def read_descriptor_channel(rec, topic: str, field: str | None = None) -> Descri
     if topic not in rec.topics():
         raise McaplaceError(rec.path, f"no descriptor topic {topic!r} (topics: {', '.join(rec.topics()) or 'none'})")
     decoders: dict = {}
-    log_times, stamps, rows = [], [], []
+    log_times: list[int] = []
+    stamps: list[int | None] = []
+    rows: list[list[float]] = []
     chosen = field
     for schema, channel, message in rec.iter_messages([topic]):
         where = f"{topic} message at log time {message.log_time}"
@@ -65,7 +67,7 @@ def read_descriptor_channel(rec, topic: str, field: str | None = None) -> Descri
         raise McaplaceError(rec.path, f"{topic}: descriptors are empty or hold NaN, infinite values or values "
                                       f"beyond {np.finfo(np.float32).max:.1e}")
     own = None if any(s is None for s in stamps) else np.asarray(stamps, np.int64)
-    return DescriptorChannel(np.asarray(log_times, np.int64), own, values, chosen)
+    return DescriptorChannel(np.asarray(log_times, np.int64), own, values, chosen or "")  # (the first message chose)
 
 
 def _numbers(value) -> bool:
@@ -85,8 +87,8 @@ def _fields(path, schema, channel, data: bytes, decoders: dict) -> tuple[dict, i
             raise ValueError("a JSON message must be an object")
         arrays = {k: v for k, v in obj.items() if _numbers(v)}
         return arrays, _json_stamp(obj)
-    if encoding == "cdr" and schema is not None:
-        if channel.id not in decoders:
+    if encoding == "cdr":
+        if channel.id not in decoders:  # (refused where the channel has no message definition)
             from mcaplace.io.messages import ros2_decoder
 
             decoders[channel.id] = ros2_decoder(path, channel, schema)
@@ -94,7 +96,9 @@ def _fields(path, schema, channel, data: bytes, decoders: dict) -> tuple[dict, i
         arrays = {k: getattr(msg, k) for k in getattr(msg, "__slots__", ()) if _numbers(getattr(msg, k))}
         stamp = getattr(getattr(msg, "header", None), "stamp", None)
         return arrays, None if stamp is None else stamp.sec * 1_000_000_000 + stamp.nanosec
-    if encoding == "protobuf" and schema is not None:
+    if encoding == "protobuf":
+        if schema is None:
+            raise ValueError("a protobuf channel without its schema cannot be decoded")
         if channel.id not in decoders:
             decoders[channel.id] = _protobuf_class(schema)
         msg = decoders[channel.id].FromString(data)
@@ -111,7 +115,7 @@ def _json_stamp(obj: dict) -> int | None:
         return obj["time_ns"]
     ts = obj.get("timestamp") or (obj.get("header") or {}).get("stamp")
     if isinstance(ts, dict):
-        return int(ts.get("sec", 0)) * 1_000_000_000 + int(ts.get("nsec", ts.get("nanosec", 0)))
+        return int(ts.get("sec") or 0) * 1_000_000_000 + int(ts.get("nsec", ts.get("nanosec")) or 0)
     return None
 
 

@@ -98,7 +98,7 @@ def decode_image_bytes(data: bytes) -> np.ndarray:
         raise ImageDecodeError(f"the image claims {size[0]} x {size[1]} pixels, more than the {MAX_PIXELS} "
                                "a camera frame may have")
     decoded = decoded_bytes(data)
-    if decoded is not None and decoded > MAX_DECODED_BYTES:
+    if size is not None and decoded is not None and decoded > MAX_DECODED_BYTES:  # (decoded is known with size)
         raise ImageDecodeError(f"the image claims {size[0]} x {size[1]} pixels that take {decoded} bytes decoded, "
                                f"more than the {MAX_DECODED_BYTES} of a {MAX_PIXELS}-pixel colour frame")
     try:

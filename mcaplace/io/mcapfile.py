@@ -12,7 +12,7 @@ import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Iterator
 
 from mcap.data_stream import ReadDataStream
 from mcap.reader import SeekingReader
@@ -65,7 +65,7 @@ class McapFile:
         except Exception:  # noqa: BLE001 - any failure here means the end of the file is damaged
             self.summary = None
         self.indexed = self.summary is not None and len(self.summary.chunk_indexes) > 0
-        if self.indexed:
+        if self.summary is not None and self.indexed:
             # A chunk is decompressed whole: one that claims more than a recording's chunks ever hold is a
             # bomb (32 KB of zstd can claim a gigabyte), refused before it is read.
             try:  # from the index, before any work: the same check as each chunk's when it is read
@@ -190,7 +190,8 @@ class McapFile:
         (chunks opened in order of their first message time; ties in file order), each chunk read by
         mcaplace.io.chunks."""
         ids = None if wanted is None else {cid for cid, c in self._channels.items() if c.topic in wanted}
-        heap = [(ci.message_start_time, 0, ci.chunk_start_offset, 0, ci) for ci in self.summary.chunk_indexes
+        chunk_indexes = self.summary.chunk_indexes if self.summary is not None else []
+        heap: list[tuple[int, int, int, int, Any]] = [(ci.message_start_time, 0, ci.chunk_start_offset, 0, ci) for ci in chunk_indexes
                 if ids is None or not ci.message_index_offsets or ids & ci.message_index_offsets.keys()]
         heapq.heapify(heap)
         while heap:

@@ -44,9 +44,11 @@ def position(schema, channel, message, decoder):
     return (pose.position.x, pose.position.y, pose.position.z), frame_id
 
 
-def ros2_decoder(path: Path, channel: Channel, schema: Schema):
-    """The CDR decoder of a ROS 2 channel; a message definition that cannot be parsed is bad input.
-    (A factory per channel: the library's factory caches decoders by schema id, which files share.)"""
+def ros2_decoder(path: Path, channel: Channel, schema: Schema | None):
+    """The CDR decoder of a ROS 2 channel; a message definition that is missing or cannot be parsed is bad
+    input. (A factory per channel: the library's factory caches decoders by schema id, which files share.)"""
+    if schema is None:
+        raise McaplaceError(path, f"{channel.topic}: a ROS 2 (cdr) channel without a message definition (schema)")
     try:
         return Ros2DecoderFactory().decoder_for("cdr", schema)
     except RecursionError:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Iterator
+from typing import AbstractSet, Iterator
 
 from mcap.writer import CompressionType, Writer
 from google.protobuf.message import Message as ProtoMessage
@@ -77,7 +77,7 @@ class RecordingWriter:
         return topic
 
     def protobuf_channel(self, topic: str, cls: type[ProtoMessage], metadata: dict | None = None) -> str:
-        sid = self._schema(cls.DESCRIPTOR.full_name, "protobuf", protobuf_schema_data(cls))
+        sid = self._schema(cls.DESCRIPTOR.full_name, "protobuf", protobuf_schema_data(cls))  # type: ignore[arg-type]  # (classes hash)
         return self._channel(topic, "protobuf", sid, metadata)
 
     def json_channel(self, topic: str, schema_name: str, metadata: dict | None = None) -> str:
@@ -98,7 +98,7 @@ class RecordingWriter:
         """The topics registered so far."""
         return set(self._channel_ids)
 
-    def copy_channels(self, recording: Recording, exclude: set[str] = frozenset(),
+    def copy_channels(self, recording: Recording, exclude: AbstractSet[str] = frozenset(),
                       rename: dict[str, str] | None = None, merge: Iterator | None = None) -> int:
         """Copy every channel of `recording` except `exclude` unchanged: raw bytes, same times; a channel
         named in `rename` is copied under its new topic. `merge` yields (topic, log time, message) in time
@@ -132,7 +132,7 @@ class RecordingWriter:
         self._writer.add_message(channel_id=self._channel_ids[topic], log_time=message.log_time,
                                  data=message.data, publish_time=message.publish_time, sequence=message.sequence)
 
-    def copy_records(self, recording: Recording, skip_metadata: set[str] = frozenset()) -> None:
+    def copy_records(self, recording: Recording, skip_metadata: AbstractSet[str] = frozenset()) -> None:
         """Copy attachments and metadata records of `recording` (except metadata named in `skip_metadata`)."""
         for a in recording.attachments():
             self._writer.add_attachment(create_time=a.create_time, log_time=a.log_time, name=a.name,
@@ -157,7 +157,8 @@ class Interleave:
     gives, for a recording that is played rather than read whole (`mcaplace live`)."""
 
     def __init__(self, out: RecordingWriter):
-        self.out, self.pending = out, []
+        self.out = out
+        self.pending: list[tuple] = []
 
     def copy(self, schema, channel, message) -> None:
         self._flush(message.log_time)

@@ -116,7 +116,8 @@ def _problem(f: dataclasses.Field, value) -> str | None:
         return f"expected {kind.name}, got {value!r}"
     if m["choices"] is not None and value not in m["choices"]:
         return f"must be one of {', '.join(map(str, m['choices']))}; got {value!r}"
-    items = value if kind in (SCALES, SIZES) else [value] if isinstance(value, (int, float)) and not isinstance(value, bool) else []
+    items: list = (list(value) if kind in (SCALES, SIZES) and isinstance(value, (list, tuple))
+                   else [value] if isinstance(value, (int, float)) and not isinstance(value, bool) else [])
     for v in items:
         if kind is SCALES and (isinstance(v, bool) or not isinstance(v, int)):
             return f"expected whole numbers, got {v!r}"

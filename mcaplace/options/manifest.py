@@ -13,7 +13,7 @@ from mcaplace.options.stages import ConvertOptions, EvaluateOptions, Recognising
 
 def manifest_fields(classes=(ConvertOptions, TrainOptions, Recognising, EvaluateOptions)) -> dict[str, dataclasses.Field]:
     """The options a batch manifest may set, by key (a key shared by stages, such as `topic`, means the same)."""
-    out = {}
+    out: dict[str, dataclasses.Field] = {}
     for cls in classes:
         for f in declared(cls):
             if f.metadata["manifest"]:

@@ -185,8 +185,9 @@ class RecordingInput(Topics):
         """True when descriptors made elsewhere take the place of the features' own."""
         return self.descriptors is not None or self.descriptor_topic is not None
 
-    def descriptors_for(self, source: str | os.PathLike) -> Path | None:
-        """The descriptor table of the recording `source` ({stem} in the path replaced by its name)."""
+    def descriptors_for(self, source: str | os.PathLike) -> Path | str | None:
+        """The descriptor table of the recording `source` ({stem} in the path replaced by its name; a
+        store's URL stays one)."""
         return table_for(self.descriptors, source)
 
 

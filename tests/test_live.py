@@ -109,6 +109,35 @@ def test_a_client_sees_the_channels_and_a_late_one_gets_the_route(tmp_path, samp
     assert 0 < len(recorded[MATCH_TOPIC]) < 300 and "interrupted" in out
 
 
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("source", ["recording", "folder"])
+def test_every_channel_is_advertised_before_anyone_is_told_where_to_connect(tmp_path, sample_default, sample_winter,
+                                                                            source):
+    """The source's channels (camera, GPS) exist before the server's address is given, as the match channels
+    do: a channel made while a client connects can miss it (foxglove-sdk answers the subscription "Unknown
+    channel ID" and the viewer never shows that topic). The run waits for `on_serving` to return, so the
+    client's first advertisement is the whole set, whenever it connects."""
+    pytest.importorskip("websockets")
+    import websockets
+
+    from mcaplace.options import LiveOptions
+    from mcaplace.stages import live
+
+    async def first_advertisement(url: str) -> set[str]:
+        async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
+            while True:
+                msg = await asyncio.wait_for(ws.recv(), 30)
+                if isinstance(msg, str) and json.loads(msg)["op"] == "advertise":
+                    return {c["topic"] for c in json.loads(msg)["channels"]}
+
+    seen: list[set[str]] = []
+    played = sample_winter if source == "recording" else SAMPLE / "winter"
+    live.main(sample_default[0], str(played), None, LiveOptions(port=0, max_frames=3),
+              on_serving=lambda url: seen.append(asyncio.run(first_advertisement(url))))
+    expected = {MATCH_TOPIC, ROUTE_TOPIC, LOG_TOPIC, "/camera/image/compressed"}
+    assert expected | ({"/gps"} if source == "recording" else set()) <= seen[0], seen
+
+
 def _subscribe(url: str, seconds: float, topics=None, enough=lambda got: False) -> tuple[dict, dict]:
     """A plain client of Foxglove's protocol: subscribed to every advertised channel (or those of `topics`),
     for `seconds` or until `enough(got)`; (channels by id, [(log time, bytes)] by topic)."""

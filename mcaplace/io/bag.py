@@ -6,7 +6,7 @@ from __future__ import annotations
 import heapq
 from pathlib import Path
 
-from mcap.records import Attachment
+from mcap.records import Attachment, Channel, Schema
 
 from mcaplace.errors import McaplaceError, one_line
 from mcaplace.io.mcapfile import ChannelInfo, McapFile
@@ -86,6 +86,14 @@ class BagFolder:
                     merged[c.topic] = ChannelInfo(len(merged) + 1, c.topic, c.schema_name, c.schema_encoding,
                                                   c.message_encoding, c.message_count, c.metadata)
         return list(merged.values())
+
+    def channel_records(self) -> list[tuple[Schema | None, Channel]]:
+        """Each topic's channel record (its first split's) and schema."""
+        first: dict[str, tuple[Schema | None, Channel]] = {}
+        for part in self.parts:
+            for schema, channel in part.channel_records():
+                first.setdefault(channel.topic, (schema, channel))
+        return list(first.values())
 
     def iter_messages(self, topics: list[str] | None = None):
         streams = [p.iter_messages(topics) for p in self.parts]

@@ -146,6 +146,10 @@ class McapFile:
                                    dict(ch.metadata)))
         return out
 
+    def channel_records(self) -> list[tuple[Schema | None, Channel]]:
+        """Each channel's record and its schema's, as a player re-publishes them before their messages."""
+        return [(self._schemas.get(ch.schema_id), ch) for _, ch in sorted(self._channels.items())]
+
     # -- messages --------------------------------------------------------------------------------------
     def iter_messages(self, topics: list[str] | None = None) -> Iterator[tuple[Schema | None, Channel, Message]]:
         """(schema, channel, message) in log-time order."""

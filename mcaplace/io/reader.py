@@ -99,6 +99,9 @@ class Recording:
     def channels(self) -> list[ChannelInfo]:
         return self.source.channels()
 
+    def channel_records(self) -> list[tuple[Schema | None, Channel]]:
+        return self.source.channel_records()
+
     def iter_messages(self, topics: list[str] | None = None) -> Iterator[tuple[Schema | None, Channel, Message]]:
         """(schema, channel, message) in log-time order."""
         return self.source.iter_messages(topics)

@@ -137,6 +137,13 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
     # frame): a channel made while a client connects can miss it (foxglove-sdk answers the client's
     # subscription with "Unknown channel ID", and the viewer never shows that topic).
     stream.register(sinks, None)
+    # So are the source's: the camera channel of frames made here, or every channel of a recording played.
+    if playback.recording is None:
+        camera_channel(sinks)
+    elif sinks.server is not None:
+        for schema, channel in playback.recording.channel_records():
+            if channel.topic not in MATCH_TOPICS:
+                sinks.server.raw_channel(schema, channel)
     served()
     started = False
     stop = sinks.stop
@@ -158,9 +165,7 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
                     break
                 frame = item.frame
                 if not started and frame is not None:
-                    # At the first frame (its size sizes the borders): the channels, the route and the log.
-                    if item.written is not None:
-                        camera_channel(sinks)
+                    # At the first frame (its size sizes the borders): the route and the log.
                     stream.size(frame.image.shape[:2])
                     started, t0 = True, frame.log_time
                     sinks.publish(stream.route(t0), latched=True)

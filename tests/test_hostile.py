@@ -304,6 +304,22 @@ def test_scores_that_do_not_fit(matches, tmp_path, run_cli, name, change, words)
     assert not (tmp_path / "report").exists()
 
 
+def test_a_line_searchs_confidence_is_a_margin_not_a_probability(matches, tmp_path, run_cli):
+    """`--decision lines` answers with the margin of its best line's score over the next place's, which may
+    be above 1 (on full Nordland it is): evaluation reads it; a negative one is refused."""
+    from mcaplace.io import open_recording
+    from mcaplace.io.arrays import read_npz
+
+    with open_recording(matches) as rec:
+        z = read_npz(next(a.data for a in rec.attachments() if a.name == "scores.npz"), 1 << 30)
+    for margin, code in ((7.0, 0), (-1.0, 2)):
+        crafted = _with_attachment(matches, tmp_path / f"margin{margin}.mcap", "scores.npz", _scores_with(
+            z, decision=np.array(["sequence"]), place_confidence=z["place_confidence"] * 0 + margin))
+        r = run_cli("evaluate", crafted, "-o", tmp_path / f"report{margin}")
+        assert r.code == code, r.err
+    assert "place_confidence is negative" in r.err
+
+
 @pytest.mark.parametrize("name, change, words", [
     ("not-json", lambda m: b"{not json", "is not JSON"),
     pytest.param("a-list", lambda m: b"[1, 2]", "not an object with a frame_index", marks=SLOW),

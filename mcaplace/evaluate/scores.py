@@ -149,8 +149,10 @@ def check_arrays(z: dict[str, np.ndarray]) -> None:
         if cand.shape[1] < 1 or np.any(cand < -1) or np.any(cand >= n_ref):
             raise ValueError(f"scores.npz: place_candidates name frames outside -1..{n_ref - 1}")
         conf = need("place_confidence", "f", (n_q,))
-        if np.any(conf < 0) or np.any(conf > 1):
-            raise ValueError("scores.npz: place_confidence is outside 0..1")
+        # A probability, but for the line search's: the margin of its best line's score over the next place's.
+        margin = "decision" in z and str(z["decision"][0]) == "sequence"
+        if np.any(conf < 0) or (not margin and np.any(conf > 1)):
+            raise ValueError("scores.npz: place_confidence is " + ("negative" if margin else "outside 0..1"))
     finest = len(z[f"scale{s - 1}_query_bounds"]) - 1
     segments = len(z[f"scale{s - 1}_reference_bounds"]) - 1
     answer = need("multi_answer", "iu", (finest,), optional=True)

@@ -312,9 +312,15 @@ def test_a_line_searchs_confidence_is_a_margin_not_a_probability(matches, tmp_pa
 
     with open_recording(matches) as rec:
         z = read_npz(next(a.data for a in rec.attachments() if a.name == "scores.npz"), 1 << 30)
+    from mcaplace.outputs.channels import MATCH_TOPIC
+
+    def margin_of(value: float):  # the messages say what the scores say
+        return lambda topic, data: json.dumps({**json.loads(data), "confidence": value}).encode() \
+            if topic == MATCH_TOPIC else data
+
     for margin, code in ((7.0, 0), (-1.0, 2)):
         crafted = _with_attachment(matches, tmp_path / f"margin{margin}.mcap", "scores.npz", _scores_with(
-            z, decision=np.array(["sequence"]), place_confidence=z["place_confidence"] * 0 + margin))
+            z, decision=np.array(["sequence"]), place_confidence=z["place_confidence"] * 0 + margin), margin_of(margin))
         r = run_cli("evaluate", crafted, "-o", tmp_path / f"report{margin}")
         assert r.code == code, r.err
     assert "place_confidence is negative" in r.err

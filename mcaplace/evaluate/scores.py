@@ -72,8 +72,7 @@ class Scores:
                                       z.get(f"scale{s}_F")))
             s += 1
         recogniser = str(z["recogniser"][0]) if "recogniser" in z else "paper"
-        # Files of mcaplace 0.2 name no rule: the paper's was verify, the others' the line search.
-        decision = str(z["decision"][0]) if "decision" in z else "verify" if recogniser == "paper" else "sequence"
+        decision = decision_of(z)
         both = "query_positions" in z and "reference_positions" in z
         return cls(z["query_times"], z["reference_times"],
                    np.asarray(z["query_source_index"]) if "query_source_index" in z else np.arange(n_q),
@@ -87,6 +86,20 @@ class Scores:
 
 
 DECISIONS = ("verify", "filter", "sequence", "hypotheses")
+
+
+def decision_of(z) -> str:
+    """The decision rule of a scores.npz. Files of mcaplace 0.2 name none: the paper's was verify, the
+    others' the line search."""
+    if "decision" in z:
+        return str(z["decision"][0])
+    return "verify" if ("recogniser" not in z or str(z["recogniser"][0]) == "paper") else "sequence"
+
+
+def most_confident(decision: str) -> float:
+    """The largest confidence a decision rule gives: a probability, but for the line search, whose
+    confidence is the margin of its best line's score over the next place's (above 1 on long routes)."""
+    return np.inf if decision == "sequence" else 1.0
 MAX_SEQUENCE = 1_000_000
 
 
@@ -149,10 +162,9 @@ def check_arrays(z: dict[str, np.ndarray]) -> None:
         if cand.shape[1] < 1 or np.any(cand < -1) or np.any(cand >= n_ref):
             raise ValueError(f"scores.npz: place_candidates name frames outside -1..{n_ref - 1}")
         conf = need("place_confidence", "f", (n_q,))
-        # A probability, but for the line search's: the margin of its best line's score over the next place's.
-        margin = "decision" in z and str(z["decision"][0]) == "sequence"
-        if np.any(conf < 0) or (not margin and np.any(conf > 1)):
-            raise ValueError("scores.npz: place_confidence is " + ("negative" if margin else "outside 0..1"))
+        most = most_confident(decision_of(z))
+        if np.any(conf < 0) or np.any(conf > most):
+            raise ValueError("scores.npz: place_confidence is " + ("negative" if most == np.inf else "outside 0..1"))
     finest = len(z[f"scale{s - 1}_query_bounds"]) - 1
     segments = len(z[f"scale{s - 1}_reference_bounds"]) - 1
     answer = need("multi_answer", "iu", (finest,), optional=True)

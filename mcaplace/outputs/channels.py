@@ -291,10 +291,11 @@ MATCH_FIELDS = {"frame_index": int, "query_segment": int, "confidence": float, "
                 "place_latitude": float, "place_longitude": float}
 
 
-def read_match_messages(rec) -> dict[int, dict]:
+def read_match_messages(rec, most_confident: float = 1.0) -> dict[int, dict]:
     """The /mcaplace/match messages of an open recording by frame_index, each checked: a JSON object with a
     frame_index (a whole number from 0, each once) and, where present, the fields of MATCH_FIELDS of their
-    types (finite numbers; a confidence or probability within 0..1). Raises ValueError naming the message."""
+    types (finite numbers; a probability within 0..1, a confidence within 0..`most_confident`: the decision
+    rule's, mcaplace.evaluate.scores.most_confident). Raises ValueError naming the message."""
     out: dict[int, dict] = {}
     for _, _, message in rec.iter_messages([MATCH_TOPIC]):
         where = f"{MATCH_TOPIC} message at log time {message.log_time}"
@@ -310,9 +311,10 @@ def read_match_messages(rec) -> dict[int, dict]:
             v = m[name]
             ok = (isinstance(v, int) and not isinstance(v, bool)) if kind is int else \
                 (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v))
-            if not ok or (kind is int and v < 0) or (name in ("confidence", "not_on_route") and not 0 <= v <= 1):
+            top = {"confidence": most_confident, "not_on_route": 1.0}.get(name)
+            if not ok or (kind is int and v < 0) or (top is not None and not 0 <= v <= top):
                 raise ValueError(f"{where}: {name} is {str(v)[:40]!r}, not a {'whole number from 0' if kind is int else 'finite number'}"
-                                 + (" within 0..1" if name in ("confidence", "not_on_route") else ""))
+                                 + ("" if top is None else " from 0" if top == math.inf else " within 0..1"))
         if m["frame_index"] in out:
             raise ValueError(f"{where}: frame_index {m['frame_index']} comes twice")
         out[m["frame_index"]] = m

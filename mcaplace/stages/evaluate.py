@@ -26,7 +26,7 @@ from mcaplace.outputs.channels import (MATCH_IMAGE_TOPIC, MATCH_TOPIC, NO_COHERE
 from mcaplace.io.digest import content_hash
 from mcaplace.io.names import REPORT_META
 from mcaplace.io.utf8 import text
-from mcaplace.evaluate.scores import Scores
+from mcaplace.evaluate.scores import Scores, most_confident
 from mcaplace.outputs.scores import load_scores
 from mcaplace.outputs.reference_frames import ReferenceFrames
 from mcaplace.options import EvaluateOptions
@@ -44,7 +44,7 @@ def main(matches: str | os.PathLike, out_dir: str | os.PathLike, opts: EvaluateO
     z, meta = load_scores(matches)
     with open_recording(matches) as rec:  # checked before any work, as the scores are
         try:
-            messages = read_match_messages(rec)
+            messages = read_match_messages(rec, most_confident(z.decision))
         except ValueError as exc:
             raise McaplaceError(matches, str(exc)) from None
     ev = evaluate_arrays(z, opts, public(matches), meta)

@@ -37,7 +37,12 @@ import numpy as np
 from numba import njit
 
 from mcaplace.recognition import posterior
-from mcaplace.recognition.smo import JIT
+from mcaplace.recognition.smo import JIT as _JIT
+
+# Without fastmath: with it, LLVM reassociated the filter's sums differently when a kernel was compiled and
+# when it was loaded from the cache, so that a machine's first run and its next differed in a confidence's
+# last bit (4e-16). Exact sums cost the filter nothing measurable (0.9-1.0 ms a frame online either way).
+JIT = dict(_JIT, fastmath=False)
 
 # Pools: the route's probability that no window holds (U, spread over the route) and elsewhere's (E).
 U, E = 0, 1

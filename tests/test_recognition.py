@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -265,6 +266,23 @@ def test_same_seed_gives_identical_outputs(tmp_path, trained, sample_default, sa
     with open_recording(matches) as a, open_recording(m2) as b:
         assert [m.data for _, _, m in a.iter_messages(["/mcaplace/match"])] == \
                [m.data for _, _, m in b.iter_messages(["/mcaplace/match"])]
+
+
+@pytest.mark.slow  # compiles the filter's kernels into a new cache, about 30 s: run by .ci/run
+@pytest.mark.timeout(600)
+def test_a_first_run_matches_as_the_next(tmp_path, sample_default, sample_winter):
+    """The first run on a machine compiles the kernels, the next loads them from numba's cache: both give
+    the same bytes (with fastmath, the hypothesis filter's confidences differed in their last bit)."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    outs = []
+    for run in ("first", "next"):
+        outs.append(tmp_path / f"{run}.mcap")
+        r = subprocess.run([sys.executable, "-m", "mcaplace", "match", str(sample_default[0]), str(sample_winter),
+                            "-o", str(outs[-1]), "-q"], env=env, capture_output=True, text=True, timeout=540)
+        assert r.returncode == 0, r.stderr
+    with open_recording(outs[0]) as a, open_recording(outs[1]) as b:
+        assert [x.data for x in a.attachments()] == [x.data for x in b.attachments()]
+        assert [m.data for _, _, m in a.iter_messages()] == [m.data for _, _, m in b.iter_messages()]
 
 
 def test_train_and_match_bad_input(tmp_path, run_cli, sample_summer, sample_winter, trained):

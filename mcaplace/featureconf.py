@@ -63,11 +63,6 @@ class FeaturesConf:
         return dataclasses.replace(self, descriptor=GIVEN, given=GivenDescriptors(name, int(dim), digest))
 
     @property
-    def source(self) -> str:
-        """What made the descriptors, for messages: the configuration's name or the given descriptors'."""
-        return self.given.name if self.given is not None else self.name
-
-    @property
     def key(self) -> str:
         """What decides a frame's descriptor (preprocessing + descriptor, not PCA): names feature caches."""
         part = {"preprocess": self.to_params()["preprocess"], "descriptor": self.descriptor, "v": 1}

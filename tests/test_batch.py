@@ -170,6 +170,25 @@ def _wait_for_workers(address: str, n: int, exactly: bool = False) -> None:
     raise AssertionError(f"{n} workers did not join {address}")
 
 
+def _wait_for_port(port: int, seconds: float = 60) -> None:
+    """Until something listens on 127.0.0.1:port (a scheduler just started)."""
+    _wait_for(lambda: _listening(port), f"a listener on port {port}", seconds)
+
+
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def _wait_for(ready, what: str, seconds: float = 60) -> None:
+    """Poll `ready()` until it is true: the event a test needs, within a limit."""
+    deadline = time.time() + seconds
+    while not ready():
+        if time.time() > deadline:
+            raise AssertionError(f"no {what} within {seconds:g} s")
+        time.sleep(0.1)
+
+
 def _stop(*procs: subprocess.Popen) -> None:
     for p in procs:
         p.terminate()
@@ -243,7 +262,8 @@ def test_real_dask_faults_a_lost_scheduler_a_silent_address_and_ctrl_c(workspace
         batch.send_signal(signal.SIGINT)
         _, err = batch.communicate(timeout=60)
         assert batch.returncode == 130, err
-        time.sleep(1.0)  # a task that was running finishes, sees the batch gone and removes its output
+        # A task still running may finish after this, see the batch gone and remove its output: nothing may
+        # appear that stays. An absence is only seen over time: 10 s, longer than a task of this route.
         written = {p for p in out.rglob("*") if p.is_file() and not p.name.endswith(".seconds.json")}
         time.sleep(10)
         assert {p for p in out.rglob("*") if p.is_file() and not p.name.endswith(".seconds.json")} <= written
@@ -261,9 +281,9 @@ def test_a_worker_that_joins_late_and_a_scheduler_that_restarts(workspace):
     address = f"tcp://127.0.0.1:{port}"
     sched, worker = _scheduler(port), None
     try:
-        time.sleep(2)
+        _wait_for_port(port)
         batch = _batch(manifest, workspace / "late", address, "--worker-timeout", "60")
-        time.sleep(3)  # the batch is waiting for a worker
+        _wait_for(lambda: list((workspace / "late").glob(".batch-*.lease")), "the batch's lease")  # it has started
         worker = _workers(address, 2, workspace)
         _, err = batch.communicate(timeout=300)
         assert batch.returncode == 0, err

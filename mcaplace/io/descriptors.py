@@ -88,11 +88,9 @@ def _fields(path, schema, channel, data: bytes, decoders: dict) -> tuple[dict, i
         arrays = {k: v for k, v in obj.items() if _numbers(v)}
         return arrays, _json_stamp(obj)
     if encoding == "cdr":
-        if channel.id not in decoders:  # (refused where the channel has no message definition)
-            from mcaplace.io.messages import ros2_decoder
+        from mcaplace.io.messages import cdr_decoder
 
-            decoders[channel.id] = ros2_decoder(path, channel, schema)
-        msg = decoders[channel.id](data)
+        msg = cdr_decoder(decoders, path, channel, schema)(data)  # (refused without a message definition)
         arrays = {k: getattr(msg, k) for k in getattr(msg, "__slots__", ()) if _numbers(getattr(msg, k))}
         stamp = getattr(getattr(msg, "header", None), "stamp", None)
         return arrays, None if stamp is None else stamp.sec * 1_000_000_000 + stamp.nanosec

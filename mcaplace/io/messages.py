@@ -1,6 +1,6 @@
 """Decoding one message's fields that mcaplace reads beside images: a GPS fix or a pose (`position`), a
 message's own time (`header_stamp`), for Foxglove's protobuf and JSON messages and ROS 2's CDR, whose
-decoder (`ros2_decoder`) is made from the channel's message definition."""
+decoder (`ros2_decoder`, once per channel: `cdr_decoder`) is made from the channel's message definition."""
 
 from __future__ import annotations
 
@@ -59,6 +59,14 @@ def ros2_decoder(path: Path, channel: Channel, schema: Schema | None):
                               f"read ({problem[:200]})")
 
 
+def cdr_decoder(decoders: dict, path: Path, channel: Channel, schema: Schema | None):
+    """The ROS 2 decoder of a CDR channel, made once per channel and kept in `decoders` (by channel id);
+    None for a channel of another encoding."""
+    if channel.id not in decoders:
+        decoders[channel.id] = ros2_decoder(path, channel, schema) if channel.message_encoding == "cdr" else None
+    return decoders[channel.id]
+
+
 def header_stamp(path: Path, schema, channel, message, decoders: dict) -> int | None:
     """A message's own time: header.stamp (ROS 2), or the `timestamp` of Foxglove messages; None if none."""
     name = schema.name if schema else ""
@@ -70,9 +78,7 @@ def header_stamp(path: Path, schema, channel, message, decoders: dict) -> int | 
             ts = json.loads(message.data).get("timestamp") or {}
             return int(ts.get("sec", 0)) * 1_000_000_000 + int(ts.get("nsec", 0)) if ts else None
         if channel.message_encoding == "cdr" and schema is not None:
-            if channel.id not in decoders:
-                decoders[channel.id] = ros2_decoder(path, channel, schema)
-            stamp = decoders[channel.id](message.data).header.stamp
+            stamp = cdr_decoder(decoders, path, channel, schema)(message.data).header.stamp
             return stamp.sec * 1_000_000_000 + stamp.nanosec
     except (AttributeError, ValueError, TypeError, KeyError, McapError, DecodeError):
         return None

@@ -21,7 +21,7 @@ from mcaplace.errors import McaplaceError
 from mcaplace.io.bag import BagFolder, bag_splits
 from mcaplace.io.images import IMAGE_SCHEMAS, ImageDecodeError, decode_image_message
 from mcaplace.io.mcapfile import ChannelInfo, McapFile
-from mcaplace.io.messages import header_stamp, position, ros2_decoder
+from mcaplace.io.messages import cdr_decoder, header_stamp, position
 from mcaplace.io.names import RECORDING_META
 from mcaplace.tracks import haversine_path, interpolate_distance, path_length
 
@@ -201,11 +201,9 @@ class Recording:
                 yield schema, channel, message, None
                 continue
             name = schema.name if schema else ""
-            if channel.id not in decoders:
-                decoders[channel.id] = (ros2_decoder(self.path, channel, schema)
-                                        if schema and channel.message_encoding == "cdr" else None)
+            decoder = cdr_decoder(decoders, self.path, channel, schema) if schema else None
             try:
-                image, data, fmt = decode_image_message(name, channel.message_encoding, message.data, decoders[channel.id])
+                image, data, fmt = decode_image_message(name, channel.message_encoding, message.data, decoder)
             except RecursionError:
                 raise McaplaceError(self.path, f"{topic} message at log time {message.log_time}: nested too deeply "
                                                "to be an image message") from None
@@ -262,10 +260,9 @@ class Recording:
         t, xy, frame_id = [], [], ""
         decoders: dict = {}  # one ROS 2 decoder a channel, for its fixes and their stamps
         for schema, ch, m in self.iter_messages([channel.topic]):
-            if ch.id not in decoders and ch.message_encoding == "cdr":
-                decoders[ch.id] = ros2_decoder(self.path, ch, schema)
+            decoder = cdr_decoder(decoders, self.path, ch, schema)
             with self.decoding(ch.topic, m):
-                found = position(schema, ch, m, decoders.get(ch.id))
+                found = position(schema, ch, m, decoder)
             if found is not None:
                 t.append(self._time_of(clock, schema, ch, m, decoders))
                 xy.append(found[0])

@@ -11,8 +11,8 @@ load numba or scikit-learn.
 
 from mcaplace.options.command_line import add_arguments, from_args
 from mcaplace.options.kinds import (BOOL, FLOAT, INT, PATH, RATE, SCALES, SIZES, STR, Kind, Options, OptionError,
-                                    declared, flag, opt)
-from mcaplace.options.manifest import build, manifest_fields, manifest_value
+                                    build, declared, flag, opt)
+from mcaplace.options.manifest import manifest_fields, manifest_value
 from mcaplace.options.stages import (STAGE_OPTIONS, BatchOptions, ConvertOptions, EvaluateOptions, LiveOptions,
                                      MatchOptions, Recognising, RecordingInput, Topics, TrainOptions,
                                      shared_table_problem, stem_of, table_for)

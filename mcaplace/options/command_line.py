@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from mcaplace.options.kinds import BOOL, Kind, declared, flag, show
+from mcaplace.options.kinds import BOOL, Kind, build, cli_name, declared, show
 
 
 def add_arguments(parser, cls, title: str | None = None, only: tuple[str, ...] | None = None,
@@ -12,16 +12,16 @@ def add_arguments(parser, cls, title: str | None = None, only: tuple[str, ...] |
     target = parser.add_argument_group(title) if title else parser
     taken = {a.dest for a in parser._actions}
     for f in declared(cls):
-        if f.name in skip or f.metadata["cli"] == "" or (only is not None and f.name not in only) or f.name in taken:
+        if (f.name in skip or f.metadata["cli"] == "" or (only is not None and f.name not in only)
+                or f.name in taken):
             continue
         m, kind = f.metadata, f.metadata["kind"]
         if kind is BOOL:
-            name = m["cli"] or (flag(f"no_{f.name}") if f.default else flag(f.name))
-            target.add_argument(name, dest=f.name, action="store_false" if f.default else "store_true",
+            target.add_argument(cli_name(f), dest=f.name, action="store_false" if f.default else "store_true",
                                 help=m["help"])
             continue
         default = "" if f.default is None else f" (default {show(f.default)})"
-        target.add_argument(m["cli"] or flag(f.name), dest=f.name, type=_argparse_type(kind), default=f.default,
+        target.add_argument(cli_name(f), dest=f.name, type=_argparse_type(kind), default=f.default,
                             choices=m["choices"], metavar=m["metavar"] or (None if m["choices"] else kind.metavar),
                             help=m["help"] + default)
 
@@ -39,5 +39,4 @@ def _argparse_type(kind: Kind):
 
 def from_args(cls, args, **extra):
     """An options object from parsed arguments (fields the parser does not have keep their defaults)."""
-    values = {f.name: getattr(args, f.name) for f in declared(cls) if hasattr(args, f.name)}
-    return cls(**{**values, **extra})
+    return build(cls, vars(args), **extra)

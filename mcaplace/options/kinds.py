@@ -165,3 +165,22 @@ def show(value) -> str:
 
 def declared(cls) -> list[dataclasses.Field]:
     return [f for f in fields(cls) if "kind" in f.metadata]
+
+
+def on_command_line(f: dataclasses.Field) -> bool:
+    """Whether the option is a flag (`--overwrite` is each command's own, not a declared option's)."""
+    return f.metadata["cli"] != "" and f.name != "overwrite"
+
+
+def cli_name(f: dataclasses.Field) -> str:
+    """The option's flag: its own, else --name; a switch on by default is turned off with --no-name."""
+    if f.metadata["cli"]:
+        return f.metadata["cli"]
+    return flag(f"no_{f.name}") if f.metadata["kind"] is BOOL and f.default else flag(f.name)
+
+
+def build(cls, values: dict, **extra):
+    """`cls` from values (those it declares, e.g. of a manifest, parsed arguments or another stage's
+    options), with `extra` taking their place."""
+    names = {f.name for f in declared(cls)}
+    return cls(**{**{k: v for k, v in values.items() if k in names}, **extra})

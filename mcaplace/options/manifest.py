@@ -1,5 +1,5 @@
 """The declared options as a batch manifest's keys (`manifest_fields`), their TOML values read and checked
-(`manifest_value`), and an options object built from such values (`build`)."""
+(`manifest_value`); an options object is built from such values by `kinds.build`."""
 
 from __future__ import annotations
 
@@ -45,9 +45,3 @@ def manifest_value(f: dataclasses.Field, value, base: Path):
         raise OptionError(f.name, problem)
     return value
 
-
-def build(cls, values: dict, **extra):
-    """`cls` from values (those it declares, e.g. of a manifest or of another stage's options), with `extra`
-    taking their place."""
-    names = {f.name for f in declared(cls)}
-    return cls(**{**{k: v for k, v in values.items() if k in names}, **extra})

@@ -3,7 +3,7 @@ declarations: `python -m mcaplace.options docs/commands.md` writes them, a test 
 
 from __future__ import annotations
 
-from mcaplace.options.kinds import BOOL, declared, flag, show
+from mcaplace.options.kinds import BOOL, cli_name, declared, on_command_line, show
 from mcaplace.options.stages import STAGE_OPTIONS
 
 
@@ -11,14 +11,12 @@ def markdown(cls) -> str:
     rows = ["| option | manifest | default | what it does |", "|---|---|---|---|"]
     for f in declared(cls):
         m = f.metadata
-        if m["cli"] == "" or f.name == "overwrite":
+        if not on_command_line(f):
             continue
         kind = m["kind"]
-        if kind is BOOL:
-            name = m["cli"] or (flag(f"no_{f.name}") if f.default else flag(f.name))
-        else:
-            values = "|".join(m["choices"]) if m["choices"] else (m["metavar"] or kind.metavar)
-            name = f"{m['cli'] or flag(f.name)} {values}"
+        name = cli_name(f)
+        if kind is not BOOL:
+            name += " " + ("|".join(m["choices"]) if m["choices"] else (m["metavar"] or kind.metavar))
         default = "-" if f.default is None else show(f.default)
         name, text = name.replace("|", "\\|"), m["help"].replace("|", "\\|")  # table cells
         rows.append(f"| `{name}` | {'`' + f.name + '`' if m['manifest'] else '-'} | {default} | {text} |")

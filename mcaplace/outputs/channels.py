@@ -1,6 +1,6 @@
 """The channels `match` writes (and a live run would publish): their topics, schemas and colours, and one
 method per channel that makes its message. Stages hand over plain values (a frame's match message, its
-image, its GPS fix); only this module and the other io modules know the Foxglove message classes.
+image, its GPS fix); only this package and mcaplace.io know the Foxglove message classes.
 
 Every item is (topic, log time, message), written by mcaplace.io.RecordingWriter in log-time order.
 """

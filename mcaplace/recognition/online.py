@@ -104,8 +104,8 @@ class DenseOnline:
     def __init__(self, model: PlaceModel, kind: str):
         conf = model.recogniser
         ref_progress, scale = visual_progress(model.reference_features)
-        self.motion = OnlineMotion(kind, SPEEDS[kind], model.reference_times,
-                                                model.reference_distances, ref_progress)
+        self.motion = OnlineMotion(kind, SPEEDS[kind], model.reference_times, model.reference_distances,
+                                   ref_progress)
         self.evidence = OnlineEvidence(model.arrays, model.reference_features, conf.sequence)
         self.filter = place_filter.PlaceFilter(len(model.reference_times), self.motion, conf.filter,
                                                conf.sequence.candidates, conf.sequence.margin_window)

@@ -98,7 +98,7 @@ class Parts:
         self.n_ref = len(X)
         self.ref_progress, self.scale = motion.visual_progress(X)
         cells, still, unit = motion.reference_grid(kind, model.reference_times, model.reference_distances,
-                                                        self.ref_progress)
+                                                   self.ref_progress)
         self.grid = Grid.of(cells, still)
         # A window spans `track.cells` frames' worth of cells (by distance, a cell is a fraction of a frame).
         self.window_cells = int(round(self.track.cells * self.grid.n_cells / max(self.n_ref, 1)))
@@ -140,7 +140,7 @@ class Pass:
         t = p.track
         self.filter = HypothesisFilter(p.grid, p.speeds, p.filter, p.window_cells, t.windows, t.spawn, t.keep_over)
         self.motion = motion.OnlineMotion(p.kind, p.speeds, p.model.reference_times, p.model.reference_distances,
-                                                p.ref_progress)
+                                          p.ref_progress)
         self.evidence = p.evidence()
         self.learning = statistics is None
         self.statistics = statistics or query_statistics(p.model.statistics, t.adapt_frames)
@@ -258,7 +258,7 @@ class Tracker:
                 kept_cells[j], kept_forward[j], kept_backward[j], int(kept[j, 0]), kept[j, 1], kept[j, 2],
                 p.grid.n_cells, pi_e, cells, forward, backward)
             places, values, direction = posterior.answer(cells, forward, backward, m, p.grid.lo, p.grid.hi, f.dwell,
-                                                          p.k, p.filter.window, p.distinct)
+                                                         p.k, p.filter.window, p.distinct)
             out.append(Answer(places, values, elsewhere, direction, int(f.alive.sum()), ahead.evidence.best_segments(),
                               unfollowed))
             if progress:

@@ -37,7 +37,6 @@ from mcaplace.io import RecordingWriter, atomic_output, check_output, public
 from mcaplace.outputs.channels import LOCATION_TOPIC, LOG_TOPIC, MATCH_TOPIC, MATCH_TOPICS, PLACE_LINE_TOPIC, POSE_TOPIC
 from mcaplace.outputs.live_server import LiveServer, Tee
 from mcaplace.outputs.modelfile import read_model
-from mcaplace.io.sources import camera_channel
 from mcaplace.stages.playback import Pace, Playback
 from mcaplace.recognition.tracker import describe as engine_parts
 from mcaplace.outputs.reference_frames import ReferenceFrames
@@ -137,13 +136,7 @@ def _play(model, model_path: Path, playback: Playback, refs, sinks: Tee, opts: L
     # frame): a channel made while a client connects can miss it (foxglove-sdk answers the client's
     # subscription with "Unknown channel ID", and the viewer never shows that topic).
     stream.register(sinks, None)
-    # So are the source's: the camera channel of frames made here, or every channel of a recording played.
-    if playback.recording is None:
-        camera_channel(sinks)
-    elif sinks.server is not None:
-        for schema, channel in playback.recording.channel_records():
-            if channel.topic not in MATCH_TOPICS:
-                sinks.server.raw_channel(schema, channel)
+    playback.announce(sinks, skip=MATCH_TOPICS)  # so are the source's (its match streams are replaced)
     served()
     started = False
     stop = sinks.stop

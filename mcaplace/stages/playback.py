@@ -14,8 +14,8 @@ import cv2
 from mcaplace.errors import McaplaceError
 from mcaplace.io import foxglove as fg
 from mcaplace.io.images import encode_image
-from mcaplace.io.sources import (CAMERA_TOPIC, FrameClock, content_start, folder_frames, image_names, source_kind,
-                                 video_frames)
+from mcaplace.io.sources import (CAMERA_TOPIC, FrameClock, camera_channel, content_start, folder_frames, image_names,
+                                 source_kind, video_frames)
 from mcaplace.options import ConvertOptions
 
 MAX_CAMERA = 1023  # device numbers OpenCV opens (/dev/video0 ...); a larger number is a mistake, not a camera
@@ -73,6 +73,17 @@ class Playback:
             self._frames = (folder_frames if self.kind == "folder" else video_frames)(self.path, opts, {"skipped": 0})
             if self.kind == "folder":
                 self.total = len(image_names(self.path))
+
+    def announce(self, sinks, skip=frozenset()) -> None:
+        """Make the channels the source's items go on (but those of `skip`) before any item is sent: the
+        camera channel of frames made here on every sink; a recording's channels on the server (a recording
+        file copying them makes each as its first message comes)."""
+        if self.recording is None:
+            camera_channel(sinks)
+        elif sinks.server is not None:
+            for schema, channel in self.recording.channel_records():
+                if channel.topic not in skip:
+                    sinks.server.raw_channel(schema, channel)
 
     @property
     def live(self) -> bool:

@@ -570,7 +570,7 @@ def test_inputs_and_outputs_on_object_storage(s3, tmp_path, run_cli):
     from mcap.reader import make_reader
     matches = next(o for o in objects if "/matches/" in o and o.endswith(".mcap"))
     topics = {c.topic for c in make_reader(io.BytesIO(fs.cat_file(matches))).get_summary().channels.values()}
-    assert "/mcaplace/reference/route" in topics  # drawn from the reference's GPS
+    assert "/mcaplace/basemap/route" in topics  # drawn from the reference's GPS
     times = {o: fs.info(o)["LastModified"] for o in objects if not o.endswith("summary.parquet")}
     r = run_cli("batch", manifest, "-o", "s3://fleet/out", "--workers", "1", "-q")
     assert r.code == 0 and "1 of 1 queries done before" in r.out, r.out + r.err

@@ -221,6 +221,21 @@ def _colour_pixels(png: Path, layout: dict, panel: str, hex_colour: str, centre:
     return int((near & (c[..., 1] > 100) & (c[..., 2] > 60)).sum())
 
 
+def _tinted_share(png: Path, layout: dict, panel: str, centre: float) -> float:
+    """The share of a panel's middle (`centre` each way) that is light and a little green: the map's grey
+    under the translucent disc of the true place (Studio fills an accuracy disc at 0.2 opacity)."""
+    import cv2
+
+    im = cv2.imread(str(png)).astype(int)
+    h, w = im.shape[:2]
+    x0, y0, x1, y1 = _panel_boxes(layout["layout"], (0.2215 * w, 0, w, 0.928 * h), {})[panel]
+    y0 += 28
+    cx, cy, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) * centre / 2, (y1 - y0) * centre / 2
+    c = im[int(cy - hh):int(cy + hh), int(cx - hw):int(cx + hw)]
+    b, g, r = c[..., 0], c[..., 1], c[..., 2]
+    return float(((g - np.maximum(r, b) >= 6) & (g - np.maximum(r, b) <= 60) & (c.min(-1) > 120)).mean())
+
+
 def test_the_verdicts_are_coloured_by_the_state_panel_as_everywhere_else():
     """Studio's State Transitions panel colours a string by string-hash modulo its 29 colours (grey, then
     its 7 line colours and their three tetrad turns): each verdict's words must land on its own colour."""
@@ -273,9 +288,11 @@ def test_a_wrong_answer_is_explained_in_the_real_viewer(tmp_path, run_cli):
                                  ("Plot!confidence", BLUE, 100)):
         assert _colour_pixels(png, layout, panel, colour, skip_left=200) >= least, (panel, colour)
     assert _what_panels_show(png, layout)["Image!answer"][0] > 15  # the query, its answer and the true place
-    # Following the query: lines (the route, the answer's) pass near the middle of the map.
+    # Following the query: lines (the route, the answer's) pass near the middle of the map, the wrong answer's
+    # leaving it (on top of the route), from inside the true place's disc (a green tint on the grey map).
     near = sum(_colour_pixels(png, layout, "map!route", c, centre=0.4) for c in (hex_colour(ROUTE_COLOUR), GREEN, RED))
-    assert near > 20, near
+    assert near > 20 and _colour_pixels(png, layout, "map!route", RED, centre=0.2) > 50, near
+    assert _tinted_share(png, layout, "map!route", centre=0.4) > 0.4
 
 
 # -- real times where the source has them -------------------------------------------------------------------
@@ -461,6 +478,34 @@ def test_the_report_says_where_the_answer_should_have_been(demo_run):
             assert e["error_m"] == pytest.approx(abs(along[e["place_frame"]] - along[e["true_frame"]]), abs=0.01)
         else:
             assert "error_m" not in e and "error_frames" not in e
+
+
+def test_the_map_marks_the_true_place_and_draws_wrong_answers_on_top(demo_run):
+    """The true place of each frame as a fix with the tolerance as its accuracy (Studio 1.48 draws the one
+    of the moment in a disc of that radius: a line ending outside it is wrong), and the map's topics named
+    so that 1.48, which draws them in name order, puts the route under the lines and wrong lines on top."""
+    from mcaplace.outputs.channels import EVALUATION_LINE_TOPICS, EVALUATION_TRUTH_TOPIC, PLACE_LINE_TOPIC, ROUTE_TOPIC
+    from mcaplace.tracks import haversine
+
+    gps = np.loadtxt(Path(__file__).parent / "data" / "nordland" / "gps.csv", delimiter=",", skiprows=1, usecols=(1, 2))
+    along = np.concatenate([[0.0], np.cumsum(haversine(gps[:-1, 0], gps[:-1, 1], gps[1:, 0], gps[1:, 1]))])
+    with open_recording(demo_run / "report" / "report.mcap") as rec:
+        ev = {m.log_time: json.loads(m.data) for _, _, m in rec.iter_messages(["/mcaplace/evaluation"])}
+        discs = [(m.log_time, LocationFix.FromString(m.data)) for _, _, m in rec.iter_messages([EVALUATION_TRUTH_TOPIC])]
+    assert len(discs) == len(ev) == 300
+    for t, fix in discs:
+        truth = ev[t]["truth"]  # index truth: the query's own frame +-2, clipped at the route's ends
+        middle = truth[len(truth) // 2]
+        assert (fix.latitude, fix.longitude) == tuple(gps[middle])
+        assert fix.position_covariance_type == LocationFix.DIAGONAL_KNOWN
+        radius = max(abs(along[f] - along[middle]) for f in truth)
+        assert fix.position_covariance[0] == fix.position_covariance[4] == pytest.approx(radius ** 2, rel=1e-6)
+    drawn = sorted([ROUTE_TOPIC, EVALUATION_TRUTH_TOPIC, PLACE_LINE_TOPIC, *EVALUATION_LINE_TOPICS.values()])
+    assert drawn[0] == ROUTE_TOPIC and drawn[1] == EVALUATION_TRUTH_TOPIC
+    assert drawn.index(EVALUATION_LINE_TOPICS["fp"]) > max(drawn.index(t) for t in EVALUATION_LINE_TOPICS.values()
+                                                          if t != EVALUATION_LINE_TOPICS["fp"])
+    layout = json.loads((demo_run / "mcaplace-layout.json").read_text())["configById"]["map!route"]
+    assert {ROUTE_TOPIC, EVALUATION_TRUTH_TOPIC, *EVALUATION_LINE_TOPICS.values()} <= set(layout["topicColors"])
 
 
 def test_every_file_is_in_log_time_order(demo_run):

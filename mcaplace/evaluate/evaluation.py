@@ -249,6 +249,30 @@ def place_error_metres(z: Scores, place: np.ndarray, true: np.ndarray) -> np.nda
     return np.where(ok, d, np.nan)
 
 
+def true_places(z: Scores, ev: Evaluation) -> np.ndarray | None:
+    """Per query frame (frame level, GPS traverses), where its true place is and how far round it a right
+    answer may be: rows of latitude, longitude and metres (NaN where the frame has no truth). By position,
+    the query's own fix and the truth's radius; else the middle true reference frame's fix and the farthest
+    true frame from it. None without GPS."""
+    if z.position_kind != "gps" or z.query_positions is None or z.reference_positions is None or ev.unit != "frame":
+        return None
+    truths = ev.table["truth"]
+    out = np.full((len(truths), 3), np.nan)
+    metres = ev.report["ground_truth"].get("tolerance_metres")
+    ref = np.asarray(z.reference_positions, np.float64)
+    for i, truth in enumerate(truths):
+        if not len(truth):
+            continue
+        if metres is not None:
+            out[i] = (*np.asarray(z.query_positions[i], np.float64)[:2], metres)
+            continue
+        truth = np.asarray(truth, np.int64)
+        middle = truth[len(truth) // 2]
+        d = place_error_metres(z, np.full(len(truth), middle), truth)
+        out[i] = (*ref[middle, :2], np.nanmax(d) if d is not None and np.isfinite(d).any() else 0.0)
+    return out
+
+
 def travelled_metres(z: Scores) -> np.ndarray | None:
     """The query's distance travelled at each frame, from its odometry or its GPS track; None without."""
     if z.query_distances is not None:

@@ -29,9 +29,17 @@ def compressed_image(t_ns: int, data: bytes, fmt: str, frame_id: str = "camera")
     return CompressedImage(timestamp=stamp(t_ns), frame_id=frame_id, data=data, format=fmt)
 
 
-def location_fix(t_ns: int, latitude: float, longitude: float, altitude: float = 0.0, frame_id: str = "gps") -> LocationFix:
+def location_fix(t_ns: int, latitude: float, longitude: float, altitude: float = 0.0, frame_id: str = "gps",
+                 accuracy_m: float | None = None) -> LocationFix:
+    """A fix; with `accuracy_m`, a radius in metres that the Map draws as a disc round the fix of the moment
+    (a diagonal covariance of that standard deviation east and north)."""
+    if accuracy_m is None:
+        return LocationFix(timestamp=stamp(t_ns), frame_id=frame_id, latitude=latitude, longitude=longitude,
+                           altitude=altitude, position_covariance_type=LocationFix.UNKNOWN)
+    v = float(accuracy_m) ** 2
     return LocationFix(timestamp=stamp(t_ns), frame_id=frame_id, latitude=latitude, longitude=longitude,
-                       altitude=altitude, position_covariance_type=LocationFix.UNKNOWN)
+                       altitude=altitude, position_covariance=[v, 0, 0, 0, v, 0, 0, 0, v],
+                       position_covariance_type=LocationFix.DIAGONAL_KNOWN)
 
 
 def pose_in_frame(t_ns: int, xyz, quat, frame_id: str = "odom") -> PoseInFrame:

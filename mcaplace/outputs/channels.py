@@ -22,7 +22,10 @@ MATCH_IMAGE_TOPIC = "/mcaplace/match/image"
 ANNOTATIONS_TOPIC = "/mcaplace/match/annotations"
 LOCATION_TOPIC = "/mcaplace/match/location"
 PLACE_LINE_TOPIC = "/mcaplace/match/place_line"
-ROUTE_TOPIC = "/mcaplace/reference/route"  # the reference's GPS track, once: the recognised place's context
+# The reference's GPS track, once: the recognised place's context. Studio 1.48 draws a map's topics in the
+# order of their names, the last on top: the route's name sorts before every line's, so that it lies under them.
+ROUTE_TOPIC = "/mcaplace/basemap/route"
+ROUTE_TOPICS = (ROUTE_TOPIC, "/mcaplace/reference/route")  # and its name in 0.6's files and before
 POSE_TOPIC = "/mcaplace/match/pose"
 SCORES_TOPIC = "/mcaplace/scores"
 LOG_TOPIC = "/mcaplace/log"
@@ -77,9 +80,14 @@ EVALUATION_ANNOTATIONS_TOPIC = "/mcaplace/evaluation/annotations"
 EVALUATION_MATCH_ANNOTATIONS_TOPIC = "/mcaplace/evaluation/match_annotations"  # on /mcaplace/match/image
 # The query, its answer and its true place side by side, framed in the verdict's colour (evaluate --reference).
 ANSWER_IMAGE_TOPIC = "/mcaplace/evaluation/image"
-# One line topic per outcome: viewers that ignore a GeoJSON feature's own style (Studio 1.48) colour by topic.
+# One line topic per outcome: viewers that ignore a GeoJSON feature's own style (Studio 1.48) colour by topic,
+# and draw the topics in name order: "wrong" sorts last, so that a wrong answer's line is on top.
 EVALUATION_LINE_TOPICS = {"tp": "/mcaplace/evaluation/place_line/correct", "fp": "/mcaplace/evaluation/place_line/wrong",
                           "no_truth": "/mcaplace/evaluation/place_line/no_truth"}
+# The true place as a fix whose accuracy is the ground truth's tolerance in metres: the Map draws the fix of
+# the moment dark in a disc of that radius (an answer's line that ends in it is right), the others faint.
+# Its name sorts before the lines': the disc lies under them.
+EVALUATION_TRUTH_TOPIC = "/mcaplace/evaluation/ground_truth"
 REPORT_IMAGE_PREFIX = "/mcaplace/report/"
 
 
@@ -222,6 +230,7 @@ class ReportChannels:
         if match_size is not None:
             out.protobuf_channel(EVALUATION_MATCH_ANNOTATIONS_TOPIC, ImageAnnotations)
         if lines_on_map:
+            out.protobuf_channel(EVALUATION_TRUTH_TOPIC, LocationFix)
             for topic in EVALUATION_LINE_TOPICS.values():
                 out.protobuf_channel(topic, GeoJSON)
         out.protobuf_channel(LOG_TOPIC, Log)  # registered before any copy: a copied /mcaplace/log shares it
@@ -269,8 +278,10 @@ class ReportChannels:
         return ANSWER_IMAGE_TOPIC, int(t), fg.compressed_image(
             int(t), encode_image(image, "jpeg", MATCH_IMAGE_QUALITY), "jpeg", "answer")
 
-    def frame(self, t: int, msg: dict, lines: list[str], match: dict, query_fix=None):
-        """`msg` the mcaplace.Evaluation message, `lines` the border's text, `match` the frame's match message."""
+    def frame(self, t: int, msg: dict, lines: list[str], match: dict, query_fix=None, truth=None):
+        """`msg` the mcaplace.Evaluation message, `lines` the border's text, `match` the frame's match message,
+        `query_fix` where the query was, `truth` where its true place is and how far round it a right answer
+        may be (latitude, longitude, metres)."""
         t = int(t)
         outcome = msg["outcome"]
         colour = OUTCOME_COLOURS[outcome]
@@ -279,6 +290,9 @@ class ReportChannels:
         if self.match_size is not None:  # the side-by-side image framed in the outcome's colour
             items.append((EVALUATION_MATCH_ANNOTATIONS_TOPIC, t, outcome_annotations(t, self.match_size, [], colour,
                                                                                    ring=1)))
+        if self.lines_on_map and truth is not None and np.all(np.isfinite(truth)):
+            items.append((EVALUATION_TRUTH_TOPIC, t, fg.location_fix(t, float(truth[0]), float(truth[1]),
+                                                                   frame_id="true_place", accuracy_m=float(truth[2]))))
         if self.lines_on_map and query_fix is not None and "place_latitude" in match \
                 and np.all(np.isfinite(query_fix)) and outcome in EVALUATION_LINE_TOPICS:
             items.append((EVALUATION_LINE_TOPICS[outcome], t, place_line(query_fix, match, colour, OUTCOME_TEXT[outcome])))

@@ -22,9 +22,10 @@ import numpy as np
 
 from mcaplace.errors import McaplaceError
 from mcaplace.outputs.channels import (ANNOTATIONS_TOPIC, ANSWER_COLOUR, CORRECT_COLOUR, EVALUATION_ANNOTATIONS_TOPIC,
+                                  EVALUATION_TRUTH_TOPIC,
                                   EVALUATION_LINE_TOPICS, EVALUATION_MATCH_ANNOTATIONS_TOPIC, EVALUATION_TOPIC,
                                   MATCH_IMAGE_TOPIC, LOCATION_TOPIC, LOG_TOPIC, MATCH_TOPIC, NO_MATCH_COLOUR,
-                                  NO_TRUTH_COLOUR, PLACE_LINE_TOPIC, POSE_TOPIC, REPORT_IMAGE_PREFIX, ROUTE_COLOUR, ROUTE_TOPIC,
+                                  NO_TRUTH_COLOUR, PLACE_LINE_TOPIC, POSE_TOPIC, REPORT_IMAGE_PREFIX, ROUTE_COLOUR, ROUTE_TOPICS,
                                   ANSWER_IMAGE_TOPIC, UNSURE, VERDICT_COLOURS, VERDICT_WORDS, VERDICTS, WRONG_COLOUR)
 from mcaplace.io.foxglove import hex_colour
 from mcaplace.io.images import IMAGE_SCHEMAS
@@ -39,6 +40,7 @@ KINDS = ("model", "matches", "report")
 GREEN, RED, ORANGE, GREY, BLUE = (hex_colour(c) for c in (CORRECT_COLOUR, WRONG_COLOUR, NO_MATCH_COLOUR,
                                                           NO_TRUTH_COLOUR, ANSWER_COLOUR))
 TRACK, PLACE = "#303030", "#9467bd"  # the query's own track (dark) and the recognised places (violet) on the map
+ROUTE = {topic: hex_colour(ROUTE_COLOUR) for topic in ROUTE_TOPICS}  # teal, under the name of any version
 
 _IMAGE_BASE = {
     "cameraState": {"distance": 20, "perspective": True, "phi": 60, "target": [0, 0, 0], "targetOffset": [0, 0, 0],
@@ -152,7 +154,7 @@ def layout(kind: str, topics: set[str], camera: str | None, view: dict | None = 
             top = _split("row", "Image!place", top, 40)
         bottom = "RawMessages!segments"
         if PLACE_LOCATION_TOPIC in topics:
-            panels["map!route"] = _map(topics, {ROUTE_TOPIC: hex_colour(ROUTE_COLOUR), PLACE_LOCATION_TOPIC: PLACE},
+            panels["map!route"] = _map(topics, {**ROUTE, PLACE_LOCATION_TOPIC: PLACE},
                                        [], view, PLACE_LOCATION_TOPIC)
             bottom = _split("row", "map!route", bottom, 60)
         return _wrap(panels, _split("column", top, bottom, 50))
@@ -180,8 +182,9 @@ def layout(kind: str, topics: set[str], camera: str | None, view: dict | None = 
         (f"{source}.confidence", "confidence", BLUE),
         (f"{source}.not_on_route", "not on route", ORANGE),
         (str(UNSURE), "threshold", GREY)], y_range=(0, 1))
-    panels["map!route"] = _map(topics, {ROUTE_TOPIC: hex_colour(ROUTE_COLOUR), track or "/gps": TRACK,
-                                        LOCATION_TOPIC: PLACE, PLACE_LINE_TOPIC: BLUE,
+    # A report's own lines, not the matches' (opened with it).
+    panels["map!route"] = _map(topics, {**ROUTE, track or "/gps": TRACK,
+                                        LOCATION_TOPIC: PLACE, PLACE_LINE_TOPIC: BLUE, EVALUATION_TRUTH_TOPIC: GREEN,
                                         EVALUATION_LINE_TOPICS["tp"]: GREEN,
                                         EVALUATION_LINE_TOPICS["fp"]: RED,
                                         EVALUATION_LINE_TOPICS["no_truth"]: GREY},

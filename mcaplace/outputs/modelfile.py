@@ -1,6 +1,6 @@
 """The model as an MCAP file: attachments `model.json` + `arrays.npz`, metadata `mcaplace.model`, and on
 the reference's timeline a `/mcaplace/segments` channel (mcaplace.Segment) and, for a viewer, the route
-(`/mcaplace/reference/route`, GPS) and up to MODEL_PLACES of its places evenly spread: their images
+(`/mcaplace/basemap/route`, GPS) and up to MODEL_PLACES of its places evenly spread: their images
 (`/mcaplace/reference/image`, where the reference recording is at hand) and fixes (`/mcaplace/reference/
 location`)."""
 

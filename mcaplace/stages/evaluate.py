@@ -18,11 +18,11 @@ import pyarrow.parquet as pq
 from mcaplace._version import __version__
 from mcaplace.evaluate import plots
 from mcaplace.evaluate.evaluation import (Evaluation, evaluate_arrays, first_wrong, headline, place_error_metres,
-                                         travelled_metres, true_frames)
+                                          travelled_metres, true_frames, true_places)
 from mcaplace.io import RecordingWriter, atomic_output, check_output, open_recording, public
 from mcaplace.errors import McaplaceError
 from mcaplace.outputs.channels import (MATCH_IMAGE_TOPIC, MATCH_TOPIC, NO_COHERENT_MATCH, NOT_ON_ROUTE, OUTCOME_TEXT, POSE_TOPIC,
-                                  ROUTE_TOPIC, VERDICTS, ReportChannels, read_match_messages, verdict_of)
+                                  ROUTE_TOPICS, VERDICTS, ReportChannels, read_match_messages, verdict_of)
 from mcaplace.io.digest import content_hash
 from mcaplace.io.names import REPORT_META
 from mcaplace.io.utf8 import text
@@ -150,6 +150,7 @@ def _report_mcap(path: Path, matches: Path, messages: dict[int, dict], pictures:
         unit = "frames" if ev.unit == "frame" else "segments"
         metres = place_error_metres(z, ev.place, truth_frames) if truth_frames is not None else None
         travelled = travelled_metres(z)
+        truth = true_places(z, ev) if query_fixes is not None else None
         # Words for no answer: the paper's where its verification decided, else the filters' own.
         none = NO_COHERENT_MATCH if z.decision == "verify" else NOT_ON_ROUTE
 
@@ -182,7 +183,8 @@ def _report_mcap(path: Path, matches: Path, messages: dict[int, dict], pictures:
                     msg["travelled_m"] = round(float(travelled[i]), 2)
                 text = none if outcome == "no_match" else OUTCOME_TEXT[outcome]
                 lines = [text] + ([f"error {int(ev.error[i]):+d} {unit}"] if np.isfinite(ev.error[i]) else [])
-                yield from channels.frame(t, msg, lines, match, query_fixes[i] if query_fixes is not None else None)
+                yield from channels.frame(t, msg, lines, match, query_fixes[i] if query_fixes is not None else None,
+                                          truth[i] if truth is not None else None)
                 frame = next(frames, None)
                 if frame is not None:
                     place, true = int(ev.place[i]), int(truth_frames[i]) if truth_frames is not None else -1
@@ -191,7 +193,7 @@ def _report_mcap(path: Path, matches: Path, messages: dict[int, dict], pictures:
 
         # Self-contained, the matches come too; otherwise what the report's own layout needs besides its own
         # channels (the route and the query's GPS track: small), so that it opens alone with every panel drawn.
-        carried = set() if self_contained else {c.topic for c in rec.channels() if c.topic in (ROUTE_TOPIC, POSE_TOPIC) or (
+        carried = set() if self_contained else {c.topic for c in rec.channels() if c.topic in (*ROUTE_TOPICS, POSE_TOPIC) or (
             c.schema_name in CARRIED_SCHEMAS and not c.topic.startswith("/mcaplace/"))}
         out.copy_channels(rec, exclude=set() if self_contained else set(rec.topics()) - carried, merge=streams())
         if self_contained:

@@ -25,7 +25,7 @@ PLACE_LINE_TOPIC = "/mcaplace/match/place_line"
 # The reference's GPS track, once: the recognised place's context. Studio 1.48 draws a map's topics in the
 # order of their names, the last on top: the route's name sorts before every line's, so that it lies under them.
 ROUTE_TOPIC = "/mcaplace/basemap/route"
-ROUTE_TOPICS = (ROUTE_TOPIC, "/mcaplace/reference/route")  # and its name in 0.6's files and before
+ROUTE_TOPICS = (ROUTE_TOPIC, "/mcaplace/reference/route")  # and its name in files written before
 POSE_TOPIC = "/mcaplace/match/pose"
 SCORES_TOPIC = "/mcaplace/scores"
 LOG_TOPIC = "/mcaplace/log"

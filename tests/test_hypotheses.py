@@ -74,6 +74,17 @@ def test_a_clip_from_mid_route_is_found_without_a_warm_up(recognizer, winter):
     assert right[:15].any() and right[20:].mean() >= 0.95, np.flatnonzero(right)[:5]
 
 
+def test_a_query_that_starts_standing_still_is_found_when_it_moves(recognizer, winter):
+    """A stop says nothing new of the query's feature statistics: a robot's log that starts with a minute
+    at its first place must not take that one view for its spread (online, it then matched nothing until
+    it had driven about as long again)."""
+    for start in (150, 200):
+        truth = np.concatenate([np.full(150, start), np.arange(start, start + 80)])
+        right = _right(recognizer.match(_query(winter, truth), online=True), truth)[150:]
+        # Found within 10 frames of moving (when the stop counted: after 47 frames from 150, not in 80 from 200).
+        assert right[:10].any() and right[20:].mean() >= 0.9, (start, np.flatnonzero(right)[:5])
+
+
 def test_the_route_is_followed_to_its_ends(recognizer, winter):
     """A window stays flush with an end of the route: kept short of it, its mass flowed out of its last
     cells while the route went on (the sample's last frames were answered at a wrong place)."""

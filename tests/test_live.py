@@ -365,6 +365,22 @@ def test_a_real_foxglove_viewer_shows_a_live_run(tmp_path, run_cli, sample_defau
     assert shown["Plot!place"][0] > 5 and shown["Plot!confidence"][0] > 5, shown  # the answers so far
     assert "place found" in summary["page_text_after_load"] or "live: model" in summary["page_text_after_load"]
     assert shown["map!route"][2] > 200, shown  # the reference route and the lines to the recognised place
+    # The panels show the same frame: the match message's, the place plot's "now" and the image's time (the
+    # sample's frame i is at i seconds) differ by at most the frame that arrived while the page was read.
+    shows = _frames_shown(summary["page_text_after_load"], layout_topic=json.loads(layout.read_text()))
+    assert len(shows) == 3 and max(shows.values()) - min(shows.values()) <= 1, shows
+
+
+def _frames_shown(text: str, layout_topic: dict) -> dict[str, int]:
+    """From a live page's text: the frame the Raw Messages panel's match message is of, the place plot's
+    legend value ("query frame", the true place where the traverses are aligned) and the image panel's time."""
+    import re
+
+    image = next(c["imageMode"]["imageTopic"] for k, c in layout_topic["configById"].items() if k.startswith("Image!"))
+    found = {"message": re.search(r"\nframe_index\s*\n(\d+)\n", text),  # (a no-break space after the key)
+             "plot": re.search(r"\nquery frame \(true where aligned\)\n(\d+)\n", text),
+             "image": re.search(re.escape(image) + r"\n(\d+)\.\d+\n", text)}
+    return {k: int(m.group(1)) for k, m in found.items() if m}
 
 
 def test_a_long_live_run_holds_memory_that_does_not_grow(sample_default):

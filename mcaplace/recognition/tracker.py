@@ -36,24 +36,38 @@ PAST = 8  # frames before a candidate that say how likely each speed's way to it
 
 
 class Adaptation:
-    """The query's features matched, feature by feature, to the reference's mean and spread."""
+    """The query's features matched, feature by feature, to the reference's mean and spread. Only frames that
+    changed from the one before count in the query's moments (on the reference's `scale` of change, as
+    motion.Moved): a query that starts standing still (a robot's log, a train at a station) would otherwise
+    take its one view for its spread, and match nothing until it had driven as long again."""
 
-    def __init__(self, mean: np.ndarray, spread: np.ndarray, prior_frames: float):
+    def __init__(self, mean: np.ndarray, spread: np.ndarray, prior_frames: float, scale: float):
         self.mean, self.spread = np.asarray(mean, np.float64), np.asarray(spread, np.float64)
-        self.prior = float(prior_frames)
+        self.prior, self.scale = float(prior_frames), float(scale)
         self.query = Moments(self.mean, self.spread, self.prior)
+        self.moved = motion.Moved(self.scale)
 
     def step(self, q: np.ndarray) -> np.ndarray:
-        """One more frame (online): adapted by the moments of the frames so far, this one included."""
+        """One more frame (online): adapted by the moments of the frames so far, this one included where
+        it changed."""
         q = np.asarray(q, np.float64)
+        before = self._apply(q[None, :], self.query)[0]
+        if not self.moved(before):
+            return before
         self.query.add(q)
         return self._apply(q[None, :], self.query)[0]
 
     def whole(self, Q: np.ndarray) -> np.ndarray:
-        """Every frame of a whole query, by the whole query's moments (batch)."""
+        """Every frame of a whole query, by the moments of its frames that changed (batch)."""
         Q = np.asarray(Q, np.float64)
         query = Moments(self.mean, self.spread, self.prior)
         query.add_rows(Q)
+        Qa = self._apply(Q, query)
+        moved = motion.visual_progress(Qa, self.scale)[0] > 0
+        if moved.all():
+            return Qa
+        query = Moments(self.mean, self.spread, self.prior)
+        query.add_rows(Q[moved])
         return self._apply(Q, query)
 
     def _apply(self, Q: np.ndarray, query: Moments) -> np.ndarray:
@@ -126,7 +140,7 @@ class Parts:
         return stats
 
     def adaptation(self) -> Adaptation:
-        return Adaptation(self.adapt_mean, self.adapt_spread, self.track.adapt_frames)
+        return Adaptation(self.adapt_mean, self.adapt_spread, self.track.adapt_frames, self.scale)
 
 
 class Pass:

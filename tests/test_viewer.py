@@ -429,17 +429,23 @@ def test_the_report_explains_each_answer(demo_run):
         answers = [CompressedImage.FromString(m.data) for _, _, m in rec.iter_messages(["/mcaplace/evaluation/image"])]
         logs = [(m.log_time, Log.FromString(m.data).message) for _, _, m in rec.iter_messages(["/mcaplace/log"])]
         t0 = min(ev)
-    # A line per answered frame from the query's fix to the recognised place, on its outcome's topic.
+    # A line per answered frame from the query's fix to the recognised place, on its outcome's topic; every
+    # frame, the other topics have none (the Map draws a topic's latest message as the moment's).
     by_outcome = {"correct": "tp", "wrong": "fp", "no_truth": "no_truth"}
     for topic, items in lines.items():
         if topic.startswith("/mcaplace/evaluation/place_line/"):
+            assert [t for t, _ in items] == sorted(ev)
             for t, feature in items:
-                assert ev[t]["outcome"] == by_outcome[topic.rsplit("/", 1)[1]]
-                assert feature["geometry"]["type"] == "LineString" and len(feature["geometry"]["coordinates"]) == 2
-    assert sum(len(v) for k, v in lines.items() if k.startswith("/mcaplace/evaluation/")) == \
-        sum(e["place_frame"] >= 0 for e in ev.values())
-    # In matches.mcap too (neutral), carried here: one per frame with a place.
-    assert len(lines["/mcaplace/match/place_line"]) == sum(e["place_frame"] >= 0 for e in ev.values()) > 250
+                if ev[t]["outcome"] == by_outcome[topic.rsplit("/", 1)[1]]:
+                    assert feature["geometry"]["type"] == "LineString" and len(feature["geometry"]["coordinates"]) == 2
+                else:
+                    assert feature == {"type": "FeatureCollection", "features": []}
+    drawn = [f for k, v in lines.items() if k.startswith("/mcaplace/evaluation/") for _, f in v if f["type"] == "Feature"]
+    assert len(drawn) == sum(e["place_frame"] >= 0 for e in ev.values())
+    # In matches.mcap too (neutral), carried here: one per frame with a place, none at a frame without.
+    match_lines = {t: f["type"] for t, f in lines["/mcaplace/match/place_line"]}
+    assert sorted(match_lines) == sorted(ev)
+    assert sum(v == "Feature" for v in match_lines.values()) == sum(e["place_frame"] >= 0 for e in ev.values()) > 250
     # The camera framed by outcome inside match's border, sized to it; the answer image (query, answer, true
     # place, each at the panel's height) per frame; the verdict at the start of the file.
     assert len(borders) == 300 and all(max(p.y for p in b.points[0].points) < 32 for b in borders)

@@ -71,6 +71,11 @@ def geojson_line(lat_lon: list[tuple[float, float]], rgb: tuple[float, float, fl
     return GeoJSON(geojson=json.dumps(feature, separators=(",", ":")))
 
 
+# No feature: what a line topic carries at a frame without a line, so that a viewer that draws a topic's
+# latest message as "now" (the Map) draws no stale line of an earlier frame as this frame's.
+NO_FEATURES = GeoJSON(geojson='{"type":"FeatureCollection","features":[]}')
+
+
 def color(r: float, g: float, b: float, a: float = 1.0) -> Color:
     return Color(r=r, g=g, b=b, a=a)
 

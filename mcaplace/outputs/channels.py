@@ -203,6 +203,8 @@ class MatchChannels:
                                                             frame_id="recognised_place")))
             if self.lines_on_map and query_fix is not None and np.all(np.isfinite(query_fix)):
                 items.append((PLACE_LINE_TOPIC, t, place_line(query_fix, msg, ANSWER_COLOUR)))
+        elif self.lines_on_map and self.kind == "gps":
+            items.append((PLACE_LINE_TOPIC, t, fg.NO_FEATURES))  # no answer: no line "now"
         elif place >= 0 and self.kind == "pose":
             items.append((POSE_TOPIC, t, fg.pose_in_frame(t, (msg["place_x"], msg["place_y"], msg["place_z"]),
                                                          (0.0, 0.0, 0.0, 1.0), self.pose_frame)))
@@ -293,9 +295,13 @@ class ReportChannels:
         if self.lines_on_map and truth is not None and np.all(np.isfinite(truth)):
             items.append((EVALUATION_TRUTH_TOPIC, t, fg.location_fix(t, float(truth[0]), float(truth[1]),
                                                                    frame_id="true_place", accuracy_m=float(truth[2]))))
-        if self.lines_on_map and query_fix is not None and "place_latitude" in match \
-                and np.all(np.isfinite(query_fix)) and outcome in EVALUATION_LINE_TOPICS:
-            items.append((EVALUATION_LINE_TOPICS[outcome], t, place_line(query_fix, match, colour, OUTCOME_TEXT[outcome])))
+        if self.lines_on_map:
+            line = query_fix is not None and "place_latitude" in match and np.all(np.isfinite(query_fix))
+            for key, topic in EVALUATION_LINE_TOPICS.items():
+                # The frame's line on its outcome's topic; the others "now" have none (the Map draws each
+                # topic's latest message as the moment's: an earlier frame's line would stand for this one).
+                items.append((topic, t, place_line(query_fix, match, colour, OUTCOME_TEXT[outcome])
+                              if line and key == outcome else fg.NO_FEATURES))
         return items
 
 

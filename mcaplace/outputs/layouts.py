@@ -41,6 +41,9 @@ GREEN, RED, ORANGE, GREY, BLUE = (hex_colour(c) for c in (CORRECT_COLOUR, WRONG_
                                                           NO_TRUTH_COLOUR, ANSWER_COLOUR))
 TRACK, PLACE = "#303030", "#9467bd"  # the query's own track (dark) and the recognised places (violet) on the map
 ROUTE = {topic: hex_colour(ROUTE_COLOUR) for topic in ROUTE_TOPICS}  # teal, under the name of any version
+# The answers' lines translucent: Studio draws every line of a file at once and the moment's once more on
+# top, so that the lines before are faint and the moment's stands out (1.48 styles a topic, not a message).
+FAINT = "66"  # alpha of #RRGGBBAA: 0.4, the moment's line twice over 0.64
 
 _IMAGE_BASE = {
     "cameraState": {"distance": 20, "perspective": True, "phi": 60, "target": [0, 0, 0], "targetOffset": [0, 0, 0],
@@ -184,10 +187,10 @@ def layout(kind: str, topics: set[str], camera: str | None, view: dict | None = 
         (str(UNSURE), "threshold", GREY)], y_range=(0, 1))
     # A report's own lines, not the matches' (opened with it).
     panels["map!route"] = _map(topics, {**ROUTE, track or "/gps": TRACK,
-                                        LOCATION_TOPIC: PLACE, PLACE_LINE_TOPIC: BLUE, EVALUATION_TRUTH_TOPIC: GREEN,
-                                        EVALUATION_LINE_TOPICS["tp"]: GREEN,
-                                        EVALUATION_LINE_TOPICS["fp"]: RED,
-                                        EVALUATION_LINE_TOPICS["no_truth"]: GREY},
+                                        LOCATION_TOPIC: PLACE, PLACE_LINE_TOPIC: BLUE + FAINT, EVALUATION_TRUTH_TOPIC: GREEN,
+                                        EVALUATION_LINE_TOPICS["tp"]: GREEN + FAINT,
+                                        EVALUATION_LINE_TOPICS["fp"]: RED + FAINT,
+                                        EVALUATION_LINE_TOPICS["no_truth"]: GREY + FAINT},
                                [PLACE_LINE_TOPIC] if report else [], view, track if track in topics else None)
     where = "map!route"
     if POSE_TOPIC in topics and track not in topics:

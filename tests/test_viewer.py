@@ -150,15 +150,40 @@ def _panel_boxes(tree, box, out):
     return out
 
 
+def _layout_box(im: np.ndarray) -> tuple[float, float, float, float]:
+    """Where the layout's panels are in a screenshot: right of the viewer's own sidebar (its edge, the one
+    column of one colour from top to bottom; 425 px at 1920 x 1080, 420 at 1280 x 720) and above its
+    playback bar (the first row of one colour across the panels)."""
+    h, w = im.shape[:2]
+    c = im.astype(int)
+    flat_cols = np.flatnonzero(c[100:h - 150].std(axis=0).sum(-1) < 1)
+    flat_rows = np.flatnonzero(c[:, 500:w - 50].std(axis=1).sum(-1) < 1)
+    left = next((x for x in flat_cols if 300 <= x < 0.5 * w), 0.2215 * w)
+    bottom = next((y for y in flat_rows if y >= h - 150), 0.928 * h)
+    return float(left), 0.0, float(w), float(bottom)
+
+
+def _words_fit(png: Path, layout: dict, panel: str) -> tuple[int, int, int, int] | None:
+    """The margins (left, top, right, bottom, px) round an Indicator's words in its panel of the screenshot
+    (dark pixels below its title bar), or None if it shows none: a word cut by the panel's edge has 0."""
+    import cv2
+
+    im = cv2.imread(str(png))
+    x0, y0, x1, y1 = (int(round(v)) for v in _panel_boxes(layout["layout"], _layout_box(im), {})[panel])
+    body = im[y0 + 30:y1 - 1, x0 + 1:x1 - 1]
+    ys, xs = np.nonzero(body.max(axis=2) < 90)
+    if not len(ys):
+        return None
+    return int(xs.min()), int(ys.min()), int(body.shape[1] - 1 - xs.max()), int(body.shape[0] - 1 - ys.max())
+
+
 def _what_panels_show(png: Path, layout: dict) -> dict[str, tuple[float, float, int]]:
     """Per panel of the screenshot: the spread of its grey levels (an empty panel is flat, about 3), its mean
     saturation (a coloured verdict), and how many pixels have a map line's colour."""
     import cv2
 
     im = cv2.imread(str(png))
-    h, w = im.shape[:2]
-    # The viewer's own sidebar takes the left 22 % and its playback bar the bottom 7 % (Studio 1.48, 1920 x 1080).
-    boxes = _panel_boxes(layout["layout"], (0.2215 * w, 0, w, 0.928 * h), {})
+    boxes = _panel_boxes(layout["layout"], _layout_box(im), {})
     lines = np.array([[51, 217, 26], [255, 140, 38], [26, 26, 242], [178, 178, 51]], float)  # BGR: green, blue, red, teal route
     out = {}
     for panel, (x0, y0, x1, y1) in boxes.items():
@@ -210,8 +235,7 @@ def _colour_pixels(png: Path, layout: dict, panel: str, hex_colour: str, centre:
     import cv2
 
     im = cv2.imread(str(png))
-    h, w = im.shape[:2]
-    x0, y0, x1, y1 = _panel_boxes(layout["layout"], (0.2215 * w, 0, w, 0.928 * h), {})[panel]
+    x0, y0, x1, y1 = _panel_boxes(layout["layout"], _layout_box(im), {})[panel]
     y0, x0 = y0 + 28, x0 + skip_left  # the panel's title bar; the legend
     cx, cy, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) * centre / 2, (y1 - y0) * centre / 2
     c = cv2.cvtColor(im[int(cy - hh):int(cy + hh), int(cx - hw):int(cx + hw)], cv2.COLOR_BGR2HSV).astype(int)
@@ -227,8 +251,7 @@ def _tinted_share(png: Path, layout: dict, panel: str, centre: float) -> float:
     import cv2
 
     im = cv2.imread(str(png)).astype(int)
-    h, w = im.shape[:2]
-    x0, y0, x1, y1 = _panel_boxes(layout["layout"], (0.2215 * w, 0, w, 0.928 * h), {})[panel]
+    x0, y0, x1, y1 = _panel_boxes(layout["layout"], _layout_box(im), {})[panel]
     y0 += 28
     cx, cy, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) * centre / 2, (y1 - y0) * centre / 2
     c = im[int(cy - hh):int(cy + hh), int(cx - hw):int(cx + hw)]
@@ -293,6 +316,14 @@ def test_a_wrong_answer_is_explained_in_the_real_viewer(tmp_path, run_cli):
     near = sum(_colour_pixels(png, layout, "map!route", c, centre=0.4) for c in (hex_colour(ROUTE_COLOUR), GREEN, RED))
     assert near > 20 and _colour_pixels(png, layout, "map!route", RED, centre=0.2) > 50, near
     assert _tinted_share(png, layout, "map!route", centre=0.4) > 0.4
+    # The verdict's words whole in their panel (its two lines were cut at the bottom at 1280 x 720).
+    small = tmp_path / "small"
+    run = subprocess.run(["bash", str(RENDER), str(report), str(layout_file), str(small)], capture_output=True, text=True,
+                         env={**os.environ, "STRICT": "1", "TIME": when, "WIDTH": "1280", "HEIGHT": "720"}, timeout=800)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    for shot in (png, small / "report-layout.png"):
+        margins = _words_fit(shot, layout, "Indicator!verdict")
+        assert margins is not None and min(margins) >= 3, (shot, margins)
 
 
 # -- real times where the source has them -------------------------------------------------------------------

@@ -218,9 +218,11 @@ def layout(kind: str, topics: set[str], camera: str | None, view: dict | None = 
     panels["RawMessages!evaluation"] = _raw(EVALUATION_TOPIC)
     panels["Image!pr"] = _image(REPORT_IMAGE_PREFIX + "pr_curves")
     plots = _split("column", _split("column", "Plot!place", "Plot!error", 50), "Plot!confidence", 64)
-    left = _split("column", _split("column", first, "StateTransitions!outcome", 78), plots, 34)
+    # The strip of verdicts tall enough for its row at 1280 x 720 (about 45 px under its title).
+    left = _split("column", _split("column", first, "StateTransitions!outcome", 70), plots, 38)
     text = _split("row", "RawMessages!evaluation", _split("column", "Image!pr", "RosOut!log", 50), 45)
-    right = _split("column", "Indicator!verdict", _split("column", where, text, 55), 16)
+    # The verdict tall enough for its two lines of words at 1280 x 720 too (Studio draws them in one large font).
+    right = _split("column", "Indicator!verdict", _split("column", where, text, 55), 20)
     return _wrap(panels, _split("row", left, right, 62))
 
 

@@ -147,7 +147,7 @@ def test_layout_names_only_topics_the_tool_writes(tmp_path, run_cli):
                      *(f"/mcaplace/evaluation/place_line/{o}" for o in ("correct", "wrong", "no_truth")),
                      "/mcaplace/log", "/mcaplace/report/pr_curves", "/mcaplace/report/ground_truth",
                      *(f"/mcaplace/report/score_matrix_{S}" for S in (10, 20, 40)),
-                     "/mcaplace/basemap/route", "/mcaplace/evaluation/place", "/gps"}
+                     "/mcaplace/basemap/route", "/mcaplace/evaluation/ground_truth", "/gps"}
     assert meta["matches"] == "matches.mcap" and meta["self_contained"] == "false"
     assert meta["matches_content_hash"] == content_hash(paper / "matches.mcap")
     # Not a second copy of the matches: the answer images at 64 px, not the query's frames and streams.

@@ -268,8 +268,8 @@ def true_places(z: Scores, ev: Evaluation) -> np.ndarray | None:
             continue
         truth = np.asarray(truth, np.int64)
         middle = truth[len(truth) // 2]
-        d = place_error_metres(z, np.full(len(truth), middle), truth)
-        out[i] = (*ref[middle, :2], np.nanmax(d) if d is not None and np.isfinite(d).any() else 0.0)
+        d = place_error_metres(z, np.full(len(truth), middle), truth)  # (not None: the reference has positions)
+        out[i] = (*ref[middle, :2], np.nanmax(d) if np.isfinite(d).any() else 0.0)
     return out
 
 

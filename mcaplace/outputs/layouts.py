@@ -22,8 +22,8 @@ import numpy as np
 
 from mcaplace.errors import McaplaceError
 from mcaplace.outputs.channels import (ANNOTATIONS_TOPIC, ANSWER_COLOUR, CORRECT_COLOUR, EVALUATION_ANNOTATIONS_TOPIC,
-                                  EVALUATION_TRUTH_TOPIC,
                                   EVALUATION_LINE_TOPICS, EVALUATION_MATCH_ANNOTATIONS_TOPIC, EVALUATION_TOPIC,
+                                  EVALUATION_TRUTH_TOPIC,
                                   MATCH_IMAGE_TOPIC, LOCATION_TOPIC, LOG_TOPIC, MATCH_TOPIC, NO_MATCH_COLOUR,
                                   NO_TRUTH_COLOUR, PLACE_LINE_TOPIC, POSE_TOPIC, REPORT_IMAGE_PREFIX, ROUTE_COLOUR, ROUTE_TOPICS,
                                   ANSWER_IMAGE_TOPIC, UNSURE, VERDICT_COLOURS, VERDICT_WORDS, VERDICTS, WRONG_COLOUR)

@@ -256,20 +256,24 @@ def true_places(z: Scores, ev: Evaluation) -> np.ndarray | None:
     true frame from it. None without GPS."""
     if z.position_kind != "gps" or z.query_positions is None or z.reference_positions is None or ev.unit != "frame":
         return None
-    truths = ev.table["truth"]
+    truths = [np.asarray(t, np.int64) for t in ev.table["truth"]]
+    sizes = np.array([len(t) for t in truths], np.int64)
+    has = sizes > 0
     out = np.full((len(truths), 3), np.nan)
     metres = ev.report["ground_truth"].get("tolerance_metres")
-    ref = np.asarray(z.reference_positions, np.float64)
-    for i, truth in enumerate(truths):
-        if not len(truth):
-            continue
-        if metres is not None:
-            out[i] = (*np.asarray(z.query_positions[i], np.float64)[:2], metres)
-            continue
-        truth = np.asarray(truth, np.int64)
-        middle = truth[len(truth) // 2]
-        d = place_error_metres(z, np.full(len(truth), middle), truth)  # (not None: the reference has positions)
-        out[i] = (*ref[middle, :2], np.nanmax(d) if np.isfinite(d).any() else 0.0)
+    if metres is not None:
+        out[has] = np.column_stack([np.asarray(z.query_positions, np.float64)[:len(truths), :2][has],
+                                    np.full(int(has.sum()), float(metres))])
+        return out
+    if not has.any():
+        return out
+    # Every frame's true frames in one array, each beside its frame's middle one: one distance computation.
+    flat = np.concatenate([t for t in truths if len(t)])
+    middle = np.array([t[len(t) // 2] for t in truths if len(t)], np.int64)
+    d = place_error_metres(z, np.repeat(middle, sizes[has]), flat)  # (not None: the reference has positions)
+    starts = np.concatenate([[0], np.cumsum(sizes[has])[:-1]])
+    out[has] = np.column_stack([np.asarray(z.reference_positions, np.float64)[middle, :2],
+                                np.fmax.reduceat(np.where(np.isfinite(d), d, 0.0), starts)])
     return out
 
 

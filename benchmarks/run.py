@@ -1030,12 +1030,20 @@ def bench_pipeline(tmp: Path, quick: bool) -> None:
         return
     gps = NORDLAND / "gps" / "route_approx.csv"
     common = [str(NORDLAND / "summer"), str(NORDLAND / "winter"), "--fps", "1", "--gps", str(gps), "--tolerance", "2"]
+    walls = {}
     for config, target in (("default", 60), ("paper", 120)):
         wall, mb, err = _timed_run(["run", *common, "-o", str(tmp / f"run-{config}"), "--config", config,
                                     "--overwrite"], tmp)
+        walls[config] = wall
         report(f"mcaplace run, full Nordland, --config {config}", f"{wall:.1f} s wall, {mb:.0f} MB peak",
                check(wall <= target and (config != "default" or mb <= 1024)) + f" (<= {target} s"
                + (", <= 1 GB)" if config == "default" else ")"))
+    # Issue #32: the default run no slower than 0.5's, whose engine is the dense filter: measured here, in the
+    # same hour (this machine's speed varies by 20 % from hour to hour).
+    wall, mb, _ = _timed_run(["run", *common, "-o", str(tmp / "run-dense"), "--decision", "filter", "--overwrite"],
+                             tmp)
+    report("  the same with 0.5's dense filter (--decision filter)", f"{wall:.1f} s wall, {mb:.0f} MB peak",
+           f"default / dense {walls['default'] / wall:.2f}: " + check(walls["default"] <= wall) + " (<= 1)")
     # What a run writes, against what it reads (issue #20). Nordland's 64 x 32 frames are a worst case: the
     # per-frame costs (a 3 KB feature cache row, a match image drawn at 96 pixels) outweigh 2.4 KB frames.
     run = tmp / "run-default"

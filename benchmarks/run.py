@@ -518,8 +518,9 @@ def bench_accuracy(tmp: Path, quick: bool) -> None:
     _in_segment(paper, recs["winter"])
 
 
+# Issue #32 asks for every constant speed from 0.45x to 2x: its ends, and two between.
 SPEED_VARIANTS = {"as recorded": ("factor", 1.0), "1.5x": ("factor", 1.5), "0.67x": ("factor", 2 / 3),
-                  "mixed 0-2x, stops": ("profile", 0)}
+                  "2x": ("factor", 2.0), "0.45x": ("factor", 0.45), "mixed 0-2x, stops": ("profile", 0)}
 
 
 def _same_place(truth: Path, out: Path, metres: float = 50.0) -> Path:
@@ -557,12 +558,15 @@ def _variant_figures(model: Path, rec: Path, truths: dict, tmp: Path, online: bo
 
 
 def _speed_target(f: dict, how: str, arg: float, sensor: str, online: bool) -> bool | None:
-    """The recognition-at-any-speed issue's targets, R@1 and R@100P at +-2 frames."""
+    """The targets, R@1 and R@100P at +-2 frames: online issue #32's ("online catches up with batch"),
+    smoothed issue #19's (recognition at any speed)."""
     r1, r100 = f["recall_at_1"], f["recall_at_100p"]
     if online:
+        if sensor == "gps":
+            return r1 >= 0.90
         if how == "factor" and arg == 1.0:
-            return r1 >= 0.95 and r100 >= 0.80
-        return r1 >= 0.90 if sensor == "gps" else None
+            return r1 >= 0.95 and r100 >= 0.85
+        return r1 >= (0.85 if how == "factor" else 0.80)
     if sensor == "gps" or arg == 1.0:
         return r1 >= 0.97 and r100 >= 0.90
     return r1 >= (0.95 if how == "factor" else 0.85)
@@ -1090,7 +1094,8 @@ def bench_pipeline(tmp: Path, quick: bool) -> None:
     for col, name in ((1, "train time"), (2, "train memory"), (3, "match time"), (4, "match memory")):
         slope = np.polyfit(n, np.log([r[col] for r in rows]), 1)[0]
         verdict = {1: check(slope <= 1.15) + " (<= linear)", 2: check(slope <= 1.15) + " (<= linear)",
-                   3: "at most linear: an exhaustive search of the reference", 4: "bounded: blocks of query frames"}
+                   3: check(slope <= 0.5) + " (about flat: candidates from the index, not every reference frame)",
+                   4: check(slope <= 0.5) + " (about flat: the hypotheses held, not the route)"}
         report(f"  growth exponent of {name} with the reference", f"{slope:.2f}", verdict[col])
     # Matching cost per query frame as the query grows, against one reference.
     per = []

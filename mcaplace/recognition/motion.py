@@ -29,6 +29,11 @@ STILL = 0.125
 # By distance, a cell is a quarter of the reference's median frame spacing: frames closer than that (a stop,
 # slow driving) share one, and a query's place moves in steps much finer than a frame.
 CELLS_PER_FRAME = 4
+# Within a stop, a camera still sees things move (a passer-by, a door, the exposure settling): runs of at
+# most this many changed frames between frames that did not change are part of the stop. Without it, a
+# query standing still followed the reference's stop only up to its first such blip, and answered behind
+# the truth by the rest of the stop when it drove on (on full Nordland the summer stops hold 2-frame blips).
+STOP_GAP = 2
 # A step of either traverse counts as at most this many cells (16 frames by distance): a GPS glitch of
 # 10,000 km or a pause of a day must not stretch the grid, nor throw the place off the route.
 MAX_STEP = 64
@@ -89,6 +94,21 @@ class Motion:
     @property
     def n_cells(self) -> int:
         return int(self.cells[-1]) + 1
+
+
+def bridged(still: np.ndarray, gap: int = STOP_GAP) -> np.ndarray:
+    """`still` with each run of at most `gap` moving entries between still ones made still (a blip within a
+    stop); runs at either end are left as they are."""
+    still = np.asarray(still, bool)
+    out = still.copy()
+    if gap <= 0 or len(still) < 3:
+        return out
+    edges = np.diff(np.r_[0, (~still).astype(np.int8), 0])
+    first, end = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    short = (first > 0) & (end < len(still)) & (end - first <= gap)
+    for a, b in zip(first[short], end[short]):
+        out[a:b] = True
+    return out
 
 
 def _grid(increments: np.ndarray) -> np.ndarray:

@@ -1,0 +1,53 @@
+"""Stops of the reference that hold a blip (a passer-by, a door: frames that changed within a stop): the
+hypothesis filter follows a query standing still through the whole stop, not only up to the blip."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import SAMPLE
+from mcaplace.recognition.motion import bridged, visual_progress
+
+
+def _frames(season: str) -> list[np.ndarray]:
+    return [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in sorted((SAMPLE / season).glob("*.png"))]
+
+
+def test_blips_within_a_stop_are_part_of_it():
+    # 1: still. Moving runs: one at the start (kept), two frames between stops (bridged), three (kept).
+    s = np.array([0, 1, 1, 0, 0, 1, 1, 1, 0, 0, 0, 1, 1], bool)
+    assert bridged(s, 2).astype(int).tolist() == [0, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 1, 1]
+    assert bridged(s, 0).tolist() == s.tolist()
+    # A run at the end is kept: nothing says the reference stopped again.
+    assert bridged(np.array([1, 0, 0, 1, 1, 0], bool), 2).astype(int).tolist() == [1, 1, 1, 1, 1, 0]
+
+
+@pytest.mark.timeout(300)
+def test_a_query_standing_still_follows_a_stop_with_a_blip_to_its_end():
+    """The reference stood still 40 frames, with someone passing its camera in one of them, 8 frames in;
+    the query stood as long, with no one passing. Standing still, the place passes the reference's still
+    frames one a frame (both stood as long). Before the bridge the blip stopped that: online the query
+    drove on 32 frames behind its place, then 3-5 behind (5 of the 20 frames after the stop right), and
+    smoothed 8 of the stop's 40 frames were right."""
+    from mcaplace.api import PlaceRecognizer
+
+    summer, winter = _frames("summer"), _frames("winter")
+    stop, length, blip = 150, 40, 8
+    passer = summer[stop].copy()
+    passer[4:28, 20:36] = 255 - passer[4:28, 20:36]
+    held = [summer[stop]] * length
+    held[blip] = passer
+    reference = summer[:stop] + held + summer[stop + 1:]
+    moved, _ = visual_progress(np.stack([f.astype(np.float64).ravel() for f in reference]))
+    assert moved[stop:stop + length].tolist() == [1] + [0] * (blip - 1) + [1, 1] + [0] * (length - blip - 2)
+    query = winter[:stop] + [winter[stop]] * length + winter[stop + 1:]
+    truth = np.arange(len(query))  # both stood as long: the same frame
+    recognizer = PlaceRecognizer().fit(reference)
+    after = slice(stop + length, stop + length + 20)
+    for online in (True, False):
+        places = recognizer.match(query, online=online)
+        right = (places.frame >= 0) & (np.abs(places.frame - truth) <= 2)
+        assert right[after].mean() >= 0.9, (online, places.frame[after])
+        assert right[stop + blip + 4:stop + length].mean() >= 0.9, (online, places.frame[stop:stop + length])

@@ -49,16 +49,46 @@ def choose_motion(wanted: str, both: bool) -> str:
     return wanted
 
 
-def visual_progress(features: np.ndarray, scale: float | None = None) -> tuple[np.ndarray, float]:
-    """Whether each frame moved on from the one before, from the frames themselves: 1.0 where it changed as a
-    moving frame does, 0.0 where it did not (a stop, a repeated frame); and the scale used (the 75th
-    percentile of the changes, robust to stops covering up to three quarters of a traverse)."""
+def visual_change(features: np.ndarray, scale: float | None = None) -> tuple[np.ndarray, float]:
+    """How much each frame changed from the one before, in moving frames' change (`scale`: by default the
+    75th percentile of the changes, robust to stops covering up to three quarters of a traverse); the first
+    frame's is infinite (it moved). And the scale used."""
     F = np.asarray(features, np.float64)
     change = np.linalg.norm(np.diff(F, axis=0), axis=1) if len(F) > 1 else np.zeros(0)
     if scale is None:
         scale = float(np.percentile(change, 75)) if len(change) else 1.0
-    moved = (change >= STILL * max(scale, 1e-12)).astype(np.float64)
-    return np.concatenate([[1.0], moved]), scale
+    return np.concatenate([[np.inf], change / max(scale, 1e-12)]), scale
+
+
+def visual_progress(features: np.ndarray, scale: float | None = None) -> tuple[np.ndarray, float]:
+    """Whether each frame moved on from the one before, from the frames themselves: 1.0 where it changed as a
+    moving frame does, 0.0 where it did not (a stop, a repeated frame); and the scale used (visual_change)."""
+    change, scale = visual_change(features, scale)
+    return (change >= STILL).astype(np.float64), scale
+
+
+# A frame that changed by more than STILL but less than this share of a moving frame's change moved slowly:
+# a train creeping off from its stop or to it (6 % of full Nordland's summer frames; three moving frames in
+# four change by more than half).
+SLOW = 0.5
+
+
+def slow_progress(change: np.ndarray) -> np.ndarray:
+    """Which frames moved on slowly, from their visual_change."""
+    change = np.asarray(change, np.float64)
+    return (change >= STILL) & (change < SLOW)
+
+
+def creeping(slow: np.ndarray, still: np.ndarray) -> np.ndarray:
+    """The runs of `slow` entries that touch a `still` one at either end: where the reference crept off from
+    a stop or to it (a slow stretch elsewhere is a dark or foggy one, not a stop's)."""
+    slow, still = np.asarray(slow, bool), np.asarray(still, bool)
+    out = np.zeros(len(slow), bool)
+    edges = np.diff(np.r_[0, slow.astype(np.int8), 0])
+    for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+        if (a > 0 and still[a - 1]) or (b < len(still) and still[b]):
+            out[a:b] = True
+    return out
 
 
 class Moved:

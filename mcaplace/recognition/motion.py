@@ -79,13 +79,18 @@ def slow_progress(change: np.ndarray) -> np.ndarray:
     return (change >= STILL) & (change < SLOW)
 
 
+def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each run of True entries of `mask`: its first index and its end (exclusive)."""
+    edges = np.diff(np.r_[0, np.asarray(mask, bool).astype(np.int8), 0])
+    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+
+
 def creeping(slow: np.ndarray, still: np.ndarray) -> np.ndarray:
     """The runs of `slow` entries that touch a `still` one at either end: where the reference crept off from
     a stop or to it (a slow stretch elsewhere is a dark or foggy one, not a stop's)."""
     slow, still = np.asarray(slow, bool), np.asarray(still, bool)
     out = np.zeros(len(slow), bool)
-    edges = np.diff(np.r_[0, slow.astype(np.int8), 0])
-    for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+    for a, b in zip(*_runs(slow)):
         if (a > 0 and still[a - 1]) or (b < len(still) and still[b]):
             out[a:b] = True
     return out
@@ -133,8 +138,7 @@ def bridged(still: np.ndarray, gap: int = STOP_GAP) -> np.ndarray:
     out = still.copy()
     if gap <= 0 or len(still) < 3:
         return out
-    edges = np.diff(np.r_[0, (~still).astype(np.int8), 0])
-    first, end = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    first, end = _runs(~still)
     short = (first > 0) & (end < len(still)) & (end - first <= gap)
     for a, b in zip(first[short], end[short]):
         out[a:b] = True

@@ -51,26 +51,3 @@ def test_a_query_standing_still_follows_a_stop_with_a_blip_to_its_end():
         right = (places.frame >= 0) & (np.abs(places.frame - truth) <= 2)
         assert right[after].mean() >= 0.9, (online, places.frame[after])
         assert right[stop + blip + 4:stop + length].mean() >= 0.9, (online, places.frame[stop:stop + length])
-
-
-@pytest.mark.timeout(300)
-def test_a_query_standing_while_the_reference_crept_on_drives_on_at_its_place():
-    """The reference stood 20 frames, then crept on for 3 frames (each changing a quarter of a frame's
-    change) to its next place; the query stood 26 frames at the end of that creep and drove on. Standing
-    still, the place creeps on too (by `skip`), where the reference moved slowly off from a stop: before,
-    it held at the stop's last frame, and online drove on 3 frames behind for 10 frames, at 0.85-0.99."""
-    from mcaplace.api import PlaceRecognizer
-
-    summer, winter = _frames("summer"), _frames("winter")
-    stop, length, stood = 150, 20, 26
-    here, there = summer[stop].astype(np.float64), summer[stop + 1].astype(np.float64)
-    creep = [((1 - t) * here + t * there).astype(np.uint8) for t in (0.25, 0.5, 0.75)]
-    reference = summer[:stop] + [summer[stop]] * length + creep + summer[stop + 1:]
-    query = winter[:stop] + [winter[stop]] * stood + winter[stop + 1:]
-    # The query's frames after its stop are the reference's from the end of the creep on.
-    truth = np.r_[np.arange(stop + 1, len(summer)) + length + len(creep) - 1]
-    recognizer = PlaceRecognizer().fit(reference)
-    for online in (True, False):
-        places = recognizer.match(query, online=online)
-        after = places.frame[stop + stood:stop + stood + 12]
-        assert (np.abs(after - truth[:12]) <= 2).all(), (online, after - truth[:12])

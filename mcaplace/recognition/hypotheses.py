@@ -66,15 +66,14 @@ class Grid:
     moving_ge: np.ndarray  # (n_cells,) int64 index in `moving` of the first moving cell at or after each cell
     cell_of: np.ndarray   # (n_ref,) int64 the cell of each reference frame
     still_before: np.ndarray  # (n_cells + 1,) int64 still cells before each cell
-    slow: np.ndarray      # (n_cells,) bool cells the reference reached moving slowly (creeping off or to a stop)
 
     @property
     def n_cells(self) -> int:
         return len(self.lo)
 
     @classmethod
-    def of(cls, cells: np.ndarray, still: np.ndarray, slow: np.ndarray | None = None) -> "Grid":
-        """From the cell of each reference frame (non-decreasing from 0), the still cells and the slow ones."""
+    def of(cls, cells: np.ndarray, still: np.ndarray) -> "Grid":
+        """From the cell of each reference frame (non-decreasing from 0) and the still cells."""
         cells = np.asarray(cells, np.int64)
         n_ref, n_cells = len(cells), int(cells[-1]) + 1
         want = np.arange(n_cells)
@@ -89,8 +88,7 @@ class Grid:
         count = np.cumsum(~still)
         return cls(lo.astype(np.int64), hi.astype(np.int64), still, moving, (count - 1).astype(np.int64),
                    np.concatenate([[0], count[:-1]]).astype(np.int64), cells,
-                   np.concatenate([[0], np.cumsum(still)]).astype(np.int64),
-                   np.zeros(n_cells, bool) if slow is None else np.asarray(slow, bool) & ~still)
+                   np.concatenate([[0], np.cumsum(still)]).astype(np.int64))
 
 
 def ladder(speeds) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -105,7 +103,7 @@ def ladder(speeds) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 @njit(**JIT)
-def _predict(a, start, alive, span, still_cells, slow_cells, still_before, moving, moving_le, moving_ge, shifts, query_still,
+def _predict(a, start, alive, span, still_cells, still_before, moving, moving_le, moving_ge, shifts, query_still,
              first, last, prior, p, keep):
     """Every held window one step forward, in place. p = (speed_change, speed_jump, position_noise, skip).
     Each window holds probability only on its span of cells (span[k] = first, end): after the step, the
@@ -182,19 +180,11 @@ def _predict(a, start, alive, span, still_cells, slow_cells, still_before, movin
                 if query_still:
                     # The query stood still: the place holds, or passes a frame where the reference stood
                     # still too (both stopped at one place; the reference's stop may start a frame later).
-                    # Or creeps on, by `skip`, onto a frame the reference reached slowly (it crept off
-                    # from its stop, or to it, where the query stood).
                     if ahead:
                         if g + 1 < n_cells and (still_cells[g + 1] or (g + 2 < n_cells and still_cells[g + 2])):
                             t1 = g + 1
-                        elif g + 1 < n_cells and slow_cells[g + 1]:
-                            t2 = g + 1
-                            w2 = skip
                     elif g - 1 >= 0 and (still_cells[g] or still_cells[g - 1]):
                         t1 = g - 1
-                    elif g - 1 >= 0 and slow_cells[g]:
-                        t2 = g - 1
-                        w2 = skip
                 else:
                     t1 = g + s
                     # Where the reference stood still within the shift, the query may pass those frames
@@ -435,7 +425,7 @@ def density(n_v, n_cells, pools):
 
 
 @njit(**JIT)
-def advance(a, start, alive, span, pools, still, slow, still_before, moving, moving_le, moving_ge, shifts, query_still,
+def advance(a, start, alive, span, pools, still, still_before, moving, moving_le, moving_ge, shifts, query_still,
             first, last, prior, rates, moved):
     """From the frame before to this one: `shifts` cells for each speed, whether the query stood still, and
     how far it moved (`moved`, at most 1: a query that did not move keeps its state). rates = (speed_change,
@@ -451,7 +441,7 @@ def advance(a, start, alive, span, pools, still, slow, still_before, moving, mov
                 for j in range(span[k, 0], span[k, 1]):
                     route += a[k, v, j]
     p = np.array([rates[0] * moved, rates[1] * moved, rates[2] * moved, rates[3]])
-    gone, out = _predict(a, start, alive, span, still, slow, still_before, moving, moving_le, moving_ge, shifts,
+    gone, out = _predict(a, start, alive, span, still, still_before, moving, moving_le, moving_ge, shifts,
                          query_still, first, last, prior, p, keep)
     elsewhere = pools[E]
     pools[E] = elsewhere * (1.0 - join) + leave * route + gone
@@ -526,7 +516,7 @@ class HypothesisFilter:
 
     def predict(self, shifts: np.ndarray, query_still: bool, moved: float) -> None:
         g = self.grid
-        advance(self.a, self.start, self.alive, self.span, self.pools, g.still, g.slow, g.still_before, g.moving, g.moving_le,
+        advance(self.a, self.start, self.alive, self.span, self.pools, g.still, g.still_before, g.moving, g.moving_le,
                 g.moving_ge, np.asarray(shifts, np.int64), bool(query_still), self.first, self.last, self.prior,
                 self.rates, float(moved))
 

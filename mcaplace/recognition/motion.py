@@ -49,51 +49,16 @@ def choose_motion(wanted: str, both: bool) -> str:
     return wanted
 
 
-def visual_change(features: np.ndarray, scale: float | None = None) -> tuple[np.ndarray, float]:
-    """How much each frame changed from the one before, in moving frames' change (`scale`: by default the
-    75th percentile of the changes, robust to stops covering up to three quarters of a traverse); the first
-    frame's is infinite (it moved). And the scale used."""
+def visual_progress(features: np.ndarray, scale: float | None = None) -> tuple[np.ndarray, float]:
+    """Whether each frame moved on from the one before, from the frames themselves: 1.0 where it changed as a
+    moving frame does, 0.0 where it did not (a stop, a repeated frame); and the scale used (the 75th
+    percentile of the changes, robust to stops covering up to three quarters of a traverse)."""
     F = np.asarray(features, np.float64)
     change = np.linalg.norm(np.diff(F, axis=0), axis=1) if len(F) > 1 else np.zeros(0)
     if scale is None:
         scale = float(np.percentile(change, 75)) if len(change) else 1.0
-    return np.concatenate([[np.inf], change / max(scale, 1e-12)]), scale
-
-
-def visual_progress(features: np.ndarray, scale: float | None = None) -> tuple[np.ndarray, float]:
-    """Whether each frame moved on from the one before, from the frames themselves: 1.0 where it changed as a
-    moving frame does, 0.0 where it did not (a stop, a repeated frame); and the scale used (visual_change)."""
-    change, scale = visual_change(features, scale)
-    return (change >= STILL).astype(np.float64), scale
-
-
-# A frame that changed by more than STILL but less than this share of a moving frame's change moved slowly:
-# a train creeping off from its stop or to it (6 % of full Nordland's summer frames; three moving frames in
-# four change by more than half).
-SLOW = 0.5
-
-
-def slow_progress(change: np.ndarray) -> np.ndarray:
-    """Which frames moved on slowly, from their visual_change."""
-    change = np.asarray(change, np.float64)
-    return (change >= STILL) & (change < SLOW)
-
-
-def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Each run of True entries of `mask`: its first index and its end (exclusive)."""
-    edges = np.diff(np.r_[0, np.asarray(mask, bool).astype(np.int8), 0])
-    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-
-
-def creeping(slow: np.ndarray, still: np.ndarray) -> np.ndarray:
-    """The runs of `slow` entries that touch a `still` one at either end: where the reference crept off from
-    a stop or to it (a slow stretch elsewhere is a dark or foggy one, not a stop's)."""
-    slow, still = np.asarray(slow, bool), np.asarray(still, bool)
-    out = np.zeros(len(slow), bool)
-    for a, b in zip(*_runs(slow)):
-        if (a > 0 and still[a - 1]) or (b < len(still) and still[b]):
-            out[a:b] = True
-    return out
+    moved = (change >= STILL * max(scale, 1e-12)).astype(np.float64)
+    return np.concatenate([[1.0], moved]), scale
 
 
 class Moved:
@@ -138,7 +103,8 @@ def bridged(still: np.ndarray, gap: int = STOP_GAP) -> np.ndarray:
     out = still.copy()
     if gap <= 0 or len(still) < 3:
         return out
-    first, end = _runs(~still)
+    edges = np.diff(np.r_[0, (~still).astype(np.int8), 0])
+    first, end = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
     short = (first > 0) & (end < len(still)) & (end - first <= gap)
     for a, b in zip(first[short], end[short]):
         out[a:b] = True

@@ -113,13 +113,7 @@ class Parts:
         self.ref_progress, self.scale = motion.visual_progress(X)
         cells, still, unit = motion.reference_grid(kind, model.reference_times, model.reference_distances,
                                                    self.ref_progress)
-        # Stops without their blips (0.5's dense filter keeps them), and where the reference crept off from
-        # one or to it (by distance, a stop is a cell: neither applies).
-        still = motion.bridged(still)
-        slow = np.zeros(len(still), bool)
-        if kind != "distance":
-            slow[cells] = motion.slow_progress(motion.visual_change(X, self.scale)[0])
-        self.grid = Grid.of(cells, still, motion.creeping(slow, still))
+        self.grid = Grid.of(cells, motion.bridged(still))  # (0.5's dense filter keeps the blips)
         # A window spans `track.cells` frames' worth of cells (by distance, a cell is a fraction of a frame).
         self.window_cells = int(round(self.track.cells * self.grid.n_cells / max(self.n_ref, 1)))
         self.speeds = self.track.distance_speeds if kind == "distance" else self.track.frame_speeds

@@ -1043,7 +1043,8 @@ def bench_pipeline(tmp: Path, quick: bool) -> None:
                check(wall <= target and (config != "default" or mb <= 1024)) + f" (<= {target} s"
                + (", <= 1 GB)" if config == "default" else ")"))
     # Issue #32: the default run no slower than 0.5's, whose engine is the dense filter: measured here, in the
-    # same hour (this machine's speed varies by 20 % from hour to hour).
+    # same hour (this machine's speed varies from hour to hour: the paper's run took 97 s and 82 s on one
+    # commit on 2026-12-21).
     wall, mb, _ = _timed_run(["run", *common, "-o", str(tmp / "run-dense"), "--decision", "filter", "--overwrite"],
                              tmp)
     report("  the same with 0.5's dense filter (--decision filter)", f"{wall:.1f} s wall, {mb:.0f} MB peak",

@@ -228,17 +228,25 @@ def test_the_demo_opens_in_a_real_foxglove_viewer_and_every_panel_shows_somethin
                 assert spread > 5, (name, panel, spread)  # lines or text
 
 
-def _colour_pixels(png: Path, layout: dict, panel: str, hex_colour: str, centre: float = 1.0, skip_left: int = 0) -> int:
-    """How many pixels of a panel of the screenshot (its middle `centre` share each way, less `skip_left`
-    pixels of legend) have this colour's hue, saturated: Studio draws a series' line darker or lighter than
-    its legend's swatch, never in another hue."""
+def _middle(png: Path, layout: dict, panel: str, centre: float, skip_left: int = 0) -> np.ndarray:
+    """A panel's middle in the screenshot (BGR): `centre` of it each way, below its title bar, less
+    `skip_left` pixels of legend."""
     import cv2
 
     im = cv2.imread(str(png))
     x0, y0, x1, y1 = _panel_boxes(layout["layout"], _layout_box(im), {})[panel]
     y0, x0 = y0 + 28, x0 + skip_left  # the panel's title bar; the legend
     cx, cy, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) * centre / 2, (y1 - y0) * centre / 2
-    c = cv2.cvtColor(im[int(cy - hh):int(cy + hh), int(cx - hw):int(cx + hw)], cv2.COLOR_BGR2HSV).astype(int)
+    return im[int(cy - hh):int(cy + hh), int(cx - hw):int(cx + hw)]
+
+
+def _colour_pixels(png: Path, layout: dict, panel: str, hex_colour: str, centre: float = 1.0, skip_left: int = 0) -> int:
+    """How many pixels of a panel of the screenshot (its middle `centre` share each way, less `skip_left`
+    pixels of legend) have this colour's hue, saturated: Studio draws a series' line darker or lighter than
+    its legend's swatch, never in another hue."""
+    import cv2
+
+    c = cv2.cvtColor(_middle(png, layout, panel, centre, skip_left), cv2.COLOR_BGR2HSV).astype(int)
     rgb = np.uint8([[[int(hex_colour[5:7], 16), int(hex_colour[3:5], 16), int(hex_colour[1:3], 16)]]])
     hue = int(cv2.cvtColor(rgb, cv2.COLOR_BGR2HSV)[0, 0, 0])
     near = np.minimum(np.abs(c[..., 0] - hue), 180 - np.abs(c[..., 0] - hue)) <= 8
@@ -248,13 +256,7 @@ def _colour_pixels(png: Path, layout: dict, panel: str, hex_colour: str, centre:
 def _tinted_share(png: Path, layout: dict, panel: str, centre: float) -> float:
     """The share of a panel's middle (`centre` each way) that is light and a little green: the map's grey
     under the translucent disc of the true place (Studio fills an accuracy disc at 0.2 opacity)."""
-    import cv2
-
-    im = cv2.imread(str(png)).astype(int)
-    x0, y0, x1, y1 = _panel_boxes(layout["layout"], _layout_box(im), {})[panel]
-    y0 += 28
-    cx, cy, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) * centre / 2, (y1 - y0) * centre / 2
-    c = im[int(cy - hh):int(cy + hh), int(cx - hw):int(cx + hw)]
+    c = _middle(png, layout, panel, centre).astype(int)
     b, g, r = c[..., 0], c[..., 1], c[..., 2]
     return float(((g - np.maximum(r, b) >= 6) & (g - np.maximum(r, b) <= 60) & (c.min(-1) > 120)).mean())
 

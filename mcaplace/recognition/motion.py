@@ -101,8 +101,6 @@ def bridged(still: np.ndarray, gap: int = STOP_GAP) -> np.ndarray:
     stop); runs at either end are left as they are."""
     still = np.asarray(still, bool)
     out = still.copy()
-    if gap <= 0 or len(still) < 3:
-        return out
     edges = np.diff(np.r_[0, (~still).astype(np.int8), 0])
     first, end = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
     short = (first > 0) & (end < len(still)) & (end - first <= gap)

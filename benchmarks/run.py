@@ -518,9 +518,11 @@ def bench_accuracy(tmp: Path, quick: bool) -> None:
     _in_segment(paper, recs["winter"])
 
 
-# Issue #32 asks for every constant speed from 0.45x to 2x: its ends, and two between.
+# Issue #32 asks for every constant speed from 0.45x to 2x: its ends, and two between; 3x and 4x (a lower
+# frame rate than the reference's, a faster drive) are within the default's speeds, without a target.
 SPEED_VARIANTS = {"as recorded": ("factor", 1.0), "1.5x": ("factor", 1.5), "0.67x": ("factor", 2 / 3),
-                  "2x": ("factor", 2.0), "0.45x": ("factor", 0.45), "mixed 0-2x, stops": ("profile", 0)}
+                  "2x": ("factor", 2.0), "0.45x": ("factor", 0.45), "3x": ("factor", 3.0), "4x": ("factor", 4.0),
+                  "mixed 0-2x, stops": ("profile", 0)}
 
 
 def _same_place(truth: Path, out: Path, metres: float = 50.0) -> Path:
@@ -561,6 +563,8 @@ def _speed_target(f: dict, how: str, arg: float, sensor: str, online: bool) -> b
     """The targets, R@1 and R@100P at +-2 frames: online issue #32's ("online catches up with batch"),
     smoothed issue #19's (recognition at any speed)."""
     r1, r100 = f["recall_at_1"], f["recall_at_100p"]
+    if how == "factor" and arg > 2.0:
+        return None
     if online:
         if sensor == "gps":
             return r1 >= 0.90

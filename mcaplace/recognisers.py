@@ -135,7 +135,7 @@ class TrackConf:
     between two of them drifts by at most 7 %, which the position noise absorbs); by distance the odometer's
     scale error."""
 
-    frame_speeds: tuple[float, ...] = _geometric(0.33, 2.3, 1.15)
+    frame_speeds: tuple[float, ...] = _geometric(0.33, 4.0, 1.15)
     distance_speeds: tuple[float, ...] = (0.8, 0.9, 1.0, 1.1, 1.25)
     cells: int = 64            # the reference frames a window spans: a hypothesis and the places around it
     windows: int = 16          # windows held at most: the cost of a frame, whatever the route's length

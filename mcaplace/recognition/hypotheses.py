@@ -256,11 +256,77 @@ def _predict(a, start, alive, span, still_cells, still_before, moving, moving_le
     return gone, out
 
 
+# What becomes of a candidate (_place).
+NEW, TOP_UP, COVERED, FULL = 0, 1, 2, 3
+
+
+@njit(**JIT)
+def _place(a, start, alive, age, span, c, density, n_cells):
+    """Where candidate cell c goes: (slot, what). A window whose span is near c covers it (COVERED); but where
+    that window held its cells before this frame and holds less at c than the pool does (an unsure window,
+    spread thin over its cells), c takes the pool's share, as a new window's cell would (TOP_UP): an unsure
+    window must not hide a candidate it barely holds. Else a new window in a free slot (NEW: its start,
+    span and age set), or none is free (FULL)."""
+    N, n_v, W = a.shape
+    free = -1
+    for k in range(N):
+        if alive[k]:
+            # Covered where the window holds probability: a window whose mass moved on does not hide
+            # a candidate in the rest of its cells.
+            if start[k] + span[k, 0] - SPAWN <= c < start[k] + span[k, 1] + SPAWN:
+                j = c - start[k]
+                if age[k] == 0 or not 0 <= j < W:
+                    return k, COVERED
+                held = 0.0
+                for v in range(n_v):
+                    held += a[k, v, j]
+                if held >= n_v * density:
+                    return k, COVERED
+                span[k, 0], span[k, 1] = min(span[k, 0], j), max(span[k, 1], j + 1)
+                return k, TOP_UP
+        elif free < 0:
+            free = k
+    if free < 0:
+        return -1, FULL
+    s0 = c - W // 2
+    s0 = max(min(s0, n_cells - W), 0) if n_cells >= W else s0
+    start[free] = s0
+    alive[free] = True
+    age[free] = 0
+    span[free, 0], span[free, 1] = max(c - SPAWN - s0, 0), min(c + SPAWN + 1 - s0, W)
+    return free, NEW
+
+
+@njit(**JIT)
+def chosen(a, start, alive, age, span, candidates, limit, density, n_cells, out):
+    """The candidates (distinct cells; their indices, in order, into `out`) that `_spawn` makes windows of or
+    tops up; how many. The filter is left as it is: what the frames before say of each (trajectory_boost) is
+    then computed for these alone."""
+    start, alive, age, span = start.copy(), alive.copy(), age.copy(), span.copy()
+    made = 0
+    n = 0
+    for i in range(candidates.shape[0]):
+        if made >= limit:
+            break
+        c = candidates[i]
+        if c < 0 or c >= n_cells:
+            continue
+        k, what = _place(a, start, alive, age, span, c, density, n_cells)
+        if what == FULL:
+            break
+        if what == NEW or what == TOP_UP:
+            out[n] = i
+            n += 1
+            made += what == NEW
+    return n
+
+
 @njit(**JIT)
 def _spawn(a, start, alive, age, span, candidates, boost, limit, density, n_cells):
-    """Windows centred on the candidate cells that no window's span is near (in order, at most `limit`, while a
-    slot is free), each holding the pool's `density`, times exp(boost[i, v]) at the candidate's own cell
-    (what the frames before said of each speed's way there). Returns the probability taken from the pool."""
+    """Windows centred on the candidate cells (distinct) that no window's span is near (in order, at most
+    `limit`, while a slot is free), each holding the pool's `density`, times exp(boost[i, v]) at the
+    candidate's own cell (what the frames before said of each speed's way there); and the candidates an
+    unsure window barely holds, topped up so (_place). Returns the probability taken from the pool."""
     N, n_v, W = a.shape
     taken = 0.0
     made = 0
@@ -270,37 +336,28 @@ def _spawn(a, start, alive, age, span, candidates, boost, limit, density, n_cell
         c = candidates[i]
         if c < 0 or c >= n_cells:
             continue
-        covered = False
-        free = -1
-        for k in range(N):
-            if alive[k]:
-                # Covered where the window holds probability: a window whose mass moved on does not hide
-                # a candidate in the rest of its cells.
-                if start[k] + span[k, 0] - SPAWN <= c < start[k] + span[k, 1] + SPAWN:
-                    covered = True
-                    break
-            elif free < 0:
-                free = k
-        if covered:
-            continue
-        if free < 0:
+        k, what = _place(a, start, alive, age, span, c, density, n_cells)
+        if what == FULL:
             break
-        s0 = c - W // 2
-        s0 = max(min(s0, n_cells - W), 0) if n_cells >= W else s0
-        start[free] = s0
-        alive[free] = True
-        age[free] = 0
+        if what == COVERED:
+            continue
+        s0 = start[k]
+        if what == TOP_UP:
+            for v in range(n_v):
+                x = density * math.exp(min(boost[i, v], 30.0))
+                a[k, v, c - s0] += x
+                taken += x
+            continue
         # The candidate says where, within a few cells, not how fast: its cells at every speed hold the
         # pool's density; the window's span then grows with the speeds' spread.
-        j0, j1 = max(c - SPAWN - s0, 0), min(c + SPAWN + 1 - s0, W)
-        span[free, 0], span[free, 1] = j0, j1
+        j0, j1 = span[k, 0], span[k, 1]
         for v in range(n_v):
             for j in range(W):
                 g = s0 + j
-                a[free, v, j] = density if (j0 <= j < j1 and 0 <= g < n_cells) else 0.0
-            a[free, v, c - s0] *= math.exp(min(boost[i, v], 30.0))
+                a[k, v, j] = density if (j0 <= j < j1 and 0 <= g < n_cells) else 0.0
+            a[k, v, c - s0] *= math.exp(min(boost[i, v], 30.0))
             for j in range(j0, j1):
-                taken += a[free, v, j]
+                taken += a[k, v, j]
         made += 1
     return taken
 
@@ -325,7 +382,7 @@ def _observe(a, start, alive, span, like, n_cells):
 @njit(**JIT)
 def _tidy(a, start, alive, age, span, density, n_cells, keep_over, floor):
     """After an observation (normalised): re-centre each window on its mass (the cells it leaves return to
-    the pool), fold windows less than half a window apart into the likelier one, and drop the windows whose
+    the pool), fold windows less than half a window apart into the likelier one where they fit, and drop the windows whose
     best state is not `keep_over` times the pool's density (after 3 frames) or below `floor` of the likeliest
     window. Returns the probability returned to the pool."""
     N, n_v, W = a.shape
@@ -368,7 +425,10 @@ def _tidy(a, start, alive, age, span, density, n_cells, keep_over, floor):
                 if span[k, 1] <= span[k, 0]:
                     span[k, 0], span[k, 1] = 0, 0
         mass[k] = total
-    # Fold overlapping windows into the likelier one (the states they share add up; the rest returns).
+    # Fold a window into a likelier one less than half a window away (the states they share add up), where
+    # the cells it holds fit in the likelier one's: folded, a window that holds the cells next to the other's
+    # lost them to the pool (a new window at the true place was folded away into an unsure one's, frame after
+    # frame, until the query had driven out of its reach). Held cells in two windows add up (`held`).
     for k in range(N):
         if not alive[k]:
             continue
@@ -376,17 +436,13 @@ def _tidy(a, start, alive, age, span, density, n_cells, keep_over, floor):
             if m == k or not alive[m] or mass[m] > mass[k] or (mass[m] == mass[k] and m < k):
                 continue
             d = start[m] - start[k]
-            if abs(d) >= W // 2:
+            if abs(d) >= W // 2 or not (0 <= span[m, 0] + d and span[m, 1] + d <= W):
                 continue
             for v in range(n_v):
                 for j in range(span[m, 0], span[m, 1]):
-                    jk = j + d
-                    if 0 <= jk < W:
-                        a[k, v, jk] += a[m, v, j]
-                    else:
-                        back += a[m, v, j]
+                    a[k, v, j + d] += a[m, v, j]
                     a[m, v, j] = 0.0
-            lo_m, hi_m = max(span[m, 0] + d, 0), min(span[m, 1] + d, W)
+            lo_m, hi_m = span[m, 0] + d, span[m, 1] + d
             if hi_m > lo_m:
                 if span[k, 1] > span[k, 0]:
                     span[k, 0], span[k, 1] = min(span[k, 0], lo_m), max(span[k, 1], hi_m)
@@ -520,8 +576,15 @@ class HypothesisFilter:
                 g.moving_ge, np.asarray(shifts, np.int64), bool(query_still), self.first, self.last, self.prior,
                 self.rates, float(moved))
 
+    def chosen(self, candidates: np.ndarray, out: np.ndarray) -> int:
+        """Which of the candidate cells (distinct) `spawn` will make windows of or top up (indices into
+        `out`); how many."""
+        return int(chosen(self.a, self.start, self.alive, self.age, self.span, np.asarray(candidates, np.int64),
+                          self.spawn_limit, self.density(), self.grid.n_cells, out))
+
     def spawn(self, candidates: np.ndarray, boost: np.ndarray) -> None:
-        """Windows at the candidate cells, with each candidate's boost by speed ((n, speeds))."""
+        """Windows at the candidate cells, with each candidate's boost by speed ((n, speeds)); `chosen` says
+        which of them."""
         spawn(self.a, self.start, self.alive, self.age, self.span, self.pools, np.asarray(candidates, np.int64), boost,
               self.spawn_limit, self.grid.n_cells)
 

@@ -102,9 +102,13 @@ def top(cells, forward, backward, n, m):
         return n
     mass = forward[:n] + backward[:n]
     threshold = np.sort(mass)[n - m]
+    # Cells tied at the threshold take only the places left by those above it (new windows hold the pool's
+    # density on several cells: taken in order of cell, the ties pushed likelier cells out).
+    ties = m - int((mass > threshold).sum())
     j = 0
     for i in range(n):
-        if mass[i] >= threshold and j < m:
+        if mass[i] > threshold or (mass[i] == threshold and ties > 0):
+            ties -= mass[i] == threshold
             cells[j], forward[j], backward[j] = cells[i], forward[i], backward[i]
             j += 1
     return j

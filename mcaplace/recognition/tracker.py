@@ -174,6 +174,7 @@ class Pass:
         self.past_sharp, self.past_progress = np.zeros(PAST), np.zeros(PAST)
         self.n_past = 0
         self._boost = np.zeros((p.track.candidates, len(self.speeds)))
+        self._chosen = np.zeros(p.track.candidates, np.int64)
 
     def step(self, qa: np.ndarray, time_ns: int, distance: float | None, candidates: np.ndarray,
              keep=None) -> None:
@@ -187,7 +188,8 @@ class Pass:
         now = self.motion.progress[t]
         before = self.motion.progress[t - 1] if t > 0 else now
         shifts = (np.rint(self.speeds * now) - np.rint(self.speeds * before)).astype(np.int64)
-        candidates = p.grid.cell_of[candidates[(candidates >= 0) & (candidates < p.n_ref)]]
+        cells = p.grid.cell_of[candidates[(candidates >= 0) & (candidates < p.n_ref)]]
+        candidates = cells[np.sort(np.unique(cells, return_index=True)[1])]  # distinct cells, best first
         # A frame that did not change (a stop, a repeated frame) says nothing new: its evidence counts for
         # what changed (as in the dense filter).
         sharp = p.filter.sharpness * novelty
@@ -201,11 +203,15 @@ class Pass:
         g = p.grid
         if t > 0:
             f.predict(shifts, bool(self.motion.still[t]), min(1.0, float(now - before)))
-        boost = self._boost[:len(candidates)]
-        evidence.trajectory_boost(candidates, g.lo, g.n_cells, ev.X, ev.xsq, self.past_q, self.past_qq, self.past_mean,
+        # The frames before say how likely each speed's way to a candidate was: asked only of the candidates
+        # that get a window (most are held already).
+        made = f.chosen(candidates, self._chosen)
+        spawning = candidates[self._chosen[:made]]
+        boost = self._boost[:made]
+        evidence.trajectory_boost(spawning, g.lo, g.n_cells, ev.X, ev.xsq, self.past_q, self.past_qq, self.past_mean,
                                   self.past_spread, self.past_sharp, self.past_progress, min(self.n_past, PAST), now,
                                   self.speeds, boost)
-        f.spawn(candidates, boost)
+        f.spawn(spawning, boost)
         if keep is not None:
             n = posterior.top(f.cells, f.forward, f.backward, f.held(), KEEP)
             for buffer, values in zip(keep, (f.cells, f.forward, f.backward)):

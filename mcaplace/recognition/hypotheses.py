@@ -14,14 +14,15 @@ moved and observing each place's evidence. What differs is how much of it is hel
   backwards, or turning round (a speed jump), is followed like any other.
 - **Candidates relocalise.** Each frame, the candidate places of a nearest-neighbour index (mcaplace.
   recognition.candidates) that no window's span (its cells of any weight) is near start windows of their
-  own, holding the pool's density: a query that starts anywhere, or comes back to the route, is found
-  without a warm-up.
+  own, holding the pool's density; one that an unsure window spans but holds less of than the pool does
+  takes the pool's share there. A query that starts anywhere, or comes back to the route, is found without
+  a warm-up.
 - **The route ends.** A hypothesis driven past either end of the route leaves it ("elsewhere"), rather
   than piling up on the last place.
 
 Each step: `predict` (speeds mix, places move by each speed's shift, spread to their neighbours, leave or
-relocalise), `spawn` at the candidates, the caller computes each held cell's likelihood, then `observe`,
-which also normalises, re-centres each window on its mass, folds overlapping windows together and drops
+relocalise), `claim` and `spawn` at the candidates, the caller computes each held cell's likelihood, then
+`observe`, which also normalises, re-centres each window on its mass, folds overlapping windows together and drops
 those no likelier than the pool. The answer of a frame is read out of the held probability over reference
 frames (mcaplace.recognition.posterior). Batch (smoothed) answers combine the forward pass with a second
 pass over the reversed query (posterior.combine: the two-filter smoother; the reversed chain is the same
@@ -298,11 +299,12 @@ def _place(a, start, alive, age, span, c, density, n_cells):
 
 
 @njit(**JIT)
-def chosen(a, start, alive, age, span, candidates, limit, density, n_cells, out):
-    """The candidates (distinct cells; their indices, in order, into `out`) that `_spawn` makes windows of or
-    tops up; how many. The filter is left as it is: what the frames before say of each (trajectory_boost) is
-    then computed for these alone."""
-    start, alive, age, span = start.copy(), alive.copy(), age.copy(), span.copy()
+def _claim(a, start, alive, age, span, candidates, limit, density, n_cells, picked, slots, kinds):
+    """Which of the candidate cells (distinct, best first) get a new window (at most `limit`, while a slot is
+    free) or the pool's share in an unsure window (_place): their indices, slots and kinds into `picked`,
+    `slots` and `kinds`, the windows' start, span and age set. How many. `_fill` then writes their
+    probability, once what the frames before say of each candidate (trajectory_boost) is known: it is
+    computed for these alone."""
     made = 0
     n = 0
     for i in range(candidates.shape[0]):
@@ -314,37 +316,27 @@ def chosen(a, start, alive, age, span, candidates, limit, density, n_cells, out)
         k, what = _place(a, start, alive, age, span, c, density, n_cells)
         if what == FULL:
             break
-        if what == NEW or what == TOP_UP:
-            out[n] = i
-            n += 1
-            made += what == NEW
+        if what == COVERED:
+            continue
+        picked[n], slots[n], kinds[n] = i, k, what
+        n += 1
+        made += what == NEW
     return n
 
 
 @njit(**JIT)
-def _spawn(a, start, alive, age, span, candidates, boost, limit, density, n_cells):
-    """Windows centred on the candidate cells (distinct) that no window's span is near (in order, at most
-    `limit`, while a slot is free), each holding the pool's `density`, times exp(boost[i, v]) at the
-    candidate's own cell (what the frames before said of each speed's way there); and the candidates an
-    unsure window barely holds, topped up so (_place). Returns the probability taken from the pool."""
+def _fill(a, start, span, candidates, picked, slots, kinds, n, boost, density, n_cells):
+    """What `_claim` picked: each new window holds the pool's `density` on its cells, times exp(boost[m, v])
+    at the candidate's own cell (what the frames before said of each speed's way there); a candidate an
+    unsure window barely holds takes that at its cell. Returns the probability taken from the pool."""
     N, n_v, W = a.shape
     taken = 0.0
-    made = 0
-    for i in range(candidates.shape[0]):
-        if made >= limit:
-            break
-        c = candidates[i]
-        if c < 0 or c >= n_cells:
-            continue
-        k, what = _place(a, start, alive, age, span, c, density, n_cells)
-        if what == FULL:
-            break
-        if what == COVERED:
-            continue
+    for m in range(n):
+        k, c = slots[m], candidates[picked[m]]
         s0 = start[k]
-        if what == TOP_UP:
+        if kinds[m] == TOP_UP:
             for v in range(n_v):
-                x = density * math.exp(min(boost[i, v], 30.0))
+                x = density * math.exp(min(boost[m, v], 30.0))
                 a[k, v, c - s0] += x
                 taken += x
             continue
@@ -355,10 +347,9 @@ def _spawn(a, start, alive, age, span, candidates, boost, limit, density, n_cell
             for j in range(W):
                 g = s0 + j
                 a[k, v, j] = density if (j0 <= j < j1 and 0 <= g < n_cells) else 0.0
-            a[k, v, c - s0] *= math.exp(min(boost[i, v], 30.0))
+            a[k, v, c - s0] *= math.exp(min(boost[m, v], 30.0))
             for j in range(j0, j1):
                 taken += a[k, v, j]
-        made += 1
     return taken
 
 
@@ -382,9 +373,9 @@ def _observe(a, start, alive, span, like, n_cells):
 @njit(**JIT)
 def _tidy(a, start, alive, age, span, density, n_cells, keep_over, floor):
     """After an observation (normalised): re-centre each window on its mass (the cells it leaves return to
-    the pool), fold windows less than half a window apart into the likelier one where they fit, and drop the windows whose
-    best state is not `keep_over` times the pool's density (after 3 frames) or below `floor` of the likeliest
-    window. Returns the probability returned to the pool."""
+    the pool), fold windows less than half a window apart into the likelier one where they fit, and drop
+    the windows whose best state is not `keep_over` times the pool's density (after 3 frames) or below
+    `floor` of the likeliest window. Returns the probability returned to the pool."""
     N, n_v, W = a.shape
     back = 0.0
     shifted = np.empty((n_v, W))
@@ -505,12 +496,11 @@ def advance(a, start, alive, span, pools, still, still_before, moving, moving_le
 
 
 @njit(**JIT)
-def spawn(a, start, alive, age, span, pools, candidates, boost, limit, n_cells):
-    """Windows at the candidate cells (best first) that no window's span is near, holding the pool's density (times
-    exp(boost) at each candidate's cell, by speed)."""
+def spawn(a, start, span, pools, candidates, picked, slots, kinds, n, boost, n_cells):
+    """What `_claim` picked, holding the pool's density (times exp(boost) at each candidate's cell, by speed),
+    taken from the pool."""
     N, n_v, W = a.shape
-    taken = _spawn(a, start, alive, age, span, candidates, boost, limit, density(n_v, n_cells, pools),
-                   n_cells)
+    taken = _fill(a, start, span, candidates, picked, slots, kinds, n, boost, density(n_v, n_cells, pools), n_cells)
     pools[U] = max(pools[U] - taken, 0.0)
 
 
@@ -537,8 +527,9 @@ def observe(a, start, alive, age, span, pools, like, pool_like, elsewhere_like, 
 
 
 class HypothesisFilter:
-    """The filter over one pass of a query, frame by frame: `predict(...)`, `spawn(candidates)`, the caller's
-    likelihood of every held cell (`start`, `alive`: the windows), `observe(like, ...)`, then `held()`."""
+    """The filter over one pass of a query, frame by frame: `predict(...)`, `claim(candidates)`, `spawn(boost)`,
+    the caller's likelihood of every held cell (`start`, `alive`: the windows), `observe(like, ...)`, then
+    `held()`."""
 
     def __init__(self, grid: Grid, speeds, conf, cells: int, windows: int, spawn: int, keep_over: float):
         self.grid = grid
@@ -555,6 +546,9 @@ class HypothesisFilter:
         self.span = np.zeros((int(windows), 2), np.int64)  # each window's cells holding probability: first, end
         self.pools = np.array([conf.on_route, 1.0 - conf.on_route])
         self.spawn_limit, self.keep_over = int(spawn), float(keep_over)
+        # What `claim` picked for `spawn`: the candidates, and each pick's index, slot and kind.
+        self._claimed, self._n_claimed = np.zeros(0, np.int64), 0
+        self._picked, self._slots, self._kinds = (np.zeros(0, np.int64) for _ in range(3))
         # What `held` writes: the held cells and their probability by direction.
         self.cells = np.empty(int(windows) * W, np.int64)
         self.forward = np.empty(int(windows) * W)
@@ -576,17 +570,21 @@ class HypothesisFilter:
                 g.moving_ge, np.asarray(shifts, np.int64), bool(query_still), self.first, self.last, self.prior,
                 self.rates, float(moved))
 
-    def chosen(self, candidates: np.ndarray, out: np.ndarray) -> int:
-        """Which of the candidate cells (distinct) `spawn` will make windows of or top up (indices into
-        `out`); how many."""
-        return int(chosen(self.a, self.start, self.alive, self.age, self.span, np.asarray(candidates, np.int64),
-                          self.spawn_limit, self.density(), self.grid.n_cells, out))
+    def claim(self, candidates: np.ndarray) -> np.ndarray:
+        """Which of the candidate cells (distinct, best first) get a new window or the pool's share in an
+        unsure window (their indices, best first); the windows are placed, `spawn` fills them."""
+        self._claimed = candidates = np.asarray(candidates, np.int64)
+        if len(self._picked) < len(candidates):
+            self._picked, self._slots, self._kinds = (np.zeros(len(candidates), np.int64) for _ in range(3))
+        self._n_claimed = int(_claim(self.a, self.start, self.alive, self.age, self.span, candidates,
+                                     self.spawn_limit, self.density(), self.grid.n_cells, self._picked,
+                                     self._slots, self._kinds))
+        return self._picked[:self._n_claimed]
 
-    def spawn(self, candidates: np.ndarray, boost: np.ndarray) -> None:
-        """Windows at the candidate cells, with each candidate's boost by speed ((n, speeds)); `chosen` says
-        which of them."""
-        spawn(self.a, self.start, self.alive, self.age, self.span, self.pools, np.asarray(candidates, np.int64), boost,
-              self.spawn_limit, self.grid.n_cells)
+    def spawn(self, boost: np.ndarray) -> None:
+        """What `claim` picked, with each one's boost by speed ((picked, speeds))."""
+        spawn(self.a, self.start, self.span, self.pools, self._claimed, self._picked, self._slots, self._kinds,
+              self._n_claimed, boost, self.grid.n_cells)
 
     def observe(self, like: np.ndarray, pool_like: float, elsewhere_like: float) -> None:
         if not observe(self.a, self.start, self.alive, self.age, self.span, self.pools, like, float(pool_like),

@@ -174,7 +174,6 @@ class Pass:
         self.past_sharp, self.past_progress = np.zeros(PAST), np.zeros(PAST)
         self.n_past = 0
         self._boost = np.zeros((p.track.candidates, len(self.speeds)))
-        self._chosen = np.zeros(p.track.candidates, np.int64)
 
     def step(self, qa: np.ndarray, time_ns: int, distance: float | None, candidates: np.ndarray,
              keep=None) -> None:
@@ -204,14 +203,13 @@ class Pass:
         if t > 0:
             f.predict(shifts, bool(self.motion.still[t]), min(1.0, float(now - before)))
         # The frames before say how likely each speed's way to a candidate was: asked only of the candidates
-        # that get a window (most are held already).
-        made = f.chosen(candidates, self._chosen)
-        spawning = candidates[self._chosen[:made]]
-        boost = self._boost[:made]
+        # that get a window or a share (most are held already).
+        spawning = candidates[f.claim(candidates)]
+        boost = self._boost[:len(spawning)]
         evidence.trajectory_boost(spawning, g.lo, g.n_cells, ev.X, ev.xsq, self.past_q, self.past_qq, self.past_mean,
                                   self.past_spread, self.past_sharp, self.past_progress, min(self.n_past, PAST), now,
                                   self.speeds, boost)
-        f.spawn(spawning, boost)
+        f.spawn(boost)
         if keep is not None:
             n = posterior.top(f.cells, f.forward, f.backward, f.held(), KEEP)
             for buffer, values in zip(keep, (f.cells, f.forward, f.backward)):

@@ -131,7 +131,7 @@ def _geometric(slowest: float, fastest: float, ratio: float) -> tuple[float, ...
 class TrackConf:
     """The hypothesis filter's structure and evidence (mcaplace.recognition.tracker); its probabilities are
     the recogniser's FilterConf. Speeds are relative (the query's progress per reference progress), each in
-    both directions: by frames or time from a third to 2.3 times the reference's pace, 15 % apart (a speed
+    both directions: by frames or time from a third to 4 times the reference's pace, 15 % apart (a speed
     between two of them drifts by at most 7 %, which the position noise absorbs); by distance the odometer's
     scale error."""
 

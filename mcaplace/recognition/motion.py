@@ -18,9 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 
 MOTIONS = ("frames", "time", "distance")  # (the options' "auto" chooses one: choose_motion)
-# Relative speeds the state may take, per motion: with distances both traverses measure the same metres
-# (up to an odometer's scale error); by frames or time the query may go at a third to twice the reference's
-# pace (slower still, and stops, show as frames that did not change).
+# Relative speeds the dense filter's state may take (0.5's; the hypothesis filter's are its TrackConf's), per
+# motion: with distances both traverses measure the same metres (up to an odometer's scale error); by frames
+# or time the query may go at a third to twice the reference's pace (slower still, and stops, show as frames
+# that did not change).
 SPEEDS = {"distance": (0.8, 0.9, 1.0, 1.1, 1.25), "time": (0.33, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0),
           "frames": (0.33, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0)}
 # A frame that changed less than this share of a moving frame's change (the 75th percentile) did not move.

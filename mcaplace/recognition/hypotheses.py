@@ -329,7 +329,7 @@ def _fill(a, start, span, candidates, picked, slots, kinds, n, boost, density, n
     """What `_claim` picked: each new window holds the pool's `density` on its cells, times exp(boost[m, v])
     at the candidate's own cell (what the frames before said of each speed's way there); a candidate an
     unsure window barely holds takes that at its cell. Returns the probability taken from the pool."""
-    N, n_v, W = a.shape
+    _, n_v, W = a.shape
     taken = 0.0
     for m in range(n):
         k, c = slots[m], candidates[picked[m]]
@@ -496,15 +496,6 @@ def advance(a, start, alive, span, pools, still, still_before, moving, moving_le
 
 
 @njit(**JIT)
-def spawn(a, start, span, pools, candidates, picked, slots, kinds, n, boost, n_cells):
-    """What `_claim` picked, holding the pool's density (times exp(boost) at each candidate's cell, by speed),
-    taken from the pool."""
-    N, n_v, W = a.shape
-    taken = _fill(a, start, span, candidates, picked, slots, kinds, n, boost, density(n_v, n_cells, pools), n_cells)
-    pools[U] = max(pools[U] - taken, 0.0)
-
-
-@njit(**JIT)
 def observe(a, start, alive, age, span, pools, like, pool_like, elsewhere_like, n_cells, keep_over, floor):
     """This frame's likelihoods: of each held cell ((windows, cells)), of the pool (the mean over the
     route's places), and of elsewhere; then normalise and tidy the windows. False if nothing is left."""
@@ -583,8 +574,9 @@ class HypothesisFilter:
 
     def spawn(self, boost: np.ndarray) -> None:
         """What `claim` picked, with each one's boost by speed ((picked, speeds))."""
-        spawn(self.a, self.start, self.span, self.pools, self._claimed, self._picked, self._slots, self._kinds,
-              self._n_claimed, boost, self.grid.n_cells)
+        taken = _fill(self.a, self.start, self.span, self._claimed, self._picked, self._slots, self._kinds,
+                      self._n_claimed, boost, self.density(), self.grid.n_cells)
+        self.pools[U] = max(self.pools[U] - taken, 0.0)
 
     def observe(self, like: np.ndarray, pool_like: float, elsewhere_like: float) -> None:
         if not observe(self.a, self.start, self.alive, self.age, self.span, self.pools, like, float(pool_like),

@@ -522,7 +522,8 @@ def bench_accuracy(tmp: Path, quick: bool) -> None:
 # frame rate than the reference's, a faster drive) are within the default's speeds, without a target.
 SPEED_VARIANTS = {"as recorded": ("factor", 1.0), "1.5x": ("factor", 1.5), "0.67x": ("factor", 2 / 3),
                   "2x": ("factor", 2.0), "0.45x": ("factor", 0.45), "3x": ("factor", 3.0), "4x": ("factor", 4.0),
-                  "mixed 0-2x, stops": ("profile", 0)}
+                  "mixed 0-2x, stops": ("profile", 0), "0.1x cross-faded, frames 1000-1400": ("blend", 0.1)}
+BLENDED = (1000, 1400)  # the source frames a cross-faded (--blend) variant covers: 4,000 frames at 0.1x
 
 
 def _same_place(truth: Path, out: Path, metres: float = 50.0) -> Path:
@@ -563,7 +564,7 @@ def _speed_target(f: dict, how: str, arg: float, sensor: str, online: bool) -> b
     """The targets, R@1 and R@100P at +-2 frames: online issue #32's ("online catches up with batch"),
     smoothed issue #19's (recognition at any speed)."""
     r1, r100 = f["recall_at_1"], f["recall_at_100p"]
-    if how == "factor" and arg > 2.0:
+    if (how == "factor" and arg > 2.0) or how == "blend":
         return None
     if online:
         if sensor == "gps":
@@ -601,7 +602,11 @@ def bench_speeds(tmp: Path, quick: bool) -> None:
         name = label.split()[0]
         folder = tmp / f"winter-{name}"
         if not folder.is_dir():
-            picked = constant(n, arg) if how == "factor" else profile(n, arg)
+            if how == "blend":
+                picked = constant(n, arg, blend=True)
+                picked = picked[(picked >= BLENDED[0]) & (picked < BLENDED[1])]
+            else:
+                picked = constant(n, arg) if how == "factor" else profile(n, arg)
             write_variant(NORDLAND / "winter", folder, picked, {"gps": gps})
         rec = {"frames": tmp / f"winter-{name}.mcap", "gps": tmp / f"winter-{name}-gps.mcap"}
         if not rec["frames"].exists():

@@ -77,6 +77,20 @@ def test_a_query_at_three_or_four_times_the_pace_is_followed(recognizer, winter)
         assert right[:10].any() and right[10:].mean() >= 0.9, (step, np.flatnonzero(right)[:5])
 
 
+def test_a_query_at_a_fourteenth_of_the_pace_filmed_smoothly_is_followed(recognizer, winter):
+    """A camera at many times the reference's frame rate (or a much slower drive), its frames cross-faded
+    between the sample's: none changes from the one before as a moving frame does. Counted as moved once
+    they changed enough since the last that moved (motion.SLOW), they are followed; before, smoothed R@1 was
+    0.003 and 0.217 here, online 0.24 and 0.27."""
+    for start in (20, 100):
+        pos = np.arange(start, start + 50, 0.07)
+        below = np.floor(pos).astype(np.int64)
+        query = [cv2.addWeighted(winter[j], 1.0 - (p - j), winter[j + 1], p - j, 0.0) for p, j in zip(pos, below)]
+        truth = np.rint(pos).astype(np.int64)
+        assert _right(recognizer.match(query), truth).mean() >= 0.9, start  # (0.93 and 1.00)
+        assert _right(recognizer.match(query, online=True), truth)[50:].mean() >= 0.8, start
+
+
 def test_a_clip_from_mid_route_is_found_without_a_warm_up(recognizer, winter):
     truth = np.arange(100, 200)
     smoothed, online = recognizer.match(_query(winter, truth)), recognizer.match(_query(winter, truth), online=True)

@@ -51,3 +51,23 @@ def test_a_query_standing_still_follows_a_stop_with_a_blip_to_its_end():
         right = (places.frame >= 0) & (np.abs(places.frame - truth) <= 2)
         assert right[after].mean() >= 0.9, (online, places.frame[after])
         assert right[stop + blip + 4:stop + length].mean() >= 0.9, (online, places.frame[stop:stop + length])
+
+
+def test_a_slow_query_moves_and_a_standing_one_with_drifting_light_does_not():
+    """With `slow` (the hypothesis filter's), a frame has moved once it changed by SLOW of the scale since
+    the last frame that moved, within SLOW_FRAMES frames: a query changing a twentieth of a moving frame a
+    frame moves every few frames; one standing still while its light drifts (a fiftieth a frame, one way)
+    never does, and neither does one of noise alone."""
+    from mcaplace.recognition.motion import SLOW, SLOW_FRAMES
+
+    rng = np.random.default_rng(0)
+    direction = rng.normal(size=16)
+    direction /= np.linalg.norm(direction)
+    ramp = np.arange(200)[:, None] * 0.05 * direction[None, :]
+    moved, _ = visual_progress(ramp, scale=1.0, slow=SLOW)
+    assert moved[1:].sum() > 200 * 0.05 / SLOW * 0.8 and visual_progress(ramp, scale=1.0)[0][1:].sum() == 0
+    drift = np.arange(200)[:, None] * 0.02 * direction[None, :] + rng.normal(scale=0.002, size=(200, 16))
+    assert 0.02 * SLOW_FRAMES < SLOW and visual_progress(drift, scale=1.0, slow=SLOW)[0][1:].sum() == 0
+    noise = rng.normal(scale=0.01, size=(200, 16))
+    assert visual_progress(noise, scale=1.0, slow=SLOW)[0][1:].sum() == 0
+

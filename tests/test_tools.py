@@ -65,6 +65,22 @@ def test_speed_variant_writes_frames_truth_and_positions(tmp_path):
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
 
 
+def test_speed_variant_blends_the_frames_between_when_slower(tmp_path):
+    """--blend: a quarter of the pace filmed smoothly, each new frame the cross-fade of the source frames
+    either side, its truth the nearer one."""
+    source = _winter(tmp_path, 4)
+    out = tmp_path / "quarter"
+    r = _run_tool("speed_variant.py", source, out, "--factor", "0.25", "--blend")
+    assert r.returncode == 0, r.stderr
+    assert _truth(out)[:, 1].tolist() == [0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3]  # the nearer, halves up
+    originals = [cv2.imread(str(p), cv2.IMREAD_UNCHANGED) for p in sorted(source.glob("*.png"))]
+    frames = [cv2.imread(str(p), cv2.IMREAD_UNCHANGED) for p in sorted(out.glob("*.png"))]
+    assert np.array_equal(frames[4], originals[1]) and np.array_equal(frames[12], originals[3])
+    assert np.array_equal(frames[5], cv2.addWeighted(originals[1], 0.75, originals[2], 0.25, 0.0))
+    bad = _run_tool("speed_variant.py", source, tmp_path / "bad", "--factor", "2", "--blend")
+    assert bad.returncode == 2 and "--blend" in bad.stderr and not (tmp_path / "bad").exists()
+
+
 def _run_tool(name: str, *args) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, str(TOOLS / name), *map(str, args)], capture_output=True, text=True,
                           timeout=60)

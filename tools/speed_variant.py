@@ -4,6 +4,7 @@ ground truth and the positions of the chosen frames.
 
     python tools/speed_variant.py winter/ winter-1.5x/ --factor 1.5            # every 1.5th frame
     python tools/speed_variant.py winter/ winter-slow/ --factor 0.67           # frames repeated
+    python tools/speed_variant.py winter/ winter-tenth/ --factor 0.1 --blend   # frames cross-faded between
     python tools/speed_variant.py winter/ winter-mixed/ --profile --seed 0     # 0-2x in stretches, stops
     python tools/speed_variant.py winter/ winter-back/ --reverse               # the route driven backwards
     python tools/speed_variant.py winter/ w-turn/ --clip 1000:1200 --turn 1199 # forward, then back again
@@ -12,7 +13,8 @@ ground truth and the positions of the chosen frames.
     python tools/speed_variant.py winter/ w/ --factor 1.5 --gps route.csv      # + gps.csv of the chosen frames
 
 The choice is made in this order: the pace (`--factor` f takes source frames floor(0, f, 2f, ...): above 1
-frames are skipped, below 1 repeated; `--profile` drives stretches of 20 to 120 frames, each at a speed drawn
+frames are skipped, below 1 repeated, or with `--blend` cross-faded from the two source frames either side (as
+a camera at a higher frame rate, or a slower drive filmed smoothly, sees the way between them); `--profile` drives stretches of 20 to 120 frames, each at a speed drawn
 from 0.3x to 2x or, one stretch in five, stopped, from `--seed`), then `--clip START:LENGTH` (of the paced
 frames), `--reverse`, `--turn AT` (after the chosen frame AT, the same frames again backwards: the vehicle
 turns round and drives back) and `--detour AT:FOLDER:START:LENGTH` (after the chosen frame AT, LENGTH frames
@@ -40,10 +42,13 @@ import numpy as np
 IMAGES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 
-def constant(n: int, factor: float) -> np.ndarray:
-    """Source frames at a constant speed `factor` (source frames per new frame)."""
+def constant(n: int, factor: float, blend: bool = False) -> np.ndarray:
+    """Source frames at a constant speed `factor` (source frames per new frame); with `blend`, the positions
+    between them (fractional: write_variant cross-fades the frames either side)."""
     if not 0 < factor <= 100:
         raise ValueError(f"the factor must be above 0 and at most 100, got {factor}")
+    if blend:
+        return np.arange(0, n - 1 + 1e-9, factor)
     picked = np.floor(np.arange(0, n, factor) + 1e-9).astype(np.int64)
     return picked[picked < n]
 
@@ -114,19 +119,37 @@ def _rows(table: Path) -> tuple[list[str], dict[int, list[str]], int]:
         return header, {int(row[key]): row for row in reader if row}, key
 
 
+def _write_frame(files: list[Path], position: float, out: Path) -> None:
+    """Source frame `position`, copied, or cross-faded from the frames either side where it lies between."""
+    j = int(np.floor(position))
+    share = position - j
+    if share < 1e-9 or j + 1 >= len(files):
+        shutil.copyfile(files[j], out)
+        return
+    import cv2
+
+    a, b = (cv2.imread(str(files[k]), cv2.IMREAD_UNCHANGED) for k in (j, j + 1))
+    if a is None or b is None or a.shape != b.shape:
+        raise ValueError(f"{files[j].parent}: frames {j} and {j + 1} cannot be read as images of one size")
+    if not cv2.imwrite(str(out), cv2.addWeighted(a, 1.0 - share, b, share, 0.0)):
+        raise ValueError(f"{out}: could not be written")
+
+
 def write_variant(source: Path, target: Path, picked: np.ndarray, tables: dict[str, Path] | None = None,
                   detour: Detour | None = None, detour_tables: dict[str, Path] | None = None) -> int:
     """Write the chosen frames of `source` (name order) into the new folder `target`, with truth.csv and the
     chosen rows of each table (name -> CSV keyed by frame_index), a detour's frames after the chosen frame
-    `detour.at` (with offroute.csv, and their rows of `detour_tables`); returns how many frames."""
+    `detour.at` (with offroute.csv, and their rows of `detour_tables`); returns how many frames. A position
+    between two source frames (constant(..., blend=True)) is their cross-fade, and its truth and rows the
+    nearer one's."""
     files = _images(source)
     if not files:
         raise ValueError(f"{source}: no images")
-    picked = np.asarray(picked, np.int64)
-    if picked.size == 0 or picked.max() >= len(files):
-        raise ValueError(f"{source}: {len(files)} images; the choice needs frames up to {int(picked.max(initial=0))}")
-    # Each new frame: (folder's files, frame index, whether it is the route's own).
-    order = [(files, int(j), True) for j in picked]
+    picked = np.asarray(picked, np.float64)
+    if picked.size == 0 or picked.max() > len(files) - 1 or picked.min() < 0:
+        raise ValueError(f"{source}: {len(files)} images; the choice needs frames up to {int(np.ceil(picked.max(initial=0)))}")
+    # Each new frame: (folder's files, frame position, whether it is the route's own).
+    order = [(files, float(j), True) for j in picked]
     if detour is not None:
         other = _images(detour.folder)
         if not other:
@@ -134,13 +157,14 @@ def write_variant(source: Path, target: Path, picked: np.ndarray, tables: dict[s
         if not 0 <= detour.at < len(order) or detour.start < 0 or detour.start + detour.length > len(other):
             raise ValueError(f"--detour: after frame {detour.at} of {len(order)}, frames {detour.start}.."
                              f"{detour.start + detour.length - 1} of {detour.folder}'s {len(other)}")
-        order = (order[:detour.at + 1] + [(other, detour.start + k, False) for k in range(detour.length)]
+        order = (order[:detour.at + 1] + [(other, float(detour.start + k), False) for k in range(detour.length)]
                  + order[detour.at + 1:])
     target = Path(target)
     target.mkdir(parents=True)
     width = max(4, len(str(len(order))))
     for i, (folder, j, _) in enumerate(order):
-        shutil.copyfile(folder[j], target / f"{i:0{width}d}{folder[j].suffix.lower()}")
+        _write_frame(folder, j, target / f"{i:0{width}d}{folder[int(j)].suffix.lower()}")
+    order = [(folder, int(np.floor(j + 0.5)), own) for folder, j, own in order]
     with open(target / "truth.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["query", "reference"])
@@ -172,6 +196,8 @@ def main() -> int:
     how = ap.add_mutually_exclusive_group()
     how.add_argument("--factor", type=float, help="a constant speed: source frames per new frame")
     how.add_argument("--profile", action="store_true", help="a random profile of speeds 0.3-2x with stops")
+    ap.add_argument("--blend", action="store_true",
+                    help="with --factor below 1: new frames between two source frames cross-faded from them, not repeated")
     ap.add_argument("--seed", type=int, default=0, help="seed of the profile (default 0)")
     ap.add_argument("--clip", metavar="START:LENGTH", help="only LENGTH frames from frame START (of the paced frames)")
     ap.add_argument("--reverse", action="store_true", help="the frames backwards: the route driven the other way")
@@ -186,8 +212,10 @@ def main() -> int:
         n = len(_images(args.source)) if args.source.is_dir() else 0
         if n == 0:
             raise ValueError(f"{args.source}: not a folder of images")
+        if args.blend and (args.factor is None or args.factor >= 1):
+            raise ValueError("--blend is for a --factor below 1 (frames between the source's)")
         if args.factor is not None:
-            picked = constant(n, args.factor)
+            picked = constant(n, args.factor, args.blend)
         elif args.profile:
             picked = profile(n, args.seed)
         else:

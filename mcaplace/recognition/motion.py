@@ -30,6 +30,16 @@ STILL = 0.125
 # By distance, a cell is a quarter of the reference's median frame spacing: frames closer than that (a stop,
 # slow driving) share one, and a query's place moves in steps much finer than a frame.
 CELLS_PER_FRAME = 4
+# A query much slower than the reference (a camera at 30 frames a second against a map recorded at 3, a robot
+# walking a car's route) changes by less than STILL from every frame to the next: it never moved and its
+# evidence never counted (R@1 0.07 at a tenth of the pace, on full Nordland). Where `slow` is asked for, a
+# frame has also moved once it changed by this share of the scale from the last frame that moved, looking at
+# most SLOW_FRAMES frames back: a slow query then moves on in steps of about half a reference frame, speeds
+# the filter has, while a query standing still does not (its frames differ by noise, and by a drift of the
+# light too slow to add up to SLOW within SLOW_FRAMES frames: without the limit, 45 frames of a station's
+# light made a step, answered 3 frames ahead at confidence 1.00).
+SLOW = 0.3
+SLOW_FRAMES = 8
 # Within a stop, a camera still sees things move (a passer-by, a door, the exposure settling): runs of at
 # most this many changed frames between frames that did not change are part of the stop. Without it, a
 # query standing still followed the reference's stop only up to its first such blip, and answered behind
@@ -50,31 +60,45 @@ def choose_motion(wanted: str, both: bool) -> str:
     return wanted
 
 
-def visual_progress(features: np.ndarray, scale: float | None = None) -> tuple[np.ndarray, float]:
+def visual_progress(features: np.ndarray, scale: float | None = None, slow: float | None = None
+                    ) -> tuple[np.ndarray, float]:
     """Whether each frame moved on from the one before, from the frames themselves: 1.0 where it changed as a
     moving frame does, 0.0 where it did not (a stop, a repeated frame); and the scale used (the 75th
-    percentile of the changes, robust to stops covering up to three quarters of a traverse)."""
+    percentile of the changes, robust to stops covering up to three quarters of a traverse). With `slow`
+    (SLOW), a frame has also moved where it changed by that much of the scale since the last that moved
+    (`Moved`)."""
     F = np.asarray(features, np.float64)
     change = np.linalg.norm(np.diff(F, axis=0), axis=1) if len(F) > 1 else np.zeros(0)
     if scale is None:
         scale = float(np.percentile(change, 75)) if len(change) else 1.0
+    if slow is not None:
+        moved = Moved(scale, slow)
+        return np.array([moved(f) for f in F]), scale
     moved = (change >= STILL * max(scale, 1e-12)).astype(np.float64)
     return np.concatenate([[1.0], moved]), scale
 
 
 class Moved:
     """`visual_progress` a frame at a time (online): 1.0 where the frame changed from the one before as a
-    moving frame does (the first frame moved), else 0.0, on the reference's scale of change."""
+    moving frame does (the first frame moved), else 0.0, on the reference's scale of change; with `slow`,
+    also where it changed by `slow` x the scale from the last frame that moved or, if that is further back,
+    from the frame SLOW_FRAMES before it."""
 
-    def __init__(self, scale: float):
+    def __init__(self, scale: float, slow: float | None = None):
         self.threshold = STILL * max(scale, 1e-12)
+        self.slow = math.inf if slow is None else float(slow) * max(scale, 1e-12)
         self._previous: np.ndarray | None = None
+        self._since: collections.deque = collections.deque(maxlen=SLOW_FRAMES)  # the last moved frame on
 
     def __call__(self, q: np.ndarray) -> float:
         q = np.asarray(q, np.float64)
-        moved = 1.0 if self._previous is None else float(np.linalg.norm(q - self._previous) >= self.threshold)
+        moved = (self._previous is None or float(np.linalg.norm(q - self._previous)) >= self.threshold
+                 or (self.slow < math.inf and float(np.linalg.norm(q - self._since[0])) >= self.slow))
         self._previous = q
-        return moved
+        if moved:
+            self._since.clear()
+        self._since.append(q)
+        return float(moved)
 
 
 @dataclass(frozen=True)

@@ -45,7 +45,7 @@ class Adaptation:
         self.mean, self.spread = np.asarray(mean, np.float64), np.asarray(spread, np.float64)
         self.prior, self.scale = float(prior_frames), float(scale)
         self.query = Moments(self.mean, self.spread, self.prior)
-        self.moved = motion.Moved(self.scale)
+        self.moved = motion.Moved(self.scale, motion.SLOW)
 
     def step(self, q: np.ndarray) -> np.ndarray:
         """One more frame (online): adapted by the moments of the frames so far, this one included where
@@ -63,7 +63,7 @@ class Adaptation:
         query = Moments(self.mean, self.spread, self.prior)
         query.add_rows(Q)
         Qa = self._apply(Q, query)
-        moved = motion.visual_progress(Qa, self.scale)[0] > 0
+        moved = motion.visual_progress(Qa, self.scale, motion.SLOW)[0] > 0
         if moved.all():
             return Qa
         query = Moments(self.mean, self.spread, self.prior)
@@ -164,7 +164,7 @@ class Pass:
         self._next_svm = 0
         self.like = np.zeros(self.filter.a.shape[::2])  # (windows, cells)
         self.speeds = self.filter.speeds
-        self.moved = motion.Moved(p.scale)
+        self.moved = motion.Moved(p.scale, motion.SLOW)
         self.predicted = (0, 0.0, 0.0)  # with keep_prediction: cells, density, elsewhere before the frame was seen
         # The last PAST frames (a ring): features, distances' mean and spread over the pool's sample,
         # sharpness and progress, for the candidates' trajectory boost.

@@ -72,8 +72,8 @@ def visual_progress(features: np.ndarray, scale: float | None = None, slow: floa
     if scale is None:
         scale = float(np.percentile(change, 75)) if len(change) else 1.0
     if slow is not None:
-        moved = Moved(scale, slow)
-        return np.array([moved(f) for f in F]), scale
+        step = Moved(scale, slow)
+        return np.array([step(f) for f in F]), scale
     moved = (change >= STILL * max(scale, 1e-12)).astype(np.float64)
     return np.concatenate([[1.0], moved]), scale
 

@@ -519,7 +519,9 @@ def bench_accuracy(tmp: Path, quick: bool) -> None:
 
 
 # Issue #32 asks for every constant speed from 0.45x to 2x: its ends, and two between; 3x and 4x (a lower
-# frame rate than the reference's, a faster drive) are within the default's speeds, without a target.
+# frame rate than the reference's, a faster drive) are within the default's speeds, without a target; so is
+# 0.1x filmed smoothly (a higher frame rate, a slower drive: no frame changes as a moving one does), over a
+# stretch of the route so that its 4,000 frames cost what the others do.
 SPEED_VARIANTS = {"as recorded": ("factor", 1.0), "1.5x": ("factor", 1.5), "0.67x": ("factor", 2 / 3),
                   "2x": ("factor", 2.0), "0.45x": ("factor", 0.45), "3x": ("factor", 3.0), "4x": ("factor", 4.0),
                   "mixed 0-2x, stops": ("profile", 0), "0.1x cross-faded, frames 1000-1400": ("blend", 0.1)}

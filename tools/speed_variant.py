@@ -13,9 +13,10 @@ ground truth and the positions of the chosen frames.
     python tools/speed_variant.py winter/ w/ --factor 1.5 --gps route.csv      # + gps.csv of the chosen frames
 
 The choice is made in this order: the pace (`--factor` f takes source frames floor(0, f, 2f, ...): above 1
-frames are skipped, below 1 repeated, or with `--blend` cross-faded from the two source frames either side (as
-a camera at a higher frame rate, or a slower drive filmed smoothly, sees the way between them); `--profile` drives stretches of 20 to 120 frames, each at a speed drawn
-from 0.3x to 2x or, one stretch in five, stopped, from `--seed`), then `--clip START:LENGTH` (of the paced
+frames are skipped, below 1 repeated, or with `--blend` cross-faded from the two source frames either side
+(as a camera at a higher frame rate, or a slower drive filmed smoothly, sees the way between them; its truth
+is the nearer frame); `--profile` drives stretches of 20 to 120 frames, each at a speed drawn from 0.3x to
+2x or, one stretch in five, stopped, from `--seed`), then `--clip START:LENGTH` (of the paced
 frames), `--reverse`, `--turn AT` (after the chosen frame AT, the same frames again backwards: the vehicle
 turns round and drives back) and `--detour AT:FOLDER:START:LENGTH` (after the chosen frame AT, LENGTH frames
 of another folder from its frame START: a place the route never passes).

@@ -654,9 +654,11 @@ def _variant(tmp: Path, name: str, source: Path, picked: np.ndarray, detour=None
     if not folder.is_dir():
         write_variant(source, folder, picked, {"gps": gps}, detour, {"gps": gps} if detour else None)
     recs = {"frames": tmp / f"variant-{name}.mcap", "gps": tmp / f"variant-{name}-gps.mcap", "folder": folder}
+    # A frame a second, or the times a variant wrote (speed_variant's --pause: a recording paused and resumed).
+    clock = {"timestamps": folder / "times.csv"} if (folder / "times.csv").exists() else {"fps": 1}
     if not recs["frames"].exists():
-        convert.main(folder, recs["frames"], convert.ConvertOptions(fps=1, name=f"winter-{name}"))
-        convert.main(folder, recs["gps"], convert.ConvertOptions(fps=1, gps=folder / "gps.csv", name=f"winter-{name}"))
+        convert.main(folder, recs["frames"], convert.ConvertOptions(name=f"winter-{name}", **clock))
+        convert.main(folder, recs["gps"], convert.ConvertOptions(gps=folder / "gps.csv", name=f"winter-{name}", **clock))
     return recs
 
 
@@ -720,6 +722,7 @@ def bench_variants(tmp: Path, quick: bool) -> None:
                            target + f" ({1000 * m['match_seconds'] / len(picked):.1f} ms/frame)")
         report(f"winter {label}: SeqSLAM-style baseline", _pair(seq, "seqslam"))
     _clips(tmp, models, n, quick)
+    _pauses(tmp, models, quick)
     _detour(tmp, quick)
 
 
@@ -747,6 +750,40 @@ def _clips(tmp: Path, models: dict, n: int, quick: bool) -> None:
         verdict = check(online >= smooth - 0.05 and max(firsts) <= 10) if engine == "hypotheses" else ""
         report(f"clips of 150 frames from {', '.join(map(str, starts))}: {engine}, by frames",
                f"R@1 smoothed {smooth:.3f}, online {online:.3f}; first right online at {firsts}", verdict)
+
+
+PAUSES = ((1500, 2500), (2000, 500), (3000, 1000), (1500, 1500))  # (paused after, resumed at): the last where it stood
+
+
+def _pauses(tmp: Path, models: dict, quick: bool) -> None:
+    """A recording paused for 600 s and resumed elsewhere on the route (or where it stood, the last): 300
+    winter frames before the pause and 300 after; online, the frames until the place is right again and the
+    highest confidence of the answers before, and R@1 after the pause, online and smoothed, by frames."""
+    from speed_variant import jump, write_times, write_variant
+
+    gps = NORDLAND / "gps" / "route_approx.csv"
+    for before, after in PAUSES[:1] if quick else PAUSES:
+        picked = jump(np.arange(before - 300, after + 300), 299, after - before + 300)
+        folder = tmp / f"variant-pause{before}-{after}"
+        if not folder.is_dir():
+            write_variant(NORDLAND / "winter", folder, picked, {"gps": gps})
+            write_times(folder, len(picked), 299, 600.0)
+        v = _variant(tmp, f"pause{before}-{after}", NORDLAND / "winter", picked)
+        for engine, model in models.items():
+            figures = {}
+            for online in (True, False):
+                name = f"pause{before}-{after}-{engine[:5]}"
+                _variant_figures(model, v["frames"], {"index": v["folder"] / "truth.csv"}, tmp, online, name)
+                place, confidence = _answers(tmp / f"{name}-{'online' if online else 'batch'}-index-report")
+                right = (place >= 0) & (np.abs(place - picked) <= 2)
+                back = _first_right(place[300:], picked[300:])
+                figures[online] = (back, confidence[300:300 + max(back, 0)].max(initial=0.0), right[300:].mean())
+            where = "where it stood" if before == after else f"at {after}"
+            target = check(0 <= figures[True][0] <= 10) if engine == "hypotheses" else ""
+            report(f"paused 600 s after winter {before}, resumed {where}: {engine}",
+                   "; ".join(f"{'online' if online else 'smoothed'}: right again after {back} frames, max conf "
+                             f"before {conf:.2f}, R@1 after {r1:.3f}" for online, (back, conf, r1) in figures.items()),
+                   target)
 
 
 def _detour(tmp: Path, quick: bool) -> None:

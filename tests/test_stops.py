@@ -71,3 +71,20 @@ def test_a_slow_query_moves_and_a_standing_one_with_drifting_light_does_not():
     noise = rng.normal(scale=0.01, size=(200, 16))
     assert visual_progress(noise, scale=1.0, slow=SLOW)[0][1:].sum() == 0
 
+
+def test_a_gap_is_an_interval_many_times_the_usual_one():
+    """motion.Gaps: jitter and a dropped frame or two are no gap; a pause of GAP intervals is, either way
+    along the times (a batch's reversed pass negates them), and it does not become the usual interval."""
+    from mcaplace.recognition.motion import GAP, Gaps
+
+    rng = np.random.default_rng(1)
+    steps = np.full(100, 100_000_000) + rng.integers(-20_000_000, 20_000_000, 100)  # 10 a second, jittered
+    steps[30] *= 3  # two frames dropped
+    steps[60] = int(GAP * 1.5 * 100_000_000)  # a pause
+    steps[61] = int(GAP * 1.5 * 100_000_000)  # and another straight after
+    times = np.cumsum(steps)
+    for order in (times, -times[::-1]):
+        gaps = Gaps()
+        found = [t for t, time in enumerate(order) if gaps(int(time))]
+        assert found == ([60, 61] if order is times else [39, 40]), found
+

@@ -100,12 +100,16 @@ def test_speed_variant_reverses_turns_clips_and_detours(tmp_path):
         (other / p.name).write_bytes(p.read_bytes())
     cases = {"back": (["--factor", "1", "--reverse"], list(range(11, -1, -1))),
              "turn": (["--factor", "1", "--turn", "5"], [0, 1, 2, 3, 4, 5, 4, 3, 2, 1, 0]),
-             "clip": (["--factor", "1", "--clip", "3:4"], [3, 4, 5, 6])}
+             "clip": (["--factor", "1", "--clip", "3:4"], [3, 4, 5, 6]),
+             "jump": (["--factor", "1", "--jump", "3:8", "--pause", "3:600"], [0, 1, 2, 3, 8, 9, 10, 11])}
     for name, (args, want) in cases.items():
         r = _run_tool("speed_variant.py", source, tmp_path / name, *args)
         assert r.returncode == 0, r.stderr
         truth = _truth(tmp_path / name)
         assert truth[:, 1].tolist() == want and truth[:, 0].tolist() == list(range(len(want)))
+    times = np.loadtxt(tmp_path / "jump" / "times.csv", delimiter=",", skiprows=1)
+    assert times[:, 0].tolist() == list(range(8)) and times[:, 1].tolist() == [0, 1, 2, 3, 604, 605, 606, 607]
+    assert not (tmp_path / "clip" / "times.csv").exists()
     r = _run_tool("speed_variant.py", source, tmp_path / "detour", "--factor", "1", "--detour", f"3:{other}:2:5")
     assert r.returncode == 0, r.stderr
     truth = _truth(tmp_path / "detour")
@@ -114,8 +118,9 @@ def test_speed_variant_reverses_turns_clips_and_detours(tmp_path):
     assert off == [4, 5, 6, 7, 8]
     frames = sorted((tmp_path / "detour").glob("*.png"))
     assert frames[4].read_bytes() == sorted(other.glob("*.png"))[2].read_bytes()
-    bad = _run_tool("speed_variant.py", source, tmp_path / "bad", "--factor", "1", "--detour", "3:nowhere")
-    assert bad.returncode == 2 and "Traceback" not in bad.stderr and not (tmp_path / "bad").exists()
+    for args in (["--detour", "3:nowhere"], ["--pause", "11:60"], ["--jump", "3"], ["--jump", "3:12"]):
+        bad = _run_tool("speed_variant.py", source, tmp_path / "bad", "--factor", "1", *args)
+        assert bad.returncode == 2 and "Traceback" not in bad.stderr and not (tmp_path / "bad").exists(), args
 
 
 def test_long_route_copies_differ_and_name_their_source_frames(tmp_path):

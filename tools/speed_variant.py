@@ -10,6 +10,7 @@ ground truth and the positions of the chosen frames.
     python tools/speed_variant.py winter/ w-turn/ --clip 1000:1200 --turn 1199 # forward, then back again
     python tools/speed_variant.py winter/ w-clip/ --clip 1700:150              # 150 frames from frame 1700
     python tools/speed_variant.py winter/ w-det/ --clip 0:2000 --detour 1000:other/:3000:300  # 300 frames elsewhere
+    python tools/speed_variant.py winter/ w-gap/ --jump 1499:2500 --pause 1499:600  # resumed 600 s on, elsewhere
     python tools/speed_variant.py winter/ w/ --factor 1.5 --gps route.csv      # + gps.csv of the chosen frames
 
 The choice is made in this order: the pace (`--factor` f takes source frames floor(0, f, 2f, ...): above 1
@@ -18,8 +19,11 @@ frames are skipped, below 1 repeated, or with `--blend` cross-faded from the two
 is the nearer frame); `--profile` drives stretches of 20 to 120 frames, each at a speed drawn from 0.3x to
 2x or, one stretch in five, stopped, from `--seed`), then `--clip START:LENGTH` (of the paced
 frames), `--reverse`, `--turn AT` (after the chosen frame AT, the same frames again backwards: the vehicle
-turns round and drives back) and `--detour AT:FOLDER:START:LENGTH` (after the chosen frame AT, LENGTH frames
-of another folder from its frame START: a place the route never passes).
+turns round and drives back), `--jump AT:START` (after the chosen frame AT, the chosen frames from START on:
+a stretch skipped, or driven again) and `--detour AT:FOLDER:START:LENGTH` (after the chosen frame AT, LENGTH
+frames of another folder from its frame START: a place the route never passes). `--pause AT:SECONDS` writes
+`times.csv` (frame_index,time: a frame a second, and SECONDS more after the new frame AT), for `convert
+--timestamps`: a recording paused and resumed.
 
 The target folder gets the chosen images (numbered in order), `truth.csv` (columns query,reference: the
 source frame each one shows, for `evaluate --ground-truth truth.csv`; a detour's frames have no row: they are
@@ -75,6 +79,23 @@ def clip(picked: np.ndarray, start: int, length: int) -> np.ndarray:
     if start < 0 or length < 1 or start >= len(picked):
         raise ValueError(f"a clip of {length} frames from frame {start}: there are {len(picked)}")
     return picked[start:start + length]
+
+
+def jump(picked: np.ndarray, at: int, start: int) -> np.ndarray:
+    """The chosen frames to `at`, then those from `start` on (a stretch skipped, or driven again)."""
+    if not (0 <= at < len(picked) and 0 <= start < len(picked)):
+        raise ValueError(f"--jump {at}:{start}: the traverse has {len(picked)} frames")
+    return np.concatenate([picked[:at + 1], picked[start:]])
+
+
+def write_times(target: Path, count: int, at: int, seconds: float) -> None:
+    """times.csv of `count` frames a second apart, `seconds` more after frame `at` (a pause)."""
+    if not (0 <= at < count - 1 and seconds > 0):
+        raise ValueError(f"--pause {at}:{seconds}: a pause after one of the first {count - 1} frames, of seconds > 0")
+    with open(Path(target) / "times.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["frame_index", "time"])
+        w.writerows([i, f"{i + (seconds if i > at else 0.0):.6f}"] for i in range(count))
 
 
 def turn(picked: np.ndarray, at: int) -> np.ndarray:
@@ -203,6 +224,8 @@ def main() -> int:
     ap.add_argument("--clip", metavar="START:LENGTH", help="only LENGTH frames from frame START (of the paced frames)")
     ap.add_argument("--reverse", action="store_true", help="the frames backwards: the route driven the other way")
     ap.add_argument("--turn", type=int, metavar="AT", help="after the chosen frame AT, the same frames backwards")
+    ap.add_argument("--jump", metavar="AT:START", help="after the chosen frame AT, the chosen frames from START on")
+    ap.add_argument("--pause", metavar="AT:SECONDS", help="times.csv with a pause of SECONDS after the new frame AT")
     ap.add_argument("--detour", metavar="AT:FOLDER:START:LENGTH",
                     help="after the chosen frame AT, LENGTH frames of FOLDER from its frame START")
     ap.add_argument("--gps", type=Path, help="CSV keyed by frame_index: its rows of the chosen frames -> gps.csv")
@@ -232,15 +255,31 @@ def main() -> int:
             picked = picked[::-1]
         if args.turn is not None:
             picked = turn(picked, args.turn)
+        pause = None
+        for flag, text, kind in (("--jump", args.jump, int), ("--pause", args.pause, float)):
+            if text:
+                at, _, value = text.partition(":")
+                try:
+                    parsed = int(at), kind(value)
+                except ValueError:
+                    raise ValueError(f"{flag} {text!r}: expected AT:{'START' if kind is int else 'SECONDS'}") from None
+                if flag == "--jump":
+                    picked = jump(picked, *parsed)
+                else:
+                    pause = parsed
         detour = Detour.parse(args.detour) if args.detour else None
         tables = {k: v for k, v in (("gps", args.gps), ("odometry", args.odometry)) if v is not None}
         detour_tables = {"gps": args.detour_gps} if args.detour_gps else None
+        if pause is not None and not 0 <= pause[0] < len(picked) + (detour.length if detour else 0) - 1:
+            raise ValueError(f"--pause {args.pause!r}: a pause after one of the first frames, not the last")
         count = write_variant(args.source, args.target, picked, tables, detour, detour_tables)
+        if pause is not None:
+            write_times(args.target, count, *pause)
     except (ValueError, OSError) as exc:
         print(f"speed_variant: error: {exc}", file=sys.stderr)
         return 2
     print(f"{args.target}: {count} frames from {n} (truth.csv{', offroute.csv' if args.detour else ''}"
-          f"{''.join(f', {k}.csv' for k in tables)})")
+          f"{''.join(f', {k}.csv' for k in tables)}{', times.csv' if pause else ''})")
     return 0
 
 

@@ -561,6 +561,14 @@ class HypothesisFilter:
                 g.moving_ge, np.asarray(shifts, np.int64), bool(query_still), self.first, self.last, self.prior,
                 self.rates, float(moved))
 
+    def lose(self, keep: float) -> None:
+        """The place is all but lost (a gap in the recording): all but `keep` of the windows' probability
+        returns to the pool, spread over the route, so that the candidates' new windows compete with them."""
+        for k in np.flatnonzero(self.alive):
+            lo, hi = self.span[k]
+            self.pools[U] += (1.0 - keep) * float(self.a[k, :, lo:hi].sum())
+            self.a[k] *= keep
+
     def claim(self, candidates: np.ndarray) -> np.ndarray:
         """Which of the candidate cells (distinct, best first) get a new window or the pool's share in an
         unsure window (their indices, best first); the windows are placed, `spawn` fills them."""

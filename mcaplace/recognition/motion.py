@@ -40,6 +40,18 @@ CELLS_PER_FRAME = 4
 # light made a step, answered 3 frames ahead at confidence 1.00).
 SLOW = 0.3
 SLOW_FRAMES = 8
+# A query frame this many times its usual interval after the one before follows a gap in the recording (a
+# log paused and resumed, bags of one drive joined, frames lost): over a gap the query may have gone anywhere,
+# and nothing in the frames says so before their evidence does. The usual interval is the median of the
+# last GAP_INTERVALS; a jitter of a few intervals or a dropped frame or two is no gap.
+# The place before a gap keeps this share of its probability, the rest is spread over the route: a query
+# paused where it stood (a robot parked while its log was stopped) is answered at once, one that went on is
+# answered at confidence 0.01 or less until its new place is found (on full Nordland, pauses of 600 s: 0 frames
+# lost where it stood; after jumps along the route the right place came 3-45 frames on, at 0.01 or less in
+# between; with none kept, 0-13 frames on, but up to 15 frames lost where it stood; with 0.05 kept, 7-47).
+GAP = 10.0
+GAP_INTERVALS = 32
+GAP_KEEP = 0.01
 # Within a stop, a camera still sees things move (a passer-by, a door, the exposure settling): runs of at
 # most this many changed frames between frames that did not change are part of the stop. Without it, a
 # query standing still followed the reference's stop only up to its first such blip, and answered behind
@@ -99,6 +111,25 @@ class Moved:
             self._since.clear()
         self._since.append(q)
         return float(moved)
+
+
+class Gaps:
+    """Whether each query frame follows a gap in the recording (`GAP`), from its time, a frame at a time. A
+    pass over a reversed query (times negated) finds the same gaps."""
+
+    def __init__(self):
+        self._last: int | None = None
+        self._intervals: collections.deque = collections.deque(maxlen=GAP_INTERVALS)
+
+    def __call__(self, time_ns: int) -> bool:
+        last, self._last = self._last, int(time_ns)
+        if last is None:
+            return False
+        interval = abs(int(time_ns) - last)
+        gap = len(self._intervals) >= 4 and interval > GAP * float(np.median(self._intervals))
+        if not gap and interval > 0:
+            self._intervals.append(interval)
+        return gap
 
 
 @dataclass(frozen=True)

@@ -165,6 +165,7 @@ class Pass:
         self.like = np.zeros(self.filter.a.shape[::2])  # (windows, cells)
         self.speeds = self.filter.speeds
         self.moved = motion.Moved(p.scale, motion.SLOW)
+        self.gaps = motion.Gaps()
         self.predicted = (0, 0.0, 0.0)  # with keep_prediction: cells, density, elsewhere before the frame was seen
         # The last PAST frames (a ring): features, distances' mean and spread over the pool's sample,
         # sharpness and progress, for the candidates' trajectory boost.
@@ -181,6 +182,11 @@ class Pass:
         `keep` (three buffers: cells, forward, backward), the likeliest cells held before the frame was seen
         go there (`predicted`)."""
         f, p, ev = self.filter, self.parts, self.evidence
+        if self.gaps(time_ns):
+            # Over a gap in the recording the query may have gone anywhere: the place is all but lost, and
+            # what the frames before it said of the way to a candidate no longer holds.
+            f.lose(motion.GAP_KEEP)
+            self.n_past = 0
         novelty = self.moved(qa)  # (the adapted features' change, on the reference's scale)
         t = self.motion.add(int(time_ns), distance, novelty)
         f.dwell = int(self.motion.dwell[t])

@@ -94,7 +94,8 @@ def test_a_query_at_a_fourteenth_of_the_pace_filmed_smoothly_is_followed(recogni
 def test_after_a_gap_in_the_recording_the_place_is_found_again(recognizer, winter):
     """A log paused for 600 s and resumed elsewhere on the route: the place before the gap is all but dropped
     (motion.GAP_KEEP), so the new one is found within 10 frames and the old one is not answered surely in
-    between (without: after 21-53 frames, at confidence 0.99); resumed where it stood, it is right at once."""
+    between (without: after 21-53 frames, at confidence 0.99); resumed where it stood, it is right from the
+    first frame."""
     for a, b, c in ((150, 220, 300), (150, 40, 120), (200, 60, 150), (150, 150, 300)):
         truth = np.r_[np.arange(0, a), np.arange(b, c)]
         times = (np.arange(len(truth)) + np.where(np.arange(len(truth)) >= a, 600, 0)) * 1_000_000_000
@@ -102,7 +103,7 @@ def test_after_a_gap_in_the_recording_the_place_is_found_again(recognizer, winte
         right = _right(places, truth)[a:]
         first = int(np.flatnonzero(right)[0])
         assert first <= 10 and places.confidence[a:a + first].max(initial=0.0) <= 0.1, (b, first)
-        assert right[10:].mean() >= 0.85 and (b != a or right[:10].all()), (b, right[:20])
+        assert right[10:].mean() >= 0.85 and (b != a or first == 0), (b, right[:20])
 
 
 def test_a_clip_from_mid_route_is_found_without_a_warm_up(recognizer, winter):

@@ -44,6 +44,8 @@ SLOW_FRAMES = 8
 # log paused and resumed, bags of one drive joined, frames lost): over a gap the query may have gone anywhere,
 # and nothing in the frames says so before their evidence does. The usual interval is the median of the
 # last GAP_INTERVALS; a jitter of a few intervals or a dropped frame or two is no gap.
+GAP = 10.0
+GAP_INTERVALS = 32
 # The place before a gap keeps this share of its probability, the rest is spread over the route: about what
 # a new window at a candidate starts with, so that a query paused where it stood (a robot parked while its log
 # was stopped) is answered there at once, and one that went on is found again as a query starting anywhere is.
@@ -51,8 +53,6 @@ SLOW_FRAMES = 8
 # sixth); resumed elsewhere, right 0-13 frames on, at confidence 0.01 or less before. Keeping 0.01, a short
 # query resumed elsewhere was right only after 31 frames, later than with no gap at all (16); keeping
 # nothing, up to 15 frames were lost where it stood.
-GAP = 10.0
-GAP_INTERVALS = 32
 GAP_KEEP = 0.001
 # Within a stop, a camera still sees things move (a passer-by, a door, the exposure settling): runs of at
 # most this many changed frames between frames that did not change are part of the stop. Without it, a

@@ -7,8 +7,9 @@ Per query frame (`Pass.step`):
    batch): a winter query then looks as far from summer as the places differ, not the seasons;
 2. the candidate places: the nearest reference frames in the index (mcaplace.recognition.candidates);
 3. one step of the hypothesis filter (mcaplace.recognition.hypotheses), moved by the distance, time or frames
-   since the frame before (mcaplace.recognition.motion.OnlineMotion), new windows at the candidates,
-   observing the evidence (mcaplace.recognition.evidence) of the cells it holds.
+   since the frame before (mcaplace.recognition.motion.OnlineMotion; after a gap in the recording,
+   motion.Gaps, the place is all but lost first), new windows at the candidates, observing the evidence
+   (mcaplace.recognition.evidence) of the cells it holds.
 
 `Tracker.online(...)` gives each frame's answer from that frame and the ones before it (`match --online`,
 `live`, `locate`); `Tracker.smoothed(...)` the answer of every frame of a whole query: the same pass forward,

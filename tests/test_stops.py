@@ -87,4 +87,3 @@ def test_a_gap_is_an_interval_many_times_the_usual_one():
         gaps = Gaps()
         found = [t for t, time in enumerate(order) if gaps(int(time))]
         assert found == ([60, 61] if order is times else [39, 40]), found
-

@@ -759,7 +759,7 @@ def _pauses(tmp: Path, models: dict, quick: bool) -> None:
     """A recording paused for 600 s and resumed elsewhere on the route (or where it stood, the last): 300
     winter frames before the pause and 300 after; online, the frames until the place is right again and the
     highest confidence of the answers before, and R@1 after the pause, online and smoothed, by frames."""
-    from speed_variant import write_times, write_variant
+    from speed_variant import pause, write_times, write_variant
 
     gps = NORDLAND / "gps" / "route_approx.csv"
     for before, after in PAUSES[:1] if quick else PAUSES:
@@ -767,7 +767,7 @@ def _pauses(tmp: Path, models: dict, quick: bool) -> None:
         folder = tmp / f"variant-pause{before}-{after}"
         if not folder.is_dir():
             write_variant(NORDLAND / "winter", folder, picked, {"gps": gps})
-            write_times(folder, len(picked), 299, 600.0)
+            write_times(folder, pause(len(picked), 299, 600.0))
         v = _variant(tmp, f"pause{before}-{after}", NORDLAND / "winter", picked)
         for engine, model in models.items():
             figures = {}

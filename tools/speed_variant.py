@@ -88,14 +88,30 @@ def jump(picked: np.ndarray, at: int, start: int) -> np.ndarray:
     return np.concatenate([picked[:at + 1], picked[start:]])
 
 
-def write_times(target: Path, count: int, at: int, seconds: float) -> None:
-    """times.csv of `count` frames a second apart, `seconds` more after frame `at` (a pause)."""
+def pause(count: int, at: int, seconds: float) -> list[float]:
+    """The times (s) of `count` frames a second apart, `seconds` more after frame `at` (a pause)."""
     if not (0 <= at < count - 1 and seconds > 0):
         raise ValueError(f"--pause {at}:{seconds}: a pause after one of the first {count - 1} frames, of seconds > 0")
+    return [i + (seconds if i > at else 0.0) for i in range(count)]
+
+
+def write_times(target: Path, times: list[float]) -> None:
+    """times.csv (frame_index,time), for `convert --timestamps`."""
     with open(Path(target) / "times.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["frame_index", "time"])
-        w.writerows([i, f"{i + (seconds if i > at else 0.0):.6f}"] for i in range(count))
+        w.writerows([i, f"{t:.6f}"] for i, t in enumerate(times))
+
+
+def _pair(flag: str, text: str, names: str, second=int) -> tuple:
+    """A flag's two numbers A:B (`names` says which, for the error)."""
+    first, colon, value = text.partition(":")
+    try:
+        if not colon:
+            raise ValueError
+        return int(first), second(value)
+    except ValueError:
+        raise ValueError(f"{flag} {text!r}: expected {names}") from None
 
 
 def turn(picked: np.ndarray, at: int) -> np.ndarray:
@@ -245,41 +261,31 @@ def main() -> int:
         else:
             picked = np.arange(n)
         if args.clip:
-            start, _, length = args.clip.partition(":")
+            start, length = _pair("--clip", args.clip, "START:LENGTH")
             try:
-                picked = clip(picked, int(start), int(length))
+                picked = clip(picked, start, length)
             except ValueError as exc:
-                raise ValueError(f"--clip {args.clip!r}: {exc}" if ":" in args.clip else
-                                 f"--clip {args.clip!r}: expected START:LENGTH") from None
+                raise ValueError(f"--clip {args.clip!r}: {exc}") from None
         if args.reverse:
             picked = picked[::-1]
         if args.turn is not None:
             picked = turn(picked, args.turn)
-        pause = None
-        for flag, text, kind in (("--jump", args.jump, int), ("--pause", args.pause, float)):
-            if text:
-                at, _, value = text.partition(":")
-                try:
-                    parsed = int(at), kind(value)
-                except ValueError:
-                    raise ValueError(f"{flag} {text!r}: expected AT:{'START' if kind is int else 'SECONDS'}") from None
-                if flag == "--jump":
-                    picked = jump(picked, *parsed)
-                else:
-                    pause = parsed
+        if args.jump:
+            picked = jump(picked, *_pair("--jump", args.jump, "AT:START"))
         detour = Detour.parse(args.detour) if args.detour else None
         tables = {k: v for k, v in (("gps", args.gps), ("odometry", args.odometry)) if v is not None}
         detour_tables = {"gps": args.detour_gps} if args.detour_gps else None
-        if pause is not None and not 0 <= pause[0] < len(picked) + (detour.length if detour else 0) - 1:
-            raise ValueError(f"--pause {args.pause!r}: a pause after one of the first frames, not the last")
+        # The pause's times are checked before anything is written.
+        times = (pause(len(picked) + (detour.length if detour else 0), *_pair("--pause", args.pause, "AT:SECONDS", float))
+                 if args.pause else None)
         count = write_variant(args.source, args.target, picked, tables, detour, detour_tables)
-        if pause is not None:
-            write_times(args.target, count, *pause)
+        if times is not None:
+            write_times(args.target, times)
     except (ValueError, OSError) as exc:
         print(f"speed_variant: error: {exc}", file=sys.stderr)
         return 2
     print(f"{args.target}: {count} frames from {n} (truth.csv{', offroute.csv' if args.detour else ''}"
-          f"{''.join(f', {k}.csv' for k in tables)}{', times.csv' if pause else ''})")
+          f"{''.join(f', {k}.csv' for k in tables)}{', times.csv' if times else ''})")
     return 0
 
 

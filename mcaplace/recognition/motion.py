@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import collections
 import math
+import statistics
 from dataclasses import dataclass
 
 import numpy as np
@@ -128,7 +129,8 @@ class Gaps:
         if last is None:
             return False
         interval = abs(int(time_ns) - last)
-        gap = len(self._intervals) >= 4 and interval > GAP * float(np.median(self._intervals))
+        # (statistics.median: the same value as numpy's, a tenth of the cost on 32 numbers, every frame)
+        gap = len(self._intervals) >= 4 and interval > GAP * float(statistics.median(self._intervals))
         if not gap and interval > 0:
             self._intervals.append(interval)
         return gap
